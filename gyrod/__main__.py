@@ -1,0 +1,5 @@
+import sys
+
+from gyrod.cli import main
+
+sys.exit(main())

@@ -1,0 +1,77 @@
+"""The contract every per-axis compensation method meets, and the diagnostics record.
+
+A method is a per-axis object built from a still warm-up window.  The daemon, the
+``compare`` / ``evaluate`` harnesses and the benchmarks all drive methods through
+this interface only, so they can be swapped by name (``--method``).
+
+Causality: ``process`` output at sample k depends only on inputs 0..k.
+Units: rates in rad/s at this boundary, sensor time in integer microseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class AxisOutput:
+    """What a method reports for each input sample of a block (all arrays length n).
+
+    ``rate_rad_s``       the compensated rate (NaN where the input was unusable and the
+                         method could not predict one).
+    ``bias_rad_s``       the bias (drift) the method removed at that sample.
+    ``alpha``            the fuzzy weight on R (1.0 for methods without one).
+    ``innovation_rad_s`` measurement minus prediction (NaN where not updated).
+    ``innovation_var``   theoretical innovation variance, (rad/s)^2 (NaN where none).
+    ``moving``           the method's rest / motion decision (False for methods without one).
+    """
+
+    rate_rad_s: FloatArray
+    bias_rad_s: FloatArray
+    alpha: FloatArray
+    innovation_rad_s: FloatArray
+    innovation_var: FloatArray
+    moving: BoolArray
+
+    @staticmethod
+    def concat(parts: list[AxisOutput]) -> AxisOutput:
+        return AxisOutput(*(np.concatenate([getattr(p, f) for p in parts]) for f in AxisOutput.__slots__))
+
+
+class AxisMethod(Protocol):
+    """One axis of a compensation method.  Build with a factory taking
+    ``(still_window_rad_s, rate_hz, **settings)``."""
+
+    name: str
+
+    def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
+        """Filter a block of consecutive samples.  ``usable[k]`` False (NaN, saturated,
+        rejected) means sample k must not enter the state: the method predicts across it.
+        State carries over between calls, so any split of a record into blocks gives the
+        same output."""
+        ...
+
+    def skip(self, n_missing: int) -> None:
+        """Tell the method that ``n_missing`` samples were lost (a gap): it propagates
+        its state across them without measurements."""
+        ...
+
+    def refit(self, still_window_rad_s: FloatArray) -> None:
+        """Re-identify from a new still window and swap the model in without a jump
+        in the output."""
+        ...
+
+    def get_state(self) -> dict[str, Any]:
+        """The whole filter state (model included) as JSON-able plain data."""
+        ...
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by ``get_state``; the output continues bit-exactly."""
+        ...

@@ -1,0 +1,171 @@
+"""CSV gyro logs: the format ``gyrod simulate`` writes and ``--replay``/``analyze`` read.
+
+Format: a header line, then one row per sample, comma separated.  Optional ``.gz``.
+
+* a time column: ``t_us`` / ``timestamp_us`` (integer microseconds) or ``t_s`` (seconds);
+* gyro columns whose names carry their unit: ``gx_dps gy_dps gz_dps`` (deg/s) or
+  ``gx_rad_s gy_rad_s gz_rad_s`` (rad/s).  Units are converted, never guessed: a column
+  named ``gx`` with no unit is an error;
+* optional ``temp_c``, ``seq``, ``flags``; any other column is ignored.
+
+Rates are returned in rad/s, time in integer microseconds.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gyrod.errors import InputError
+from gyrod.samples import RAD_PER_DEG, SampleBlock, median_rate_hz
+
+#: unit suffix of a gyro column -> factor to rad/s
+RATE_UNITS = {"dps": RAD_PER_DEG, "rad_s": 1.0, "mrad_s": 1e-3}
+TIME_COLUMNS = {"t_us": 1, "timestamp_us": 1, "time_us": 1, "t_s": 1_000_000}
+#: fewest samples a log needs: a depth-4 wavelet decomposition and an AR(2) fit
+MIN_SAMPLES = 64
+
+
+@dataclass(frozen=True, slots=True)
+class CsvLog:
+    """A loaded log: the samples, the measured sample rate and where they came from."""
+
+    source: str
+    samples: SampleBlock
+    rate_hz: float
+    rate_columns: tuple[str, str, str]
+
+
+def _open_text(path: Path) -> io.TextIOBase:
+    if path.suffix == ".gz":
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")  # type: ignore[return-value]
+    return open(path, encoding="utf-8", newline="")  # noqa: SIM115
+
+
+def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], float, dict[str, int]]:
+    names = [h.strip().lower() for h in header]
+    time_idx, time_scale = -1, 0
+    for name, scale in TIME_COLUMNS.items():
+        if name in names:
+            time_idx, time_scale = names.index(name), scale
+            break
+    if time_idx < 0:
+        raise InputError(source, f"no time column (want one of {', '.join(TIME_COLUMNS)})", 1)
+    rate_idx: list[int] = []
+    factor = 0.0
+    for axis in "xyz":
+        found = [
+            (i, RATE_UNITS[n[3:]]) for i, n in enumerate(names)
+            if n.startswith(f"g{axis}_") and n[3:] in RATE_UNITS
+        ]
+        if not found:
+            unitless = [n for n in names if n in (f"g{axis}", f"gyro_{axis}", f"{axis}gyro")]
+            why = (
+                f"gyro column '{unitless[0]}' names no unit (rename it g{axis}_dps or g{axis}_rad_s)"
+                if unitless
+                else f"no gyro column for axis {axis} (want g{axis}_dps or g{axis}_rad_s)"
+            )
+            raise InputError(source, why, 1)
+        idx, f = found[0]
+        if factor and f != factor:
+            raise InputError(source, "gyro columns mix units", 1)
+        rate_idx.append(idx)
+        factor = f
+    extra = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
+    return time_idx, time_scale, rate_idx, factor, extra
+
+
+def _first_bad_line(source: str, lines: list[str], ncols: int) -> InputError:
+    """Scan text rows to name the first row loadtxt refused."""
+    for i, line in enumerate(lines, start=2):
+        cells = line.strip().split(",")
+        if not line.strip():
+            continue
+        if len(cells) < ncols:
+            return InputError(source, f"expected {ncols} columns, found {len(cells)}", i)
+        for c in cells:
+            try:
+                float(c)
+            except ValueError:
+                return InputError(source, f"not a number: {c!r}", i)
+    return InputError(source, "could not parse the rows")
+
+
+def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
+    """Read a CSV gyro log.
+
+    ``strict`` (analysis): a NaN or inf rate is an :class:`InputError` naming its line.
+    Not strict (replay): such rows are kept and flagged ``NOT_FINITE`` for the daemon
+    to count and drop.  Raises :class:`InputError` for a missing, empty or too short
+    file, a row that is not numbers, or unknown / unit-less columns.
+    """
+    p = Path(path)
+    source = str(path)
+    if not p.is_file():
+        raise InputError(source, "no such file")
+    try:
+        with _open_text(p) as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as e:
+        raise InputError(source, f"cannot read: {e}") from None
+    lines = text.splitlines()
+    if not lines or not lines[0].strip():
+        raise InputError(source, "empty file")
+    header = lines[0].split(",")
+    time_idx, time_scale, rate_idx, factor, extra = _map_columns(source, header)
+    body = lines[1:]
+    while body and not body[-1].strip():
+        body.pop()
+    if len(body) < MIN_SAMPLES:
+        raise InputError(
+            source, f"only {len(body)} samples; at least {MIN_SAMPLES} are needed", len(body) + 1
+        )
+    usecols = [time_idx, *rate_idx, *extra.values()]
+    try:
+        data = np.loadtxt(
+            io.StringIO("\n".join(body)), delimiter=",", usecols=usecols, ndmin=2, dtype=np.float64
+        )
+    except ValueError:
+        raise _first_bad_line(source, body, max(usecols) + 1) from None
+    t_raw = data[:, 0]
+    if not np.isfinite(t_raw).all():
+        bad = int(np.flatnonzero(~np.isfinite(t_raw))[0])
+        raise InputError(source, "time is not a finite number", bad + 2)
+    t_us = np.rint(t_raw * time_scale).astype(np.int64)
+    rate = data[:, 1:4] * factor
+    finite = np.isfinite(rate).all(axis=1)
+    if strict and not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        col = header[rate_idx[int(np.flatnonzero(~np.isfinite(rate[bad]))[0])]].strip()
+        raise InputError(source, f"{col} is not finite (NaN or inf)", bad + 2)
+    cols = {name: data[:, 4 + k] for k, name in enumerate(extra)}
+    temp = cols.get("temp_c")
+    seq = cols["seq"].astype(np.int64) if "seq" in cols else None
+    flags = cols["flags"].astype(np.uint32) if "flags" in cols else None
+    block = SampleBlock.build(t_us, rate, temp, seq, flags)
+    try:
+        rate_hz = median_rate_hz(t_us)
+    except ValueError as e:
+        raise InputError(source, str(e)) from None
+    if not math.isfinite(rate_hz):
+        raise InputError(source, "cannot measure the sample rate from the time column")
+    names = tuple(header[i].strip() for i in rate_idx)
+    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]))
+
+
+def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps") -> None:
+    """Write samples as a CSV log (``t_us``, three gyro columns in ``unit``, ``temp_c``)."""
+    if unit not in RATE_UNITS:
+        raise ValueError(f"unit must be one of {sorted(RATE_UNITS)}")
+    rate = samples.rate_rad_s / RATE_UNITS[unit]
+    header = f"t_us,gx_{unit},gy_{unit},gz_{unit},temp_c"
+    cols = np.column_stack([samples.t_us.astype(np.float64), rate, samples.temp_c])
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "wt", encoding="utf-8", newline="") as f:  # type: ignore[operator]
+        np.savetxt(f, cols, delimiter=",", header=header, comments="",
+                   fmt=["%d", "%.9g", "%.9g", "%.9g", "%.4f"])
