@@ -1,0 +1,415 @@
+"""MAVLink gyro input: RAW_IMU, SCALED_IMU/2/3 or HIGHRES_IMU from a MAVLink link.
+
+Decoding (:func:`imu_message_to_sample`, :func:`mark_out_of_order`) is pure; the
+:class:`MavlinkDriver` owns the I/O.  Units out: time in integer microseconds of *sensor*
+time, rates in rad/s, temperature in deg C (NaN when the message carries none).
+
+Message units (MAVLink common):
+
+* ``HIGHRES_IMU``: ``time_usec``, gyro in rad/s, ``temperature`` in deg C; an axis whose
+  ``fields_updated`` gyro bit is clear is NaN (not a new value), the temperature is valid only
+  with bit 0x1000.  Instance: its ``id`` field.
+* ``SCALED_IMU`` / ``SCALED_IMU2`` / ``SCALED_IMU3``: ``time_boot_ms`` (x 1000 -> us), gyro in
+  mrad/s, ``temperature`` in cdegC (0 = none).  Instances 0 / 1 / 2.
+* ``RAW_IMU``: ``time_usec``; gyro in the units of :class:`RawImuUnits` (ArduPilot sends
+  mrad/s, the default); ``temperature`` cdegC (0 = none).  Instance: its ``id`` field
+  (MAVLink 2 extension; 0 when absent).
+
+Link loss: :class:`DeviceLost` on a TCP reset or close and on a serial error.  UDP has no
+connection: silence is for the caller to watch (time since the last sample).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import select
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gyrod import mav
+from gyrod.errors import ConfigError, GyrodError
+from gyrod.samples import SampleBlock, SampleFlag
+
+Sample = tuple[int, tuple[float, float, float], float]
+
+_MRAD = 1e-3
+_CDEG = 1e-2
+_GYRO_BITS = (
+    int(mav.HighresImuUpdated.XGYRO),
+    int(mav.HighresImuUpdated.YGYRO),
+    int(mav.HighresImuUpdated.ZGYRO),
+)
+_TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
+_SCALED_TYPES = ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+
+
+class DeviceLost(GyrodError):
+    """The link went away while running (TCP reset or close, serial error)."""
+
+
+class ImuMessage(enum.Enum):
+    """Which IMU message to read.  ``SCALED_IMU`` covers SCALED_IMU2/3 via the instance."""
+
+    RAW_IMU = "RAW_IMU"
+    SCALED_IMU = "SCALED_IMU"
+    HIGHRES_IMU = "HIGHRES_IMU"
+
+
+class RawImuUnits(enum.Enum):
+    """Units of RAW_IMU gyro fields."""
+
+    MRAD_S = "mrad_s"  #: ArduPilot: RAW_IMU carries SCALED_IMU units (mrad/s)
+    COUNTS = "counts"  #: true raw counts; needs ``ImuSource.counts_to_rad_s``
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSource:
+    """Which messages are ours: message kind, IMU instance (0-based), sender ids
+    (``None`` = any) and, for RAW_IMU, the unit of its gyro fields."""
+
+    message: ImuMessage = ImuMessage.RAW_IMU
+    instance: int = 0
+    system_id: int | None = None
+    component_id: int | None = None
+    raw_units: RawImuUnits = RawImuUnits.MRAD_S
+    counts_to_rad_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.message is ImuMessage.SCALED_IMU and not 0 <= self.instance <= 2:
+            raise ConfigError(f"SCALED_IMU instance must be 0, 1 or 2, got {self.instance}")
+        if not 0 <= self.instance <= 255:
+            raise ConfigError(f"IMU instance must be 0..255, got {self.instance}")
+        if self.raw_units is RawImuUnits.COUNTS and not (
+            self.counts_to_rad_s is not None
+            and math.isfinite(self.counts_to_rad_s)
+            and self.counts_to_rad_s > 0
+        ):
+            raise ConfigError("RAW_IMU in counts needs a positive counts_to_rad_s scale")
+
+    @property
+    def type_name(self) -> str:
+        """The MAVLink message name to read, e.g. ``SCALED_IMU2``."""
+        if self.message is ImuMessage.SCALED_IMU:
+            return _SCALED_TYPES[self.instance]
+        return self.message.value
+
+    @property
+    def msg_id(self) -> int:
+        return int(mav.MsgId[self.type_name])
+
+    @property
+    def rate_scale(self) -> float:
+        """Factor from the message's gyro fields to rad/s."""
+        if self.message is ImuMessage.HIGHRES_IMU:
+            return 1.0
+        if self.message is ImuMessage.RAW_IMU and self.raw_units is RawImuUnits.COUNTS:
+            assert self.counts_to_rad_s is not None
+            return self.counts_to_rad_s
+        return _MRAD
+
+
+def source_matches(msg: Any, source: ImuSource) -> bool:
+    """True when ``msg`` came from the selected system and component."""
+    if source.system_id is not None and msg.get_srcSystem() != source.system_id:
+        return False
+    return source.component_id is None or msg.get_srcComponent() == source.component_id
+
+
+def imu_message_to_sample(msg: Any, source: ImuSource) -> Sample | None:
+    """Decode one pymavlink message into ``(t_us, (x, y, z) rad/s, temp_c)``, or ``None``
+    when it is not the selected message type, instance, system or component."""
+    mtype = msg.get_type()
+    if mtype != source.type_name or not source_matches(msg, source):
+        return None
+    if source.message is ImuMessage.SCALED_IMU:
+        t_us = int(msg.time_boot_ms) * 1000
+    else:
+        if int(getattr(msg, "id", 0)) != source.instance:
+            return None
+        t_us = int(msg.time_usec)
+    k = source.rate_scale
+    x, y, z = float(msg.xgyro) * k, float(msg.ygyro) * k, float(msg.zgyro) * k
+    if source.message is ImuMessage.HIGHRES_IMU:
+        upd = int(msg.fields_updated)
+        nan = math.nan
+        x = x if upd & _GYRO_BITS[0] else nan
+        y = y if upd & _GYRO_BITS[1] else nan
+        z = z if upd & _GYRO_BITS[2] else nan
+        temp = float(msg.temperature) if upd & _TEMP_BIT else math.nan
+    else:
+        raw_t = int(getattr(msg, "temperature", 0))
+        temp = raw_t * _CDEG if raw_t != 0 else math.nan
+    return t_us, (x, y, z), temp
+
+
+def mark_out_of_order(
+    t_us: npt.NDArray[np.int64], last_t_us: int | None
+) -> tuple[npt.NDArray[np.uint32], int | None]:
+    """Flag samples whose time is not after the newest time seen so far (backwards or
+    repeated) with ``OUT_OF_ORDER``.  Returns the flags and the new newest time."""
+    flags = np.zeros(t_us.shape[0], np.uint32)
+    newest = last_t_us
+    for i, t in enumerate(t_us.tolist()):
+        if newest is not None and t <= newest:
+            flags[i] = np.uint32(SampleFlag.OUT_OF_ORDER)
+        else:
+            newest = t
+    return flags, newest
+
+
+@dataclass
+class MavlinkCounters:
+    """Running totals of a :class:`MavlinkDriver` (or a log reader)."""
+
+    messages: int = 0  #: well-formed MAVLink messages decoded (any type)
+    imu_samples: int = 0  #: samples of the selected source delivered (incl. out of order)
+    bad_data: int = 0  #: corrupt frames: CRC errors, unknown ids, bad signatures (BAD_DATA)
+    other_messages: int = 0  #: well-formed messages of other types
+    wrong_source: int = 0  #: selected type but another system, component or instance
+    out_of_order: int = 0  #: samples flagged OUT_OF_ORDER (time backwards or repeated)
+    heartbeats_sent: int = 0
+    bytes_received: int = 0
+
+
+class MessageSorter:
+    """Counts messages and collects the selected IMU samples (shared with the tlog reader)."""
+
+    def __init__(self, source: ImuSource, counters: MavlinkCounters) -> None:
+        self.source = source
+        self.counters = counters
+        self.t: list[int] = []
+        self.rate: list[tuple[float, float, float]] = []
+        self.temp: list[float] = []
+        self._last_t: int | None = None
+
+    def add(self, msg: Any) -> None:
+        c = self.counters
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            c.bad_data += 1
+            return
+        c.messages += 1
+        if mtype != self.source.type_name:
+            c.other_messages += 1
+            return
+        s = imu_message_to_sample(msg, self.source)
+        if s is None:
+            c.wrong_source += 1
+            return
+        self.t.append(s[0])
+        self.rate.append(s[1])
+        self.temp.append(s[2])
+
+    def take_block(self) -> SampleBlock:
+        """The samples collected since the last call, as one block."""
+        if not self.t:
+            return SampleBlock.empty()
+        t = np.array(self.t, np.int64)
+        flags, self._last_t = mark_out_of_order(t, self._last_t)
+        block = SampleBlock.build(t, np.array(self.rate, np.float64), self.temp, flags=flags)
+        self.counters.imu_samples += len(block)
+        self.counters.out_of_order += int(np.count_nonzero(flags))
+        self.t, self.rate, self.temp = [], [], []
+        return block
+
+
+class MavlinkDriver:
+    """Gyro samples from a live MAVLink link.
+
+    ``url`` is a pymavlink connection string (``udpin:0.0.0.0:14550``, ``tcp:host:port``,
+    ``/dev/ttyACM0`` with ``baud``).  ``system_id`` / ``component_id`` are *our* ids, used for
+    the 1 Hz HEARTBEAT (``heartbeat_hz=0`` turns it off) and for commands.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        source: ImuSource | None = None,
+        *,
+        baud: int = 115200,
+        system_id: int = 1,
+        component_id: int = 191,
+        heartbeat_hz: float = 1.0,
+        clock: Any = time.monotonic,
+    ) -> None:
+        self.url = url
+        self.source = source or ImuSource()
+        self.baud = baud
+        self.system_id = system_id
+        self.component_id = component_id
+        self.heartbeat_period_s = 1.0 / heartbeat_hz if heartbeat_hz > 0 else math.inf
+        self.counters = MavlinkCounters()
+        self._clock = clock
+        self._conn: Any = None
+        self._sorter = MessageSorter(self.source, self.counters)
+        self._next_heartbeat = 0.0
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the link (``DeviceError`` / ``ConfigError`` when it cannot be opened)."""
+        self._conn = mav.open_connection(
+            self.url,
+            source_system=self.system_id,
+            source_component=self.component_id,
+            baud=self.baud,
+        )
+        self._conn.robust_parsing = True
+        self._conn.mav.robust_parsing = True
+        self._next_heartbeat = self._clock()
+
+    def close(self) -> None:
+        if self._conn is not None:
+            conn, self._conn = self._conn, None
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def __enter__(self) -> MavlinkDriver:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def connection(self) -> Any:
+        """The pymavlink connection (for tests and for sending on the same link)."""
+        if self._conn is None:
+            raise RuntimeError("MavlinkDriver is not open")
+        return self._conn
+
+    def local_address(self) -> tuple[str, int]:
+        """The bound socket address of a UDP/TCP link (for tests on ephemeral ports)."""
+        addr = self.connection.port.getsockname()
+        return str(addr[0]), int(addr[1])
+
+    # -- sending -----------------------------------------------------------------------
+    def send_heartbeat(self) -> None:
+        self.connection.mav.heartbeat_send(
+            int(mav.MavType.ONBOARD_CONTROLLER),
+            int(mav.MavAutopilot.INVALID),
+            0,
+            0,
+            int(mav.MavState.ACTIVE),
+        )
+        self.counters.heartbeats_sent += 1
+
+    def request_hz(self, hz: float) -> None:
+        """Ask the sender for the selected message at ``hz`` (MAV_CMD_SET_MESSAGE_INTERVAL;
+        ``hz <= 0`` asks it to stop).  The command goes to the selected system/component
+        (0 = broadcast where none is selected)."""
+        interval_us = round(1e6 / hz) if hz > 0 else -1
+        self.connection.mav.command_long_send(
+            self.source.system_id or 0,
+            self.source.component_id or 0,
+            int(mav.MavCmd.SET_MESSAGE_INTERVAL),
+            0,
+            float(self.source.msg_id),
+            float(interval_us),
+            0.0, 0.0, 0.0, 0.0,
+            0.0,
+        )
+
+    def _maybe_heartbeat(self, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self.send_heartbeat()
+            self._next_heartbeat = now + self.heartbeat_period_s
+
+    # -- receiving ---------------------------------------------------------------------
+    def _drain(self) -> list[bytes]:
+        """Every byte that has arrived, without blocking."""
+        conn = self._conn
+        port = conn.port
+        chunks: list[bytes] = []
+        if isinstance(conn, mav.mavutil.mavudp):
+            while True:
+                try:
+                    data, addr = port.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except ConnectionRefusedError:  # ICMP after one of our sends: not a loss
+                    continue
+                if conn.udp_server:  # so our heartbeats and commands reach the sender
+                    if addr not in conn.clients:
+                        self._next_heartbeat = 0.0  # greet a new peer at once
+                    conn.clients.add(addr)
+                    conn.clients_last_alive[addr] = time.time()
+                chunks.append(data)
+        elif isinstance(conn, mav.mavutil.mavtcp | mav.mavutil.mavtcpin):
+            while True:
+                try:
+                    data = port.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as e:
+                    raise DeviceLost(f"{self.url}: TCP link lost: {e}") from None
+                if not data:
+                    raise DeviceLost(f"{self.url}: TCP link closed by the peer")
+                chunks.append(data)
+        elif isinstance(conn, mav.mavutil.mavserial):
+            try:
+                n = port.in_waiting
+                data = port.read(n) if n else b""
+            except OSError as e:  # serial.SerialException is an OSError
+                raise DeviceLost(f"{self.url}: serial link lost: {e}") from None
+            if data:
+                chunks.append(data)
+        else:
+            raise ConfigError(f"{self.url}: unsupported MAVLink transport for the input driver")
+        return chunks
+
+    def feed(self, data: bytes) -> None:
+        """Parse raw MAVLink bytes (also used by tests to inject corrupt frames)."""
+        self.counters.bytes_received += len(data)
+        try:
+            msgs = self._conn.mav.parse_buffer(data)
+        except mav.common.MAVError:  # robust parsing returns BAD_DATA instead; belt and braces
+            self.counters.bad_data += 1
+            return
+        for m in msgs or ():
+            self._sorter.add(m)
+
+    def read_block(self, timeout_s: float) -> SampleBlock:
+        """Wait up to ``timeout_s`` for data, then take *everything* that has arrived
+        (non-blocking) and return it as one block, possibly empty (no IMU message arrived,
+        or the timeout passed).  Sends the HEARTBEAT when due, also while waiting.
+        Raises :class:`DeviceLost` when a TCP or serial link goes away."""
+        conn = self.connection
+        now = self._clock()
+        deadline = now + max(timeout_s, 0.0)
+        fd = conn.port.fileno()
+        while True:
+            self._maybe_heartbeat(now)
+            wait = max(0.0, min(deadline, self._next_heartbeat) - now)
+            try:
+                ready, _, _ = select.select([fd], [], [], wait)
+            except (OSError, ValueError) as e:
+                raise DeviceLost(f"{self.url}: link lost: {e}") from None
+            if ready:
+                break
+            now = self._clock()
+            if now >= deadline:
+                return SampleBlock.empty()
+        for data in self._drain():
+            self.feed(data)
+        return self._sorter.take_block()
+
+
+__all__ = [
+    "DeviceLost",
+    "ImuMessage",
+    "ImuSource",
+    "MavlinkCounters",
+    "MavlinkDriver",
+    "MessageSorter",
+    "RawImuUnits",
+    "imu_message_to_sample",
+    "mark_out_of_order",
+    "source_matches",
+]
