@@ -28,6 +28,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pywt
@@ -137,6 +138,19 @@ def stabilise(a1: float, a2: float) -> tuple[float, float, bool]:
     return float(-poly[1]), float(-poly[2]), True
 
 
+@numba.njit(cache=True, fastmath=True)
+def _autocov(d: npt.NDArray[np.float64], lags: int) -> npt.NDArray[np.float64]:
+    """sum_t d[t] d[t - j] for j = 1..lags (one pass, no temporaries)."""
+    out = np.zeros(lags)
+    n = d.shape[0]
+    for j in range(1, lags + 1):
+        acc = 0.0
+        for t in range(j, n):
+            acc += d[t] * d[t - j]
+        out[j - 1] = acc
+    return out
+
+
 def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: int = 2) -> tuple[float, float]:
     """Ljung-Box Q statistic and its chi-square p-value (``lags - fitted`` dof)."""
     n = e.shape[0]
@@ -146,7 +160,7 @@ def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: in
     if c0 <= 0:
         return 0.0, 1.0
     k = np.arange(1, lags + 1)
-    rho = np.array([d[j:] @ d[:-j] for j in k]) / c0
+    rho = _autocov(d, lags) / c0
     q = float(n * (n + 2) * np.sum(rho**2 / (n - k)))
     return q, float(stats.chi2.sf(q, max(lags - fitted, 1)))
 

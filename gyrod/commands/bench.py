@@ -1,0 +1,116 @@
+"""``gyrod bench``: speed figures, each next to a reference measured in the same run.
+
+* filter: gyrod's compiled ``ms-fakf`` block loop against filterpy's ``KalmanFilter``
+  predict/update loop with the same Phi, Q, H, R, on the same data and model
+  (us per sample per axis, and the ratio);
+* identification (refit) time for 4,096- and 65,536-sample windows;
+* ``--e2e``: the daemon end to end (see :mod:`gyrod.e2e_bench`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+from gyrod.console import err, out
+from gyrod.identify import companion, identify, stationary_p
+from gyrod.methods import make_method
+
+TARGET_US = 0.5
+TARGET_RATIO = 70.0
+TARGET_REFIT_MS = 10.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gyrod bench",
+        description="Benchmarks with a same-run reference. Figures are wall time on this machine.",
+    )
+    p.add_argument("--samples", type=int, default=200_000, help="samples for the filter loop (default 200000)")
+    p.add_argument("--filterpy-samples", type=int, default=20_000, help="samples for filterpy (default 20000)")
+    p.add_argument("--e2e", action="store_true", help="also run the end-to-end pty -> daemon -> UDP benchmark")
+    p.add_argument("--rerun", action="store_true", help="also measure the rerun logging cost per sample")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def _data(n: int) -> np.ndarray:
+    rng = np.random.default_rng(2009)
+    return 0.007 + rng.normal(0, 0.005, n) + np.cumsum(rng.normal(0, 2e-6, n))
+
+
+def _best(fn: Any, repeat: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_filter(n: int, n_ref: int) -> dict[str, float]:
+    from filterpy.kalman import KalmanFilter  # noqa: PLC0415 (test extra)
+    from scipy.linalg import block_diag  # noqa: PLC0415
+
+    z = _data(max(n, n_ref))
+    method = make_method("ms-fakf", z[:4096], 100.0)
+    ok = np.ones(n, np.bool_)
+    method.process(z[:10], ok[:10])  # compile / load the cache outside the timing
+    t_gyrod = _best(lambda: method.process(z[:n], ok)) / n
+    model = method.model
+    nb = len(model.bands)
+    kf = KalmanFilter(dim_x=2 * nb, dim_z=1)
+    kf.F = block_diag(*[companion(b) for b in model.bands])
+    kf.Q = np.diag(np.ravel([[b.q, 0.0] for b in model.bands]))
+    kf.H = np.tile([1.0, 0.0], nb).reshape(1, -1)
+    kf.P = stationary_p(model)
+    zz = z[:n_ref] - model.mean
+
+    def loop() -> None:
+        for zk in zz:
+            kf.predict()
+            kf.update(zk, R=model.R)
+
+    t_ref = _best(loop, repeat=2) / n_ref
+    return {"gyrod_us_per_sample_axis": t_gyrod * 1e6, "filterpy_us_per_sample_axis": t_ref * 1e6,
+            "ratio": t_ref / t_gyrod}
+
+
+def bench_refit() -> dict[str, float]:
+    z = _data(65_536)
+    identify(z[:4096], 100.0)
+    return {f"refit_ms_{n}": _best(lambda n=n: identify(z[:n], 100.0)) * 1e3 for n in (4096, 65_536)}
+
+
+def run(args: argparse.Namespace) -> int:
+    res: dict[str, Any] = {}
+    if not args.json:
+        err("gyrod bench: filter loop (gyrod vs filterpy)...")
+    res["filter"] = bench_filter(args.samples, args.filterpy_samples)
+    res["refit"] = bench_refit()
+    if args.rerun:
+        from gyrod.rerun_sink import bench_rerun  # noqa: PLC0415
+
+        res["rerun"] = bench_rerun()
+    if args.e2e:
+        from gyrod.e2e_bench import bench_e2e  # noqa: PLC0415
+
+        res["e2e"] = bench_e2e(progress=not args.json)
+    if args.json:
+        out(json.dumps(res))
+        return 0
+    f, r = res["filter"], res["refit"]
+    out(f"filter step  gyrod ms-fakf {f['gyrod_us_per_sample_axis']:.3f} us/sample/axis "
+        f"(target <= {TARGET_US}); filterpy KalmanFilter {f['filterpy_us_per_sample_axis']:.1f} us; "
+        f"ratio {f['ratio']:.0f}x (target >= {TARGET_RATIO:.0f}x)")
+    out(f"refit        4,096 samples {r['refit_ms_4096']:.2f} ms; 65,536 samples "
+        f"{r['refit_ms_65536']:.2f} ms (target <= {TARGET_REFIT_MS:.0f} ms)")
+    for key in ("rerun", "e2e"):
+        if key in res:
+            for k, v in res[key].items():
+                out(f"{key:12s} {k}: {v:.4g}" if isinstance(v, float) else f"{key:12s} {k}: {v}")
+    return 0
