@@ -1,0 +1,59 @@
+"""``gyrod simulate``: write an ADXRS300-like static log (see :mod:`gyrod.simulate`).
+
+Defaults (10 Hz, 2400 s) match the paper's recordings (10 Hz, 40 min).  The output is
+the CSV format of :mod:`gyrod.replay.csvlog` (``t_us, gx_dps, gy_dps, gz_dps, temp_c``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from gyrod.console import err
+from gyrod.errors import InputError
+from gyrod.replay.csvlog import MIN_SAMPLES, write_csv_log
+from gyrod.simulate import DEFAULT_DURATION_S, DEFAULT_RATE_HZ, Adxrs300Params, simulate_adxrs300
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gyrod simulate",
+        description="Write an ADXRS300-like static gyro log (CSV, deg/s) for compare/analyze.",
+    )
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                   help=f"record length in seconds (default {DEFAULT_DURATION_S:g}, "
+                        "the paper's 40 min)")
+    p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help=f"sample rate in Hz (default {DEFAULT_RATE_HZ:g}, the paper's rate)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
+    p.add_argument("--axes", type=int, choices=(1, 3), default=3,
+                   help="3: one ADXRS300 per axis; 1: z only, x and y NaN (default 3)")
+    p.add_argument("--adc-bits", type=int, default=12, metavar="BITS",
+                   help="ADC resolution on the 5 V reference, 0 for none (default 12: "
+                        "LSB 0.244 deg/s)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.csv",
+                   help="output CSV (.gz compresses)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError("--duration", f"must be a positive number of seconds, got {args.duration}")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise InputError("--rate", f"must be a positive rate in Hz, got {args.rate}")
+    if not 0 <= args.adc_bits <= 24:
+        raise InputError("--adc-bits", f"must be 0 (no ADC) to 24, got {args.adc_bits}")
+    n = int(round(args.duration * args.rate))
+    if n < MIN_SAMPLES:
+        raise InputError(
+            "--duration", f"{n} samples is too short; logs need at least {MIN_SAMPLES}"
+        )
+    params = Adxrs300Params(adc_bits=args.adc_bits or None)
+    block = simulate_adxrs300(args.duration, args.rate, args.seed, params, axes=args.axes)
+    try:
+        write_csv_log(args.output, block)
+    except OSError as e:
+        raise InputError(args.output, f"cannot write: {e.strerror or e}") from None
+    err(f"gyrod simulate: wrote {len(block)} samples ({args.duration:g} s at {args.rate:g} Hz, "
+        f"seed {args.seed}) to {args.output}")
+    return 0
