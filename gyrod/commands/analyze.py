@@ -1,0 +1,224 @@
+"""``gyrod analyze LOG``: overlapping Allan deviation and the five IEEE Std 952 terms.
+
+Prints, per axis, the ADEV curve (tau, ADEV, 1-sigma error, clusters), the fitted Q, N,
+B, K, R in conventional units with the tau range the fit used (terms the range does not
+constrain are marked so, with an upper bound) and the classic slope readings.
+``--json`` prints one JSON object instead (axes under ``"axes"`` with ``--axis all``);
+``--plot FILE.png`` writes a log-log plot with error bars and each term's asymptote.
+
+Input is loaded with :func:`gyrod.replay.csvlog.load_csv_log`; NaN/inf rates are refused
+for every analysed axis (an axis that is NaN throughout, as ``gyrod simulate --axes 1``
+writes for x and y, is skipped with a note under ``--axis all``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from gyrod.allan import (
+    TERM_SYMBOLS,
+    AllanDeviation,
+    NoiseFit,
+    allan_deviation,
+    fit_noise_terms,
+)
+from gyrod.console import Progress, err, out
+from gyrod.errors import InputError
+from gyrod.replay.csvlog import CsvLog, load_csv_log
+from gyrod.samples import AXES, DEG_PER_RAD
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gyrod analyze",
+        description="Overlapping Allan deviation and the IEEE Std 952 noise terms of a CSV log.",
+    )
+    p.add_argument("log", metavar="LOG", help="CSV gyro log (see gyrod.replay.csvlog)")
+    p.add_argument("--axis", choices=("x", "y", "z", "all"), default="all",
+                   help="axis to analyse (default all)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="write a log-log ADEV plot")
+    return p
+
+
+def _load(path: str) -> CsvLog:
+    # not strict at load, strict per analysed axis below: a log whose x and y hold no
+    # sensor (NaN throughout) is still analysable on z
+    return load_csv_log(path, strict=False)
+
+
+def _axis_rate(log: CsvLog, axis: int, explicit: bool) -> np.ndarray | None:
+    """deg/s rate of one axis; None for an axis with no data under --axis all."""
+    col = log.samples.rate_rad_s[:, axis]
+    finite = np.isfinite(col)
+    if not finite.any() and not explicit:
+        return None
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        raise InputError(log.source, f"{log.rate_columns[axis]} is not finite (NaN or inf)",
+                         bad + 2)
+    return np.asarray(col * DEG_PER_RAD, dtype=np.float64)
+
+
+def _jnum(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def axis_report(ad: AllanDeviation, fit: NoiseFit) -> dict[str, Any]:
+    """The JSON-ready result of one axis."""
+    terms: dict[str, Any] = {}
+    for t in fit.terms:
+        terms[t.symbol] = {
+            "name": t.name,
+            "slope": t.slope,
+            "constrained": t.constrained,
+            "value": _jnum(t.value) if t.constrained else None,
+            "unit": t.unit,
+            "conventional": _jnum(t.conventional) if t.constrained else None,
+            "conventional_unit": t.conventional_unit,
+            "fitted_value": _jnum(t.value),
+            "upper_bound": _jnum(t.upper_bound),
+            "share": _jnum(t.share),
+            "note": t.note,
+        }
+        if t.symbol == "Q":
+            terms["Q"]["arcsec"] = _jnum(t.arcsec) if t.constrained else None
+    s = fit.slopes
+    return {
+        "n_samples": ad.n_samples,
+        "rate_hz": ad.rate_hz,
+        "duration_s": ad.duration_s,
+        "adev": {
+            "tau_s": ad.tau_s.tolist(),
+            "adev_dps": ad.adev_dps.tolist(),
+            "adev_err_dps": ad.adev_err_dps.tolist(),
+            "n": ad.n.tolist(),
+            "clusters": ad.clusters.tolist(),
+        },
+        "fit": {
+            "tau_min_s": fit.tau_min_s,
+            "tau_max_s": fit.tau_max_s,
+            "n_taus": fit.n_taus,
+            "rms_rel_residual": fit.rms_rel_residual,
+            "terms": terms,
+        },
+        "slope_readings": {
+            "N_dps_rt_hz": _jnum(s.n_dps_rt_hz),
+            "N_deg_rt_h": _jnum(s.n_deg_rt_h),
+            "N_segment_slope": s.n_slope,
+            "B_dps": _jnum(s.b_dps),
+            "B_deg_h": _jnum(s.b_deg_h),
+            "B_tau_min_s": s.tau_min_s,
+            "K_dps_rt_s": _jnum(s.k_dps_rt_s),
+            "K_deg_h15": _jnum(s.k_deg_h15),
+            "K_segment_slope": s.k_slope,
+        },
+    }
+
+
+def _print_axis(name: str, ad: AllanDeviation, fit: NoiseFit) -> None:
+    out(f"axis {name}: {ad.n_samples} samples at {ad.rate_hz:g} Hz ({ad.duration_s:g} s)")
+    out(f"  {'tau [s]':>10} {'ADEV [deg/s]':>13} {'+-1 sigma':>10} {'clusters':>9}")
+    for tau, a, e, k in zip(ad.tau_s, ad.adev_dps, ad.adev_err_dps, ad.clusters, strict=True):
+        mark = "" if fit.tau_min_s <= tau <= fit.tau_max_s else "  (not fitted)"
+        out(f"  {tau:10.4g} {a:13.5g} {e:10.2g} {k:9d}{mark}")
+    out(f"  IEEE 952 five-term fit over tau {fit.tau_min_s:g}-{fit.tau_max_s:g} s "
+        f"({fit.n_taus} taus, rms relative AVAR residual {100 * fit.rms_rel_residual:.1f} %):")
+    for t in fit.terms:
+        out(f"    {t.name:<20} {t.describe()}")
+    s = fit.slopes
+    k = (f"K = {s.k_deg_h15:.4g} deg/h^1.5 (+1/2 line at tau = 3 s, segment slope "
+         f"{s.k_slope:+.2f})" if math.isfinite(s.k_dps_rt_s)
+         else f"K: no +1/2 segment on the curve (steepest rise {s.k_slope:+.2f})")
+    out("  slope readings: "
+        f"N = {s.n_deg_rt_h:.4g} deg/sqrt(h) (-1/2 line at tau = 1 s, segment slope "
+        f"{s.n_slope:+.2f}); B = {s.b_deg_h:.4g} deg/h (ADEV min / 0.664 at tau = "
+        f"{s.tau_min_s:g} s); {k}")
+
+
+def _plot(path: str, source: str, results: dict[str, tuple[AllanDeviation, NoiseFit]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(6.5 * len(results), 5.2), squeeze=False)
+    styles = dict(zip(TERM_SYMBOLS, ("tab:purple", "tab:blue", "tab:green", "tab:orange",
+                                     "tab:red"), strict=True))
+    for ax, (name, (ad, fit)) in zip(axes[0], results.items(), strict=True):
+        ax.errorbar(ad.tau_s, ad.adev_dps, yerr=ad.adev_err_dps, fmt="o", ms=3, color="k",
+                    capsize=2, label="overlapping ADEV")
+        tau = np.geomspace(ad.tau_s[0], ad.tau_s[-1], 200)
+        ax.loglog(tau, fit.model_adev(tau), color="0.4", lw=1.5, label="five-term fit")
+        for t in fit.terms:
+            if t.value == 0.0:
+                continue
+            y = fit.term_adev(t.symbol, tau)
+            label = (f"{t.symbol} = {t.conventional:.3g} {t.conventional_unit}"
+                     if t.constrained else f"{t.symbol} (not constrained)")
+            ax.loglog(tau, y, ls="--" if t.constrained else ":", color=styles[t.symbol],
+                      label=label)
+        ax.axvspan(fit.tau_min_s, fit.tau_max_s, color="0.9", zorder=0, label="fitted range")
+        lo = float(np.min(ad.adev_dps - ad.adev_err_dps))
+        ax.set_ylim(max(lo, float(np.min(ad.adev_dps)) / 3) * 0.7, float(np.max(ad.adev_dps)) * 2)
+        ax.set_xlabel("tau [s]")
+        ax.set_ylabel("Allan deviation [deg/s]")
+        ax.set_title(f"{source}: axis {name}", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as e:
+        raise InputError(path, f"cannot write the plot: {e.strerror or e}") from None
+    finally:
+        plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    with Progress("analyze", 1.0, enabled=not args.json) as prog:
+        log = _load(args.log)
+        prog.update(0.3)
+        wanted = list(range(3)) if args.axis == "all" else [AXES.index(args.axis)]
+        results: dict[str, tuple[AllanDeviation, NoiseFit]] = {}
+        skipped: list[str] = []
+        for i, axis in enumerate(wanted):
+            y = _axis_rate(log, axis, explicit=args.axis != "all")
+            if y is None:
+                skipped.append(AXES[axis])
+                continue
+            try:
+                ad = allan_deviation(y, log.rate_hz)
+                fit = fit_noise_terms(ad)
+            except ValueError as e:
+                raise InputError(log.source, f"axis {AXES[axis]}: {e}") from None
+            results[AXES[axis]] = (ad, fit)
+            prog.update(0.3 + 0.7 * (i + 1) / len(wanted))
+    if not results:
+        raise InputError(log.source, "no axis holds any finite rate")
+    for name in skipped:
+        err(f"gyrod analyze: axis {name} holds no data (NaN throughout), skipped")
+    if args.plot:
+        _plot(args.plot, log.source, results)
+    if args.json:
+        reports = {name: axis_report(ad, fit) for name, (ad, fit) in results.items()}
+        doc: dict[str, Any] = {"source": log.source, "rate_hz": log.rate_hz}
+        if args.axis == "all":
+            doc["axes"] = reports
+            doc["skipped_axes"] = skipped
+        else:
+            doc["axis"] = args.axis
+            doc.update(reports[args.axis])
+        out(json.dumps(doc, allow_nan=False))
+        return 0
+    out(f"{log.source}: {len(log.samples)} samples at {log.rate_hz:g} Hz")
+    for name, (ad, fit) in results.items():
+        _print_axis(name, ad, fit)
+    if args.plot:
+        out(f"plot written to {args.plot}")
+    return 0
