@@ -214,11 +214,13 @@ class NoiseTerm:
 class SlopeReadings:
     """The classic graphical readings of an ADEV curve, for cross-checking the fit.
 
-    ``n_dps_rt_hz``  N: the slope -1/2 line through the part of the curve whose local
-                     slope is closest to -1/2, read at tau = 1 s (deg/s/sqrt(Hz)).
+    ``n_dps_rt_hz``  N: the slope -1/2 line through the segment (two adjacent taus) nearest
+                     tau = 1 s whose local slope is within 0.1 of -1/2 (else the segment
+                     closest to -1/2), read at tau = 1 s (deg/s/sqrt(Hz)).
     ``b_dps``        B: minimum ADEV / 0.664 (deg/s); ``tau_min_s`` where the minimum is.
-    ``k_dps_rt_s``   K: the slope +1/2 line read at tau = 3 s (deg/s/sqrt(s)); NaN when no
-                     segment of the curve rises with a slope within 0.25 of +1/2.
+    ``k_dps_rt_s``   K: the slope +1/2 line, chosen the same way, read at tau = 3 s
+                     (deg/s/sqrt(s)); NaN when no segment of the curve rises with a
+                     slope within 0.25 of +1/2.
     ``*_slope``      the local slope of the segment each line was read from.
     """
 
@@ -286,8 +288,16 @@ def slope_readings(ad: AllanDeviation) -> SlopeReadings:
         raise ValueError("need at least two taus to read slopes")
     local = np.diff(la) / np.diff(lt)
 
+    mid = 0.5 * (lt[:-1] + lt[1:])
+
     def line_at(target: float, tau_read: float) -> tuple[float, float]:
-        i = int(np.argmin(np.abs(local - target)))
+        # of the segments within 0.1 of the slope, the one nearest tau_read (short,
+        # well-averaged segments beat a chance slope in the noisy tail); else the closest
+        near = np.flatnonzero(np.abs(local - target) <= 0.1)
+        if near.size:
+            i = int(near[np.argmin(np.abs(mid[near] - math.log10(tau_read)))])
+        else:
+            i = int(np.argmin(np.abs(local - target)))
         # the fixed-slope line through both ends of segment i (least squares in log-log)
         offset = float(np.mean(la[i : i + 2] - target * lt[i : i + 2]))
         return 10.0 ** (offset + target * math.log10(tau_read)), float(local[i])
