@@ -1,0 +1,250 @@
+"""MAVLink output: compensated gyro samples as HIGHRES_IMU, plus HEARTBEAT and
+NAMED_VALUE_FLOAT diagnostics, over UDP, never blocking the caller.
+
+Speed: the daemon sends 1,000-4,000 HIGHRES_IMU/s.  Encoding uses one long-lived pymavlink
+encoder (~10 us per message, mostly its pure-Python CRC; ``fastcrc``, when installed, makes
+pymavlink's CRC native) and a connected non-blocking socket (~4 us per ``send``).  Several
+frames may share one UDP datagram (``frames_per_datagram``), as ArduPilot and mavlink-router
+do; pymavlink, MAVProxy and QGroundControl parse such datagrams as a byte stream.  A numpy
+encoder of whole blocks (payloads via a structured dtype, the CRC through its linearity) was
+tried and measured slower below ~40 frames per call (150-200 us fixed cost per call), so it
+is not used.
+
+Never blocking: the socket is non-blocking; a send that fails with ECONNREFUSED, ENOBUFS,
+EAGAIN and the like (peer gone, queue full) drops that datagram, and its messages are
+counted in ``counters.dropped``.
+
+Diagnostics rate: :meth:`MavlinkSink.send_named_float` itself limits each name to
+``named_float_max_hz`` (10 Hz by default); calls above that rate are not sent and are counted
+in ``counters.rate_limited``.  HEARTBEAT is the caller's to send at 1 Hz.
+"""
+
+from __future__ import annotations
+
+import enum
+import errno
+import math
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gyrod import mav
+from gyrod.errors import ConfigError, DeviceError
+from gyrod.samples import SampleFlag
+
+_GYRO_BITS = np.array(
+    [int(mav.HighresImuUpdated.XGYRO), int(mav.HighresImuUpdated.YGYRO),
+     int(mav.HighresImuUpdated.ZGYRO)], np.int64
+)
+_TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
+_DROP_ERRNOS = frozenset(
+    {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
+     errno.ENETUNREACH, errno.EHOSTDOWN, errno.ENETDOWN}
+)
+
+
+def encode_highres_imu(
+    enc: Any,
+    t_us: npt.ArrayLike,
+    rate_rad_s: npt.ArrayLike,
+    temp_c: npt.ArrayLike | None,
+    temp_valid: npt.ArrayLike | None,
+    *,
+    imu_id: int = 0,
+) -> tuple[bytes, npt.NDArray[np.intp]]:
+    """Encode n HIGHRES_IMU MAVLink 2 frames (unsigned) with the pymavlink encoder ``enc``
+    (its system/component ids and sequence number, which advances by n).
+
+    ``t_us`` sensor time (us) -> ``time_usec``; ``rate_rad_s`` (n, 3) -> x/y/zgyro (rad/s);
+    an axis that is not finite is sent as 0 with its ``fields_updated`` bit cleared;
+    ``temp_c`` (deg C) is sent, with bit 0x1000, only where ``temp_valid`` and finite.
+    Returns the frames back to back and the
+    end offset of each frame in that buffer.
+    """
+    t = np.asarray(t_us, np.int64)
+    r = np.asarray(rate_rad_s, np.float64).reshape(-1, 3)
+    n = t.shape[0]
+    finite = np.isfinite(r)
+    gyro = np.where(finite, r, 0.0)
+    fu = (finite * _GYRO_BITS[None, :]).sum(axis=1)
+    if temp_c is not None:
+        tc = np.asarray(temp_c, np.float64)
+        ok = np.isfinite(tc)
+        if temp_valid is not None:
+            ok &= np.asarray(temp_valid, bool)
+        temp = np.where(ok, tc, 0.0)
+        fu = fu | np.where(ok, _TEMP_BIT, 0)
+    else:
+        temp = np.zeros(n)
+    encode = enc.highres_imu_encode
+    frames: list[bytes] = []
+    for ti, (x, y, z), tp, f in zip(
+        t.tolist(), gyro.tolist(), temp.tolist(), fu.tolist(), strict=True
+    ):
+        frames.append(encode(ti, 0, 0, 0, x, y, z, 0, 0, 0, 0, 0, 0, tp, f, imu_id).pack(enc))
+        enc.seq = (enc.seq + 1) % 256
+    ends = np.cumsum([len(f) for f in frames], dtype=np.intp)
+    return b"".join(frames), ends
+
+
+class SinkState(enum.Enum):
+    """What gyrod reports in its HEARTBEAT."""
+
+    BOOT = mav.MavState.BOOT  #: identifying the filter, output not yet compensated
+    ACTIVE = mav.MavState.ACTIVE  #: compensated output flowing
+    CRITICAL = mav.MavState.CRITICAL  #: input lost or failing
+
+
+@dataclass
+class SinkCounters:
+    sent: int = 0  #: messages handed to the kernel
+    dropped: int = 0  #: messages dropped because the send failed (peer unreachable / slow)
+    datagrams: int = 0  #: datagrams sent
+    rate_limited: int = 0  #: NAMED_VALUE_FLOAT calls not sent (over the per-name rate)
+    bytes_sent: int = 0
+
+
+def _parse_udp_url(url: str) -> tuple[str, int]:
+    rest = url
+    for prefix in ("udpout:", "udp://"):
+        if url.startswith(prefix):
+            rest = url[len(prefix):]
+            break
+    else:
+        if ":" in url and url.split(":", 1)[0] in ("udp", "udpin", "tcp", "tcpin", "serial"):
+            raise ConfigError(
+                f"MAVLink output {url!r}: only udpout:HOST:PORT is supported "
+                "(use a MAVLink router for serial or TCP)"
+            )
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"MAVLink output {url!r}: want udpout:HOST:PORT")
+    return host, int(port)
+
+
+class MavlinkSink:
+    """Sends gyrod's output as MAVLink 2 to ``url`` (``udpout:HOST:PORT``).
+
+    ``system_id`` / ``component_id`` are ours (component 200 = MAV_COMP_ID_IMU); ``imu_id``
+    goes into HIGHRES_IMU's ``id``.  ``frames_per_datagram`` > 1 packs that many
+    HIGHRES_IMU frames into one datagram (fewer syscalls; a lost datagram loses them all).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        system_id: int = 1,
+        component_id: int = 200,
+        imu_id: int = 0,
+        *,
+        frames_per_datagram: int = 1,
+        named_float_max_hz: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not 1 <= system_id <= 255 or not 0 <= component_id <= 255 or not 0 <= imu_id <= 255:
+            raise ConfigError("MAVLink ids out of range (system 1..255, component/imu 0..255)")
+        if frames_per_datagram < 1:
+            raise ConfigError("frames_per_datagram must be at least 1")
+        self.url = url
+        self.system_id = system_id
+        self.component_id = component_id
+        self.imu_id = imu_id
+        self.frames_per_datagram = frames_per_datagram
+        self.counters = SinkCounters()
+        self._min_named_interval_s = 1.0 / named_float_max_hz if named_float_max_hz > 0 else 0.0
+        self._clock = clock
+        self._named_last: dict[str, float] = {}
+        self._enc = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        host, port = _parse_udp_url(url)
+        try:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.setblocking(False)
+            self._sock.connect((host, port))
+        except OSError as e:
+            raise DeviceError(f"cannot open MAVLink output {url!r}: {e}") from None
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> MavlinkSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _send(self, data: bytes | memoryview, n_messages: int) -> bool:
+        try:
+            self._sock.send(data)
+        except OSError as e:
+            if e.errno in _DROP_ERRNOS:
+                self.counters.dropped += n_messages
+                return False
+            raise DeviceError(f"MAVLink output {self.url!r}: {e}") from None
+        self.counters.sent += n_messages
+        self.counters.datagrams += 1
+        self.counters.bytes_sent += len(data)
+        return True
+
+    def _send_message(self, msg: object) -> bool:
+        data = msg.pack(self._enc)  # type: ignore[attr-defined]
+        self._enc.seq = (self._enc.seq + 1) % 256  # pymavlink's send() does this, pack() not
+        return self._send(data, 1)
+
+    def send_samples(
+        self,
+        t_us: npt.ArrayLike,
+        rate_rad_s: npt.ArrayLike,
+        temp_c: npt.ArrayLike | None = None,
+        flags: npt.ArrayLike | None = None,
+    ) -> int:
+        """One HIGHRES_IMU per sample: ``time_usec`` = sensor time ``t_us``, x/y/zgyro in
+        rad/s.  The temperature bit is set where ``temp_c`` is finite and (when ``flags``
+        is given) the sample has ``TEMP_VALID``.  Returns the number of messages sent."""
+        t = np.asarray(t_us, np.int64)
+        n = t.shape[0]
+        if n == 0:
+            return 0
+        valid = None
+        if flags is not None:
+            valid = (np.asarray(flags, np.uint32) & np.uint32(SampleFlag.TEMP_VALID)) != 0
+        buf, ends = encode_highres_imu(self._enc, t, rate_rad_s, temp_c, valid,
+                                       imu_id=self.imu_id)
+        view = memoryview(buf)
+        k = self.frames_per_datagram
+        sent = 0
+        for a in range(0, n, k):
+            b = min(a + k, n)
+            start = int(ends[a - 1]) if a else 0
+            if self._send(view[start : int(ends[b - 1])], b - a):
+                sent += b - a
+        return sent
+
+    def send_heartbeat(self, state: SinkState) -> bool:
+        """HEARTBEAT: type MAV_TYPE_IMU (40), autopilot MAV_AUTOPILOT_INVALID, system
+        status from ``state``.  Send it at 1 Hz."""
+        msg = self._enc.heartbeat_encode(
+            int(mav.MavType.IMU), int(mav.MavAutopilot.INVALID), 0, 0, int(state.value)
+        )
+        return self._send_message(msg)
+
+    def send_named_float(self, name: str, value: float, time_boot_ms: int) -> bool:
+        """NAMED_VALUE_FLOAT ``name`` (ASCII, at most 10 characters) = ``value``;
+        ``time_boot_ms`` is the daemon's uptime in ms.  At most ``named_float_max_hz`` per
+        name: calls above that rate return False and count in ``rate_limited``."""
+        raw = name.encode("ascii", errors="strict") if name.isascii() else b""
+        if not raw or len(raw) > 10:
+            raise ConfigError(f"NAMED_VALUE_FLOAT name {name!r} must be 1-10 ASCII characters")
+        now = self._clock()
+        last = self._named_last.get(name)
+        if last is not None and now - last < self._min_named_interval_s - 1e-6:
+            self.counters.rate_limited += 1
+            return False
+        self._named_last[name] = now
+        v = float(value) if math.isfinite(value) else math.nan
+        msg = self._enc.named_value_float_encode(int(time_boot_ms) & 0xFFFFFFFF, raw, v)
+        return self._send_message(msg)

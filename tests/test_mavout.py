@@ -1,0 +1,156 @@
+"""MAVLink output: MavlinkSink -> a pymavlink receiver over UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gyrod import mav
+from gyrod.errors import ConfigError
+from gyrod.mavout import MavlinkSink, SinkState, encode_highres_imu
+from gyrod.samples import SampleFlag
+
+GYRO = int(mav.HighresImuUpdated.gyro())
+TEMP = int(mav.HighresImuUpdated.TEMPERATURE)
+
+
+@pytest.fixture
+def receiver() -> Iterator[Any]:
+    rx = mav.open_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    yield rx
+    rx.close()
+
+
+def _port(rx: Any) -> int:
+    return int(rx.port.getsockname()[1])
+
+
+def _recv(rx: Any, mtype: str, n: int, timeout_s: float = 3.0) -> list[Any]:
+    got: list[Any] = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline:
+        m = rx.recv_match(type=mtype, blocking=True, timeout=0.1)
+        if m is not None:
+            got.append(m)
+    return got
+
+
+def test_bit_values_match_the_common_dialect() -> None:
+    assert GYRO == 0x38
+    assert TEMP == 0x1000
+    assert mav.MavType.IMU == 40
+
+
+@pytest.mark.parametrize("per_datagram", [1, 7])
+def test_highres_imu_fields_units_and_bits(receiver: Any, per_datagram: int) -> None:
+    rng = np.random.default_rng(7)
+    n = 20
+    t_us = 1_000_000 + 2500 * np.arange(n, dtype=np.int64)
+    rate = rng.normal(0.0, 0.5, (n, 3))
+    rate[4, 2] = np.nan
+    temp = 30.0 + rng.normal(0.0, 1.0, n)
+    temp[6] = np.nan
+    flags = np.full(n, int(SampleFlag.TEMP_VALID), np.uint32)
+    flags[8] = 0  # temperature present but not marked valid: not sent as valid
+    with MavlinkSink(f"udpout:127.0.0.1:{_port(receiver)}", system_id=3, component_id=200,
+                     imu_id=2, frames_per_datagram=per_datagram) as sink:
+        assert sink.send_samples(t_us, rate, temp, flags) == n
+        got = _recv(receiver, "HIGHRES_IMU", n)
+        assert sink.counters.sent == n and sink.counters.dropped == 0
+        assert sink.counters.datagrams == math.ceil(n / per_datagram)
+    assert len(got) == n
+    assert receiver.mav.total_receive_errors == 0
+    for i, m in enumerate(got):
+        assert m.get_srcSystem() == 3 and m.get_srcComponent() == 200
+        assert m.id == 2
+        assert m.time_usec == t_us[i]
+        for ax, name in enumerate(("xgyro", "ygyro", "zgyro")):
+            if np.isfinite(rate[i, ax]):
+                assert getattr(m, name) == pytest.approx(rate[i, ax], rel=1e-6, abs=1e-7)
+        want = GYRO
+        if i == 4:
+            want &= ~int(mav.HighresImuUpdated.ZGYRO)
+        if i not in (6, 8):
+            want |= TEMP
+            assert m.temperature == pytest.approx(temp[i], rel=1e-6)
+        assert m.fields_updated == want, i
+    seqs = [m.get_seq() for m in got]
+    assert seqs == [(seqs[0] + k) % 256 for k in range(n)]
+
+
+def test_frames_equal_a_plain_pymavlink_encoding() -> None:
+    rng = np.random.default_rng(11)
+    n = 300  # wraps the sequence number
+    t_us = rng.integers(0, 2**40, n)
+    rate = rng.normal(0.0, 1.0, (n, 3))
+    rate[3, 1] = np.nan
+    rate[5] = 0.0  # long zero tail: strong truncation
+    temp = rng.normal(30.0, 5.0, n)
+    valid = rng.random(n) > 0.5
+    mine = mav.common.MAVLink(None, srcSystem=1, srcComponent=200)
+    mine.seq = 250
+    buf, ends = encode_highres_imu(mine, t_us, rate, temp, valid, imu_id=0)
+    assert mine.seq == (250 + n) % 256
+    enc = mav.common.MAVLink(None, srcSystem=1, srcComponent=200)
+    enc.seq = 250
+    start = 0
+    for i in range(n):
+        fin = np.isfinite(rate[i])
+        fu = sum(b for b, f in zip((8, 16, 32), fin, strict=True) if f) | (TEMP if valid[i] else 0)
+        g = [float(x) if f else 0.0 for x, f in zip(rate[i], fin, strict=True)]
+        ref = enc.highres_imu_encode(int(t_us[i]), 0, 0, 0, *g, 0, 0, 0, 0, 0, 0,
+                                     float(temp[i]) if valid[i] else 0.0, fu, 0).pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        assert buf[start : ends[i]] == ref, i
+        start = int(ends[i])
+    assert start == len(buf)
+
+
+def test_heartbeat_and_named_float(receiver: Any) -> None:
+    now = [100.0]
+    with MavlinkSink(f"udpout:127.0.0.1:{_port(receiver)}", clock=lambda: now[0]) as sink:
+        for state in SinkState:
+            assert sink.send_heartbeat(state)
+        hbs = _recv(receiver, "HEARTBEAT", 3)
+        assert [h.system_status for h in hbs] == [
+            mav.MavState.BOOT, mav.MavState.ACTIVE, mav.MavState.CRITICAL]
+        assert all(h.type == 40 and h.autopilot == mav.MavAutopilot.INVALID for h in hbs)
+        assert sink.send_named_float("bias_x", 0.125, 1234)
+        assert not sink.send_named_float("bias_x", 0.25, 1240)  # within 0.1 s: limited
+        assert sink.send_named_float("q_scale_zz", 2.5, 1240)  # 10 chars, another name
+        now[0] += 0.1
+        assert sink.send_named_float("bias_x", 0.5, 1334)
+        assert sink.counters.rate_limited == 1
+        nv = _recv(receiver, "NAMED_VALUE_FLOAT", 3)
+        with pytest.raises(ConfigError):
+            sink.send_named_float("elevenchars", 1.0, 0)
+    assert [(m.name, m.value, m.time_boot_ms) for m in nv] == [
+        ("bias_x", 0.125, 1234), ("q_scale_zz", 2.5, 1240), ("bias_x", 0.5, 1334)]
+
+
+def test_closed_port_does_not_raise_and_counts_drops() -> None:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nobody listens there now: ICMP port unreachable -> ECONNREFUSED
+    with MavlinkSink(f"udpout:127.0.0.1:{port}") as sink:
+        total = 0
+        for k in range(20):
+            total += sink.send_samples([k], [[0.0, 0.0, 0.0]])
+            time.sleep(0.002)
+        c = sink.counters
+        assert c.sent + c.dropped == 20
+        assert c.dropped >= 1
+        assert total == c.sent
+
+
+def test_bad_urls() -> None:
+    for url in ("tcp:127.0.0.1:5760", "udpout:127.0.0.1", "udpout:127.0.0.1:0", "nonsense"):
+        with pytest.raises(ConfigError):
+            MavlinkSink(url)
