@@ -214,6 +214,11 @@ class TempModel:
         return np.asarray(np.clip(c, 0, (1 << self.bits) - 1).astype(np.int64))
 
 
+#: The datasheet defaults (12-bit ADC, 5 V reference), immutable.
+DEFAULT_ADC_MODEL = AdcModel()
+DEFAULT_TEMP_MODEL = TempModel()
+
+
 # ----------------------------------------------------------------------------- encoder
 
 
@@ -347,6 +352,12 @@ def parse_binary(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.v
     """
     if len(buf) > _VECTOR_MIN_BYTES:
         return parse_binary_vectorized(buf, in_sync=in_sync)
+    return parse_binary_scan(buf, in_sync=in_sync)
+
+
+def parse_binary_scan(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.void], int, DecoderCounters]:
+    """:func:`parse_binary` as a byte scanner (``bytes.find`` + ``binascii.crc_hqx`` per
+    candidate, one ``numpy.frombuffer`` for the good frames).  Faster on small buffers."""
     data = bytes(buf)
     n = len(data)
     find = data.find
@@ -603,8 +614,8 @@ class StreamDecoder:
     def __init__(
         self,
         wire_format: WireFormat = WireFormat.BINARY,
-        adc_models: AdcModel | Sequence[AdcModel] = AdcModel(),
-        temp_model: TempModel = TempModel(),
+        adc_models: AdcModel | Sequence[AdcModel] = DEFAULT_ADC_MODEL,
+        temp_model: TempModel = DEFAULT_TEMP_MODEL,
     ) -> None:
         self.wire_format = WireFormat(wire_format)
         self.adc_models = _axis_models(adc_models)
