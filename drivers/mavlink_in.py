@@ -85,9 +85,7 @@ class ImuSource:
         if not 0 <= self.instance <= 255:
             raise ConfigError(f"IMU instance must be 0..255, got {self.instance}")
         if self.raw_units is RawImuUnits.COUNTS and not (
-            self.counts_to_rad_s is not None
-            and math.isfinite(self.counts_to_rad_s)
-            and self.counts_to_rad_s > 0
+            self.counts_to_rad_s is not None and math.isfinite(self.counts_to_rad_s) and self.counts_to_rad_s > 0
         ):
             raise ConfigError("RAW_IMU in counts needs a positive counts_to_rad_s scale")
 
@@ -147,9 +145,7 @@ def imu_message_to_sample(msg: Any, source: ImuSource) -> Sample | None:
     return t_us, (x, y, z), temp
 
 
-def mark_out_of_order(
-    t_us: npt.NDArray[np.int64], last_t_us: int | None
-) -> tuple[npt.NDArray[np.uint32], int | None]:
+def mark_out_of_order(t_us: npt.NDArray[np.int64], last_t_us: int | None) -> tuple[npt.NDArray[np.uint32], int | None]:
     """Flag samples whose time is not after the newest time seen so far (backwards or
     repeated) with ``OUT_OF_ORDER``.  Returns the flags and the new newest time."""
     flags = np.zeros(t_us.shape[0], np.uint32)
@@ -312,7 +308,10 @@ class MavlinkDriver:
             0,
             float(self.source.msg_id),
             float(interval_us),
-            0.0, 0.0, 0.0, 0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
             0.0,
         )
 

@@ -63,9 +63,18 @@ class AxisMethod(Protocol):
         its state across them without measurements."""
         ...
 
+    def fit(self, still_window_rad_s: FloatArray) -> Any:
+        """Identify a model from a new still window without touching the filter state
+        (the daemon calls it on a worker thread)."""
+        ...
+
+    def swap(self, model: Any) -> None:
+        """Put a model from :meth:`fit` in force, without a jump in the output (cheap:
+        called between blocks on the sample path)."""
+        ...
+
     def refit(self, still_window_rad_s: FloatArray) -> None:
-        """Re-identify from a new still window and swap the model in without a jump
-        in the output."""
+        """``swap(fit(window))``."""
         ...
 
     def get_state(self) -> dict[str, Any]:

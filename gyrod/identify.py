@@ -88,7 +88,7 @@ class MultiscaleModel:
 
     @staticmethod
     def from_dict(d: dict[str, object]) -> MultiscaleModel:
-        bands = tuple(BandModel(**b) for b in d["bands"])  # type: ignore[arg-type, attr-defined]
+        bands = tuple(BandModel(**b) for b in d["bands"])  # type: ignore[attr-defined]
         rest = {k: v for k, v in d.items() if k != "bands"}
         return MultiscaleModel(bands=bands, **rest)  # type: ignore[arg-type]
 
@@ -114,8 +114,8 @@ def decompose(signal: npt.ArrayLike, wavelet: str = WAVELET, depth: int = DEPTH)
 def fit_ar2(x: npt.NDArray[np.float64]) -> tuple[float, float, float, npt.NDArray[np.float64]]:
     """Least-squares AR(2) fit of a zero-mean series: returns (a1, a2, q, residual)."""
     y, x1, x2 = x[2:], x[1:-1], x[:-2]
-    s11, s12, s22 = x1 @ x1, x1 @ x2, x2 @ x2
-    b1, b2 = x1 @ y, x2 @ y
+    s11, s12, s22 = float(x1 @ x1), float(x1 @ x2), float(x2 @ x2)
+    b1, b2 = float(x1 @ y), float(x2 @ y)
     det = s11 * s22 - s12 * s12
     if det <= 1e-300 * max(s11 * s22, 1e-300):
         a1 = b1 / s11 if s11 > 0 else 0.0

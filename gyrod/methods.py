@@ -105,13 +105,22 @@ class KalmanMethod:
             return
         predict_n(self.x, self.p, self.a1, self.a2, self.q, n_missing)
 
-    def refit(self, still_window_rad_s: FloatArray) -> None:
-        """Swap in a model identified from a new still window.  X and P carry over, so
-        the output H X does not jump; the new bias enters through the innovations and
-        the output converges to it at the filter's own pace."""
+    def fit(self, still_window_rad_s: FloatArray) -> MultiscaleModel:
+        """Identify a model from a still window; touches no state (safe on a worker thread)."""
         single = len(self.model.bands) == 1
-        fit = identify_single if single else identify
-        self._set_model(fit(still_window_rad_s, self.model.rate_hz, r_scale=self.r_scale))
+        ident = identify_single if single else identify
+        return ident(still_window_rad_s, self.model.rate_hz, r_scale=self.r_scale)
+
+    def swap(self, model: MultiscaleModel) -> None:
+        """Put a model from :meth:`fit` in force.  X and P carry over, so the output H X
+        does not jump; the new bias enters through the innovations and the output
+        converges to it at the filter's own pace."""
+        if len(model.bands) != len(self.model.bands):
+            raise ValueError("a swapped-in model must have the same bands")
+        self._set_model(model)
+
+    def refit(self, still_window_rad_s: FloatArray) -> None:
+        self.swap(self.fit(still_window_rad_s))
 
     def get_state(self) -> dict[str, Any]:
         return {
@@ -157,8 +166,14 @@ class BiasRemoval:
     def skip(self, n_missing: int) -> None:
         return None
 
+    def fit(self, still_window_rad_s: FloatArray) -> float:
+        return self.bias  # start-up bias only, by definition
+
+    def swap(self, model: float) -> None:
+        return None
+
     def refit(self, still_window_rad_s: FloatArray) -> None:
-        return None  # start-up bias only, by definition
+        return None
 
     def get_state(self) -> dict[str, Any]:
         return {"name": self.name, "bias": self.bias}

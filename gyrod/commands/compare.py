@@ -99,8 +99,10 @@ def run(args: argparse.Namespace) -> int:
             if args.decimate > 1:
                 n = z.shape[0] // args.decimate
                 z = z[: n * args.decimate].reshape(n, args.decimate).mean(axis=1)
-            results.append(compare(z, rate_hz, source=str(path), axis=axis,
-                                   progress=lambda k, i=i: bar.update(i * len(COMPARED) + k)))
+            def step(k: float, i: int = i) -> None:
+                bar.update(i * len(COMPARED) + k)
+
+            results.append(compare(z, rate_hz, source=str(path), axis=axis, progress=step))
     if args.json:
         objs = [r.to_dict() for r in results]
         out(json.dumps(objs[0] if len(objs) == 1 else {"log": str(path), "axes": {o["axis"]: o for o in objs}},

@@ -1,0 +1,89 @@
+"""``gyrod [options]``: the daemon.  Config -> validate -> endpoints -> loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from dataclasses import fields
+
+from gyrod.commands import COMMAND_HELP
+from gyrod.config import DaemonConfig, build_config, load_toml
+from gyrod.console import err, out
+from gyrod.daemon import Daemon
+
+FLAG_NAMES = {"port": "--port", "mavlink": "--mavlink", "replay": "--replay"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gyrod",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            "Drift-compensated gyro rates from an ADXRS300 sampler board (--port), a MAVLink IMU "
+            "(--mavlink) or a recorded log (--replay), republished as MAVLink HIGHRES_IMU in rad/s.\n\n"
+            "The first --warmup-s seconds must be still: the drift model is identified from them "
+            "(heartbeat BOOT), then every sample is filtered (ACTIVE).\n\n"
+            "examples:\n"
+            "  gyrod --port /dev/ttyUSB0                   sampler board, out to udpout:127.0.0.1:14550\n"
+            "  gyrod --mavlink udpin:127.0.0.1:14551 --message SCALED_IMU --imu-instance 1\n"
+            "  gyrod --replay log.csv --speed max --out csv:filtered.csv\n"
+            "  gyrod --replay log.csv --rerun spawn       watch it live in the rerun viewer\n\n"
+            "other commands (gyrod COMMAND --help):\n" + COMMAND_HELP
+        ),
+        epilog="Exit codes: 0 ok, 1 internal error, 2 bad input or configuration, 3 device error.",
+    )
+    p.add_argument("--config", metavar="FILE.toml", help="read settings from a TOML file (flags override it)")
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration as TOML and exit")
+    p.add_argument("--summary-json", action="store_true", help="print the exit summary as JSON on stdout")
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for f in fields(DaemonConfig):
+        sec = f.metadata["section"]
+        g = groups.setdefault(sec, p.add_argument_group(sec))
+        flag = FLAG_NAMES.get(f.name, "--" + f.name.replace("_", "-"))
+        default = f.default if f.default is not None and not callable(f.default) else None
+        shown = f" (default {default})" if default not in (None, "", False) and f.name != "out" else ""
+        if f.name == "out":
+            g.add_argument(flag, dest="out", action="append", metavar="URL",
+                           help=f.metadata["help"] + " (default udpout:127.0.0.1:14550)")
+        elif isinstance(f.default, bool):
+            g.add_argument(flag, dest=f.name, action="store_const", const=True, default=None, help=f.metadata["help"])
+        else:
+            typ = type(f.default) if isinstance(f.default, int | float) else str
+            g.add_argument(flag, dest=f.name, type=typ, default=None, metavar={int: "N", float: "X"}.get(typ, "VALUE"),
+                           help=f.metadata["help"] + shown)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="gyrod: %(levelname)s: %(message)s")
+    file_values = load_toml(args.config) if args.config else {}
+    flags = {f.name: getattr(args, f.name) for f in fields(DaemonConfig)}
+    if flags["out"] is not None:
+        flags["out"] = tuple(flags["out"])
+    if args.print_config:
+        merged = {**file_values, **{k: v for k, v in flags.items() if v is not None}}
+        if not any(merged.get(k) for k in ("port", "mavlink", "replay")):
+            merged["replay"] = "LOG.csv"
+        out(build_config(file_values, merged).to_toml())
+        return 0
+    cfg = build_config(file_values, flags)
+    daemon = Daemon(cfg)
+    try:
+        daemon.open_endpoints()
+        code = daemon.run()
+    finally:
+        daemon.close()
+    summary = daemon.summary()
+    if args.summary_json:
+        out(json.dumps(summary))
+    else:
+        p = summary["pipeline"]
+        err(f"gyrod: {p['samples_in']} samples in, {p['samples_out']} filtered out, "
+            f"{p['warmup_samples']} in warm-up; dropped: {p['not_finite']} not finite, "
+            f"{p['out_of_order']} out of order, {p['duplicates']} duplicates; {p['saturated']} saturated; "
+            f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits; "
+            f"{summary['reconnects']} reconnects; {summary['wall_s']:.1f} s")
+    return code

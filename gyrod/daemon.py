@@ -1,0 +1,330 @@
+"""The daemon: config -> validate -> endpoints -> loop, wired in one readable place.
+
+The loop reads whatever the input has at each wake-up as one block, records it, runs the
+pipeline, hands the result to every sink, and keeps the 1 Hz heartbeat, the <= 10 Hz
+diagnostics and the status line going on wall-clock timers.  The only broad ``except``
+of the code base is here, in :meth:`Daemon.run`, the supervisor: an unexpected error is
+logged with the component it came from and, where that is safe, the loop carries on.
+
+Heartbeat ``system_status``: BOOT during warm-up, ACTIVE while filtering, CRITICAL when
+no sample has arrived for over ``STALL_S`` (or the input is being reconnected).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any, Protocol
+
+from gyrod.config import DaemonConfig
+from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError
+from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
+from gyrod.samples import SampleBlock
+from gyrod.sinks import CsvSink, Recorder
+
+log = logging.getLogger("gyrod")
+
+STALL_S = 1.0
+HEARTBEAT_PERIOD_S = 1.0
+DIAG_PERIOD_S = 0.1
+STATUS_PERIOD_S = 0.25
+RECONNECT_MAX_S = 1.0
+#: consecutive unexpected errors after which the supervisor gives up
+MAX_CONSECUTIVE_ERRORS = 20
+
+
+class Source(Protocol):
+    """An input: ``read_block`` returns what arrived (maybe empty); raises the driver's
+    ``DeviceLost`` when the device goes away; ``finished`` is True at the end of a replay."""
+
+    finished: bool
+
+    def open(self) -> None: ...
+    def read_block(self, timeout_s: float) -> SampleBlock: ...
+    def close(self) -> None: ...
+    def counters_dict(self) -> dict[str, int]: ...
+
+
+class ReplaySource:
+    """A recorded log through the pacing wrapper (``gyrod.replay``)."""
+
+    def __init__(self, path: str, speed: float | None, loop: bool) -> None:
+        self.path, self.speed, self.loop = path, speed, loop
+        self.finished = False
+        self._it: Iterator[SampleBlock] | None = None
+        self.blocks = 0
+
+    def open(self) -> None:
+        from gyrod.replay import open_log, paced  # noqa: PLC0415
+
+        block_size = 4096 if self.speed is None else 256
+        self._it = iter(paced(lambda: open_log(self.path, block_size=block_size), self.speed, loop=self.loop))
+
+    def read_block(self, timeout_s: float) -> SampleBlock:
+        assert self._it is not None
+        try:
+            block = next(self._it)
+        except StopIteration:
+            self.finished = True
+            return SampleBlock.empty()
+        self.blocks += 1
+        return block
+
+    def close(self) -> None:
+        self._it = None
+
+    def counters_dict(self) -> dict[str, int]:
+        return {"blocks": self.blocks}
+
+
+class DriverSource:
+    """A live driver (serial or MAVLink) that has ``open``/``read_block``/``close``/``counters``."""
+
+    def __init__(self, driver: Any) -> None:
+        self.driver = driver
+        self.finished = False
+
+    def open(self) -> None:
+        self.driver.open()
+
+    def read_block(self, timeout_s: float) -> SampleBlock:
+        block: SampleBlock = self.driver.read_block(timeout_s)
+        return block
+
+    def close(self) -> None:
+        self.driver.close()
+
+    def counters_dict(self) -> dict[str, int]:
+        c = self.driver.counters
+        return dict(c.as_dict()) if hasattr(c, "as_dict") else {k: getattr(c, k) for k in c.__dataclass_fields__}
+
+
+def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
+    """The configured input and the exception class it raises when its device goes away."""
+    if cfg.replay:
+        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop), DeviceError
+    if cfg.port:
+        from gyrod.drivers.adxrs300 import AdcModel  # noqa: PLC0415
+        from gyrod.drivers.serial_port import DeviceLost, SerialDriver  # noqa: PLC0415
+
+        adc = AdcModel(bits=cfg.adc_bits, vref_v=cfg.adc_vref_v, null_v=cfg.null_v,
+                       sensitivity_v_per_dps=cfg.sensitivity_v_per_dps)
+        return DriverSource(SerialDriver(cfg.port, cfg.format, adc, cfg.baud)), DeviceLost
+    from gyrod.drivers.mavlink_in import DeviceLost as MavLost  # noqa: PLC0415
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource, MavlinkDriver, RawImuUnits  # noqa: PLC0415
+
+    src = ImuSource(
+        message=ImuMessage(cfg.message), instance=cfg.imu_instance,
+        system_id=cfg.source_system or None, component_id=cfg.source_component or None,
+        raw_units=RawImuUnits(cfg.raw_imu_units),
+        counts_to_rad_s=cfg.raw_imu_counts_to_rad_s or None,
+    )
+    drv = MavlinkDriver(cfg.mavlink or "", src, system_id=cfg.system_id, component_id=cfg.component_id)
+    return DriverSource(drv), MavLost
+
+
+@dataclass
+class Timers:
+    heartbeat: float = 0.0
+    diag: float = 0.0
+    status: float = 0.0
+
+
+class Daemon:
+    """One run of the daemon over a validated :class:`DaemonConfig`."""
+
+    def __init__(self, cfg: DaemonConfig, *, status_stream: Any = None) -> None:
+        self.cfg = cfg
+        self.pipeline = Pipeline(PipelineSettings(
+            method=cfg.method, warmup_s=cfg.warmup_s, refit_s=cfg.refit_s,
+            ring_capacity=cfg.ring_capacity, refit_window=cfg.ring_capacity, long_gap_s=cfg.long_gap_s))
+        self.source, self.lost_error = make_source(cfg)
+        self.mav_sinks: list[Any] = []
+        self.csv_sinks: list[CsvSink] = []
+        self.recorder: Recorder | None = None
+        self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, pipeline) (rerun)
+        self.stop_requested = False
+        self.started = time.monotonic()
+        self.last_sample_wall = self.started
+        self.reconnects = 0
+        self.input_down = False
+        self.internal_errors = 0
+        self.last_out: OutputBlock | None = None
+        self._timers = Timers()
+        self._status_stream = status_stream
+        self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
+
+    # -- endpoints ------------------------------------------------------------------------
+    def open_endpoints(self) -> None:
+        from gyrod.mavout import MavlinkSink  # noqa: PLC0415
+
+        for url in self.cfg.out:
+            if url.startswith("csv:"):
+                self.csv_sinks.append(CsvSink(url[4:]))
+            else:
+                self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
+                                                  component_id=self.cfg.component_id, imu_id=self.cfg.imu_id))
+        if self.cfg.record:
+            self.recorder = Recorder(self.cfg.record)
+        if self.cfg.rerun != "off":
+            from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
+
+            self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
+        self.source.open()
+
+    def close(self) -> None:
+        self.pipeline.close()
+        for closable in [self.source, *self.mav_sinks, *self.csv_sinks, *self.diagnostics]:
+            closable.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+    # -- state -----------------------------------------------------------------------------
+    @property
+    def heartbeat_state(self) -> Any:
+        from gyrod.mavout import SinkState  # noqa: PLC0415
+
+        now = time.monotonic()
+        if self.input_down or now - self.last_sample_wall > STALL_S:
+            return SinkState.CRITICAL
+        return SinkState.ACTIVE if self.pipeline.state is PipelineState.ACTIVE else SinkState.BOOT
+
+    def request_stop(self, signum: int, frame: FrameType | None) -> None:
+        del frame
+        log.info("signal %d: stopping", signum)
+        self.stop_requested = True
+
+    # -- loop ------------------------------------------------------------------------------
+    def _read(self) -> SampleBlock:
+        try:
+            block = self.source.read_block(0.05)
+        except self.lost_error as e:
+            if not self.input_down:
+                log.warning("input lost: %s; reconnecting (backoff up to %.0f s)", e, RECONNECT_MAX_S)
+            self.input_down = True
+            self._reconnect()
+            return SampleBlock.empty()
+        if len(block):
+            self.last_sample_wall = time.monotonic()
+        return block
+
+    def _reconnect(self) -> None:
+        delay = 0.05
+        while not self.stop_requested:
+            self._tick(time.monotonic())
+            try:
+                self.source.close()
+                self.source.open()
+            except (self.lost_error, DeviceError, OSError):
+                time.sleep(delay)
+                delay = min(delay * 2, RECONNECT_MAX_S)
+                continue
+            self.reconnects += 1
+            self.input_down = False
+            log.warning("input back after reconnect #%d", self.reconnects)
+            return
+
+    def _write(self, block: SampleBlock, out: OutputBlock | None) -> None:
+        if self.recorder is not None:
+            self.recorder.write(block)
+        if out is None or len(out) == 0:
+            return
+        self.last_out = out
+        for m in self.mav_sinks:
+            m.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
+        for c in self.csv_sinks:
+            c.write(out)
+        for d in self.diagnostics:
+            d.write(out, self)
+
+    def _tick(self, now: float) -> None:
+        t = self._timers
+        if now >= t.heartbeat:
+            t.heartbeat = now + HEARTBEAT_PERIOD_S
+            state = self.heartbeat_state
+            for m in self.mav_sinks:
+                m.send_heartbeat(state)
+        if now >= t.diag and self.pipeline.state is PipelineState.ACTIVE:
+            t.diag = now + DIAG_PERIOD_S
+            self._send_diagnostics(now)
+        if self._status_on and now >= t.status:
+            t.status = now + STATUS_PERIOD_S
+            self._status_line()
+
+    def _send_diagnostics(self, now: float) -> None:
+        if not self.mav_sinks:
+            return
+        ms = int((now - self.started) * 1000)
+        c = self.pipeline.counters
+        values: dict[str, float] = {"in_errors": float(c.not_finite + c.saturated + c.out_of_order
+                                                       + c.duplicates + c.samples_missing)}
+        last = self.last_out
+        if last is not None and len(last):
+            for a, axis in enumerate("xyz"):
+                values[f"bias_{axis}"] = float(last.axes[a].bias_rad_s[-1])
+                values[f"alpha_{axis}"] = float(last.axes[a].alpha[-1])
+        for m in self.mav_sinks:
+            for name, v in values.items():
+                m.send_named_float(name, v, ms)
+
+    def _status_line(self) -> None:
+        c = self.pipeline.counters
+        elapsed = max(time.monotonic() - self.started, 1e-9)
+        state = self.pipeline.state.value
+        if self.pipeline.state is PipelineState.WARMUP:
+            state += f" {100 * self.pipeline.warmup_progress:3.0f}%"
+        if self.input_down:
+            state = "INPUT LOST"
+        src = self.source.counters_dict()
+        crc = src.get("crc_errors", 0) + src.get("checksum_errors", 0)
+        line = (f"\rgyrod {state:12s} in {c.samples_in / elapsed:7.1f}/s out {c.samples_out / elapsed:7.1f}/s "
+                f"dropped {c.not_finite + c.saturated + c.out_of_order + c.duplicates} gaps {c.gaps} "
+                f"crc {crc} reconnects {self.reconnects}")
+        stream = self._status_stream or sys.stderr
+        stream.write(line)
+        stream.flush()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "pipeline": self.pipeline.counters.as_dict(),
+            "input": self.source.counters_dict(),
+            "outputs": {getattr(m, "url", "mavlink"): vars(m.counters) for m in self.mav_sinks},
+            "reconnects": self.reconnects,
+            "internal_errors": self.internal_errors,
+            "wall_s": time.monotonic() - self.started,
+        }
+
+    def run(self) -> int:
+        """The supervisor loop; returns the exit code."""
+        consecutive = 0
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self.request_stop)
+        while not self.stop_requested and not self.source.finished:
+            stage = "input"
+            try:
+                block = self._read()
+                stage = "pipeline"
+                out = self.pipeline.process(block)
+                stage = "outputs"
+                self._write(block, out)
+                stage = "timers"
+                self._tick(time.monotonic())
+                consecutive = 0
+            except GyrodError:
+                raise
+            except Exception:  # noqa: BLE001 -- the one supervisor: log with the component, carry on
+                self.internal_errors += 1
+                consecutive += 1
+                log.exception("unexpected error in %s (%d in a row)", stage, consecutive)
+                if consecutive >= MAX_CONSECUTIVE_ERRORS:
+                    log.error("giving up after %d consecutive errors", consecutive)
+                    return EXIT_INTERNAL
+        self.pipeline.wait_refit()
+        if self._status_on:
+            (self._status_stream or sys.stderr).write("\n")
+        return EXIT_OK
