@@ -159,7 +159,7 @@ class Pipeline:
         self.last_t_us: int | None = None
         self.warmup_start_us: int | None = None
         self.next_refit_us = 0
-        self.models_changed = False  # set when a (re)identification swapped models in
+        self.model_version = 0  # incremented whenever a (re)identification puts models in force
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[list[Any]] | None = None
@@ -265,7 +265,7 @@ class Pipeline:
         self.reference_std = np.array([np.std(x) for x in windows])
         self.methods = [make_method(self.settings.method, x, self.rate_hz, **self.settings.method_settings)
                         for x in windows]
-        self.models_changed = True
+        self.model_version += 1
         self.state = PipelineState.ACTIVE
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
@@ -352,7 +352,7 @@ class Pipeline:
         for m, model in zip(self.methods, models, strict=True):
             m.swap(model)
         self.counters.refits += 1
-        self.models_changed = True
+        self.model_version += 1
 
     def wait_refit(self) -> None:
         """Block until a pending refit is swapped in (tests and end of replay)."""
