@@ -152,8 +152,8 @@ def test_unplug_raises_device_lost_and_leaks_no_fd() -> None:
         for _ in range(20):  # the loss shows within a read or two
             drv.read_block(0.05)
     err = info.value
-    assert isinstance(err, DeviceError) and isinstance(err, GyrodError)
     assert err.port == pty.path and err.reason
+    assert isinstance(err, DeviceError) and isinstance(err, GyrodError)
     assert not drv.is_open
     counters = drv.close()  # closing after the loss is harmless
     assert counters.frames == 10 and counters.truncated_at_eof == 1
