@@ -1,0 +1,435 @@
+"""``ms-rate``: gyrod's default, a rate-preserving multiscale fuzzy-adaptive Kalman filter.
+
+Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
+
+* the measurement is z = omega + b + v (eq. 1): true rate omega, slowly wandering bias b, noise v
+  of variance R identified on the still window;
+* a **rest / motion** decision (eq. 6-8): at rest omega = 0, the output is 0 and the bias is
+  tracked, b <- b + g_b (z - b) (eq. 5); motion is declared when an EWMA of z - b at any of the
+  dyadic scales tau_j = 2^(2j) samples leaves k_on sigma_j, the sigma_j being measured per scale
+  on the still window (the multiscale noise model);
+* in motion the bias is frozen and a 2-state Kalman filter [omega, omega_dot] with white jerk
+  (eq. 2-4) follows the rate at gain 1; its process noise q = q_ref 10^lambda is steered by a
+  **fuzzy controller** over many decades (eq. 9-11) from the mean and variance of the normalised
+  innovations: it lowers q while the innovations stay consistent (trust the model, smooth) and
+  raises it when they are biased or too large (trust the measurement);
+* motion ends when the filter itself is sure that |omega| < rest_rate (eq. 8), held for
+  rest_hold_s.
+
+The hot loop is one numba function over a block; all state is in two float64 arrays, so any
+split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
+Units: rad/s at the interface, internally rad/s too; settings named with their units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from gyrod.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.samples import RAD_PER_DEG
+
+#: number of dyadic detector scales: tau_j = 4**j samples, j = 0..N_SCALES-1
+N_SCALES = 7
+
+# ---- state vector layout ------------------------------------------------------------------
+#: rate-model states: omega and its first two derivatives (order <= NX)
+NX = 3
+S_MODE, S_B, S_LAM, S_M, S_V, S_HOLD, S_NREST = range(7)
+S_X = 7  # NX rate-model states
+S_P = S_X + NX  # NX x NX covariance, row-major
+S_E0 = S_P + NX * NX  # EWMAs of z - b at the N_SCALES scales
+STATE_LEN = S_E0 + N_SCALES
+
+# ---- parameter vector layout --------------------------------------------------------------
+(P_T, P_R, P_QREF, P_GB, P_KON, P_LAMMIN, P_LAMMAX, P_LAMENTRY, P_AF, P_UP, P_DOWN,
+ P_GATE2, P_RESTW, P_RESTK2, P_HOLDN, P_ORDER) = range(16)
+P_F = 16  # NX x NX transition matrix
+P_Q = P_F + NX * NX  # NX x NX unit process-noise matrix (q = 1)
+P_SIG0 = P_Q + NX * NX  # thresholds sigma_j (rad/s)
+PAR_LEN = P_SIG0 + N_SCALES
+
+
+@dataclass(frozen=True, slots=True)
+class RateFilterSettings:
+    """Tuning of ``ms-rate`` (one tuning for every scenario and axis; defaults are the tuned values).
+
+    ``order``             states of the rate model: omega and order-1 derivatives, white noise
+                          on the order-th derivative (1, 2 or 3).
+    ``bias_tau_s``        time constant of bias tracking at rest (s).  Longer: less noise in b,
+                          slower turns absorbed less, slower following of drift.
+    ``detect_k``          motion is declared when a scale's EWMA of z - b leaves detect_k sigma_j.
+    ``bias_floor_dps``    floor added to every scale's sigma_j (deg/s): the bias wander the
+                          still window is too short to show (datasheet bias instability).
+    ``ref_bandwidth_hz``  bandwidth of the rate filter at lambda = 0 (Hz); q_ref follows from it.
+    ``lam_min, lam_max``  range of lambda = log10(q / q_ref) the fuzzy controller may use
+                          (bandwidth ~ ref_bandwidth_hz 10^(lambda/4)).
+    ``lam_entry``         lambda when motion starts (the filter first trusts the measurement).
+    ``fuzzy_tau_s``       averaging time of the innovation statistics the fuzzy controller reads.
+    ``up_dec_s``          fastest rise of lambda, decades per second (rule output PB).
+    ``down_dec_s``        fastest fall of lambda, decades per second (rule output NB).
+    ``gate_k``            a normalised innovation beyond gate_k restarts the filter on the
+                          measurement (a rate step).
+    ``rest_rate_dps``     motion ends once the filter is sure |omega| < rest_rate_dps (deg/s).
+    ``rest_k``            ... sure meaning |omega_hat| + rest_k sqrt(P_omega) < rest_rate_dps.
+    ``rest_hold_s``       ... continuously for rest_hold_s seconds.
+    """
+
+    order: int = 3
+    bias_tau_s: float = 300.0
+    detect_k: float = 5.5
+    bias_floor_dps: float = 0.01
+    ref_bandwidth_hz: float = 1.0
+    lam_min: float = -16.0
+    lam_max: float = 9.0
+    lam_entry: float = 9.0
+    fuzzy_tau_s: float = 0.3
+    up_dec_s: float = 14.0
+    down_dec_s: float = 4.0
+    gate_k: float = 6.0
+    rest_rate_dps: float = 0.05
+    rest_k: float = 2.0
+    rest_hold_s: float = 0.3
+
+
+# ---- the compiled core -------------------------------------------------------------------
+
+
+@numba.njit(cache=True, inline="always")
+def _tri(x: float, lo: float, mid: float, hi: float) -> float:
+    """Triangular membership with peak at mid; shoulders saturate when lo == mid or mid == hi."""
+    if x <= mid:
+        if lo == mid:
+            return 1.0
+        if x <= lo:
+            return 0.0
+        return (x - lo) / (mid - lo)
+    if hi == mid:
+        return 1.0
+    if x >= hi:
+        return 0.0
+    return (hi - x) / (hi - mid)
+
+
+@numba.njit(cache=True)
+def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
+    """Rule table (eq. 10): inputs |z-score of innovation mean| and log2(variance ratio);
+    output d lambda per sample, defuzzified by weighted average (eq. 11)."""
+    mz = (_tri(zm, 0.0, 0.0, 2.0), _tri(zm, 0.0, 2.0, 4.0), _tri(zm, 2.0, 4.0, 4.0))
+    mv = (_tri(lv, -1.0, -1.0, 0.0), _tri(lv, -1.0, 0.0, 1.5), _tri(lv, 0.0, 1.5, 1.5))
+    nb, ns, ze, ps, pb = -down, -0.25 * down, 0.0, 0.1 * up, up
+    # rows: variance N, Z, P; columns: mean Z, S, B
+    table = ((nb, ns, ps), (ns, ze, pb), (ps, pb, pb))
+    num = 0.0
+    den = 0.0
+    for i in range(3):
+        for j in range(3):
+            w = mv[i] * mz[j]
+            num += w * table[i][j]
+            den += w
+    if den <= 0.0:
+        return 0.0
+    return num / den
+
+
+@numba.njit(cache=True)
+def _rest_reset(st: FloatArray) -> None:
+    st[S_MODE] = 0.0
+    st[S_HOLD] = 0.0
+    st[S_NREST] = 0.0
+    for i in range(NX):
+        st[S_X + i] = 0.0
+    for i in range(NX * NX):
+        st[S_P + i] = 0.0
+    for j in range(N_SCALES):
+        st[S_E0 + j] = 0.0
+
+
+@numba.njit(cache=True)
+def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
+    """Motion begins (or a rate step): restart the rate model on the measurement y."""
+    n = int(par[P_ORDER])
+    t = par[P_T]
+    r = par[P_R]
+    st[S_MODE] = 1.0
+    st[S_LAM] = par[P_LAMENTRY]
+    for i in range(NX * NX):
+        st[S_P + i] = 0.0
+    for i in range(NX):
+        st[S_X + i] = 0.0
+    st[S_X] = y
+    # omega known to R; each derivative as poorly as differencing would give it
+    scale = r
+    for i in range(n):
+        st[S_P + i * NX + i] = scale
+        scale = scale * 4.0 / (t * t)
+    st[S_M] = 0.0
+    st[S_V] = 1.0
+    st[S_HOLD] = 0.0
+
+
+@numba.njit(cache=True)
+def _run_block(
+    z: FloatArray, usable: BoolArray, st: FloatArray, par: FloatArray,
+    out_w: FloatArray, out_b: FloatArray, out_alpha: FloatArray,
+    out_nu: FloatArray, out_s: FloatArray, out_mov: BoolArray,
+) -> None:
+    n = int(par[P_ORDER])
+    r = par[P_R]
+    af = par[P_AF]
+    x = np.empty(NX)
+    p = np.empty((NX, NX))
+    fp = np.empty((NX, NX))
+    kg = np.empty(NX)
+    for k in range(z.shape[0]):
+        ok = usable[k]
+        nu = math.nan
+        sv = math.nan
+        if st[S_MODE] == 0.0:
+            # ---- rest: omega = 0, track bias (eq. 5), watch the scales (eq. 6-7)
+            if ok:
+                y = z[k] - st[S_B]
+                nu = y
+                sv = r
+                moving = False
+                for j in range(N_SCALES):
+                    a = 1.0 / (4.0**j)
+                    e = st[S_E0 + j] + a * (y - st[S_E0 + j])
+                    st[S_E0 + j] = e
+                    if abs(e) > par[P_KON] * par[P_SIG0 + j]:
+                        moving = True
+                if moving:
+                    _motion_start(st, par, y)
+                else:
+                    st[S_B] += par[P_GB] * y
+                    st[S_NREST] += 1.0
+        else:
+            # ---- motion: rate model with fuzzy-steered process noise (eq. 2-4, 9-11)
+            q = par[P_QREF] * 10.0 ** st[S_LAM]
+            # predict x = F x, P = F P F' + q Q1
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += par[P_F + i * NX + j] * st[S_X + j]
+                x[i] = acc
+            for i in range(n):
+                for j in range(n):
+                    acc = 0.0
+                    for m in range(n):
+                        acc += par[P_F + i * NX + m] * st[S_P + m * NX + j]
+                    fp[i, j] = acc
+            for i in range(n):
+                for j in range(n):
+                    acc = q * par[P_Q + i * NX + j]
+                    for m in range(n):
+                        acc += fp[i, m] * par[P_F + j * NX + m]
+                    p[i, j] = acc
+            if ok:
+                y = z[k] - st[S_B]
+                nu = y - x[0]
+                sv = p[0, 0] + r
+                e2 = nu * nu / sv
+                if e2 > par[P_GATE2]:
+                    _motion_start(st, par, y)
+                    for i in range(n):
+                        x[i] = st[S_X + i]
+                        for j in range(n):
+                            p[i, j] = st[S_P + i * NX + j]
+                else:
+                    en = nu / math.sqrt(sv)
+                    st[S_M] += af * (en - st[S_M])
+                    st[S_V] += af * (e2 - st[S_V])
+                    zm = abs(st[S_M]) * math.sqrt(2.0 / af - 1.0)
+                    lv = math.log2(max(st[S_V], 1e-6))
+                    lam = st[S_LAM] + _fuzzy_step(zm, lv, par[P_UP], par[P_DOWN])
+                    st[S_LAM] = min(max(lam, par[P_LAMMIN]), par[P_LAMMAX])
+                    for i in range(n):
+                        kg[i] = p[i, 0] / sv
+                        x[i] += kg[i] * nu
+                    for i in range(n):
+                        for j in range(n):
+                            fp[i, j] = p[i, j] - kg[i] * p[0, j]
+                    for i in range(n):
+                        for j in range(n):
+                            p[i, j] = 0.5 * (fp[i, j] + fp[j, i])
+            for i in range(n):
+                st[S_X + i] = x[i]
+                for j in range(n):
+                    st[S_P + i * NX + j] = p[i, j]
+            # ---- end of motion (eq. 8)
+            if ok and abs(x[0]) + par[P_RESTK2] * math.sqrt(p[0, 0]) < par[P_RESTW]:
+                st[S_HOLD] += 1.0
+                if st[S_HOLD] >= par[P_HOLDN]:
+                    _rest_reset(st)
+            else:
+                st[S_HOLD] = 0.0
+        out_w[k] = st[S_X]
+        out_b[k] = st[S_B]
+        out_alpha[k] = 10.0 ** (-st[S_LAM]) if st[S_MODE] != 0.0 else 10.0 ** (-par[P_LAMMIN])
+        out_nu[k] = nu
+        out_s[k] = sv
+        out_mov[k] = st[S_MODE] != 0.0
+
+
+def _model_matrices(order: int, t: float) -> tuple[FloatArray, FloatArray]:
+    """Transition F and unit process noise Q1 (white noise on the order-th derivative of
+    omega, spectral density 1) of the discretised rate model (eq. 2-3), padded to NX x NX."""
+    f = np.zeros((NX, NX))
+    q = np.zeros((NX, NX))
+    for i in range(order):
+        for j in range(i, order):
+            f[i, j] = t ** (j - i) / math.factorial(j - i)
+    for i in range(order):
+        for j in range(order):
+            a = order - 1 - i
+            b = order - 1 - j
+            q[i, j] = t ** (a + b + 1) / ((a + b + 1) * math.factorial(a) * math.factorial(b))
+    return f, q
+
+
+# ---- identification on the still window -------------------------------------------------
+
+
+def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple[float, FloatArray]:
+    """R and the per-scale detector sigmas (rad/s) from a still window (eq. 6).
+
+    Each scale's EWMA is run over the de-meaned window; where the window is at least 10
+    time constants long its RMS is measured, beyond that it is extrapolated from the longest
+    measured scale as colour-corrected white noise, sigma_j^2 = c R / (2 tau_j - 1).  The bias
+    floor is added in quadrature at every scale."""
+    x = w - np.mean(w)
+    r = float(np.var(x))
+    if not r > 0:
+        r = (0.05 * RAD_PER_DEG) ** 2 / 12.0
+    sig = np.empty(N_SCALES)
+    c_last = 1.0
+    for j in range(N_SCALES):
+        tau = 4.0**j
+        white = r / (2.0 * tau - 1.0)
+        if x.size >= 10 * tau and tau > 1:
+            a = 1.0 / tau
+            e = np.empty_like(x)
+            acc = 0.0
+            for i in range(x.size):  # small windows only: scales measured need n >= 10 tau
+                acc += a * (x[i] - acc)
+                e[i] = acc
+            skip = int(min(3 * tau, x.size // 2))
+            v = float(np.mean(e[skip:] ** 2))
+            c_last = max(v / white, 1.0)
+        sig[j] = math.sqrt(c_last * white)
+    floor = s.bias_floor_dps * RAD_PER_DEG
+    sig = np.sqrt(sig**2 + floor**2)
+    return r, sig
+
+
+class RateFilter:
+    """One axis of ``ms-rate``.  Build with :func:`make_rate_filter`."""
+
+    name = "ms-rate"
+
+    def __init__(self, still_window_rad_s: FloatArray, rate_hz: float, settings: RateFilterSettings) -> None:
+        if not rate_hz > 0:
+            raise ValueError("rate_hz must be positive")
+        self.settings = settings
+        self.rate_hz = float(rate_hz)
+        self._st = np.zeros(STATE_LEN)
+        self._par, b0 = self._identify(still_window_rad_s)
+        _rest_reset(self._st)
+        self._st[S_B] = b0
+        self._st[S_LAM] = settings.lam_min
+
+    def _identify(self, still_window_rad_s: FloatArray) -> tuple[FloatArray, float]:
+        """The parameter vector (model) and the window mean (the start-up bias)."""
+        w = np.asarray(still_window_rad_s, dtype=np.float64)
+        w = w[np.isfinite(w)]
+        if w.size < 16:
+            raise ValueError("the still window needs at least 16 finite samples")
+        s = self.settings
+        fs = self.rate_hz
+        t = 1.0 / fs
+        r, sig = _scale_sigmas(w, fs, s)
+        p = np.zeros(PAR_LEN)
+        if s.order not in (1, 2, 3):
+            raise ValueError("order must be 1, 2 or 3")
+        p[P_T] = t
+        p[P_R] = r
+        p[P_ORDER] = s.order
+        # bandwidth of the steady-state filter ~ (q / (R T))^(1 / (2 order))  (eq. 4)
+        p[P_QREF] = r * t * (2.0 * math.pi * s.ref_bandwidth_hz) ** (2 * s.order)
+        f, q1 = _model_matrices(s.order, t)
+        p[P_F : P_F + NX * NX] = f.ravel()
+        p[P_Q : P_Q + NX * NX] = q1.ravel()
+        p[P_GB] = 1.0 - math.exp(-t / s.bias_tau_s)
+        p[P_KON] = s.detect_k
+        p[P_LAMMIN] = s.lam_min
+        p[P_LAMMAX] = s.lam_max
+        p[P_LAMENTRY] = s.lam_entry
+        p[P_AF] = min(1.0, t / s.fuzzy_tau_s)
+        p[P_UP] = s.up_dec_s * t
+        p[P_DOWN] = s.down_dec_s * t
+        p[P_GATE2] = s.gate_k**2
+        p[P_RESTW] = s.rest_rate_dps * RAD_PER_DEG
+        p[P_RESTK2] = s.rest_k
+        p[P_HOLDN] = max(1.0, round(s.rest_hold_s * fs))
+        p[P_SIG0 : P_SIG0 + N_SCALES] = sig
+        return p, float(np.mean(w))
+
+    def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
+        z = np.ascontiguousarray(z_rad_s, dtype=np.float64)
+        u = np.ascontiguousarray(usable, dtype=np.bool_) & np.isfinite(z)
+        n = z.shape[0]
+        ow, ob, oa, onu, os_ = (np.empty(n) for _ in range(5))
+        om = np.empty(n, np.bool_)
+        _run_block(z, u, self._st, self._par, ow, ob, oa, onu, os_, om)
+        return AxisOutput(ow, ob, oa, onu, os_, om)
+
+    def skip(self, n_missing: int) -> None:
+        """Propagate across ``n_missing`` lost samples (predict only; rest stays rest)."""
+        if n_missing <= 0:
+            return
+        n = int(n_missing)
+        while n > 0:
+            m = min(n, 65536)
+            self.process(np.zeros(m), np.zeros(m, np.bool_))
+            n -= m
+
+    def fit(self, still_window_rad_s: FloatArray) -> list[float]:
+        """Identify R and the scale sigmas from a new still window (no state touched)."""
+        return self._identify(still_window_rad_s)[0].tolist()
+
+    def swap(self, model: Any) -> None:
+        """Put a model from :meth:`fit` in force.  The bias and rate states carry on, so the
+        output does not jump (the bias keeps its tracked value; it follows through eq. 5)."""
+        par = np.array(model, dtype=np.float64)
+        if par.shape != (PAR_LEN,):
+            raise ValueError("model has the wrong length")
+        self._par = par
+
+    def refit(self, still_window_rad_s: FloatArray) -> None:
+        """``swap(fit(window))``."""
+        self.swap(self.fit(still_window_rad_s))
+
+    def get_state(self) -> dict[str, Any]:
+        return {"name": self.name, "rate_hz": self.rate_hz, "settings": asdict(self.settings),
+                "par": self._par.tolist(), "state": self._st.tolist()}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        if state.get("name") != self.name:
+            raise ValueError(f"state of {state.get('name')!r} cannot load into {self.name!r}")
+        par = np.array(state["par"], dtype=np.float64)
+        st = np.array(state["state"], dtype=np.float64)
+        if par.shape != (PAR_LEN,) or st.shape != (STATE_LEN,):
+            raise ValueError("state arrays have the wrong length")
+        self._par = par
+        self._st = st
+        self.rate_hz = float(state["rate_hz"])
+        self.settings = RateFilterSettings(**state["settings"])
+
+
+def make_rate_filter(still_window_rad_s: FloatArray, rate_hz: float, **settings: Any) -> RateFilter:
+    """Factory of ``ms-rate`` (``AxisMethod``); ``settings`` are :class:`RateFilterSettings` fields."""
+    return RateFilter(still_window_rad_s, rate_hz, RateFilterSettings(**settings))
