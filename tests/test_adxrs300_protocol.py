@@ -421,7 +421,7 @@ def _batch(rng: np.random.Generator, n: int, seq0: int) -> tuple[np.ndarray, np.
     bit = rng.integers(16, 160, flip.size)  # bytes 2..19
     m[flip, bit // 8] ^= (1 << (bit % 8)).astype(np.uint8)
     spl = np.flatnonzero(kind == 4)
-    k = rng.integers(4, 20, spl.size)
+    k = rng.integers(5, 20, spl.size)  # k = 4 would copy the other frame whole
     other = base[rng.integers(0, n, spl.size)]
     cols = np.arange(20)
     tail = cols[None, :] >= k[:, None]
