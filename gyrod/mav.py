@@ -75,10 +75,12 @@ class MavType(enum.IntEnum):
     GCS = common.MAV_TYPE_GCS
     ONBOARD_CONTROLLER = common.MAV_TYPE_ONBOARD_CONTROLLER
     IMU = common.MAV_TYPE_IMU  # 40
+    QUADROTOR = common.MAV_TYPE_QUADROTOR
 
 
 class MavAutopilot(enum.IntEnum):
     INVALID = common.MAV_AUTOPILOT_INVALID
+    ARDUPILOTMEGA = common.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
 class MavCmd(enum.IntEnum):

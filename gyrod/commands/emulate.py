@@ -1,0 +1,79 @@
+"""``gyrod emulate``: play a log as the sampler board (pty) or as a flight controller (MAVLink)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Iterator
+from types import FrameType
+
+from gyrod.console import err, out
+from gyrod.drivers.adxrs300 import WireFormat
+from gyrod.emulate import MavlinkFlightController, PtyBoard, play
+from gyrod.errors import InputError
+from gyrod.replay import open_log, paced
+from gyrod.samples import SampleBlock
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gyrod emulate",
+        description=(
+            "Hardware in the loop without hardware. --pty creates a pseudo-terminal, prints its path on "
+            "the first line of stdout and streams LOG on it in the sampler board's serial format at "
+            "recorded pace; point gyrod --port at it. --mavlink URL plays LOG as a flight controller "
+            "sending RAW_IMU (mrad/s) and HEARTBEAT; point gyrod --mavlink udpin:... at it."
+        ),
+        epilog="example: gyrod emulate log.csv --pty --link /tmp/gyro0 &  gyrod --port /tmp/gyro0",
+    )
+    p.add_argument("log", help="log to play (.csv, .csv.gz, .tlog, .ulg)")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--pty", action="store_true", help="emulate the sampler board on a new pseudo-terminal")
+    mode.add_argument("--mavlink", metavar="URL", help="emulate a flight controller, e.g. udpout:127.0.0.1:14560")
+    p.add_argument("--link", metavar="PATH", help="keep a stable symlink PATH -> the pty (with --pty)")
+    p.add_argument("--format", choices=["binary", "ascii"], default="binary", help="serial format (default binary)")
+    p.add_argument("--speed", default="1", help="1 = recorded pace (default), 10 = ten times faster, max")
+    p.add_argument("--loop", action="store_true", help="play the log again and again")
+    p.add_argument("--count", type=int, metavar="N", help="stop after N samples")
+    return p
+
+
+def _stop(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(0)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        speed = None if args.speed == "max" else float(args.speed)
+    except ValueError:
+        raise InputError("--speed", f"not a number or max: {args.speed!r}") from None
+    if speed is not None and speed <= 0:
+        raise InputError("--speed", "must be positive")
+    first = open_log(args.log)  # opens (and checks) the log before any device is made
+    target: PtyBoard | MavlinkFlightController
+    if args.pty:
+        target = PtyBoard(WireFormat(args.format), link=args.link)
+        out(args.link or target.path)
+    else:
+        target = MavlinkFlightController(args.mavlink)
+        out(args.mavlink)
+    sys.stdout.flush()
+    signal.signal(signal.SIGTERM, _stop)
+    started = [False]
+
+    def blocks() -> Iterator[SampleBlock]:
+        if not started[0]:
+            started[0] = True
+            return first
+        return open_log(args.log)
+
+    try:
+        sent = play(paced(blocks, speed, loop=args.loop), target, args.count)
+    except KeyboardInterrupt:
+        sent = target.counters.samples
+    finally:
+        target.close()
+    c = target.counters
+    err(f"gyrod emulate: {sent} samples sent; {c.bytes_written} bytes written, {c.bytes_dropped} dropped")
+    return 0

@@ -1,0 +1,161 @@
+"""Hardware-in-the-loop emulators: a log played as the sampler board on a pseudo-terminal,
+or as a flight controller over MAVLink.  The daemon cannot tell them from hardware.
+
+* :class:`PtyBoard`: creates a pty (raw mode), optionally a stable symlink to its slave,
+  and writes each paced block as ADXRS300 sampler frames (binary or ascii), counts
+  through the documented ADC model.  Like a real UART, it never blocks on a slow or
+  absent reader: bytes the pty cannot take are dropped and counted.
+* :class:`MavlinkFlightController`: sends RAW_IMU (gyro in mrad/s, as ArduPilot does)
+  and a 1 Hz HEARTBEAT over a pymavlink connection.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import time
+import tty
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gyrod.drivers.adxrs300 import (
+    DEFAULT_TEMP_MODEL,
+    AdcModel,
+    TempModel,
+    WireFormat,
+    encode_ascii,
+    encode_binary_many,
+)
+from gyrod.samples import SampleBlock
+
+
+@dataclass(slots=True)
+class EmulatorCounters:
+    samples: int = 0
+    bytes_written: int = 0
+    bytes_dropped: int = 0
+    messages: int = 0
+
+
+def block_to_counts(block: SampleBlock, adc: AdcModel, temp: TempModel) -> tuple[np.ndarray, np.ndarray]:
+    """ADC counts (n, 3) and TEMP-pin counts (n,) for a block of rates (rad/s); rates
+    beyond the ADC range come out at the rails (as the hardware would saturate), NaN
+    as the null, a missing temperature as 25 C."""
+    temp_c = np.where(np.isfinite(block.temp_c), block.temp_c, 25.0)
+    return adc.rate_to_counts(np.nan_to_num(block.rate_rad_s)), temp.temp_c_to_counts(temp_c)
+
+
+def encode_block(block: SampleBlock, seq0: int, fmt: WireFormat, adc: AdcModel,
+                 temp: TempModel = DEFAULT_TEMP_MODEL) -> bytes:
+    """Sampler-board bytes for a block, sequence numbers from ``seq0``."""
+    counts, tc = block_to_counts(block, adc, temp)
+    seq = np.arange(seq0, seq0 + len(block))
+    if fmt is WireFormat.BINARY:
+        return encode_binary_many(seq, block.t_us, counts, tc)
+    return b"".join(encode_ascii(int(s), int(t), c.tolist(), int(k))
+                    for s, t, c, k in zip(seq, block.t_us, counts, tc, strict=True))
+
+
+class PtyBoard:
+    """A pseudo-terminal that speaks the sampler-board protocol."""
+
+    def __init__(self, fmt: WireFormat = WireFormat.BINARY, adc: AdcModel | None = None,
+                 link: str | None = None) -> None:
+        self.fmt = fmt
+        self.adc = adc or AdcModel()
+        self.counters = EmulatorCounters()
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no CR/LF translation: bytes pass untouched
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.link = link
+        if link:
+            tmp = Path(f"{link}.tmp{os.getpid()}")
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(self.path)
+            tmp.replace(link)  # atomic re-point of a stable name
+        self._seq = 0
+
+    def write_block(self, block: SampleBlock) -> None:
+        data = encode_block(block, self._seq, self.fmt, self.adc)
+        self._seq += len(block)
+        self.counters.samples += len(block)
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                self.counters.bytes_dropped += len(view)
+                return
+            except OSError as e:
+                if e.errno == errno.EIO:  # no reader on the other side
+                    self.counters.bytes_dropped += len(view)
+                    return
+                raise
+            self.counters.bytes_written += n
+            view = view[n:]
+
+    def drain_echo(self) -> None:
+        """Discard anything the daemon wrote to the port (the board ignores input)."""
+        try:
+            while os.read(self.master, 4096):
+                pass
+        except (BlockingIOError, OSError):
+            return
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link and Path(self.link).is_symlink() and os.readlink(self.link) == self.path:
+            Path(self.link).unlink()
+
+
+class MavlinkFlightController:
+    """RAW_IMU (mrad/s, mG, mgauss) and a 1 Hz HEARTBEAT, like an ArduPilot autopilot."""
+
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 1) -> None:
+        from gyrod import mav  # noqa: PLC0415
+
+        self._mav = mav
+        self.conn = mav.open_connection(url, source_system=system_id, source_component=component_id)
+        self.counters = EmulatorCounters()
+        self._next_hb = 0.0
+
+    def write_block(self, block: SampleBlock) -> None:
+        now = time.monotonic()
+        m = self.conn.mav
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            m.heartbeat_send(int(self._mav.MavType.QUADROTOR), int(self._mav.MavAutopilot.ARDUPILOTMEGA), 0, 0,
+                             int(self._mav.MavState.ACTIVE))
+        gyro_mrad = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
+        temp_cdeg = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
+        for t, g, tc in zip(block.t_us.tolist(), gyro_mrad.tolist(), temp_cdeg.tolist(), strict=True):
+            m.raw_imu_send(t, 0, 0, 1000, g[0], g[1], g[2], 0, 0, 0, 0, tc)
+        self.counters.samples += len(block)
+        self.counters.messages += len(block)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def play(blocks: Iterator[SampleBlock], target: PtyBoard | MavlinkFlightController,
+         max_samples: int | None = None) -> int:
+    """Write paced blocks to ``target`` until the log (or ``max_samples``) ends."""
+    sent = 0
+    for block in blocks:
+        if max_samples is not None and sent + len(block) > max_samples:
+            block = block.slice(0, max_samples - sent)
+        target.write_block(block)
+        if isinstance(target, PtyBoard):
+            target.drain_echo()
+        sent += len(block)
+        if max_samples is not None and sent >= max_samples:
+            break
+    return sent

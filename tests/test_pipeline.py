@@ -1,0 +1,158 @@
+"""The pipeline on simulated sensor time: warm-up, every defect counted under its own
+name and kept out of the filter, gaps told to the filter, refit swaps without a jump."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gyrod.methods import make_method
+from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
+from gyrod.samples import SampleBlock, SampleFlag
+
+RATE_HZ = 100.0
+PERIOD_US = 10_000
+
+
+def static_block(n: int, seed: int, t0_us: int = 0, bias: float = 0.007) -> SampleBlock:
+    rng = np.random.default_rng(seed)
+    t = t0_us + PERIOD_US * np.arange(n, dtype=np.int64)
+    return SampleBlock.build(t, bias + rng.normal(0, 0.006, (n, 3)), seq=np.arange(n))
+
+
+def run(p: Pipeline, block: SampleBlock, chunk: int = 500) -> OutputBlock:
+    outs = [o for i in range(0, len(block), chunk) if (o := p.process(block.slice(i, i + chunk))) is not None]
+    return OutputBlock.concat(outs)
+
+
+def settings(**kw: object) -> PipelineSettings:
+    base = {"method": "ms-fakf", "warmup_s": 10.0, "refit_s": 1e9, "ring_capacity": 4096}
+    base.update(kw)
+    return PipelineSettings(**base)  # type: ignore[arg-type]
+
+
+def test_warmup_then_every_sample_filtered_like_the_method_alone() -> None:
+    block = static_block(5000, 1)
+    p = Pipeline(settings())
+    out = run(p, block, chunk=333)
+    n_warm = 1000  # 10 s at 100 Hz
+    assert p.state is PipelineState.ACTIVE
+    assert p.counters.warmup_samples == n_warm
+    assert len(out) == p.counters.samples_out == 5000 - n_warm
+    np.testing.assert_array_equal(out.t_us, block.t_us[n_warm:])
+    # the same method built on the same window and fed directly gives the same numbers
+    ref = make_method("ms-fakf", block.rate_rad_s[:n_warm, 1], RATE_HZ)
+    direct = ref.process(block.rate_rad_s[n_warm:, 1], np.ones(5000 - n_warm, np.bool_))
+    np.testing.assert_allclose(out.rate_rad_s[:, 1], direct.rate_rad_s, rtol=0, atol=1e-15)
+
+
+def test_each_defect_counted_by_name_and_kept_out_of_the_filter() -> None:
+    clean = static_block(3000, 2)
+    rate = clean.rate_rad_s.copy()
+    t = clean.t_us.copy()
+    flags = clean.flags.copy()
+    rate[1500, 0] = np.nan
+    rate[1501, 1] = np.inf
+    flags[1600] |= SampleFlag.SATURATED_Z
+    rate[1600, 2] = 5.0  # a railed value that must not reach the state
+    t[1700] = t[1699]  # repeated timestamp
+    t[1800] = t[1700] - 5 * PERIOD_US  # time went back
+    flags[1900] |= SampleFlag.DUPLICATE
+    bad = SampleBlock.build(t, rate, seq=clean.seq, flags=flags)
+    p = Pipeline(settings())
+    out = run(p, bad)
+    c = p.counters
+    assert (c.not_finite, c.saturated, c.out_of_order, c.duplicates) == (2, 1, 2, 1)
+    assert c.samples_out == 3000 - 1000 - 3  # out-of-order and duplicates are dropped
+    assert not np.isin([1700, 1800, 1900], out.seq).any()
+    dropped = out.flags & np.uint32(SampleFlag.DROPPED)
+    assert np.count_nonzero(dropped) == 3  # NaN, inf, saturated: predicted across, flagged
+    assert np.isfinite(out.rate_rad_s).all()
+    # the filter state never saw the bad values: compare with a run where they are marked unusable
+    ok_only = Pipeline(settings())
+    rate2 = clean.rate_rad_s.copy()
+    keep = np.ones(3000, np.bool_)
+    keep[[1700, 1800, 1900]] = False
+    f2 = np.zeros(3000, np.uint32)
+    f2[1500] = SampleFlag.SATURATED_X
+    f2[1501] = SampleFlag.SATURATED_Y
+    f2[1600] = SampleFlag.SATURATED_Z
+    ref = run(ok_only, SampleBlock.build(clean.t_us[keep], rate2[keep], seq=clean.seq[keep], flags=f2[keep]))
+    np.testing.assert_array_equal(out.rate_rad_s, ref.rate_rad_s)
+
+
+def test_gap_is_counted_and_predicted_across_not_filled() -> None:
+    block = static_block(3000, 3)
+    keep = np.ones(3000, np.bool_)
+    keep[2000:2020] = False
+    p = Pipeline(settings())
+    out = run(p, SampleBlock(block.t_us[keep], block.rate_rad_s[keep], block.temp_c[keep], block.seq[keep],
+                             block.flags[keep]))
+    assert p.counters.gaps == 1
+    assert p.counters.samples_missing == 20
+    at = int(np.flatnonzero(out.t_us == block.t_us[2020])[0])
+    assert out.flags[at] & SampleFlag.GAP_BEFORE
+    assert len(out) == 3000 - 1000 - 20
+
+
+def test_long_gap_restarts_warmup() -> None:
+    a = static_block(2000, 4)
+    b = static_block(2000, 5, t0_us=int(a.t_us[-1]) + 30_000_000)
+    p = Pipeline(settings(long_gap_s=5.0))
+    run(p, a)
+    assert p.state is PipelineState.ACTIVE
+    out = p.process(b.slice(0, 500))
+    assert out is None and p.state is PipelineState.WARMUP
+    assert p.counters.rewarmups == 1
+    run(p, b.slice(500, 2000))
+    assert p.state is PipelineState.ACTIVE
+
+
+def test_time_reset_re_anchors() -> None:
+    a = static_block(2000, 6, t0_us=10_000_000_000)
+    b = static_block(2000, 7, t0_us=0)  # the source rebooted
+    p = Pipeline(settings(reset_after=50))
+    run(p, a)
+    run(p, b)
+    assert p.counters.time_resets == 1
+    assert p.state is PipelineState.ACTIVE  # warmed up again on the new clock
+
+
+def test_refit_on_a_still_window_swaps_without_a_jump() -> None:
+    block = static_block(8000, 8)
+    p = Pipeline(settings(refit_s=20.0, ring_capacity=2048, refit_window=2048, refit_in_thread=False))
+    out = run(p, block, chunk=100)
+    assert p.counters.refits >= 2
+    jumps = np.abs(np.diff(out.rate_rad_s, axis=0)).max()
+    noise = np.abs(np.diff(block.rate_rad_s, axis=0)).max()
+    assert jumps < noise
+
+
+def test_refit_skipped_while_moving() -> None:
+    block = static_block(8000, 9)
+    rate = block.rate_rad_s.copy()
+    rate[3000:, 2] += np.deg2rad(20.0) * np.sin(np.arange(5000) / 50.0)
+    moving = SampleBlock.build(block.t_us, rate, seq=block.seq)
+    p = Pipeline(settings(refit_s=20.0, ring_capacity=2048, refit_window=2048, refit_in_thread=False))
+    run(p, moving, chunk=100)
+    assert p.counters.refits_skipped_motion >= 1
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_is_still(moving: bool) -> None:
+    rng = np.random.default_rng(10)
+    w = 0.003 + rng.normal(0, 0.006, 6000)
+    if moving:
+        w[3000:3300] += np.deg2rad(2.0)
+    assert is_still(w, RATE_HZ, 0.006) is (not moving)
+
+
+def test_threaded_refit_completes() -> None:
+    block = static_block(6000, 11)
+    p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048))
+    try:
+        run(p, block, chunk=50)
+        p.wait_refit()
+    finally:
+        p.close()
+    assert p.counters.refits >= 1
