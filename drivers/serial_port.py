@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Protocol
 
 import serial
+
 from gyrod.drivers.adxrs300 import (
     DEFAULT_ADC_MODEL,
     DEFAULT_BAUD,
@@ -23,7 +24,6 @@ from gyrod.drivers.adxrs300 import (
     TempModel,
     WireFormat,
 )
-
 from gyrod.errors import DeviceError
 from gyrod.samples import SampleBlock
 

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from gyrod.drivers.adxrs300 import (
     FRAME_LEN,
     MAX_ASCII_LINE,
@@ -31,9 +34,6 @@ from gyrod.drivers.adxrs300 import (
     parse_binary_scan,
     parse_binary_vectorized,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from gyrod.samples import SampleBlock, SampleFlag
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "serial"

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gyrod.replay.csvlog import load_csv_log
 
 from gyrod.allan import (
     B_FACTOR,
@@ -20,6 +19,7 @@ from gyrod.allan import (
     avar_basis,
     fit_noise_terms,
 )
+from gyrod.replay.csvlog import load_csv_log
 from gyrod.samples import DEG_PER_RAD
 
 ADIS = "adis16405/imu1_gyro_first60min_100hz.csv"

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_file
-from gyrod.replay.csvlog import load_csv_log, write_csv_log
 
 from gyrod.cli import main
 from gyrod.methods import make_method
+from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.simulate import simulate_adxrs300
 
 

@@ -10,7 +10,6 @@ import pytest
 import pywt
 from conftest import shared_file
 from filterpy.kalman import KalmanFilter
-from gyrod.replay.csvlog import load_csv_log
 from scipy.linalg import block_diag, solve_discrete_lyapunov
 
 from gyrod.identify import (
@@ -23,6 +22,7 @@ from gyrod.identify import (
 )
 from gyrod.kalman import AlphaMode, fuzzy_alpha
 from gyrod.methods import KalmanMethod, make_method
+from gyrod.replay.csvlog import load_csv_log
 
 ADIS_60MIN = "adis16405/imu1_gyro_first60min_100hz.csv"
 

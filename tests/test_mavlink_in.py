@@ -9,6 +9,8 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+
+from gyrod import mav
 from gyrod.drivers.mavlink_in import (
     DeviceLost,
     ImuMessage,
@@ -18,8 +20,6 @@ from gyrod.drivers.mavlink_in import (
     imu_message_to_sample,
     mark_out_of_order,
 )
-
-from gyrod import mav
 from gyrod.errors import ConfigError
 from gyrod.samples import SampleBlock, SampleFlag
 

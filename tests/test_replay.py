@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_file
+
+from gyrod import mav
 from gyrod.drivers.mavlink_in import ImuSource, RawImuUnits
+from gyrod.errors import InputError
 from gyrod.replay import open_log, paced, split_by_span
 from gyrod.replay.tlog import TlogReader
 from gyrod.replay.ulog import load_ulog_gyro
-
-from gyrod import mav
-from gyrod.errors import InputError
 from gyrod.samples import SampleBlock, SampleFlag
 
 

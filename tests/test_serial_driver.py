@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from gyrod.drivers.adxrs300 import (
     AdcModel,
     StreamDecoder,
@@ -19,7 +20,6 @@ from gyrod.drivers.adxrs300 import (
     encode_binary_many,
 )
 from gyrod.drivers.serial_port import DeviceLost, SerialDriver
-
 from gyrod.errors import DeviceError, GyrodError
 from gyrod.samples import SampleBlock, SampleFlag
 

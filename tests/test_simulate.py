@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gyrod.replay.csvlog import load_csv_log, write_csv_log
 
 from gyrod.allan import allan_deviation, fit_noise_terms
+from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.samples import DEG_PER_RAD
 from gyrod.simulate import Adxrs300Params, simulate_adxrs300
 
