@@ -43,7 +43,7 @@ class CsvLog:
 
 def _open_text(path: Path) -> io.TextIOBase:
     if path.suffix == ".gz":
-        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")  # type: ignore[return-value]
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
     return open(path, encoding="utf-8", newline="")  # noqa: SIM115
 
 
@@ -76,7 +76,7 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
             raise InputError(source, "gyro columns mix units", 1)
         rate_idx.append(idx)
         factor = f
-    extra = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
+    extra: dict[str, int] = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
     return time_idx, time_scale, rate_idx, factor, extra
 
 
@@ -166,6 +166,6 @@ def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps") 
     header = f"t_us,gx_{unit},gy_{unit},gz_{unit},temp_c"
     cols = np.column_stack([samples.t_us.astype(np.float64), rate, samples.temp_c])
     opener = gzip.open if str(path).endswith(".gz") else open
-    with opener(path, "wt", encoding="utf-8", newline="") as f:  # type: ignore[operator]
+    with opener(path, "wt", encoding="utf-8", newline="") as f:
         np.savetxt(f, cols, delimiter=",", header=header, comments="",
                    fmt=["%d", "%.9g", "%.9g", "%.9g", "%.4f"])
