@@ -61,8 +61,10 @@ FLUSH_ROWS = 8192  #: ... or as soon as this many samples are buffered
 GYRO_MAX_HZ = 1000.0  #: gyro/{axis}/raw|compensated: every sample up to this rate, decimated above
 FILTER_MAX_HZ = 100.0  #: filter/...: every k-th sample, k = ceil(rate / FILTER_MAX_HZ)
 BAND_POINTS = 1000  #: bands/...: at most this many min/max pairs per band and window
-ALLAN_PERIOD_S = 5.0  #: wall time between two Allan deviation refreshes
+ALLAN_PERIOD_S = 10.0  #: wall time between two Allan refreshes (~20 ms CPU each: 2 us/sample at 1 kHz)
 ALLAN_MIN_SAMPLES = 256
+ALLAN_SHORT_SAMPLES = 4096  #: taus below ALLAN_AVERAGE periods: from the newest samples at the full rate
+ALLAN_AVERAGE = 16  #: longer taus: from ALLAN_AVERAGE-sample averages of the whole buffer
 ALLAN_MAX_SAMPLES = 65_536  #: newest samples used (fixed-size buffer of compensated rates)
 HEALTH_PERIOD_S = 1.0  #: wall time between two health/... rows
 SPAWN_MEMORY_LIMIT = "1GB"  #: native viewer: drops the oldest data beyond this
@@ -310,6 +312,7 @@ class RerunSink:
         self._job: Future[None] | None = None
         self._styled = False
         self._pipeline: Any = None
+        self._grids: dict[str, tuple[int, int, int, int]] = {}
         self._stop = threading.Event()
         self._connector: threading.Thread | None = None
         self.rows_sent = 0
@@ -554,7 +557,7 @@ class RerunSink:
 
     def _log_allan(self, raw: npt.NDArray[np.float64], comp: npt.NDArray[np.float64], rate_hz: float,
                    t_us: int) -> None:
-        from gyrod.allan import allan_deviation, fit_noise_terms  # noqa: PLC0415
+        from gyrod.allan import fit_noise_terms  # noqa: PLC0415
 
         times = self._times(np.array([t_us], np.int64), np.array([time.time()]))
         self.rec.set_time(SENSOR_TIMELINE, duration=t_us * 1e-6)  # for rec.log (time context of this thread)
@@ -564,7 +567,7 @@ class RerunSink:
             for name, data in (("raw", raw[:, a]), ("compensated", comp[:, a])):
                 x = data[np.isfinite(data)] * DEG
                 if x.size >= ALLAN_MIN_SAMPLES:
-                    curves[name] = allan_deviation(x, rate_hz)
+                    curves[name] = cheap_allan(x, rate_hz)
             if "raw" not in curves or "compensated" not in curves:
                 continue
             text = [f"### Allan deviation, axis {axis}", "",
@@ -585,12 +588,14 @@ class RerunSink:
             pts = np.vstack([rr_raw, rr_comp])
             x0, x1 = math.floor(pts[:, 0].min()), math.ceil(pts[:, 0].max())
             y0, y1 = math.floor(-pts[:, 1].max()), math.ceil(-pts[:, 1].min())
-            strips, lpos, labels = _grid(x0, x1, y0, y1)
             rec = self.rec
-            rec.log(ALLAN_GRID.format(axis=axis), rr.LineStrips2D(strips, colors=(70, 70, 70),
-                                                                  radii=rr.Radius.ui_points(0.5)))
-            rec.log(ALLAN_GRID_LABELS.format(axis=axis),
-                    rr.Points2D(lpos, labels=labels, radii=rr.Radius.ui_points(0.1), colors=(140, 140, 140)))
+            if self._grids.get(axis) != (x0, x1, y0, y1):  # the decade grid only when its range changes
+                self._grids[axis] = (x0, x1, y0, y1)
+                strips, lpos, labels = _grid(x0, x1, y0, y1)
+                rec.log(ALLAN_GRID.format(axis=axis), rr.LineStrips2D(strips, colors=(70, 70, 70),
+                                                                      radii=rr.Radius.ui_points(0.5)))
+                rec.log(ALLAN_GRID_LABELS.format(axis=axis),
+                        rr.Points2D(lpos, labels=labels, radii=rr.Radius.ui_points(0.1), colors=(140, 140, 140)))
             for path, pts_c, name, colour in ((ALLAN_RAW, rr_raw, "raw", RAW_GREY),
                                               (ALLAN_COMP, rr_comp, "compensated", COLOURS[axis])):
                 label = name
@@ -692,6 +697,31 @@ class RerunSink:
             log.warning("rerun: %d samples were not sent (no viewer)", self.rows_dropped)
 
 
+def cheap_allan(rate_dps: npt.NDArray[np.float64], rate_hz: float) -> Any:
+    """An octave Allan deviation (deg/s in, :class:`gyrod.allan.AllanDeviation` out) for the live
+    plot at a bounded cost: taus below ``ALLAN_AVERAGE`` sample periods from the newest
+    ``ALLAN_SHORT_SAMPLES`` samples (overlapping estimator at the full rate); longer taus from
+    ``ALLAN_AVERAGE``-sample averages of the whole record (overlapping in steps of
+    ``ALLAN_AVERAGE`` samples; within ~1 % of the fully overlapping estimate, checked in
+    tests/test_rerun.py).  Records up to 2 x ``ALLAN_SHORT_SAMPLES`` go to
+    :func:`gyrod.allan.allan_deviation` whole."""
+    from gyrod.allan import AllanDeviation, allan_deviation  # noqa: PLC0415
+
+    x = np.asarray(rate_dps, np.float64)
+    n = x.shape[0]
+    if n <= 2 * ALLAN_SHORT_SAMPLES:
+        return allan_deviation(x, rate_hz)
+    d = ALLAN_AVERAGE
+    short = allan_deviation(x[-ALLAN_SHORT_SAMPLES:], rate_hz, [2**k / rate_hz for k in range(int(math.log2(d)))])
+    m = (n // d) * d
+    long = allan_deviation(x[n - m:].reshape(-1, d).mean(axis=1), rate_hz / d)
+    clusters_long = m // np.maximum(np.rint(long.tau_s * rate_hz).astype(np.int64), 1)
+    err_long = long.adev_dps / np.sqrt(2.0 * np.maximum(clusters_long - 1, 1))
+    return AllanDeviation(np.concatenate([short.tau_s, long.tau_s]), np.concatenate([short.adev_dps, long.adev_dps]),
+                          np.concatenate([short.adev_err_dps, err_long]), np.concatenate([short.n, long.n]),
+                          np.concatenate([short.clusters, clusters_long]), float(rate_hz), n)
+
+
 def envelope(t_us: npt.NDArray[np.int64], x: npt.NDArray[np.float64],
              pairs: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """Min/max decimation for a plot: ``x`` cut into ``pairs`` buckets, each kept as its minimum
@@ -779,15 +809,20 @@ def bench_rerun(rate_hz: float = 1000.0, seconds: float = 60.0, block: int = 10)
             o = p.process(b)
             if o is not None:
                 s._comp_ring.extend(o.t_us, o.rate_rad_s)
-        t0 = time.process_time()
-        _, raw = p.ring.latest(ALLAN_MAX_SAMPLES)
-        _, comp = s._comp_ring.latest(ALLAN_MAX_SAMPLES)
-        s._log_allan(raw, comp, p.rate_hz, s._last_t_us)
-        allan_s = time.process_time() - t0
-        t_w, w = p.ring.latest()
-        t0 = time.process_time()
-        s._log_bands(t_w, w)
-        bands_s = time.process_time() - t0
+        allan, bands = [], []
+        for _ in range(4):  # the first of each warms imports and caches
+            t0 = time.process_time()
+            _, raw = p.ring.latest(ALLAN_MAX_SAMPLES)
+            _, comp = s._comp_ring.latest(ALLAN_MAX_SAMPLES)
+            s._log_allan(raw, comp, p.rate_hz, s._last_t_us)
+            s.rec.flush()
+            allan.append(time.process_time() - t0)
+            t_w, w = p.ring.latest()
+            t0 = time.process_time()
+            s._log_bands(t_w, w)
+            s.rec.flush()
+            bands.append(time.process_time() - t0)
+        allan_s, bands_s = float(np.median(allan[1:])), float(np.median(bands[1:]))
         for sk in sinks:
             sk.close()
         p.close()
