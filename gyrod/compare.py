@@ -128,7 +128,8 @@ def _banded(model: MultiscaleModel) -> Callable[[FloatArray], FloatArray]:
     return run
 
 
-def _runner(name: str, z: FloatArray, rate_hz: float, model: MultiscaleModel) -> Callable[[FloatArray], FloatArray]:
+def _runner(name: str, z: FloatArray, rate_hz: float, model: MultiscaleModel,
+            alpha_mode: AlphaMode) -> Callable[[FloatArray], FloatArray]:
     """A function record -> output (rad/s) for method ``name`` identified on ``z``."""
     if name == "raw":
         return lambda x: x - model.mean
@@ -136,7 +137,7 @@ def _runner(name: str, z: FloatArray, rate_hz: float, model: MultiscaleModel) ->
         return _banded(model)
 
     def run(x: FloatArray) -> FloatArray:
-        m = make_method(name, z, rate_hz)
+        m = make_method(name, z, rate_hz, **({"alpha_mode": alpha_mode} if name == "ms-fakf" else {}))
         return np.asarray(m.process(x, np.ones(x.shape[0], np.bool_)).rate_rad_s)
 
     return run
@@ -169,8 +170,10 @@ def best_lag_s(response: FloatArray, truth: FloatArray, rate_hz: float, max_lag:
 
 
 def compare(z_rad_s: FloatArray, rate_hz: float, *, source: str = "", axis: str = "x",
+            alpha_mode: AlphaMode = AlphaMode.NOMINAL,
             progress: Callable[[float], None] | None = None) -> Comparison:
-    """Run every compared method on one axis of a static record (rad/s)."""
+    """Run every compared method on one axis of a static record (rad/s); ``alpha_mode``
+    is the reading of the fuzzy weight used by ``ms-fakf``."""
     z = np.ascontiguousarray(z_rad_s, np.float64)
     n = z.shape[0]
     model = identify(z, rate_hz)
@@ -182,7 +185,7 @@ def compare(z_rad_s: FloatArray, rate_hz: float, *, source: str = "", axis: str 
     settled = slice(n - n // 4, n)
     results: dict[str, MethodResult] = {}
     for i, name in enumerate(COMPARED):
-        run = _runner(name, z, rate_hz, model)
+        run = _runner(name, z, rate_hz, model, alpha_mode)
         base = run(z)
         gain = float(np.mean((run(z + step) - base)[settled]) / (STEP_DPS / DEG_PER_RAD))
         lag = best_lag_s(run(z + motion) - base, motion, rate_hz, max_lag=int(5 * rate_hz))

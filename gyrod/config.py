@@ -48,6 +48,8 @@ class DaemonConfig:
     loop: bool = _f("input", "replay the log again and again", False)
     # filter
     method: str = _f("filter", f"compensation method: {', '.join(method_names())}", "ms-rate")
+    alpha_mode: str = _f("filter", "ms-fakf only: nominal (R_k = alpha_k R0) or cumulative (R_k = alpha_k R_k-1)",
+                         "nominal")
     warmup_s: float = _f("filter", "start-up still period used to identify the model, s", 60.0)
     refit_s: float = _f("filter", "re-identify from a still ring-buffer window every this many s", 600.0)
     ring_capacity: int = _f("filter", "ring buffer length per axis, samples", 65_536)
@@ -66,6 +68,15 @@ class DaemonConfig:
     @property
     def input_kind(self) -> str:
         return "port" if self.port else "mavlink" if self.mavlink else "replay"
+
+    @property
+    def method_settings(self) -> dict[str, Any]:
+        """Settings passed to the method's factory."""
+        if self.method != "ms-fakf":
+            return {}
+        from gyrod.kalman import AlphaMode  # noqa: PLC0415
+
+        return {"alpha_mode": AlphaMode[self.alpha_mode.upper()]}
 
     @property
     def speed_factor(self) -> float | None:
@@ -169,6 +180,8 @@ def validate(cfg: DaemonConfig) -> None:
         raise ConfigError(f"raw_imu_units must be mrad_s or counts, got {cfg.raw_imu_units!r}")
     if cfg.method not in method_names():
         raise ConfigError(f"method must be one of {', '.join(method_names())}, got {cfg.method!r}")
+    if cfg.alpha_mode not in ("nominal", "cumulative"):
+        raise ConfigError(f"alpha_mode must be nominal or cumulative, got {cfg.alpha_mode!r}")
     if cfg.speed != "max":
         try:
             ok = float(cfg.speed) > 0

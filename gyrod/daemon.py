@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError
+from gyrod.methods import prepare
 from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
 from gyrod.sinks import CsvSink, Recorder
@@ -141,7 +142,7 @@ class Daemon:
     def __init__(self, cfg: DaemonConfig, *, status_stream: Any = None) -> None:
         self.cfg = cfg
         self.pipeline = Pipeline(PipelineSettings(
-            method=cfg.method, warmup_s=cfg.warmup_s, refit_s=cfg.refit_s,
+            method=cfg.method, method_settings=cfg.method_settings, warmup_s=cfg.warmup_s, refit_s=cfg.refit_s,
             ring_capacity=cfg.ring_capacity, refit_window=cfg.ring_capacity, long_gap_s=cfg.long_gap_s))
         self.source, self.lost_error = make_source(cfg)
         self.mav_sinks: list[Any] = []
@@ -161,6 +162,7 @@ class Daemon:
 
     # -- endpoints ------------------------------------------------------------------------
     def open_endpoints(self) -> None:
+        """Sinks first, kernels compiled, then the input: nothing arrives before we can take it."""
         from gyrod.mavout import MavlinkSink  # noqa: PLC0415
 
         for url in self.cfg.out:
@@ -175,6 +177,7 @@ class Daemon:
             from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
+        prepare(self.cfg.method, **self.cfg.method_settings)
         self.source.open()
 
     def close(self) -> None:

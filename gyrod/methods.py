@@ -221,3 +221,15 @@ def make_method(name: str, still_window_rad_s: FloatArray, rate_hz: float, **set
     if name == DEFAULT_METHOD:
         return _rate_factory()(w, rate_hz, **settings)
     raise ValueError(f"unknown method {name!r}; known: {', '.join(method_names())}")
+
+
+def prepare(name: str, **settings: Any) -> None:
+    """Compile (or load from cache) the kernels of method ``name`` now, on a synthetic
+    window, so the first real identification does not stall the input for seconds."""
+    rng = np.random.default_rng(0)
+    window = rng.normal(0.0, 1e-3, 256)
+    m = make_method(name, window, 100.0, **settings)
+    m.process(window[:16], np.ones(16, np.bool_))
+    m.skip(2)
+    m.swap(m.fit(window))
+

@@ -10,10 +10,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import shared_file
 
 from gyrod import evaluate as ev
 from gyrod.ratekf import RateFilterSettings, make_rate_filter
-from tests.conftest import shared_file
 
 FS = 100.0
 D2R = np.pi / 180.0

@@ -12,6 +12,7 @@ import numpy as np
 from gyrod.compare import COMPARED, PAPER_TABLE1, PAPER_TABLE3, Comparison, compare
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
+from gyrod.kalman import AlphaMode
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.samples import AXES
 
@@ -34,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--axis", choices=[*AXES, "all"], default="x", help="gyro axis (default x)")
     p.add_argument("--decimate", type=int, default=1, metavar="N",
                    help="average blocks of N samples first (e.g. 10 turns 100 Hz into the paper's 10 Hz)")
+    p.add_argument("--alpha-mode", choices=["nominal", "cumulative"], default="nominal",
+                   help="ms-fakf's reading of alpha: R_k = alpha_k R0 (nominal, default) or alpha_k R_k-1")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return p
 
@@ -102,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
             def step(k: float, i: int = i) -> None:
                 bar.update(i * len(COMPARED) + k)
 
-            results.append(compare(z, rate_hz, source=str(path), axis=axis, progress=step))
+            results.append(compare(z, rate_hz, source=str(path), axis=axis,
+                                   alpha_mode=AlphaMode[args.alpha_mode.upper()], progress=step))
     if args.json:
         objs = [r.to_dict() for r in results]
         out(json.dumps(objs[0] if len(objs) == 1 else {"log": str(path), "axes": {o["axis"]: o for o in objs}},
