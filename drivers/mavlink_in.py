@@ -17,11 +17,22 @@ Message units (MAVLink common):
 
 Link loss: :class:`DeviceLost` on a TCP reset or close and on a serial error.  UDP has no
 connection: silence is for the caller to watch (time since the last sample).
+
+Signing (``signing_key``): every byte received goes through
+:class:`gyrod.signing.SignatureGuard` before pymavlink parses it, so unsigned, wrongly signed
+and replayed packets are rejected and counted (``unsigned``, ``bad_signature``,
+``replayed``) and a stream's timestamp is learned only from a packet whose signature
+checked out; our HEARTBEAT and commands are signed with the same key.
+
+Listening address: a ``udpin:`` / ``tcpin:`` URL without a host listens on 127.0.0.1; a
+wildcard host (0.0.0.0, ::) is honoured but logged once as a warning.  Nothing received
+is ever used as a file path.
 """
 
 from __future__ import annotations
 
 import enum
+import logging
 import math
 import select
 import time
@@ -34,6 +45,9 @@ import numpy.typing as npt
 from gyrod import mav
 from gyrod.errors import ConfigError, GyrodError
 from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.signing import SignatureGuard, setup_outgoing
+
+log = logging.getLogger("gyrod.mavlink_in")
 
 Sample = tuple[int, tuple[float, float, float], float]
 
@@ -170,6 +184,10 @@ class MavlinkCounters:
     out_of_order: int = 0  #: samples flagged OUT_OF_ORDER (time backwards or repeated)
     heartbeats_sent: int = 0
     bytes_received: int = 0
+    unsigned: int = 0  #: frames rejected for having no signature (a signing key is set)
+    bad_signature: int = 0  #: frames rejected for a wrong signature
+    replayed: int = 0  #: frames rejected for an old (replayed) signing timestamp
+    link_lost: int = 0  #: TCP / serial link losses seen (DeviceLost raised)
 
 
 class MessageSorter:
@@ -217,9 +235,13 @@ class MessageSorter:
 class MavlinkDriver:
     """Gyro samples from a live MAVLink link.
 
-    ``url`` is a pymavlink connection string (``udpin:0.0.0.0:14550``, ``tcp:host:port``,
+    ``url`` is a pymavlink connection string (``udpin:127.0.0.1:14550``, ``tcp:host:port``,
     ``/dev/ttyACM0`` with ``baud``).  ``system_id`` / ``component_id`` are *our* ids, used for
     the 1 Hz HEARTBEAT (``heartbeat_hz=0`` turns it off) and for commands.
+
+    ``signing_key`` (32 bytes, :func:`gyrod.signing.load_key`): verify every incoming frame
+    (see the module docstring) and sign what we send on ``link_id``; ``allow_unsigned``
+    lets unsigned frames through (still counted).
     """
 
     def __init__(
@@ -232,8 +254,11 @@ class MavlinkDriver:
         component_id: int = 191,
         heartbeat_hz: float = 1.0,
         clock: Any = time.monotonic,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
+        allow_unsigned: bool = False,
     ) -> None:
-        self.url = url
+        self.url = normalize_listen_url(url)
         self.source = source or ImuSource()
         self.baud = baud
         self.system_id = system_id
@@ -244,10 +269,23 @@ class MavlinkDriver:
         self._conn: Any = None
         self._sorter = MessageSorter(self.source, self.counters)
         self._next_heartbeat = 0.0
+        self.signing_key = signing_key
+        self._guard = SignatureGuard(signing_key, allow_unsigned=allow_unsigned) if signing_key else None
+        # our own encoder for what we send, so that signing outgoing frames never turns on
+        # pymavlink's incoming check (which the guard replaces)
+        self._tx = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        if signing_key:
+            setup_outgoing(self._tx, signing_key, link_id)
+        self._warned_wildcard = False
 
     # -- lifecycle ---------------------------------------------------------------------
     def open(self) -> None:
         """Open the link (``DeviceError`` / ``ConfigError`` when it cannot be opened)."""
+        if not self._warned_wildcard and listens_on_all_interfaces(self.url):
+            self._warned_wildcard = True
+            log.warning("%s listens on all network interfaces: anyone who can reach this host can "
+                        "send it IMU data%s", self.url,
+                        "" if self._guard else " (consider --signing-key)")
         self._conn = mav.open_connection(
             self.url,
             source_system=self.system_id,
@@ -286,14 +324,26 @@ class MavlinkDriver:
         return str(addr[0]), int(addr[1])
 
     # -- sending -----------------------------------------------------------------------
+    def _send(self, msg: Any) -> None:
+        """Pack ``msg`` with our encoder (signed when a key is set) and write it to the link."""
+        buf = msg.pack(self._tx)
+        self._tx.seq = (self._tx.seq + 1) % 256
+        try:
+            self.connection.write(buf)
+        except OSError as e:
+            if isinstance(self._conn, mav.mavutil.mavudp):  # peer not there (ICMP): not a loss
+                return
+            self.counters.link_lost += 1
+            raise DeviceLost(f"{self.url}: link lost while sending: {e}") from None
+
     def send_heartbeat(self) -> None:
-        self.connection.mav.heartbeat_send(
+        self._send(self._tx.heartbeat_encode(
             int(mav.MavType.ONBOARD_CONTROLLER),
             int(mav.MavAutopilot.INVALID),
             0,
             0,
             int(mav.MavState.ACTIVE),
-        )
+        ))
         self.counters.heartbeats_sent += 1
 
     def request_hz(self, hz: float) -> None:
@@ -301,7 +351,7 @@ class MavlinkDriver:
         ``hz <= 0`` asks it to stop).  The command goes to the selected system/component
         (0 = broadcast where none is selected)."""
         interval_us = round(1e6 / hz) if hz > 0 else -1
-        self.connection.mav.command_long_send(
+        self._send(self._tx.command_long_encode(
             self.source.system_id or 0,
             self.source.component_id or 0,
             int(mav.MavCmd.SET_MESSAGE_INTERVAL),
@@ -313,7 +363,7 @@ class MavlinkDriver:
             0.0,
             0.0,
             0.0,
-        )
+        ))
 
     def _maybe_heartbeat(self, now: float) -> None:
         if now >= self._next_heartbeat:
@@ -347,8 +397,10 @@ class MavlinkDriver:
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError as e:
+                    self.counters.link_lost += 1
                     raise DeviceLost(f"{self.url}: TCP link lost: {e}") from None
                 if not data:
+                    self.counters.link_lost += 1
                     raise DeviceLost(f"{self.url}: TCP link closed by the peer")
                 chunks.append(data)
         elif isinstance(conn, mav.mavutil.mavserial):
@@ -356,6 +408,7 @@ class MavlinkDriver:
                 n = port.in_waiting
                 data = port.read(n) if n else b""
             except OSError as e:  # serial.SerialException is an OSError
+                self.counters.link_lost += 1
                 raise DeviceLost(f"{self.url}: serial link lost: {e}") from None
             if data:
                 chunks.append(data)
@@ -363,9 +416,18 @@ class MavlinkDriver:
             raise ConfigError(f"{self.url}: unsupported MAVLink transport for the input driver")
         return chunks
 
-    def feed(self, data: bytes) -> None:
-        """Parse raw MAVLink bytes (also used by tests to inject corrupt frames)."""
+    def feed(self, data: bytes, *, datagram: bool = False) -> None:
+        """Parse raw MAVLink bytes (also used by tests to inject corrupt frames); with a
+        signing key only the frames the guard accepts reach pymavlink.  ``datagram``: the
+        bytes are one whole UDP datagram (no frame continues in the next)."""
         self.counters.bytes_received += len(data)
+        guard = self._guard
+        if guard is not None:
+            data = guard.filter(data, datagram=datagram)
+            g, c = guard.counters, self.counters
+            c.unsigned, c.bad_signature, c.replayed = g.unsigned, g.bad_signature, g.replayed
+            if not data:
+                return
         try:
             msgs = self._conn.mav.parse_buffer(data)
         except mav.common.MAVError:  # robust parsing returns BAD_DATA instead; belt and braces
@@ -395,12 +457,39 @@ class MavlinkDriver:
             now = self._clock()
             if now >= deadline:
                 return SampleBlock.empty()
+        datagram = isinstance(conn, mav.mavutil.mavudp)
         for data in self._drain():
-            self.feed(data)
+            self.feed(data, datagram=datagram)
         return self._sorter.take_block()
 
 
+def _split_host(url: str) -> tuple[str, str, str] | None:
+    """``(scheme, host, port)`` of a ``udpin:`` / ``tcpin:`` URL, else None."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme not in ("udpin", "tcpin"):
+        return None
+    host, _, port = rest.rpartition(":")
+    return scheme, host.strip("[]"), port
+
+
+def normalize_listen_url(url: str) -> str:
+    """A listening URL without a host (``udpin:14550``, ``udpin::14550``) listens on
+    127.0.0.1; every other URL is returned unchanged."""
+    parts = _split_host(url)
+    if parts is None or parts[1]:
+        return url
+    return f"{parts[0]}:127.0.0.1:{parts[2]}"
+
+
+def listens_on_all_interfaces(url: str) -> bool:
+    """True for a ``udpin:`` / ``tcpin:`` URL bound to a wildcard address."""
+    parts = _split_host(url)
+    return parts is not None and parts[1] in ("0.0.0.0", "::", "*")
+
+
 __all__ = [
+    "listens_on_all_interfaces",
+    "normalize_listen_url",
     "DeviceLost",
     "ImuMessage",
     "ImuSource",

@@ -17,6 +17,9 @@ counted in ``counters.dropped``.
 Diagnostics rate: :meth:`MavlinkSink.send_named_float` itself limits each name to
 ``named_float_max_hz`` (10 Hz by default); calls above that rate are not sent and are counted
 in ``counters.rate_limited``.  HEARTBEAT is the caller's to send at 1 Hz.
+
+Signing: with ``signing_key`` (32 bytes, :func:`gyrod.signing.load_key`) every frame is
+MAVLink 2 signed (13-byte signature block, timestamps from the wall clock, link ``link_id``).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import numpy.typing as npt
 from gyrod import mav
 from gyrod.errors import ConfigError, DeviceError
 from gyrod.samples import SampleFlag
+from gyrod.signing import setup_outgoing
 
 _GYRO_BITS = np.array(
     [int(mav.HighresImuUpdated.XGYRO), int(mav.HighresImuUpdated.YGYRO),
@@ -57,8 +61,9 @@ def encode_highres_imu(
     *,
     imu_id: int = 0,
 ) -> tuple[bytes, npt.NDArray[np.intp]]:
-    """Encode n HIGHRES_IMU MAVLink 2 frames (unsigned) with the pymavlink encoder ``enc``
-    (its system/component ids and sequence number, which advances by n).
+    """Encode n HIGHRES_IMU MAVLink 2 frames with the pymavlink encoder ``enc`` (its
+    system/component ids, sequence number, which advances by n, and signing state: signed
+    when ``enc.signing.sign_outgoing``).
 
     ``t_us`` sensor time (us) -> ``time_usec``; ``rate_rad_s`` (n, 3) -> x/y/zgyro (rad/s);
     an axis that is not finite is sent as 0 with its ``fields_updated`` bit cleared;
@@ -145,6 +150,8 @@ class MavlinkSink:
         frames_per_datagram: int = 1,
         named_float_max_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         if not 1 <= system_id <= 255 or not 0 <= component_id <= 255 or not 0 <= imu_id <= 255:
             raise ConfigError("MAVLink ids out of range (system 1..255, component/imu 0..255)")
@@ -160,6 +167,9 @@ class MavlinkSink:
         self._clock = clock
         self._named_last: dict[str, float] = {}
         self._enc = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            setup_outgoing(self._enc, signing_key, link_id)
         host, port = _parse_udp_url(url)
         try:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
