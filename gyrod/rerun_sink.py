@@ -679,6 +679,8 @@ class RerunSink:
         """Send what is buffered, finish the running refresh, log a last Allan refresh, flush
         and disconnect."""
         self._stop.set()
+        if self._connector is not None:
+            self._connector.join(timeout=2.0)
         self._flush()
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,209 @@
+"""The rerun sink end to end: a replay into ``--rerun save=FILE`` read back with rerun's own
+reader (``rerun.chunk.RrdReader``), compared with the csv sink of the same run; a viewer that is
+not there (``connect`` to a closed port) does not slow the daemon; spec parsing."""
+
+from __future__ import annotations
+
+import socket
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+import gyrod.rerun_sink as rs
+from gyrod.allan import allan_deviation
+from gyrod.cli import main
+from gyrod.errors import ConfigError
+from gyrod.replay.csvlog import write_csv_log
+from gyrod.rerun_sink import (
+    ALLAN_SHORT_SAMPLES,
+    FILTER_MAX_HZ,
+    GYRO_MAX_HZ,
+    cheap_allan,
+    entity_paths,
+    envelope,
+    parse_spec,
+)
+from gyrod.simulate import simulate_adxrs300
+
+RATE_HZ = 100.0
+DURATION_S = 180.0
+WARMUP_S = 30.0
+DEG = 180.0 / np.pi
+
+
+@pytest.fixture(scope="module")
+def log_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rr") / "log.csv"
+    write_csv_log(path, simulate_adxrs300(duration_s=DURATION_S, rate_hz=RATE_HZ, seed=11))
+    return path
+
+
+def _read_rrd(path: Path) -> dict[str, list[pa.RecordBatch]]:
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer" (written without one on purpose)
+        store = RrdReader(path).stream().collect()
+    batches: dict[str, list[pa.RecordBatch]] = {}
+    for chunk in store.stream():
+        if not chunk.is_static:
+            batches.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    for p in store.schema().entity_paths():
+        batches.setdefault(p, [])
+    return batches
+
+
+def _series(batches: list[pa.RecordBatch]) -> tuple[np.ndarray, np.ndarray]:
+    """(sensor time in us, scalar) of an entity's Scalars rows, sorted by time."""
+    t = np.concatenate([b.column("sensor_time").cast(pa.int64()).to_numpy() for b in batches]) // 1000
+    v = np.concatenate([pa.compute.list_flatten(b.column("Scalars:scalars")).to_numpy() for b in batches])
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory: pytest.TempPathFactory, log_csv: Path) -> tuple[dict[str, list[pa.RecordBatch]],
+                                                                              np.ndarray]:
+    tmp = tmp_path_factory.mktemp("rrsave")
+    rrd, out = tmp / "run.rrd", tmp / "out.csv"
+    code = main(["--replay", str(log_csv), "--speed", "max", "--warmup-s", str(WARMUP_S), "--method", "ms-fakf",
+                 "--rerun", f"save={rrd}", "--out", f"csv:{out}", "--status", "off"])
+    assert code == 0
+    csv = np.genfromtxt(out, delimiter=",", names=True)
+    return _read_rrd(rrd), csv
+
+
+Run = tuple[dict[str, list[pa.RecordBatch]], np.ndarray]
+
+
+def test_every_documented_entity_path_is_recorded(saved_run: Run) -> None:
+    batches, _ = saved_run
+    recorded = set(batches)
+    expected = {"/" + p for p in entity_paths(with_model=True, with_r=True)}
+    assert sorted(expected - recorded) == []
+    docs = (Path(__file__).parent.parent / "docs" / "rerun.md").read_text(encoding="utf-8")
+    templates = [getattr(rs, n) for n in dir(rs) if n.isupper() and isinstance(getattr(rs, n), str)
+                 and ("{axis}" in getattr(rs, n) or getattr(rs, n).startswith("health/"))]
+    templates += [rs.HEALTH.format(name=n) for n in rs.HEALTH_NAMES]
+    assert len(templates) > 20
+    missing = [t for t in templates if f"`{t}`" not in docs]
+    assert missing == [], f"not documented in docs/rerun.md: {missing}"
+
+
+def test_compensated_samples_equal_the_csv_sink(saved_run: Run) -> None:
+    batches, csv = saved_run
+    n_out = int(DURATION_S * RATE_HZ - WARMUP_S * RATE_HZ)
+    assert csv.shape[0] == n_out
+    assert RATE_HZ <= GYRO_MAX_HZ and RATE_HZ <= FILTER_MAX_HZ  # so no decimation at this rate
+    for axis in "xyz":
+        t, comp = _series(batches[f"/gyro/{axis}/compensated"])
+        assert t.shape[0] == n_out
+        np.testing.assert_array_equal(t, csv["t_us"].astype(np.int64))
+        np.testing.assert_allclose(comp, csv[f"{axis}_rad_s"] * DEG, rtol=1e-12, atol=0)
+        t_raw, raw = _series(batches[f"/gyro/{axis}/raw"])
+        np.testing.assert_array_equal(t_raw, t)
+        np.testing.assert_allclose(raw, csv[f"raw_{axis}_rad_s"] * DEG, rtol=1e-12, atol=0)
+        # both timelines on every gyro row
+        assert all("wall_time" in b.schema.names for b in batches[f"/gyro/{axis}/compensated"])
+        # filter internals: every sample at 100 Hz, bounds symmetric and positive
+        t_in, _ = _series(batches[f"/filter/{axis}/innovation"])
+        assert t_in.shape[0] == n_out
+        _, hi = _series(batches[f"/filter/{axis}/innovation/plus_3sigma"])
+        _, lo = _series(batches[f"/filter/{axis}/innovation/minus_3sigma"])
+        np.testing.assert_array_equal(hi, -lo)
+        assert (hi[np.isfinite(hi)] > 0).all()
+
+
+def test_bands_and_models_are_logged(saved_run: Run) -> None:
+    batches, _ = saved_run
+    for axis in "xyz":
+        for band in ("A4", "D4", "D3", "D2", "D1"):
+            t, v = _series(batches[f"/bands/{axis}/{band}"])
+            assert t.shape[0] > 0 and np.isfinite(v).all()
+            assert t.max() < WARMUP_S * 1e6  # the warm-up window
+        _, a1 = _series(batches[f"/model/{axis}/D1/a1"])
+        assert a1.shape[0] >= 1 and np.isfinite(a1).all()
+        _, q = _series(batches[f"/model/{axis}/A4/q"])
+        assert (q > 0).all()
+
+
+def test_envelope_keeps_extremes_in_time_order() -> None:
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=10_000)
+    t = np.arange(10_000, dtype=np.int64)
+    tt, xx = envelope(t, x, 100)
+    assert tt.shape[0] == 200 and (np.diff(tt) > 0).all()
+    assert xx.max() == x.max() and xx.min() == x.min()
+    np.testing.assert_array_equal(xx, x[tt])
+
+
+def test_cheap_allan_matches_the_full_estimator() -> None:
+    rng = np.random.default_rng(5)
+    n = 65_536
+    x = rng.normal(0, 0.05, n) + np.cumsum(rng.normal(0, 1e-4, n))
+    full = allan_deviation(x, 1000.0)
+    fast = cheap_allan(x, 1000.0)
+    assert n > 2 * ALLAN_SHORT_SAMPLES
+    np.testing.assert_allclose(fast.tau_s, full.tau_s[: fast.tau_s.shape[0]], rtol=1e-9)
+    rel = fast.adev_dps / full.adev_dps[: fast.tau_s.shape[0]] - 1.0
+    # short taus come from 4,096 samples only: their scatter is ~1/sqrt(2 K)
+    assert np.abs(rel[:4]).max() < 0.06
+    assert np.abs(rel[4:]).max() < 0.02
+
+
+def test_spec_parsing() -> None:
+    assert parse_spec("serve").web_port == 9090 and parse_spec("serve").grpc_port == 9876
+    s = parse_spec("serve=9300")
+    assert (s.web_port, s.grpc_port) == (9300, 9301)
+    assert parse_spec("connect=127.0.0.1:9999").url == "rerun+http://127.0.0.1:9999/proxy"
+    assert parse_spec("save=a.rrd").path == "a.rrd"
+    for bad in ("save", "serve=abc", "serve=0", "bogus"):
+        with pytest.raises(ConfigError):
+            parse_spec(bad)
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """1 kHz, 5 minutes: long enough at --speed max for a throughput figure (~1 s of processing)."""
+    path = tmp_path_factory.mktemp("rrlong") / "long.csv"
+    write_csv_log(path, simulate_adxrs300(duration_s=300.0, rate_hz=1000.0, seed=12))
+    return path
+
+
+def _timed_run(log: Path, tmp: Path, extra: list[str]) -> tuple[float, int]:
+    """Wall time of one replay at --speed max and the samples it filtered."""
+    out = tmp / "o.csv"
+    t0 = time.perf_counter()
+    code = main(["--replay", str(log), "--speed", "max", "--warmup-s", str(WARMUP_S),
+                 "--out", f"csv:{out}", "--status", "off", *extra])
+    wall = time.perf_counter() - t0
+    assert code == 0
+    with open(out, encoding="utf-8") as f:
+        rows = sum(1 for _ in f) - 1
+    return wall, rows
+
+
+def test_absent_viewer_does_not_slow_the_daemon(long_log: Path, tmp_path: Path,
+                                                caplog: pytest.LogCaptureFixture) -> None:
+    _timed_run(long_log, tmp_path, [])  # warm caches (numba, imports)
+    base_s, base_n = min(_timed_run(long_log, tmp_path, []) for _ in range(2))
+    port = _closed_port()
+    with caplog.at_level("WARNING", logger="gyrod.rerun"):
+        dead_s, dead_n = _timed_run(long_log, tmp_path, ["--rerun", f"connect=127.0.0.1:{port}"])
+    assert dead_n == base_n > 0
+    base_rate, dead_rate = base_n / base_s, dead_n / dead_s
+    # generous margins: throughput within 2x, and never the SDK's ~5 s connect stall
+    assert dead_rate > 0.5 * base_rate, (dead_rate, base_rate)
+    assert dead_s < base_s + 5.0
+    said = [r for r in caplog.records if r.getMessage().startswith("rerun: no viewer at")]
+    assert len(said) == 1, [r.getMessage() for r in caplog.records]
