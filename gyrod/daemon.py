@@ -163,12 +163,12 @@ class Daemon:
     # -- endpoints ------------------------------------------------------------------------
     def open_endpoints(self) -> None:
         """Sinks first, kernels compiled, then the input: nothing arrives before we can take it."""
-        from gyrod.mavout import MavlinkSink  # noqa: PLC0415
-
         for url in self.cfg.out:
             if url.startswith("csv:"):
                 self.csv_sinks.append(CsvSink(url[4:]))
             else:
+                from gyrod.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
+
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id))
         if self.cfg.record:
@@ -247,7 +247,7 @@ class Daemon:
 
     def _tick(self, now: float) -> None:
         t = self._timers
-        if now >= t.heartbeat:
+        if now >= t.heartbeat and self.mav_sinks:
             t.heartbeat = now + HEARTBEAT_PERIOD_S
             state = self.heartbeat_state
             for m in self.mav_sinks:

@@ -32,7 +32,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 import pywt
-from scipy import stats
+from scipy.special import chdtrc
 
 WAVELET = "bior1.5"
 DEPTH = 4
@@ -162,7 +162,7 @@ def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: in
     k = np.arange(1, lags + 1)
     rho = _autocov(d, lags) / c0
     q = float(n * (n + 2) * np.sum(rho**2 / (n - k)))
-    return q, float(stats.chi2.sf(q, max(lags - fitted, 1)))
+    return q, float(chdtrc(max(lags - fitted, 1), q))  # chi-square survival function
 
 
 def _band(name: str, x: npt.NDArray[np.float64]) -> BandModel:

@@ -274,9 +274,11 @@ class Pipeline:
     def _gaps(self, t_us: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
         """Samples missing before each sample (0 = none), from the time steps."""
         assert self.last_t_us is not None
-        dt = np.diff(np.concatenate([[self.last_t_us], t_us]))
-        missing = np.rint(dt / self.period_us).astype(np.int64) - 1
-        missing[dt <= 1.5 * self.period_us] = 0
+        dt = np.diff(t_us, prepend=self.last_t_us)
+        missing = np.zeros(dt.shape[0], np.int64)
+        late = np.flatnonzero(dt * 2 > 3 * self.period_us)
+        if late.size:
+            missing[late] = np.rint(dt[late] / self.period_us).astype(np.int64) - 1
         return missing
 
     def _active(self, b: SampleBlock, usable: npt.NDArray[np.bool_],
@@ -309,13 +311,15 @@ class Pipeline:
                 if missing[s0]:
                     m.skip(int(missing[s0]))
                 per_axis[a].append(m.process(b.rate_rad_s[s0:s1, a], usable[s0:s1, a]))
-        axes = tuple(AxisOutput.concat(p) for p in per_axis)
+        axes = tuple(p[0] if len(p) == 1 else AxisOutput.concat(p) for p in per_axis)
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
         self.counters.samples_out += len(b)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
-        rate = np.column_stack([ax.rate_rad_s for ax in axes])
+        rate = np.empty((len(b), 3))
+        for a, ax in enumerate(axes):
+            rate[:, a] = ax.rate_rad_s
         return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (axes[0], axes[1], axes[2]))
 
     # -- re-identification ----------------------------------------------------------------

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from gyrod.errors import InputError
 from gyrod.samples import RAD_PER_DEG, SampleBlock, median_rate_hz
@@ -96,6 +98,37 @@ def _first_bad_line(source: str, lines: list[str], ncols: int) -> InputError:
     return InputError(source, "could not parse the rows")
 
 
+def _read_fast(p: Path, names: list[str]) -> np.ndarray | None:
+    """The selected columns as float64 (n, k) via pyarrow's C++ reader (NaN for 'nan'
+    and empty cells); None when pyarrow refuses the file, so that the checked reader
+    can name the offending line."""
+    try:
+        table = pacsv.read_csv(
+            p, convert_options=pacsv.ConvertOptions(
+                include_columns=names, column_types=dict.fromkeys(names, pa.float64())))
+    except (pa.ArrowInvalid, pa.ArrowKeyError, OSError, EOFError, gzip.BadGzipFile):
+        return None
+    cols = [table.column(i).to_numpy(zero_copy_only=False) for i in range(table.num_columns)]
+    return np.column_stack(cols).astype(np.float64) if cols[0].shape[0] else np.zeros((0, len(names)))
+
+
+def _read_checked(p: Path, source: str, usecols: list[int]) -> np.ndarray:
+    """The slow reader: line by line, with the line number of the first bad row."""
+    try:
+        with _open_text(p) as f:
+            body = f.read().splitlines()[1:]
+    except (OSError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as e:
+        raise InputError(source, f"cannot read: {e}") from None
+    while body and not body[-1].strip():
+        body.pop()
+    if len(body) < MIN_SAMPLES:
+        raise InputError(source, f"only {len(body)} samples; at least {MIN_SAMPLES} are needed", len(body) + 1)
+    try:
+        return np.loadtxt(io.StringIO("\n".join(body)), delimiter=",", usecols=usecols, ndmin=2, dtype=np.float64)
+    except ValueError:
+        raise _first_bad_line(source, body, max(usecols) + 1) from None
+
+
 def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     """Read a CSV gyro log.
 
@@ -110,28 +143,20 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
         raise InputError(source, "no such file")
     try:
         with _open_text(p) as f:
-            text = f.read()
+            first = f.readline()
     except (OSError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as e:
         raise InputError(source, f"cannot read: {e}") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
+    if not first.strip():
         raise InputError(source, "empty file")
-    header = lines[0].split(",")
+    header = first.rstrip("\r\n").split(",")
     time_idx, time_scale, rate_idx, factor, extra = _map_columns(source, header)
-    body = lines[1:]
-    while body and not body[-1].strip():
-        body.pop()
-    if len(body) < MIN_SAMPLES:
-        raise InputError(
-            source, f"only {len(body)} samples; at least {MIN_SAMPLES} are needed", len(body) + 1
-        )
     usecols = [time_idx, *rate_idx, *extra.values()]
-    try:
-        data = np.loadtxt(
-            io.StringIO("\n".join(body)), delimiter=",", usecols=usecols, ndmin=2, dtype=np.float64
-        )
-    except ValueError:
-        raise _first_bad_line(source, body, max(usecols) + 1) from None
+    data = _read_fast(p, [header[i] for i in usecols])
+    if data is None:
+        data = _read_checked(p, source, usecols)
+    if data.shape[0] < MIN_SAMPLES:
+        raise InputError(source, f"only {data.shape[0]} samples; at least {MIN_SAMPLES} are needed",
+                         data.shape[0] + 1)
     t_raw = data[:, 0]
     if not np.isfinite(t_raw).all():
         bad = int(np.flatnonzero(~np.isfinite(t_raw))[0])
