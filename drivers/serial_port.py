@@ -4,6 +4,20 @@
 one block (:class:`gyrod.drivers.adxrs300.StreamDecoder`).  An unplugged or vanished port
 raises :class:`DeviceLost`; this module never retries (the daemon supervisor owns the
 reconnect policy: make a new driver, or ``close(); open()``).
+
+Across a ``close(); open()`` (an unplug and replug) the driver keeps its counters and the
+continuity of sample numbering: the first frame after the reopen starts a fresh decoder
+(so a board that restarted is not taken for a stream of duplicates), and its sequence and
+time are unwrapped to the values closest to where the stream left off.  A board that kept
+running shows up as a gap (time and sequence jumped forward); one that restarted as time
+going back, which the pipeline counts (``time_resets``) and warms up from again.
+
+A board whose clock restarts *without* a reopen (a reset with the USB link up) would
+otherwise be starved: the decoder flags every sample OUT_OF_ORDER until its time passes
+the old maximum, possibly hours later.  After ``CLOCK_RESTART_RUN`` consecutive samples
+whose sequence advanced but whose time did not, the driver starts a fresh decoder
+(``clock_restarts``; a partial frame held at that moment is counted as truncated), and
+the pipeline re-anchors its time (``time_resets``).
 """
 
 from __future__ import annotations
@@ -12,12 +26,15 @@ import errno
 from collections.abc import Sequence
 from typing import Protocol
 
+import numpy as np
 import serial
 
 from gyrod.drivers.adxrs300 import (
     DEFAULT_ADC_MODEL,
     DEFAULT_BAUD,
     DEFAULT_TEMP_MODEL,
+    SEQ_MOD,
+    TIME_MOD,
     AdcModel,
     DecoderCounters,
     StreamDecoder,
@@ -25,7 +42,13 @@ from gyrod.drivers.adxrs300 import (
     WireFormat,
 )
 from gyrod.errors import DeviceError
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
+
+#: consecutive time-not-advancing samples (sequence advancing) taken as a clock restart;
+#: the pipeline's ``reset_after`` default is the same
+CLOCK_RESTART_RUN = 50
+_OOO = np.uint32(SampleFlag.OUT_OF_ORDER)
+_DUP = np.uint32(SampleFlag.DUPLICATE)
 
 
 class DeviceLost(DeviceError):
@@ -75,7 +98,17 @@ class SerialDriver:
         self.port_path = port_path
         self.wire_format = WireFormat(wire_format)
         self.baud = baud
-        self._decoder = StreamDecoder(self.wire_format, adc_models, temp_model)
+        self._decoder_args = (self.wire_format, adc_models, temp_model)
+        self._decoder = StreamDecoder(*self._decoder_args)
+        self._totals = DecoderCounters()  # counts of decoders retired at a reopen
+        self._last_seq: int | None = None  # newest unwrapped seq / time delivered
+        self._last_t: int | None = None
+        self._reanchor = False
+        self._seq_offset = 0
+        self._t_offset = 0
+        self.opens = 0
+        self.clock_restarts = 0
+        self._ooo_run = 0
         self._injected = source
         self._port: serial.Serial | None = None
         self._timeout_s: float | None = None
@@ -86,8 +119,10 @@ class SerialDriver:
 
     @property
     def counters(self) -> DecoderCounters:
-        """A copy of the decoder's counts since the driver was made."""
-        return self._decoder.counters
+        """A copy of the decoder's counts since the driver was made (over reopens)."""
+        c = self._totals.copy()
+        c.add(self._decoder.counters)
+        return c
 
     def open(self) -> None:
         """Open the port.  Raises :class:`DeviceLost` when it cannot be opened (missing
@@ -100,6 +135,11 @@ class SerialDriver:
         except OSError as e:  # serial.SerialException is an OSError
             raise DeviceLost(self.port_path, f"cannot open: {e}", _errno_of(e)) from e
         self._timeout_s = 0.0
+        self.opens += 1
+        if self._last_seq is not None:  # a reopen after samples: fresh decoder, re-anchored
+            self._totals.add(self._decoder.finish())
+            self._decoder = StreamDecoder(*self._decoder_args)
+            self._reanchor = True
 
     def read_block(self, timeout_s: float) -> SampleBlock:
         """Read what is waiting (or wait up to ``timeout_s`` seconds for at least one
@@ -111,7 +151,7 @@ class SerialDriver:
                 data = src.read(max(src.in_waiting, 1))
             except OSError as e:
                 raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
-            return self._decoder.feed(data)
+            return self._continue(self._decoder.feed(data))
         port = self._port
         if port is None:
             raise DeviceLost(self.port_path, "port is not open")
@@ -127,7 +167,33 @@ class SerialDriver:
         except OSError as e:
             self._drop_port()
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
-        return self._decoder.feed(data)
+        return self._continue(self._decoder.feed(data))
+
+    def _continue(self, block: SampleBlock) -> SampleBlock:
+        """Shift a fresh decoder's numbering (after a reopen) to continue the stream's."""
+        if not len(block):
+            return block
+        if self._reanchor:
+            self._reanchor = False
+            assert self._last_seq is not None and self._last_t is not None
+            self._seq_offset = _nearest_wrap(self._last_seq + 1 - int(block.seq[0]), SEQ_MOD)
+            self._t_offset = _nearest_wrap(self._last_t - int(block.t_us[0]), TIME_MOD)
+        if self._seq_offset or self._t_offset:
+            block = SampleBlock(block.t_us + self._t_offset, block.rate_rad_s, block.temp_c,
+                                block.seq + self._seq_offset, block.flags)
+        self._last_seq, self._last_t = int(block.seq[-1]), int(block.t_us[-1])
+        self._watch_clock(block.flags)
+        return block
+
+    def _watch_clock(self, flags: np.ndarray) -> None:
+        back = (flags & _OOO != 0) & (flags & _DUP == 0)
+        self._ooo_run = self._ooo_run + len(flags) if back.all() else int(len(flags) - 1 - np.flatnonzero(~back)[-1])
+        if self._ooo_run >= CLOCK_RESTART_RUN:
+            self._ooo_run = 0
+            self.clock_restarts += 1
+            self._totals.add(self._decoder.finish())
+            self._decoder = StreamDecoder(*self._decoder_args)
+            self._reanchor = True
 
     def close(self) -> DecoderCounters:
         """Close the port (not an injected source); a partial frame held back is counted as
@@ -144,6 +210,11 @@ class SerialDriver:
             except OSError:  # the device is already gone; the fd is released regardless
                 pass
         self._decoder.finish()
+
+
+def _nearest_wrap(diff: int, modulus: int) -> int:
+    """The multiple of ``modulus`` nearest to ``diff``."""
+    return round(diff / modulus) * modulus
 
 
 def _errno_of(e: OSError) -> int | None:
