@@ -203,12 +203,15 @@ def make_blueprint() -> rrb.Blueprint:
         internals = rrb.Horizontal(
             rrb.TimeSeriesView(name=f"{a}: innovation +-3 sigma (deg/s)", origin=FILTER_INNOV.format(axis=a),
                                time_ranges=recent),
-            rrb.TimeSeriesView(name=f"{a}: bias (deg/s)", origin=FILTER_BIAS.format(axis=a)),
-            rrb.TimeSeriesView(name=f"{a}: alpha, moving", origin=f"filter/{a}",
-                               contents=[f"+ {FILTER_ALPHA.format(axis=a)}", f"+ {FILTER_MOVING.format(axis=a)}"],
-                               time_ranges=recent),
-            rrb.TimeSeriesView(name=f"{a}: R ((deg/s)^2)", origin=f"filter/{a}",
-                               contents=[f"+ {FILTER_R.format(axis=a)}", f"+ {MODEL_R.format(axis=a)}"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name=f"{a}: bias (deg/s)", origin=FILTER_BIAS.format(axis=a)),
+                rrb.TimeSeriesView(name=f"{a}: alpha", origin=FILTER_ALPHA.format(axis=a), time_ranges=recent)),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name=f"{a}: moving (0/1)", origin=FILTER_MOVING.format(axis=a),
+                                   time_ranges=recent),
+                rrb.TimeSeriesView(name=f"{a}: R ((deg/s)^2)", origin=f"filter/{a}",
+                                   contents=[f"+ {FILTER_R.format(axis=a)}", f"+ {MODEL_R.format(axis=a)}"])),
+            column_shares=[2, 1, 1],
         )
         allan = rrb.Vertical(
             rrb.Spatial2DView(name=f"{a}: Allan deviation (log-log)", origin=f"allan/{a}",
@@ -227,7 +230,9 @@ def make_blueprint() -> rrb.Blueprint:
     )
     model = rrb.Grid(*[rrb.TimeSeriesView(name=f"model {a}", origin=f"model/{a}") for a in AXES],
                      grid_columns=3, name="model")
-    return rrb.Blueprint(rrb.Tabs(*tabs, health, model, active_tab=0), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(*tabs, health, model, active_tab=0),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline=SENSOR_TIMELINE, state="collapsed"))
 
 
 def _lines(rec: rr.RecordingStream, path: str, colour: tuple[int, int, int], name: str, width: float = 1.0) -> None:
@@ -414,9 +419,8 @@ class RerunSink:
             self._flush()
         if now >= self._next_health:
             self.tick(daemon)
-        if now >= self._next_allan:
-            self._next_allan = now + ALLAN_PERIOD_S
-            self._refresh_allan(pipeline)
+        if now >= self._next_allan:  # retried a second later while there is too little data
+            self._next_allan = now + (ALLAN_PERIOD_S if self._refresh_allan(pipeline) else 1.0)
 
     def tick(self, daemon: Any) -> None:
         """Health counters and state-change events, at most every ``HEALTH_PERIOD_S``."""
@@ -543,10 +547,11 @@ class RerunSink:
         self.band_updates += 1
 
     # -- Allan deviation ----------------------------------------------------------------------------
-    def _refresh_allan(self, pipeline: Any, wait: bool = False) -> None:
+    def _refresh_allan(self, pipeline: Any, wait: bool = False) -> bool:
+        """Start (or with ``wait`` run) an Allan refresh; False when there is too little data."""
         rate_hz = float(pipeline.rate_hz)
         if not self._live or rate_hz <= 0 or len(self._comp_ring) < ALLAN_MIN_SAMPLES:
-            return
+            return False
         _, raw = pipeline.ring.latest(ALLAN_MAX_SAMPLES)
         _, comp = self._comp_ring.latest(ALLAN_MAX_SAMPLES)
         t_us = self._last_t_us
@@ -554,6 +559,7 @@ class RerunSink:
             self._log_allan(raw, comp, rate_hz, t_us)
         else:
             self._submit(lambda: self._log_allan(raw, comp, rate_hz, t_us))
+        return True
 
     def _log_allan(self, raw: npt.NDArray[np.float64], comp: npt.NDArray[np.float64], rate_hz: float,
                    t_us: int) -> None:
@@ -576,6 +582,9 @@ class RerunSink:
                     "| curve | N (deg/sqrt(h)) | B (deg/h) | K (deg/h^1.5) |", "|---|---|---|---|"]
             fits = {}
             for name, ad in curves.items():
+                if not (ad.adev_dps > 0).any():
+                    text.append(f"| {name} | constant over the window (ADEV 0) | | |")
+                    continue
                 try:
                     fits[name] = fit_noise_terms(ad)
                 except ValueError:
