@@ -40,7 +40,17 @@ from gyrod.filtering import AxisOutput
 from gyrod.identify import MIN_WINDOW
 from gyrod.methods import DEFAULT_METHOD, make_method
 from gyrod.ring import RingBuffer
-from gyrod.samples import REJECT_MASK, SampleBlock, SampleFlag
+from gyrod.samples import REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
+
+_INT64_MIN = int(np.iinfo(np.int64).min)
+_OUT_OF_ORDER = np.uint32(SampleFlag.OUT_OF_ORDER)
+_DUPLICATE = np.uint32(SampleFlag.DUPLICATE)
+_NOT_FINITE = np.uint32(SampleFlag.NOT_FINITE)
+_SATURATED = np.uint32(SATURATED_ANY)
+_REJECT = np.uint32(REJECT_MASK)
+_COUNTED = np.uint32(_OUT_OF_ORDER | _DUPLICATE | _NOT_FINITE | _SATURATED)
+_GAP_BEFORE = np.uint32(SampleFlag.GAP_BEFORE)
+_DROPPED = np.uint32(SampleFlag.DROPPED)
 
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
 #: refit can impose on sample processing (Python's default is 5 ms).
@@ -189,46 +199,58 @@ class Pipeline:
     # -- input checks -------------------------------------------------------------------
     def _reject(self, block: SampleBlock) -> npt.NDArray[np.uint32]:
         """Flags with OUT_OF_ORDER set where time does not advance past every earlier sample."""
-        flags = block.flags.copy()
         t = block.t_us
-        start = np.iinfo(np.int64).min if self.last_t_us is None else self.last_t_us
+        start = _INT64_MIN if self.last_t_us is None else self.last_t_us
+        if t[0] > start and (t.shape[0] == 1 or bool((t[1:] > t[:-1]).all())):
+            return block.flags  # the common case: strictly increasing
+        flags = block.flags.copy()
         run_max = np.maximum.accumulate(np.concatenate([[start], t]))[:-1]
-        ooo = t <= run_max
-        flags[ooo] |= np.uint32(SampleFlag.OUT_OF_ORDER)
+        flags[t <= run_max] |= _OUT_OF_ORDER
         return flags
 
-    def _count_input(self, block: SampleBlock, flags: npt.NDArray[np.uint32]) -> None:
+    def _count_input(self, flags: npt.NDArray[np.uint32]) -> None:
         c = self.counters
-        c.samples_in += len(block)
-        c.not_finite += int(np.count_nonzero(flags & np.uint32(SampleFlag.NOT_FINITE)))
-        sat = np.uint32(SampleFlag.SATURATED_X | SampleFlag.SATURATED_Y | SampleFlag.SATURATED_Z)
-        c.saturated += int(np.count_nonzero(flags & sat))
-        c.out_of_order += int(np.count_nonzero(flags & np.uint32(SampleFlag.OUT_OF_ORDER)))
-        c.duplicates += int(np.count_nonzero(flags & np.uint32(SampleFlag.DUPLICATE)))
+        c.samples_in += flags.shape[0]
+        if not (flags & _COUNTED).any():
+            return
+        c.not_finite += int(np.count_nonzero(flags & _NOT_FINITE))
+        c.saturated += int(np.count_nonzero(flags & _SATURATED))
+        c.out_of_order += int(np.count_nonzero(flags & _OUT_OF_ORDER))
+        c.duplicates += int(np.count_nonzero(flags & _DUPLICATE))
 
     # -- main entry ---------------------------------------------------------------------
     def process(self, block: SampleBlock) -> OutputBlock | None:
         """Validate, buffer and filter one block; returns the filtered samples (None in
         warm-up or for an empty block)."""
-        if len(block) == 0:
+        n = len(block)
+        if n == 0:
             return None
         flags = self._reject(block)
-        self._count_input(block, flags)
-        ooo = (flags & np.uint32(SampleFlag.OUT_OF_ORDER)) != 0
-        self._ooo_run = self._ooo_run + len(block) if ooo.all() else int(
-            len(block) - 1 - np.flatnonzero(~ooo)[-1])
-        if self._ooo_run >= self.settings.reset_after:
-            # the source's clock restarted: re-anchor on the newest sample, warm up again
-            self.counters.time_resets += 1
+        self._count_input(flags)
+        rejected = (flags & _REJECT) != 0
+        if rejected.any():
+            ooo = (flags & _OUT_OF_ORDER) != 0
+            self._ooo_run = self._ooo_run + n if ooo.all() else int(n - 1 - np.flatnonzero(~ooo)[-1])
+            if self._ooo_run >= self.settings.reset_after:
+                # the source's clock restarted: re-anchor on the newest sample, warm up again
+                self.counters.time_resets += 1
+                self._ooo_run = 0
+                self.last_t_us = None
+                self._restart_warmup()
+                return None
+            keep = ~rejected
+            if not keep.any():
+                return None
+            b = SampleBlock(block.t_us[keep], block.rate_rad_s[keep], block.temp_c[keep], block.seq[keep],
+                            flags[keep])
+        else:
             self._ooo_run = 0
-            self.last_t_us = None
-            self._restart_warmup()
-            return None
-        keep = (flags & np.uint32(REJECT_MASK)) == 0
-        if not keep.any():
-            return None
-        b = SampleBlock(block.t_us[keep], block.rate_rad_s[keep], block.temp_c[keep], block.seq[keep], flags[keep])
-        usable = np.column_stack([b.usable(a) for a in range(3)])
+            b = block
+        usable = np.isfinite(b.rate_rad_s)
+        sat = b.flags & _SATURATED
+        if sat.any():
+            for a in range(3):
+                usable[:, a] &= (sat & np.uint32(1 << a)) == 0
         clean = np.where(usable, b.rate_rad_s, np.nan)
         if self.state is PipelineState.WARMUP:
             return self._warmup(b, clean)
@@ -271,46 +293,51 @@ class Pipeline:
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
         return True
 
-    def _gaps(self, t_us: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-        """Samples missing before each sample (0 = none), from the time steps."""
+    def _gaps(self, t_us: npt.NDArray[np.int64]) -> npt.NDArray[np.int64] | None:
+        """Samples missing before each sample (0 = none), from the time steps; None when
+        nothing is missing (the common case)."""
         assert self.last_t_us is not None
-        dt = np.diff(t_us, prepend=self.last_t_us)
-        missing = np.zeros(dt.shape[0], np.int64)
+        dt = np.empty(t_us.shape[0], np.int64)
+        dt[0] = t_us[0] - self.last_t_us
+        dt[1:] = t_us[1:] - t_us[:-1]
         late = np.flatnonzero(dt * 2 > 3 * self.period_us)
-        if late.size:
-            missing[late] = np.rint(dt[late] / self.period_us).astype(np.int64) - 1
+        if not late.size:
+            return None
+        missing = np.zeros(dt.shape[0], np.int64)
+        missing[late] = np.rint(dt[late] / self.period_us).astype(np.int64) - 1
         return missing
 
     def _active(self, b: SampleBlock, usable: npt.NDArray[np.bool_],
                 clean: npt.NDArray[np.float64]) -> OutputBlock | None:
         self._poll_refit()
         missing = self._gaps(b.t_us)
-        long_gap = np.flatnonzero(missing * self.period_us > self.settings.long_gap_s * 1e6)
-        if long_gap.size:
-            i = int(long_gap[0])
-            head = self._active(b.slice(0, i), usable[:i], clean[:i]) if i else None
-            self.counters.gaps += 1
-            self.counters.samples_missing += int(missing[i])
-            self._restart_warmup()
-            self.last_t_us = int(b.t_us[i]) - 1
-            tail = self._warmup(b.slice(i, len(b)), clean[i:])
-            parts = [o for o in (head, tail) if o is not None]
-            return OutputBlock.concat(parts) if parts else None
-        flags = b.flags.copy()
-        gap_at = np.flatnonzero(missing)
-        flags[gap_at] |= np.uint32(SampleFlag.GAP_BEFORE)
-        self.counters.gaps += int(gap_at.size)
-        self.counters.samples_missing += int(missing.sum())
-        flags[~usable.all(axis=1)] |= np.uint32(SampleFlag.DROPPED)
-        bounds = [0, *gap_at.tolist(), len(b)]
+        flags = b.flags
+        all_ok = bool(usable.all())
+        if not all_ok:
+            flags = flags.copy()
+            flags[~usable.all(axis=1)] |= _DROPPED
         per_axis: list[list[AxisOutput]] = [[], [], []]
-        for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
-            if s1 <= s0:
-                continue
+        if missing is None:
             for a, m in enumerate(self.methods):
-                if missing[s0]:
-                    m.skip(int(missing[s0]))
-                per_axis[a].append(m.process(b.rate_rad_s[s0:s1, a], usable[s0:s1, a]))
+                per_axis[a].append(m.process(b.rate_rad_s[:, a], usable[:, a]))
+        else:
+            long_gap = np.flatnonzero(missing * self.period_us > self.settings.long_gap_s * 1e6)
+            if long_gap.size:
+                return self._long_gap(b, usable, clean, missing, int(long_gap[0]))
+            if flags is b.flags:
+                flags = flags.copy()
+            gap_at = np.flatnonzero(missing)
+            flags[gap_at] |= _GAP_BEFORE
+            self.counters.gaps += int(gap_at.size)
+            self.counters.samples_missing += int(missing.sum())
+            bounds = [0, *gap_at.tolist(), len(b)]
+            for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
+                if s1 <= s0:
+                    continue
+                for a, m in enumerate(self.methods):
+                    if missing[s0]:
+                        m.skip(int(missing[s0]))
+                    per_axis[a].append(m.process(b.rate_rad_s[s0:s1, a], usable[s0:s1, a]))
         axes = tuple(p[0] if len(p) == 1 else AxisOutput.concat(p) for p in per_axis)
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
@@ -321,6 +348,19 @@ class Pipeline:
         for a, ax in enumerate(axes):
             rate[:, a] = ax.rate_rad_s
         return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (axes[0], axes[1], axes[2]))
+
+    def _long_gap(self, b: SampleBlock, usable: npt.NDArray[np.bool_], clean: npt.NDArray[np.float64],
+                  missing: npt.NDArray[np.int64], i: int) -> OutputBlock | None:
+        """A gap longer than ``long_gap_s`` before sample i: filter what precedes it, then
+        warm up again from sample i."""
+        head = self._active(b.slice(0, i), usable[:i], clean[:i]) if i else None
+        self.counters.gaps += 1
+        self.counters.samples_missing += int(missing[i])
+        self._restart_warmup()
+        self.last_t_us = int(b.t_us[i]) - 1
+        tail = self._warmup(b.slice(i, len(b)), clean[i:])
+        parts = [o for o in (head, tail) if o is not None]
+        return OutputBlock.concat(parts) if parts else None
 
     # -- re-identification ----------------------------------------------------------------
     def _start_refit(self) -> None:

@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filterpy-samples", type=int, default=20_000, help="samples for filterpy (default 20000)")
     p.add_argument("--e2e", action="store_true", help="also run the end-to-end pty -> daemon -> UDP benchmark")
     p.add_argument("--rerun", action="store_true", help="also measure the rerun logging cost per sample")
+    p.add_argument("--soak", action="store_true", help="also run the 1,000,000-sample soak (memory, throughput)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -96,6 +97,10 @@ def run(args: argparse.Namespace) -> int:
         from gyrod.rerun_sink import bench_rerun  # noqa: PLC0415
 
         res["rerun"] = bench_rerun()
+    if args.soak:
+        from gyrod.soak import bench_soak  # noqa: PLC0415
+
+        res["soak"] = bench_soak()
     if args.e2e:
         from gyrod.e2e_bench import bench_e2e  # noqa: PLC0415
 
@@ -109,8 +114,14 @@ def run(args: argparse.Namespace) -> int:
         f"ratio {f['ratio']:.0f}x (target >= {TARGET_RATIO:.0f}x)")
     out(f"refit        4,096 samples {r['refit_ms_4096']:.2f} ms; 65,536 samples "
         f"{r['refit_ms_65536']:.2f} ms (target <= {TARGET_REFIT_MS:.0f} ms)")
-    for key in ("rerun", "e2e"):
-        if key in res:
-            for k, v in res[key].items():
-                out(f"{key:12s} {k}: {v:.4g}" if isinstance(v, float) else f"{key:12s} {k}: {v}")
+    if "rerun" in res:
+        out("rerun        " + ", ".join(f"{k} {v:.3g}" for k, v in res["rerun"].items()))
+    if "soak" in res:
+        out("soak         " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                     for k, v in res["soak"].items()))
+    for name, e in res.get("e2e", {}).items():
+        out(f"e2e {name:>7s}  latency p50 {e['latency_p50_us'] / 1e3:.2f} ms, p99 {e['latency_p99_us'] / 1e3:.2f} ms "
+            f"(target < 2 ms); gyrod CPU {e['cpu_us_per_sample']:.0f} us per 3-axis sample vs bare pymavlink "
+            f"forwarder {e['forwarder_cpu_us_per_message']:.0f} us per message: ratio {e['cpu_ratio']:.2f} "
+            f"(target <= 1.5); received {e['received']:.0f} of {e['sent']:.0f}")
     return 0
