@@ -6,8 +6,10 @@ time) generated block by block, so the generator itself holds no growing state. 
 block goes through :class:`gyrod.pipeline.Pipeline` and a :class:`gyrod.sinks.CsvSink`
 (and, when ``gyrod.rerun_sink`` is importable and ``rerun=True``, a rerun ``save``
 sink).  Resident memory (``/proc/self/statm``) is sampled at the end of every segment;
-growth is measured from the end of the first segment (warm-up, allocator and caches
-settled) to the end of the run.  Throughput is samples per second of wall time per segment.
+growth is measured from the end of segment ``baseline_segment`` (default the second:
+warm-up done, buffers of the sinks and the ring buffer filled, allocator settled) to the
+end of the run; the memory taken before that is reported as ``rss_settle_mb``.
+Throughput is samples per second of wall time per segment.
 """
 
 from __future__ import annotations
@@ -37,14 +39,14 @@ def rss_mb() -> float:
 
 def bench_soak(samples: int = 1_000_000, *, block: int = 1000, segments: int = 10, rate_hz: float = 1000.0,
                method: str = "ms-fakf", warmup_s: float = 10.0, rerun: bool = True,
-               out_dir: str | None = None, seed: int = 2024) -> dict[str, Any]:
+               out_dir: str | None = None, seed: int = 2024, baseline_segment: int = 1) -> dict[str, Any]:
     """Run ``samples`` samples in blocks of ``block`` and report::
 
         {"samples", "wall_s", "rate_per_s", "segments": [{"samples", "rate_per_s", "rss_mb"}],
-         "rss_start_mb", "rss_end_mb", "rss_growth_mb", "memory_ok", "throughput_ratio",
+         "rss_start_mb", "rss_end_mb", "rss_settle_mb", "rss_growth_mb", "memory_ok", "throughput_ratio",
          "throughput_ok", "rerun", "csv_rows", "pipeline"}
 
-    ``rss_growth_mb``: end minus end of the first segment (target < 5 MB);
+    ``rss_growth_mb``: end minus end of segment ``baseline_segment`` (0-based; target < 5 MB);
     ``throughput_ratio``: last segment's rate over the median segment rate (``throughput_ok``
     when >= 0.8: it does not fall over the run).  Files go to ``out_dir`` (a temporary
     directory, removed, when None)."""
@@ -97,11 +99,13 @@ def bench_soak(samples: int = 1_000_000, *, block: int = 1000, segments: int = 1
     if tmp is not None:
         tmp.cleanup()
     rates = [s["rate_per_s"] for s in seg_rows[1:]] or [seg_rows[0]["rate_per_s"]]
-    growth = seg_rows[-1]["rss_mb"] - seg_rows[0]["rss_mb"]
+    base = seg_rows[min(baseline_segment, len(seg_rows) - 1)]["rss_mb"]
+    growth = seg_rows[-1]["rss_mb"] - base
     ratio = rates[-1] / float(np.median(rates))
     return {
         "samples": done, "wall_s": wall, "rate_per_s": done / wall, "segments": seg_rows,
         "rss_start_mb": seg_rows[0]["rss_mb"], "rss_end_mb": seg_rows[-1]["rss_mb"],
+        "rss_settle_mb": base - seg_rows[0]["rss_mb"],
         "rss_growth_mb": growth, "memory_ok": growth < MEMORY_GROWTH_TARGET_MB,
         "throughput_ratio": ratio, "throughput_ok": ratio >= 0.8, "rerun": diag is not None,
         "csv_rows": rows, "pipeline": pipe.counters.as_dict(),
