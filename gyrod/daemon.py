@@ -255,6 +255,8 @@ class Daemon:
         if now >= t.diag and self.pipeline.state is PipelineState.ACTIVE:
             t.diag = now + DIAG_PERIOD_S
             self._send_diagnostics(now)
+        for d in self.diagnostics:
+            d.tick(self)  # health and state changes, also while no sample is output
         if self._status_on and now >= t.status:
             t.status = now + STATUS_PERIOD_S
             self._status_line()

@@ -170,9 +170,12 @@ class Pipeline:
         self.warmup_start_us: int | None = None
         self.next_refit_us = 0
         self.model_version = 0  # incremented whenever a (re)identification puts models in force
+        #: (t_us, rate_rad_s (n, 3), NaN = unusable) of the window the models in force came from
+        self.last_window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[list[Any]] | None = None
+        self._fitted_window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
 
     # -- life cycle -------------------------------------------------------------------
     def close(self) -> None:
@@ -283,6 +286,7 @@ class Pipeline:
         dt = np.diff(t)
         self.period_us = int(np.median(dt[dt > 0]))
         self.rate_hz = 1e6 / self.period_us
+        self.last_window = (t, w)
         windows = [w[np.isfinite(w[:, a]), a] for a in range(3)]
         self.reference_std = np.array([np.std(x) for x in windows])
         self.methods = [make_method(self.settings.method, x, self.rate_hz, **self.settings.method_settings)
@@ -368,7 +372,7 @@ class Pipeline:
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
         if self._pending is not None:
             return
-        _, w = self.ring.latest(self.settings.refit_window)
+        t, w = self.ring.latest(self.settings.refit_window)
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):
             self.counters.refits_skipped_motion += 1
             return
@@ -376,7 +380,9 @@ class Pipeline:
         methods = list(self.methods)
 
         def fit() -> list[Any]:
-            return [m.fit(x) for m, x in zip(methods, windows, strict=True)]
+            models = [m.fit(x) for m, x in zip(methods, windows, strict=True)]
+            self._fitted_window = (t, w)
+            return models
 
         if not self.settings.refit_in_thread:
             self._swap(fit())
@@ -395,6 +401,7 @@ class Pipeline:
     def _swap(self, models: list[Any]) -> None:
         for m, model in zip(self.methods, models, strict=True):
             m.swap(model)
+        self.last_window = self._fitted_window
         self.counters.refits += 1
         self.model_version += 1
 

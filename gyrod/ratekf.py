@@ -378,6 +378,11 @@ class RateFilter:
         p[P_SIG0 : P_SIG0 + N_SCALES] = sig
         return p, float(np.mean(w))
 
+    @property
+    def r_current(self) -> float:
+        """Measurement-noise variance R in force, (rad/s)^2."""
+        return float(self._par[P_R])
+
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         z = np.ascontiguousarray(z_rad_s, dtype=np.float64)
         u = np.ascontiguousarray(usable, dtype=np.bool_) & np.isfinite(z)

@@ -526,11 +526,9 @@ class RerunSink:
         self._send_r(pipeline, t_first_us)
         what = f"AR(2) models logged for {', '.join(names)}" if names else "the method exposes no AR(2) model"
         self._event(f"model v{version} in force at sensor t = {t_first_us / 1e6:.3f} s ({what})", t_first_us)
-        t, w = pipeline.ring.latest()
-        before = t < t_first_us
-        window = int(getattr(pipeline.settings, "refit_window", len(t)))
-        t, w = t[before][-window:], w[before][-window:]
-        self._submit(lambda: self._log_bands(t, w))
+        if pipeline.last_window is not None:
+            t, w = pipeline.last_window
+            self._submit(lambda: self._log_bands(t, w))
 
     def _log_bands(self, t_us: npt.NDArray[np.int64], w: npt.NDArray[np.float64]) -> None:
         from gyrod.identify import MIN_WINDOW, decompose  # noqa: PLC0415
