@@ -28,7 +28,6 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
-import numba
 import numpy as np
 import numpy.typing as npt
 import pywt
@@ -99,15 +98,23 @@ class MultiscaleModel:
 
 def decompose(signal: npt.ArrayLike, wavelet: str = WAVELET, depth: int = DEPTH) -> dict[str, npt.NDArray[np.float64]]:
     """Per-scale reconstructions of ``signal``: {'A4', 'D4', 'D3', 'D2', 'D1'} (for depth 4),
-    each the length of the input, summing back to it (eq. 1)."""
+    each the length of the input, summing back to it (eq. 1).
+
+    Equivalent to ``pywt.waverec`` of the coefficients with every other band zeroed, but a
+    band starts its inverse transform at its own level (the levels above it are all zero),
+    so D1 costs one inverse step instead of four."""
     x = np.asarray(signal, dtype=np.float64)
     n = x.shape[0]
     coeffs = pywt.wavedec(x, wavelet, level=depth)
+    details = coeffs[1:]  # cD_depth .. cD_1
     out: dict[str, npt.NDArray[np.float64]] = {}
-    names = [f"A{depth}"] + [f"D{depth - i}" for i in range(depth)]
-    for i, name in enumerate(names):
-        only = [c if j == i else np.zeros_like(c) for j, c in enumerate(coeffs)]
-        out[name] = np.asarray(pywt.waverec(only, wavelet))[:n]
+    for i in range(depth + 1):  # 0: the approximation, i >= 1: cD at level depth + 1 - i
+        rec = coeffs[0] if i == 0 else pywt.idwt(None, details[i - 1], wavelet)
+        for d in details[max(i, 1) if i else 0:]:
+            if rec.shape[0] == d.shape[0] + 1:  # pywt.waverec's length rule
+                rec = rec[:-1]
+            rec = pywt.idwt(rec, None, wavelet)
+        out[f"A{depth}" if i == 0 else f"D{depth + 1 - i}"] = np.asarray(rec[:n])
     return out
 
 
@@ -138,19 +145,6 @@ def stabilise(a1: float, a2: float) -> tuple[float, float, bool]:
     return float(-poly[1]), float(-poly[2]), True
 
 
-@numba.njit(cache=True, fastmath=True)
-def _autocov(d: npt.NDArray[np.float64], lags: int) -> npt.NDArray[np.float64]:
-    """sum_t d[t] d[t - j] for j = 1..lags (one pass, no temporaries)."""
-    out = np.zeros(lags)
-    n = d.shape[0]
-    for j in range(1, lags + 1):
-        acc = 0.0
-        for t in range(j, n):
-            acc += d[t] * d[t - j]
-        out[j - 1] = acc
-    return out
-
-
 def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: int = 2) -> tuple[float, float]:
     """Ljung-Box Q statistic and its chi-square p-value (``lags - fitted`` dof)."""
     n = e.shape[0]
@@ -160,7 +154,7 @@ def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: in
     if c0 <= 0:
         return 0.0, 1.0
     k = np.arange(1, lags + 1)
-    rho = _autocov(d, lags) / c0
+    rho = np.array([d[j:] @ d[:-j] for j in k]) / c0  # BLAS dot products
     q = float(n * (n + 2) * np.sum(rho**2 / (n - k)))
     return q, float(chdtrc(max(lags - fitted, 1), q))  # chi-square survival function
 
