@@ -61,6 +61,10 @@ class DaemonConfig:
     component_id: int = _f("output", "our MAVLink component id (200 = MAV_COMP_ID_IMU)", 200)
     imu_id: int = _f("output", "HIGHRES_IMU id field", 0)
     record: str | None = _f("output", "record every raw input sample to this CSV")
+    # security
+    signing_key: str | None = _f("security", "MAVLink 2 signing key file (32 raw bytes or a passphrase; mode 0600): "
+                                 "sign what we send, reject unsigned/badly signed/replayed input")
+    allow_unsigned: bool = _f("security", "with a signing key, still accept unsigned input (counted)", False)
     # diagnostics
     rerun: str = _f("diagnostics", "rerun logging: off, spawn, connect[=URL], save=FILE.rrd, serve[=PORT]", "off")
     status: str = _f("diagnostics", "live status line on stderr: auto (when a TTY), on, off", "auto")
@@ -209,5 +213,9 @@ def validate(cfg: DaemonConfig) -> None:
                           f"got {cfg.rerun!r}")
     if mode == "save" and "=" not in cfg.rerun:
         raise ConfigError("rerun save needs a file: --rerun save=FILE.rrd")
+    if cfg.signing_key:
+        from gyrod.signing import load_key  # noqa: PLC0415
+
+        load_key(cfg.signing_key)  # ConfigError for a missing, empty or group/other-readable file
     if cfg.status not in ("auto", "on", "off"):
         raise ConfigError(f"status must be auto, on or off, got {cfg.status!r}")

@@ -105,6 +105,15 @@ class DriverSource:
         return dict(c.as_dict()) if hasattr(c, "as_dict") else {k: getattr(c, k) for k in c.__dataclass_fields__}
 
 
+def signing_key(cfg: DaemonConfig) -> bytes | None:
+    """The MAVLink signing key of ``cfg.signing_key`` (None without one)."""
+    if not cfg.signing_key:
+        return None
+    from gyrod.signing import load_key  # noqa: PLC0415
+
+    return load_key(cfg.signing_key)
+
+
 def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
     if cfg.replay:
@@ -125,7 +134,8 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
         raw_units=RawImuUnits(cfg.raw_imu_units),
         counts_to_rad_s=cfg.raw_imu_counts_to_rad_s or None,
     )
-    drv = MavlinkDriver(cfg.mavlink or "", src, system_id=cfg.system_id, component_id=cfg.component_id)
+    drv = MavlinkDriver(cfg.mavlink or "", src, system_id=cfg.system_id, component_id=cfg.component_id,
+                        signing_key=signing_key(cfg), allow_unsigned=cfg.allow_unsigned)
     return DriverSource(drv), MavLost
 
 
@@ -155,6 +165,7 @@ class Daemon:
         self.reconnects = 0
         self.input_down = False
         self.internal_errors = 0
+        self.component = ""  # the sink being written, for the supervisor's log
         self.last_out: OutputBlock | None = None
         self._timers = Timers()
         self._status_stream = status_stream
@@ -170,7 +181,8 @@ class Daemon:
                 from gyrod.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
 
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
-                                                  component_id=self.cfg.component_id, imu_id=self.cfg.imu_id))
+                                                  component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
+                                                  signing_key=signing_key(self.cfg)))
         if self.cfg.record:
             self.recorder = Recorder(self.cfg.record)
         if self.cfg.rerun != "off":
@@ -239,11 +251,15 @@ class Daemon:
             return
         self.last_out = out
         for m in self.mav_sinks:
+            self.component = f"output {m.url}"
             m.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
         for c in self.csv_sinks:
+            self.component = f"output csv:{c.path}"
             c.write(out)
         for d in self.diagnostics:
+            self.component = f"diagnostics {type(d).__name__}"
             d.write(out, self)
+        self.component = "outputs"
 
     def _tick(self, now: float) -> None:
         t = self._timers
@@ -257,6 +273,8 @@ class Daemon:
             self._send_diagnostics(now)
         for d in self.diagnostics:
             d.tick(self)  # health and state changes, also while no sample is output
+        for f in [*self.csv_sinks, *([self.recorder] if self.recorder else [])]:
+            f.flush_if_due()  # at most a second of rows in user space, even when input stops
         if self._status_on and now >= t.status:
             t.status = now + STATUS_PERIOD_S
             self._status_line()
@@ -316,6 +334,7 @@ class Daemon:
                 stage = "pipeline"
                 out = self.pipeline.process(block)
                 stage = "outputs"
+                self.component = stage
                 self._write(block, out)
                 stage = "timers"
                 self._tick(time.monotonic())
@@ -325,7 +344,8 @@ class Daemon:
             except Exception:  # noqa: BLE001 -- the one supervisor: log with the component, carry on
                 self.internal_errors += 1
                 consecutive += 1
-                log.exception("unexpected error in %s (%d in a row)", stage, consecutive)
+                where = self.component if stage == "outputs" and self.component else stage
+                log.exception("unexpected error in %s (%d in a row)", where, consecutive)
                 if consecutive >= MAX_CONSECUTIVE_ERRORS:
                     log.error("giving up after %d consecutive errors", consecutive)
                     return EXIT_INTERNAL

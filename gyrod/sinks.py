@@ -38,15 +38,23 @@ class _CsvWriter:
         opts = pacsv.WriteOptions(include_header=False, quoting_style="none")
         self._writer = pacsv.CSVWriter(self._file, self._schema, write_options=opts)
         self._last_flush = time.monotonic()
+        self._dirty = False
         self.rows = 0
 
     def write(self, arrays: list[np.ndarray]) -> None:
         self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
         self.rows += len(arrays[0])
+        self._dirty = True
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """Flush to the OS if rows are waiting and a second has passed since the last flush
+        (the daemon also calls this from its timers, so rows never wait longer when input stops)."""
         now = time.monotonic()
-        if now - self._last_flush >= FLUSH_EVERY_S:
+        if self._dirty and now - self._last_flush >= FLUSH_EVERY_S:
             self._file.flush()
             self._last_flush = now
+            self._dirty = False
 
     def close(self) -> None:
         self._writer.close()
@@ -57,11 +65,15 @@ class CsvSink:
     """``csv:PATH``: one row per filtered sample (``OUTPUT_COLUMNS``; rates rad/s)."""
 
     def __init__(self, path: str) -> None:
+        self.path = path
         f64, i64 = pa.float64(), pa.int64()
         self._w = _CsvWriter(path, OUTPUT_COLUMNS, [i64, i64, f64, f64, f64, f64, f64, f64, f64, pa.uint32()])
 
     def write(self, out: OutputBlock) -> None:
         self._w.write([out.t_us, out.seq, *out.raw_rad_s.T, *out.rate_rad_s.T, out.temp_c, out.flags])
+
+    def flush_if_due(self) -> None:
+        self._w.flush_if_due()
 
     def close(self) -> None:
         self._w.close()
@@ -82,6 +94,9 @@ class Recorder:
     def write(self, block: SampleBlock) -> None:
         if len(block):
             self._w.write([block.t_us, block.seq, *block.rate_rad_s.T, block.temp_c, block.flags])
+
+    def flush_if_due(self) -> None:
+        self._w.flush_if_due()
 
     def close(self) -> None:
         self._w.close()
