@@ -273,7 +273,8 @@ class Daemon:
             self._send_diagnostics(now)
         for d in self.diagnostics:
             d.tick(self)  # health and state changes, also while no sample is output
-        for f in [*self.csv_sinks, *([self.recorder] if self.recorder else [])]:
+        files: list[CsvSink | Recorder] = [*self.csv_sinks, *([self.recorder] if self.recorder else [])]
+        for f in files:
             f.flush_if_due()  # at most a second of rows in user space, even when input stops
         if self._status_on and now >= t.status:
             t.status = now + STATUS_PERIOD_S
