@@ -74,6 +74,9 @@ def encode_highres_imu(
     t = np.asarray(t_us, np.int64)
     r = np.asarray(rate_rad_s, np.float64).reshape(-1, 3)
     n = t.shape[0]
+    if n <= _SMALL:
+        return _encode_small(enc, t.tolist(), r.tolist(), None if temp_c is None else np.asarray(temp_c).tolist(),
+                             None if temp_valid is None else np.asarray(temp_valid, bool).tolist(), imu_id)
     finite = np.isfinite(r)
     gyro = np.where(finite, r, 0.0)
     fu = (finite * _GYRO_BITS[None, :]).sum(axis=1)
@@ -95,6 +98,37 @@ def encode_highres_imu(
         enc.seq = (enc.seq + 1) % 256
     ends = np.cumsum([len(f) for f in frames], dtype=np.intp)
     return b"".join(frames), ends
+
+
+_SMALL = 8  #: below this many samples plain Python beats numpy's per-call overhead
+_GYRO_BIT_LIST = [int(b) for b in _GYRO_BITS]
+
+
+def _encode_small(enc: Any, t: list[int], r: list[list[float]], temp: list[float] | None,
+                  valid: list[bool] | None, imu_id: int) -> tuple[bytes, npt.NDArray[np.intp]]:
+    """:func:`encode_highres_imu` for a few samples, without numpy (same bytes)."""
+    frames: list[bytes] = []
+    ends: list[int] = []
+    total = 0
+    encode = enc.highres_imu_encode
+    for i, ti in enumerate(t):
+        fu = 0
+        g = r[i]
+        for a in range(3):
+            if math.isfinite(g[a]):
+                fu |= _GYRO_BIT_LIST[a]
+            else:
+                g = [v if k != a else 0.0 for k, v in enumerate(g)]
+        tp = 0.0
+        if temp is not None and math.isfinite(temp[i]) and (valid is None or valid[i]):
+            tp = temp[i]
+            fu |= _TEMP_BIT
+        frame = encode(ti, 0, 0, 0, g[0], g[1], g[2], 0, 0, 0, 0, 0, 0, tp, fu, imu_id).pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        frames.append(frame)
+        total += len(frame)
+        ends.append(total)
+    return b"".join(frames), np.array(ends, np.intp)
 
 
 class SinkState(enum.Enum):

@@ -154,3 +154,23 @@ def test_bad_urls() -> None:
     for url in ("tcp:127.0.0.1:5760", "udpout:127.0.0.1", "udpout:127.0.0.1:0", "nonsense"):
         with pytest.raises(ConfigError):
             MavlinkSink(url)
+
+
+def test_small_block_encoder_gives_the_same_bytes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The plain-Python path for a few samples and the numpy path produce identical frames."""
+    import gyrod.mavout as mo
+
+    rng = np.random.default_rng(4)
+    for n in (1, 3, mo._SMALL):
+        t = np.arange(n) * 1000
+        r = rng.normal(size=(n, 3))
+        r[0, 1] = np.nan
+        tc = rng.normal(25, 1, n)
+        tc[-1] = np.nan
+        valid = rng.random(n) > 0.3
+        small = mo.encode_highres_imu(mav.common.MAVLink(None, srcSystem=1, srcComponent=200), t, r, tc, valid)
+        monkeypatch.setattr(mo, "_SMALL", 0)
+        vec = mo.encode_highres_imu(mav.common.MAVLink(None, srcSystem=1, srcComponent=200), t, r, tc, valid)
+        monkeypatch.undo()
+        assert small[0] == vec[0]
+        np.testing.assert_array_equal(small[1], vec[1])
