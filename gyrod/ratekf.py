@@ -37,8 +37,8 @@ from gyrod.samples import RAD_PER_DEG
 N_SCALES = 7
 
 # ---- state vector layout ------------------------------------------------------------------
-#: rate-model states: omega and its first two derivatives (order <= NX)
-NX = 3
+#: rate-model states (at most): band model of order <= NX - 1 plus the level
+NX = 8
 S_MODE, S_B, S_LAM, S_M, S_V, S_HOLD, S_NREST = range(7)
 S_X = 7  # NX rate-model states
 S_P = S_X + NX  # NX x NX covariance, row-major
@@ -50,7 +50,8 @@ STATE_LEN = S_E0 + N_SCALES
  P_GATE2, P_RESTW, P_RESTK2, P_HOLDN, P_ORDER) = range(16)
 P_F = 16  # NX x NX transition matrix
 P_Q = P_F + NX * NX  # NX x NX unit process-noise matrix (q = 1)
-P_SIG0 = P_Q + NX * NX  # thresholds sigma_j (rad/s)
+P_P0 = P_Q + NX * NX  # NX x NX covariance on (re)start, for omega = y exactly known to R
+P_SIG0 = P_P0 + NX * NX  # thresholds sigma_j (rad/s)
 PAR_LEN = P_SIG0 + N_SCALES
 
 
@@ -58,6 +59,11 @@ PAR_LEN = P_SIG0 + N_SCALES
 class RateFilterSettings:
     """Tuning of ``ms-rate`` (one tuning for every scenario and axis; defaults are the tuned values).
 
+    ``model``             ``"poly"`` (default, eq. 2-4) or ``"band"`` (eq. 2b, opt-in: omega = a
+                          type-2 level + a Butterworth-``band_order`` process of corner ``band_hz``;
+                          lambda = log10 of its SNR; about 5x slower in motion, see the doc).
+    ``band_order``, ``band_hz``, ``level_hz``, ``start_lam``  the band model's order, corner (Hz),
+                          level bandwidth at lambda = 0 (Hz) and the lambda of its start covariance.
     ``order``             states of the rate model: omega and order-1 derivatives, white noise
                           on the order-th derivative (1, 2 or 3).
     ``bias_tau_s``        time constant of bias tracking at rest (s).  Longer: less noise in b,
@@ -79,7 +85,12 @@ class RateFilterSettings:
     ``rest_hold_s``       ... continuously for rest_hold_s seconds.
     """
 
+    model: str = "poly"
     order: int = 3
+    band_order: int = 6
+    band_hz: float = 3.0
+    level_hz: float = 1.5
+    start_lam: float = 4.0
     bias_tau_s: float = 300.0
     detect_k: float = 5.5
     bias_floor_dps: float = 0.01
@@ -153,8 +164,6 @@ def _rest_reset(st: FloatArray) -> None:
 def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     """Motion begins (or a rate step): restart the rate model on the measurement y."""
     n = int(par[P_ORDER])
-    t = par[P_T]
-    r = par[P_R]
     st[S_MODE] = 1.0
     st[S_LAM] = par[P_LAMENTRY]
     for i in range(NX * NX):
@@ -162,11 +171,9 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     for i in range(NX):
         st[S_X + i] = 0.0
     st[S_X] = y
-    # omega known to R; each derivative as poorly as differencing would give it
-    scale = r
     for i in range(n):
-        st[S_P + i * NX + i] = scale
-        scale = scale * 4.0 / (t * t)
+        for j in range(n):
+            st[S_P + i * NX + j] = par[P_P0 + i * NX + j]
     st[S_M] = 0.0
     st[S_V] = 1.0
     st[S_HOLD] = 0.0
@@ -185,6 +192,12 @@ def _run_block(
     p = np.empty((NX, NX))
     fp = np.empty((NX, NX))
     kg = np.empty(NX)
+    f = np.empty((NX, NX))
+    q1 = np.empty((NX, NX))
+    for i in range(NX):
+        for j in range(NX):
+            f[i, j] = par[P_F + i * NX + j]
+            q1[i, j] = par[P_Q + i * NX + j]
     for k in range(z.shape[0]):
         ok = usable[k]
         nu = math.nan
@@ -210,24 +223,25 @@ def _run_block(
         else:
             # ---- motion: rate model with fuzzy-steered process noise (eq. 2-4, 9-11)
             q = par[P_QREF] * 10.0 ** st[S_LAM]
-            # predict x = F x, P = F P F' + q Q1
+            # predict x = F x, P = F P F' + q Q1 (upper triangle, mirrored)
             for i in range(n):
                 acc = 0.0
                 for j in range(n):
-                    acc += par[P_F + i * NX + j] * st[S_X + j]
+                    acc += f[i, j] * st[S_X + j]
                 x[i] = acc
             for i in range(n):
                 for j in range(n):
                     acc = 0.0
                     for m in range(n):
-                        acc += par[P_F + i * NX + m] * st[S_P + m * NX + j]
+                        acc += f[i, m] * st[S_P + m * NX + j]
                     fp[i, j] = acc
             for i in range(n):
-                for j in range(n):
-                    acc = q * par[P_Q + i * NX + j]
+                for j in range(i, n):
+                    acc = q * q1[i, j]
                     for m in range(n):
-                        acc += fp[i, m] * par[P_F + j * NX + m]
+                        acc += fp[i, m] * f[j, m]
                     p[i, j] = acc
+                    p[j, i] = acc
             if ok:
                 y = z[k] - st[S_B]
                 nu = y - x[0]
@@ -251,11 +265,13 @@ def _run_block(
                         kg[i] = p[i, 0] / sv
                         x[i] += kg[i] * nu
                     for i in range(n):
-                        for j in range(n):
-                            fp[i, j] = p[i, j] - kg[i] * p[0, j]
+                        for j in range(i, n):
+                            v = p[i, j] - 0.5 * (kg[i] * p[0, j] + kg[j] * p[0, i])
+                            fp[i, j] = v
+                            fp[j, i] = v
                     for i in range(n):
                         for j in range(n):
-                            p[i, j] = 0.5 * (fp[i, j] + fp[j, i])
+                            p[i, j] = fp[i, j]
             for i in range(n):
                 st[S_X + i] = x[i]
                 for j in range(n):
@@ -277,7 +293,8 @@ def _run_block(
 
 def _model_matrices(order: int, t: float) -> tuple[FloatArray, FloatArray]:
     """Transition F and unit process noise Q1 (white noise on the order-th derivative of
-    omega, spectral density 1) of the discretised rate model (eq. 2-3), padded to NX x NX."""
+    omega, spectral density 1) of the discretised polynomial rate model (eq. 2-3), padded to
+    NX x NX."""
     f = np.zeros((NX, NX))
     q = np.zeros((NX, NX))
     for i in range(order):
@@ -289,6 +306,70 @@ def _model_matrices(order: int, t: float) -> tuple[FloatArray, FloatArray]:
             b = order - 1 - j
             q[i, j] = t ** (a + b + 1) / ((a + b + 1) * math.factorial(a) * math.factorial(b))
     return f, q
+
+
+def _band_matrices(m: int, band_hz: float, level_hz: float, t: float
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The band rate model (eq. 2b): omega = c + s, s a Butterworth-m process of corner
+    band_hz (white noise through b0 / a(p)), c a level with white noise on its second
+    derivative (a type-2 tracker for slow motion).
+
+    States (after the change of basis that puts omega first):
+    x = [c + s, c', s', ..., s^(m-1), s].  Returns F, Q1 and Sigma1, all NX x NX: Q1 is scaled
+    so that the stationary variance of s is 1 at q = 1 (so q = R 10^lambda gives s the
+    signal-to-noise ratio 10^lambda) and the level alone would be tracked with bandwidth
+    ~ level_hz 10^(lambda/4); Sigma1 is the stationary covariance of x - [c, c', 0...] at q = 1
+    (the start covariance)."""
+    from scipy import linalg as sla
+    from scipy import signal as ssig
+
+    wc = 2.0 * math.pi * band_hz
+    _, a = ssig.butter(m, wc, analog=True)
+    a = np.asarray(a, dtype=np.float64) / a[0]  # s^m + a1 s^(m-1) + ... + am
+    k = m + 2  # u = [c, c', s, s', ..., s^(m-1)]
+    ac = np.zeros((k, k))
+    ac[0, 1] = 1.0
+    for i in range(2, m + 1):
+        ac[i, i + 1] = 1.0
+    ac[m + 1, 2:] = -a[::-1][:m]
+    bc = np.zeros((k, 1))
+    bc[m + 1, 0] = a[-1]  # unit DC gain
+    # stationary variance of s for unit white-noise intensity
+    sig_s = sla.solve_continuous_lyapunov(ac[2:, 2:], -bc[2:] @ bc[2:].T)
+    bc /= math.sqrt(sig_s[0, 0])
+    sig_s /= sig_s[0, 0]
+    # Van Loan discretisation of the band part; the level's block in closed form
+    mm = np.zeros((2 * k, 2 * k))
+    mm[:k, :k] = -ac
+    mm[:k, k:] = bc @ bc.T
+    mm[k:, k:] = ac.T
+    em = sla.expm(mm * t)
+    fd = em[k:, k:].T
+    qd = fd @ em[:k, k:]
+    ql = t * (2.0 * math.pi * level_hz) ** 4
+    qd[0, 0] = ql * t**3 / 3.0
+    qd[0, 1] = qd[1, 0] = ql * t**2 / 2.0
+    qd[1, 1] = ql * t
+    su = np.zeros((k, k))
+    su[2:, 2:] = sig_s
+    # change of basis: x = tm u
+    tm = np.zeros((k, k))
+    tm[0, 0] = 1.0
+    tm[0, 2] = 1.0
+    tm[1, 1] = 1.0
+    for i in range(2, m + 1):
+        tm[i, i + 1] = 1.0
+    tm[m + 1, 2] = 1.0
+    ti = np.linalg.inv(tm)
+    f = np.zeros((NX, NX))
+    q = np.zeros((NX, NX))
+    s1 = np.zeros((NX, NX))
+    f[:k, :k] = tm @ fd @ ti
+    qx = tm @ qd @ tm.T
+    q[:k, :k] = 0.5 * (qx + qx.T)
+    sx = tm @ su @ tm.T
+    s1[:k, :k] = 0.5 * (sx + sx.T)
+    return f, q, s1
 
 
 # ---- identification on the still window -------------------------------------------------
@@ -353,16 +434,39 @@ class RateFilter:
         t = 1.0 / fs
         r, sig = _scale_sigmas(w, fs, s)
         p = np.zeros(PAR_LEN)
-        if s.order not in (1, 2, 3):
-            raise ValueError("order must be 1, 2 or 3")
         p[P_T] = t
         p[P_R] = r
-        p[P_ORDER] = s.order
-        # bandwidth of the steady-state filter ~ (q / (R T))^(1 / (2 order))  (eq. 4)
-        p[P_QREF] = r * t * (2.0 * math.pi * s.ref_bandwidth_hz) ** (2 * s.order)
-        f, q1 = _model_matrices(s.order, t)
+        p0 = np.zeros((NX, NX))
+        if s.order not in (1, 2, 3):
+            raise ValueError("order must be 1, 2 or 3")
+        if s.model == "poly":
+            p[P_ORDER] = s.order
+            # bandwidth of the steady-state filter ~ (q / (R T))^(1 / (2 order))  (eq. 4)
+            p[P_QREF] = r * t * (2.0 * math.pi * s.ref_bandwidth_hz) ** (2 * s.order)
+            f, q1 = _model_matrices(s.order, t)
+            # omega known to R; each derivative as poorly as differencing would give it
+            for i in range(s.order):
+                p0[i, i] = r * (4.0 / (t * t)) ** i
+        elif s.model == "band":
+            if not 1 <= s.band_order <= NX - 2:
+                raise ValueError(f"band_order must be 1..{NX - 2}")
+            if not 0 < s.band_hz < 0.5 * fs or not s.level_hz > 0:
+                raise ValueError("band_hz must be in (0, rate/2) and level_hz positive")
+            p[P_ORDER] = s.band_order + 2
+            p[P_QREF] = r  # lambda = log10 of the band process's signal-to-noise ratio
+            f, q1, s1 = _band_matrices(s.band_order, s.band_hz, s.level_hz, t)
+            # omega = y known to R; c absorbs the split, so omega is uncorrelated with s;
+            # the level's slope as poorly as differencing would give it
+            p0 = r * 10.0**s.start_lam * s1
+            p0[0, :] = 0.0
+            p0[:, 0] = 0.0
+            p0[0, 0] = r
+            p0[1, 1] = 4.0 * r / (t * t)
+        else:
+            raise ValueError("model must be 'band' or 'poly'")
         p[P_F : P_F + NX * NX] = f.ravel()
         p[P_Q : P_Q + NX * NX] = q1.ravel()
+        p[P_P0 : P_P0 + NX * NX] = p0.ravel()
         p[P_GB] = 1.0 - math.exp(-t / s.bias_tau_s)
         p[P_KON] = s.detect_k
         p[P_LAMMIN] = s.lam_min

@@ -48,6 +48,24 @@ def test_block_split_invariant_with_gaps_and_unusable() -> None:
     assert whole.moving.any() and not whole.moving.all()
 
 
+def test_band_model_block_split_invariant_and_causal() -> None:
+    still, z = _synthetic()
+    u = np.ones(z.size, bool)
+    whole = make_rate_filter(still, FS, model="band").process(z, u)
+    m = make_rate_filter(still, FS, model="band")
+    cuts = [0, 1, 777, 2500, 9001, z.size]
+    got = np.concatenate([m.process(z[a:b], u[a:b]).rate_rad_s
+                          for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
+    assert np.array_equal(got, whole.rate_rad_s)
+    assert np.all(np.isfinite(whole.rate_rad_s)) and whole.moving.any()
+    z2 = z.copy()
+    z2[9000:] += 0.1
+    out = make_rate_filter(still, FS, model="band").process(z2, u).rate_rad_s
+    assert np.array_equal(out[:9000], whole.rate_rad_s[:9000])
+    with pytest.raises(ValueError):
+        make_rate_filter(still, FS, model="band", band_order=9)
+
+
 def test_causal() -> None:
     still, z = _synthetic()
     u = np.ones(z.size, bool)
