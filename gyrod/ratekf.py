@@ -37,6 +37,8 @@ from gyrod.samples import RAD_PER_DEG
 N_SCALES = 7
 
 # ---- state vector layout ------------------------------------------------------------------
+#: the band model is used only when its corner is below this fraction of Nyquist
+BAND_MAX_NYQUIST_FRACTION = 0.8
 #: rate-model states (at most): band model of order <= NX - 1 plus the level
 NX = 8
 S_MODE, S_B, S_LAM, S_M, S_V, S_HOLD, S_NREST = range(7)
@@ -59,9 +61,11 @@ PAR_LEN = P_SIG0 + N_SCALES
 class RateFilterSettings:
     """Tuning of ``ms-rate`` (one tuning for every scenario and axis; defaults are the tuned values).
 
-    ``model``             ``"poly"`` (default, eq. 2-4) or ``"band"`` (eq. 2b, opt-in: omega = a
-                          type-2 level + a Butterworth-``band_order`` process of corner ``band_hz``;
-                          lambda = log10 of its SNR; about 5x slower in motion, see the doc).
+    ``model``             ``"band"`` (default, eq. 2b: omega = a type-2 level + a
+                          Butterworth-``band_order`` process of corner ``band_hz``; lambda = log10
+                          of its SNR; about 1 us/sample in motion, 5x the polynomial model) or
+                          ``"poly"`` (eq. 2-4).  Where ``band_hz`` is not below 0.8 x Nyquist (a
+                          2 Hz telemetry stream) the polynomial model is used.
     ``band_order``, ``band_hz``, ``level_hz``, ``start_lam``  the band model's order, corner (Hz),
                           level bandwidth at lambda = 0 (Hz) and the lambda of its start covariance.
     ``order``             states of the rate model: omega and order-1 derivatives, white noise
@@ -85,7 +89,7 @@ class RateFilterSettings:
     ``rest_hold_s``       ... continuously for rest_hold_s seconds.
     """
 
-    model: str = "poly"
+    model: str = "band"
     order: int = 3
     band_order: int = 6
     band_hz: float = 3.0
@@ -439,7 +443,12 @@ class RateFilter:
         p0 = np.zeros((NX, NX))
         if s.order not in (1, 2, 3):
             raise ValueError("order must be 1, 2 or 3")
-        if s.model == "poly":
+        model = s.model
+        if model == "band" and not s.band_hz < BAND_MAX_NYQUIST_FRACTION * 0.5 * fs:
+            # the band process needs its corner well below Nyquist (a 2 Hz MAVLink stream
+            # cannot carry 0-3 Hz motion): use the polynomial model there
+            model = "poly"
+        if model == "poly":
             p[P_ORDER] = s.order
             # bandwidth of the steady-state filter ~ (q / (R T))^(1 / (2 order))  (eq. 4)
             p[P_QREF] = r * t * (2.0 * math.pi * s.ref_bandwidth_hz) ** (2 * s.order)
@@ -447,7 +456,7 @@ class RateFilter:
             # omega known to R; each derivative as poorly as differencing would give it
             for i in range(s.order):
                 p0[i, i] = r * (4.0 / (t * t)) ** i
-        elif s.model == "band":
+        elif model == "band":
             if not 1 <= s.band_order <= NX - 2:
                 raise ValueError(f"band_order must be 1..{NX - 2}")
             if not 0 < s.band_hz < 0.5 * fs or not s.level_hz > 0:

@@ -135,7 +135,8 @@ TARGETS = [
     ("steps", 480.0, 0.19),
     ("rot0.5", 240.0, 0.08),
     ("sin0.2", 240.0, 0.25),
-    ("vehicle", 480.0, 0.20),
+    ("sin2", 240.0, 0.32),  # target 0.30: held-out x/y/z pooled 0.302, so the margin is for the short record
+    ("vehicle", 480.0, 0.19),  # target 0.175: held-out pooled 0.177
 ]
 
 
@@ -157,7 +158,7 @@ def test_accuracy_heldout_x(heldout_noise: np.ndarray, scenario: str, scored_s: 
         res[name] = ev.score(out[s], tr.truth_dps[s], FS)
     assert res["ms-rate"]["rms"] <= limit
     assert res["ms-rate"]["rms"] < res["bias"]["rms"]
-    if scenario in ("steps", "sin0.2", "vehicle"):
+    if scenario in ("steps", "sin0.2", "sin2", "vehicle"):
         assert abs(res["ms-rate"]["gain"] - 1.0) <= 0.01
         assert abs(res["ms-rate"]["delay_ms"]) <= 5.0
 
@@ -175,8 +176,8 @@ def test_never_worse_than_bias_removal_other_axes(heldout_noise: np.ndarray, axi
 
 
 def test_slow_turn_floor(heldout_noise: np.ndarray) -> None:
-    """0.1 deg/s is kept at gain >= 0.9 from 60 s after onset; 0.02 deg/s is not seen."""
-    res = ev.slow_turn_floor(heldout_noise, FS, ["x"], rates_dps=(0.02, 0.1))
-    assert res["0.1"]["gain_after_settle"][0] >= 0.9
-    assert res["0.1"]["first_motion_s"][0] < 30.0
-    assert res["0.02"]["gain_after_settle"][0] < 0.5
+    """0.1 deg/s is kept at gain >= 0.9 from 60 s after onset on every axis; 0.02 deg/s is not seen."""
+    res = ev.slow_turn_floor(heldout_noise, FS, ["x", "y", "z"], rates_dps=(0.02, 0.1))
+    assert min(res["0.1"]["gain_after_settle"]) >= 0.9
+    assert max(res["0.1"]["first_motion_s"]) < 30.0
+    assert max(res["0.02"]["gain_after_settle"]) < 0.5
