@@ -44,8 +44,12 @@ import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
+# imported here, not on the worker at the first refresh: gyrod.allan pulls in allantools and
+# scipy.optimize (~50 MB resident, measured), which must be paid at start-up, not mid-run
+from gyrod.allan import AllanDeviation, allan_deviation, fit_noise_terms
 from gyrod.console import err
 from gyrod.errors import ConfigError
+from gyrod.identify import MIN_WINDOW, decompose
 from gyrod.pipeline import OutputBlock
 from gyrod.ring import RingBuffer
 
@@ -531,8 +535,6 @@ class RerunSink:
             self._submit(lambda: self._log_bands(t, w))
 
     def _log_bands(self, t_us: npt.NDArray[np.int64], w: npt.NDArray[np.float64]) -> None:
-        from gyrod.identify import MIN_WINDOW, decompose  # noqa: PLC0415
-
         for a, axis in enumerate(AXES):
             ok = np.isfinite(w[:, a])
             x, tx = w[ok, a], t_us[ok]
@@ -562,8 +564,6 @@ class RerunSink:
 
     def _log_allan(self, raw: npt.NDArray[np.float64], comp: npt.NDArray[np.float64], rate_hz: float,
                    t_us: int) -> None:
-        from gyrod.allan import fit_noise_terms  # noqa: PLC0415
-
         times = self._times(np.array([t_us], np.int64), np.array([time.time()]))
         self.rec.set_time(SENSOR_TIMELINE, duration=t_us * 1e-6)  # for rec.log (time context of this thread)
         self.rec.set_time(WALL_TIMELINE, timestamp=time.time())
@@ -715,8 +715,6 @@ def cheap_allan(rate_dps: npt.NDArray[np.float64], rate_hz: float) -> Any:
     ``ALLAN_AVERAGE`` samples; within ~1 % of the fully overlapping estimate, checked in
     tests/test_rerun.py).  Records up to 2 x ``ALLAN_SHORT_SAMPLES`` go to
     :func:`gyrod.allan.allan_deviation` whole."""
-    from gyrod.allan import AllanDeviation, allan_deviation  # noqa: PLC0415
-
     x = np.asarray(rate_dps, np.float64)
     n = x.shape[0]
     if n <= 2 * ALLAN_SHORT_SAMPLES:
