@@ -23,6 +23,8 @@ the pipeline re-anchors its time (``time_resets``).
 from __future__ import annotations
 
 import errno
+import os
+import select
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -74,6 +76,10 @@ class ByteSource(Protocol):
     def in_waiting(self) -> int: ...
 
 
+#: most bytes taken per wake-up (about 3,000 binary frames)
+READ_CHUNK = 65536
+
+
 class SerialDriver:
     """The sampler board on a serial port, decoded block by block.
 
@@ -111,7 +117,6 @@ class SerialDriver:
         self._ooo_run = 0
         self._injected = source
         self._port: serial.Serial | None = None
-        self._timeout_s: float | None = None
 
     @property
     def is_open(self) -> bool:
@@ -134,7 +139,6 @@ class SerialDriver:
             self._port = serial.Serial(self.port_path, self.baud, timeout=0.0)
         except OSError as e:  # serial.SerialException is an OSError
             raise DeviceLost(self.port_path, f"cannot open: {e}", _errno_of(e)) from e
-        self._timeout_s = 0.0
         self.opens += 1
         if self._last_seq is not None:  # a reopen after samples: fresh decoder, re-anchored
             self._totals.add(self._decoder.finish())
@@ -156,18 +160,25 @@ class SerialDriver:
         if port is None:
             raise DeviceLost(self.port_path, "port is not open")
         try:
-            if self._timeout_s != timeout_s:
-                port.timeout = timeout_s
-                self._timeout_s = timeout_s
-            data = port.read(max(port.in_waiting, 1))
-            if data:
-                waiting = port.in_waiting  # what arrived meanwhile: same wake-up
-                if waiting:
-                    data += port.read(waiting)
+            data = self._read_fd(port.fileno(), timeout_s)
         except OSError as e:
             self._drop_port()
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
         return self._continue(self._decoder.feed(data))
+
+    @staticmethod
+    def _read_fd(fd: int, timeout_s: float) -> bytes:
+        """Everything waiting on the port's file descriptor, waiting up to ``timeout_s`` for
+        the first byte.  Straight ``select`` + ``os.read`` (pyserial opened and configured the
+        port; its ``read`` costs tens of microseconds of Python per wake-up).  Readable with
+        no data is an unplugged device, as pyserial reports it."""
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        if not ready:
+            return b""
+        data = os.read(fd, READ_CHUNK)
+        if not data:
+            raise OSError(errno.EIO, "device reports readiness to read but returned no data")
+        return data
 
     def _continue(self, block: SampleBlock) -> SampleBlock:
         """Shift a fresh decoder's numbering (after a reopen) to continue the stream's."""
@@ -203,7 +214,6 @@ class SerialDriver:
 
     def _drop_port(self) -> None:
         port, self._port = self._port, None
-        self._timeout_s = None
         if port is not None:
             try:
                 port.close()
