@@ -291,6 +291,8 @@ class MavlinkDriver:
             source_system=self.system_id,
             source_component=self.component_id,
             baud=self.baud,
+            retries=0,  # one connect attempt: the daemon's reconnect loop owns the backoff (pymavlink's
+            # mavtcp otherwise sleeps reconnect_delay = 1 s between its own retries, printing on stdout)
         )
         self._conn.robust_parsing = True
         self._conn.mav.robust_parsing = True

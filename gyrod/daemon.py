@@ -16,10 +16,11 @@ import logging
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from functools import partial
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError
@@ -29,6 +30,7 @@ from gyrod.samples import SampleBlock
 from gyrod.sinks import CsvSink, Recorder
 
 log = logging.getLogger("gyrod")
+T = TypeVar("T")
 
 STALL_S = 1.0
 HEARTBEAT_PERIOD_S = 1.0
@@ -165,7 +167,7 @@ class Daemon:
         self.reconnects = 0
         self.input_down = False
         self.internal_errors = 0
-        self.component = ""  # the sink being written, for the supervisor's log
+        self._failed_this_round = False
         self.last_out: OutputBlock | None = None
         self._timers = Timers()
         self._status_stream = status_stream
@@ -244,22 +246,22 @@ class Daemon:
             log.warning("input back after reconnect #%d", self.reconnects)
             return
 
-    def _write(self, block: SampleBlock, out: OutputBlock | None) -> None:
-        if self.recorder is not None:
-            self.recorder.write(block)
+    def _outputs(self, block: SampleBlock, out: OutputBlock | None) -> list[tuple[str, Callable[[], object]]]:
+        """(component name, write) for every sink this iteration: the recorder gets every
+        input block (even when the pipeline failed), the others the filtered samples."""
+        steps: list[tuple[str, Callable[[], object]]] = []
+        if self.recorder is not None and len(block):
+            steps.append((f"record {self.cfg.record}", partial(self.recorder.write, block)))
         if out is None or len(out) == 0:
-            return
+            return steps
         self.last_out = out
         for m in self.mav_sinks:
-            self.component = f"output {m.url}"
-            m.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
+            steps.append((f"output {m.url}", partial(m.send_samples, out.t_us, out.rate_rad_s, out.temp_c, out.flags)))
         for c in self.csv_sinks:
-            self.component = f"output csv:{c.path}"
-            c.write(out)
+            steps.append((f"output csv:{c.path}", partial(c.write, out)))
         for d in self.diagnostics:
-            self.component = f"diagnostics {type(d).__name__}"
-            d.write(out, self)
-        self.component = "outputs"
+            steps.append((f"diagnostics {type(d).__name__}", partial(d.write, out, self)))
+        return steps
 
     def _tick(self, now: float) -> None:
         t = self._timers
@@ -323,33 +325,39 @@ class Daemon:
             "wall_s": time.monotonic() - self.started,
         }
 
+    def _guard(self, component: str, step: Callable[[], T], fallback: T) -> T:
+        """Run one component's step; the one broad ``except`` of the code base.  An
+        unexpected error is logged with the component's name and counted, and the loop
+        carries on with ``fallback`` (each sink is guarded on its own, so one failing sink
+        costs the others nothing).  GyrodError (configuration, device) propagates."""
+        try:
+            return step()
+        except GyrodError:
+            raise
+        except Exception:  # noqa: BLE001 -- the supervisor: log with the component, carry on
+            self.internal_errors += 1
+            self._failed_this_round = True
+            log.exception("unexpected error in %s", component)
+            return fallback
+
     def run(self) -> int:
-        """The supervisor loop; returns the exit code."""
+        """The supervisor loop (input -> pipeline -> each sink -> timers); returns the exit
+        code: 0, or 1 after ``MAX_CONSECUTIVE_ERRORS`` iterations in a row with an error."""
         consecutive = 0
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self.request_stop)
+        empty = SampleBlock.empty()
         while not self.stop_requested and not self.source.finished:
-            stage = "input"
-            try:
-                block = self._read()
-                stage = "pipeline"
-                out = self.pipeline.process(block)
-                stage = "outputs"
-                self.component = stage
-                self._write(block, out)
-                stage = "timers"
-                self._tick(time.monotonic())
-                consecutive = 0
-            except GyrodError:
-                raise
-            except Exception:  # noqa: BLE001 -- the one supervisor: log with the component, carry on
-                self.internal_errors += 1
-                consecutive += 1
-                where = self.component if stage == "outputs" and self.component else stage
-                log.exception("unexpected error in %s (%d in a row)", where, consecutive)
-                if consecutive >= MAX_CONSECUTIVE_ERRORS:
-                    log.error("giving up after %d consecutive errors", consecutive)
-                    return EXIT_INTERNAL
+            self._failed_this_round = False
+            block = self._guard("input", self._read, empty)
+            out = self._guard("pipeline", partial(self.pipeline.process, block), None)
+            for component, write in self._outputs(block, out):
+                self._guard(component, write, None)
+            self._guard("timers", partial(self._tick, time.monotonic()), None)
+            consecutive = consecutive + 1 if self._failed_this_round else 0
+            if consecutive >= MAX_CONSECUTIVE_ERRORS:
+                log.error("giving up after %d iterations in a row with an unexpected error", consecutive)
+                return EXIT_INTERNAL
         self.pipeline.wait_refit()
         if self._status_on:
             (self._status_stream or sys.stderr).write("\n")

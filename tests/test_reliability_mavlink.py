@@ -319,9 +319,6 @@ def test_tcp_input_reset_by_the_server_reconnects_with_capped_backoff() -> None:
     assert "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="drivers/mavlink_in.py opens tcp: with pymavlink's default retries=3, "
-                   "reconnect_delay=1 s (2 s blocked per attempt, 'sleeping' printed on stdout); "
-                   "fix: retries=0 in MavlinkDriver.open (/tmp/issue6b-lead-patch.diff), not applied here")
 def test_tcp_connect_attempt_does_not_block_the_heartbeat() -> None:
     """While the TCP server is gone the daemon keeps its 1 Hz heartbeat (CRITICAL): one
     connect attempt must not sleep.  pymavlink's ``mavtcp`` retries ``retries`` (3) times

@@ -1,8 +1,8 @@
 """``--rerun serve`` in a real browser: headless Chromium renders the web viewer, driven over its
 DevTools protocol on a pipe (``--remote-debugging-pipe``: JSON messages separated by NUL on fds
 3 and 4, stdlib only).  The screenshot must not be blank inside the plot area, must show the x
-axis' compensated-rate colour, and is kept under ``artifacts/`` (and copied to
-``docs/rerun-layout.png``).  Skips with the reason when Chromium is absent
+axis' compensated-rate colour, and is kept under ``artifacts/`` (copied to
+``docs/rerun-layout.png``, the README's picture, when ``GYROD_UPDATE_SCREENSHOT=1``).  Skips with the reason when Chromium is absent
 (``.ci/install-chromium.sh`` installs it)."""
 
 from __future__ import annotations
@@ -194,7 +194,8 @@ def test_serve_renders_in_headless_chromium(tmp_path: Path) -> None:
         assert score > 8.0, f"plot area looks blank (pixel std {score:.2f}); see {shot}"
         assert _colour_pixels(area, COLOURS["x"]) > 200, f"no x-axis compensated trace in the plot; see {shot}"
         assert _colour_pixels(_allan_area(img), COLOURS["x"]) > 50, f"no compensated Allan curve; see {shot}"
-        shutil.copyfile(shot, ROOT / "docs" / "rerun-layout.png")
+        if os.environ.get("GYROD_UPDATE_SCREENSHOT") == "1":
+            shutil.copyfile(shot, ROOT / "docs" / "rerun-layout.png")
     finally:
         if cdp is not None:
             cdp.close()

@@ -1,4 +1,5 @@
-"""The supervisor (:meth:`gyrod.daemon.Daemon.run`): an unexpected error in one component is
+"""The supervisor (:meth:`gyrod.daemon.Daemon.run` guarding each component with
+:meth:`~gyrod.daemon.Daemon._guard`): an unexpected error in one component is
 logged with that component's name, counted in ``internal_errors``, and the loop carries on;
 after ``MAX_CONSECUTIVE_ERRORS`` failures in a row it gives up with exit code 1.  Run
 in-process on a seeded replay at ``--speed max`` (blocks of 4096 samples).
@@ -108,8 +109,6 @@ def test_a_failing_sink_is_named_counted_and_the_others_keep_getting_blocks(
     msgs = [r for r in caplog.records if "unexpected error" in r.getMessage()]
     assert len(msgs) == len(fail_at)
     assert all("diagnostics FlakySink" in r.getMessage() for r in msgs), [r.getMessage() for r in msgs]
-    assert [r.getMessage().rsplit("(", 1)[1] for r in msgs] == ["1 in a row)", "1 in a row)", "2 in a row)",
-                                                                "1 in a row)"]
     assert all(r.exc_info and "injected failure" in str(r.exc_info[1]) for r in msgs)
     # the run carried on to the end of the log: every block reached the csv sink (written
     # before the diagnostics) and the recorder, and the flaky sink took every block it did not fail on
@@ -122,7 +121,7 @@ def test_a_failing_sink_is_named_counted_and_the_others_keep_getting_blocks(
     assert len(flaky.taken) == flaky.calls - len(fail_at)
 
 
-def test_a_failing_csv_sink_is_named_and_later_blocks_reach_the_next_sink(
+def test_a_failing_csv_sink_is_named_and_costs_the_next_sink_nothing(
         replay_log: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture,
         monkeypatch: pytest.MonkeyPatch) -> None:
     d = make_daemon(replay_log, tmp_path, "bad", "good")
@@ -147,13 +146,13 @@ def test_a_failing_csv_sink_is_named_and_later_blocks_reach_the_next_sink(
     assert len(msgs) == 2 and all(f"output csv:{tmp_path / 'bad.csv'}" in m for m in msgs), msgs
     c = d.pipeline.counters
     bad_t, good_t = read_t(tmp_path / "bad.csv"), read_t(tmp_path / "good.csv")
-    # the sink after the failing one misses exactly the blocks the failure cut short (the
-    # supervisor catches around the whole output stage), and gets every later block
-    assert np.array_equal(bad_t, good_t)
-    assert good_t.size < c.samples_out
+    # each sink is guarded on its own: the one after the failing one gets every block, the
+    # failing one misses exactly the two blocks it failed on
+    assert good_t.size == c.samples_out
+    assert np.isin(bad_t, good_t).all() and 0 < good_t.size - bad_t.size < c.samples_out
     assert calls[0] > 6
     assert np.all(np.diff(good_t) > 0)
-    # the recorder is written first: every raw sample is still on disk
+    # the recorder is guarded on its own too: every raw sample is still on disk
     assert read_t(tmp_path / "rec.csv").size == c.samples_in == N
 
 
@@ -171,7 +170,7 @@ def test_after_max_consecutive_errors_the_run_ends_with_exit_code_1(
     assert d.internal_errors == MAX_CONSECUTIVE_ERRORS
     assert flaky.calls == 2 + MAX_CONSECUTIVE_ERRORS
     assert d.pipeline.counters.samples_in < N  # it stopped before the end of the log
-    assert any(f"giving up after {MAX_CONSECUTIVE_ERRORS} consecutive errors" in r.getMessage()
+    assert any(f"giving up after {MAX_CONSECUTIVE_ERRORS} iterations in a row" in r.getMessage()
                for r in caplog.records)
 
 
@@ -240,5 +239,5 @@ def test_the_only_broad_except_is_the_daemon_supervisor() -> None:
     assert len(files) > 20
     for p in files:
         found += broad_handlers(p.read_text(encoding="utf-8"), str(p.relative_to(REPO)))
-    assert [f.rsplit(":", 1)[0] for f in found] == ["gyrod/daemon.py:Daemon.run"], found
+    assert [f.rsplit(":", 1)[0] for f in found] == ["gyrod/daemon.py:Daemon._guard"], found
     assert Path(daemon_mod.__file__).resolve() == REPO / "gyrod" / "daemon.py"
