@@ -18,7 +18,6 @@ import time
 from typing import Any
 
 import numpy as np
-import pytest
 from e2e_util import finish, free_udp_port, gyrod
 
 from gyrod import mav

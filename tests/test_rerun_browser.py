@@ -2,8 +2,8 @@
 DevTools protocol on a pipe (``--remote-debugging-pipe``: JSON messages separated by NUL on fds
 3 and 4, stdlib only).  The screenshot must not be blank inside the plot area, must show the x
 axis' compensated-rate colour, and is kept under ``artifacts/`` (copied to
-``docs/rerun-layout.png``, the README's picture, when ``GYROD_UPDATE_SCREENSHOT=1``).  Skips with the reason when Chromium is absent
-(``.ci/install-chromium.sh`` installs it)."""
+``docs/rerun-layout.png``, the README's picture, when ``GYROD_UPDATE_SCREENSHOT=1``).  Skips
+with the reason when Chromium is absent (``.ci/install-chromium.sh`` installs it)."""
 
 from __future__ import annotations
 
