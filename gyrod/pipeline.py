@@ -293,6 +293,8 @@ class Pipeline:
                         for x in windows]
         self.model_version += 1
         self.state = PipelineState.ACTIVE
+        if self.counters.rewarmups == 0:
+            self._rehearse_refit()
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
         return True
@@ -387,10 +389,32 @@ class Pipeline:
         if not self.settings.refit_in_thread:
             self._swap(fit())
             return
+        self._pending = self._worker().submit(fit)
+
+    def _worker(self) -> ThreadPoolExecutor:
         if self._executor is None:
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gyrod-refit")
-        self._pending = self._executor.submit(fit)
+        return self._executor
+
+    def _rehearse_refit(self) -> None:
+        """Run one full-size identification now (on the worker thread, if refits run there),
+        on synthetic data, and discard it: the thread, its allocator arena and the
+        temporaries of a ``refit_window``-sample fit exist from the start, so the first real
+        refit, minutes later, neither grows resident memory nor pays for creating the thread."""
+        methods = list(self.methods)
+        n = self.settings.refit_window
+        sigma = float(np.max(self.reference_std)) or 1e-3
+
+        def rehearse() -> None:
+            window = np.random.default_rng(0).normal(0.0, sigma, n)
+            for m in methods:
+                m.fit(window)
+
+        if self.settings.refit_in_thread:
+            self._worker().submit(rehearse)
+        else:
+            rehearse()
 
     def _poll_refit(self) -> None:
         if self._pending is not None and self._pending.done():
