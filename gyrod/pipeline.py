@@ -303,7 +303,16 @@ class Pipeline:
         """Samples missing before each sample (0 = none), from the time steps; None when
         nothing is missing (the common case)."""
         assert self.last_t_us is not None
-        dt = np.empty(t_us.shape[0], np.int64)
+        n = t_us.shape[0]
+        if n <= 8:  # a few samples (one wake-up at 1 kHz): plain Python beats numpy here
+            prev, limit2 = self.last_t_us, 3 * self.period_us
+            for t in t_us.tolist():
+                if 2 * (t - prev) > limit2:
+                    break
+                prev = t
+            else:
+                return None
+        dt = np.empty(n, np.int64)
         dt[0] = t_us[0] - self.last_t_us
         dt[1:] = t_us[1:] - t_us[:-1]
         late = np.flatnonzero(dt * 2 > 3 * self.period_us)
