@@ -1,12 +1,15 @@
 """File sinks: the ``csv:PATH`` output and the ``--record`` raw-input recorder.
 
 Both write whole blocks through pyarrow's C++ CSV writer (one Python call per block,
-not per row) and flush at least once a second of wall time, so a ``kill -9`` loses at
-most the last second.
+not per row) on a writer thread of their own (pyarrow formats without the GIL, so this
+runs beside the sample path), and flush at least once a second of wall time, so a
+``kill -9`` loses at most the last second.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from pathlib import Path
 from typing import BinaryIO
@@ -20,6 +23,9 @@ from gyrod.pipeline import OutputBlock
 from gyrod.samples import SampleBlock
 
 FLUSH_EVERY_S = 1.0
+#: batches (daemon blocks) that may wait for the writer thread before ``write`` blocks
+QUEUE_BATCHES = 64
+_IDLE = pa.record_batch([pa.array([0])], names=["idle"])  # sentinel: a queue poll timed out
 
 OUTPUT_COLUMNS = ("t_us", "seq", "raw_x_rad_s", "raw_y_rad_s", "raw_z_rad_s",
                   "x_rad_s", "y_rad_s", "z_rad_s", "temp_c", "flags")
@@ -27,6 +33,12 @@ RECORD_COLUMNS = ("t_us", "seq", "gx_rad_s", "gy_rad_s", "gz_rad_s", "temp_c", "
 
 
 class _CsvWriter:
+    """A CSV file written by its own thread: ``write`` hands a record batch over a bounded
+    queue (it blocks only when ``QUEUE_BATCHES`` batches are waiting), and the thread formats
+    it with pyarrow, which releases the GIL, so formatting overlaps the sample path on another
+    core.  The thread flushes at least every ``FLUSH_EVERY_S`` of wall time while rows wait.
+    A write error on the thread is raised by the next ``write`` or by ``close``."""
+
     def __init__(self, path: str, columns: tuple[str, ...], types: list[pa.DataType]) -> None:
         self.path = path
         try:
@@ -37,28 +49,60 @@ class _CsvWriter:
         self._file.write((",".join(columns) + "\n").encode())
         opts = pacsv.WriteOptions(include_header=False, quoting_style="none")
         self._writer = pacsv.CSVWriter(self._file, self._schema, write_options=opts)
-        self._last_flush = time.monotonic()
-        self._dirty = False
         self.rows = 0
+        self._queue: queue.Queue[pa.RecordBatch | None] = queue.Queue(maxsize=QUEUE_BATCHES)
+        self._error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name=f"gyrod-csv {path}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        dirty = False
+        while True:
+            try:
+                batch = self._queue.get(timeout=FLUSH_EVERY_S / 4)
+            except queue.Empty:
+                batch = _IDLE
+            if batch is None:
+                return
+            try:
+                if batch is not _IDLE:
+                    self._writer.write_batch(batch)
+                    dirty = True
+                now = time.monotonic()
+                if dirty and now - last_flush >= FLUSH_EVERY_S:
+                    self._file.flush()
+                    last_flush, dirty = now, False
+            except OSError as e:  # disk full, file system gone: reported on the sample path
+                self._error = e
+                return
+
+    def _raise_pending(self) -> None:
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
 
     def write(self, arrays: list[np.ndarray]) -> None:
-        self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
+        self._raise_pending()
+        if not self._thread.is_alive():
+            raise OSError(f"{self.path}: the writer thread has stopped")
+        self._queue.put(pa.record_batch(arrays, schema=self._schema))
         self.rows += len(arrays[0])
-        self._dirty = True
-        self.flush_if_due()
 
     def flush_if_due(self) -> None:
-        """Flush to the OS if rows are waiting and a second has passed since the last flush
-        (the daemon also calls this from its timers, so rows never wait longer when input stops)."""
-        now = time.monotonic()
-        if self._dirty and now - self._last_flush >= FLUSH_EVERY_S:
-            self._file.flush()
-            self._last_flush = now
-            self._dirty = False
+        """The writer thread flushes on its own; this only surfaces its errors."""
+        self._raise_pending()
 
     def close(self) -> None:
-        self._writer.close()
-        self._file.close()
+        """Write what is queued, flush and close (joins the thread)."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        try:
+            self._writer.close()
+        finally:
+            self._file.close()
+        self._raise_pending()
 
 
 class CsvSink:
