@@ -239,3 +239,15 @@ def test_pure_decode_and_config_errors() -> None:
         ImuSource(ImuMessage.SCALED_IMU, instance=3)
     with pytest.raises(ConfigError):
         ImuSource(raw_units=RawImuUnits.COUNTS)
+
+
+def test_listening_urls_default_to_loopback_and_wildcards_are_recognised() -> None:
+    from gyrod.drivers.mavlink_in import listens_on_all_interfaces, normalize_listen_url
+
+    assert normalize_listen_url("udpin:14550") == "udpin:127.0.0.1:14550"
+    assert normalize_listen_url("udpin::14550") == "udpin:127.0.0.1:14550"
+    assert normalize_listen_url("udpin:10.1.2.3:14550") == "udpin:10.1.2.3:14550"
+    assert normalize_listen_url("udpout:host:14550") == "udpout:host:14550"
+    assert listens_on_all_interfaces("udpin:0.0.0.0:14550")
+    assert listens_on_all_interfaces("tcpin:[::]:5760")
+    assert not listens_on_all_interfaces("udpin:127.0.0.1:14550")
