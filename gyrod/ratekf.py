@@ -49,10 +49,11 @@ STATE_LEN = S_E0 + N_SCALES
 
 # ---- parameter vector layout --------------------------------------------------------------
 (P_T, P_R, P_QREF, P_GB, P_KON, P_LAMMIN, P_LAMMAX, P_LAMENTRY, P_AF, P_UP, P_DOWN,
- P_GATE2, P_RESTW, P_RESTK2, P_HOLDN, P_ORDER) = range(16)
-P_F = 16  # NX x NX transition matrix
+ P_GATE2, P_RESTW, P_RESTK2, P_HOLDN, P_ORDER, P_LMAX, P_NLEV) = range(18)
+P_F = 18  # NX x NX transition matrix
 P_Q = P_F + NX * NX  # NX x NX unit process-noise matrix (q = 1)
-P_P0 = P_Q + NX * NX  # NX x NX covariance on (re)start, for omega = y exactly known to R
+P_QL = P_Q + NX * NX  # NX x NX unit process noise of the band model's level (q_l = 1)
+P_P0 = P_QL + NX * NX  # NX x NX covariance on (re)start, for omega = y exactly known to R
 P_SIG0 = P_P0 + NX * NX  # thresholds sigma_j (rad/s)
 PAR_LEN = P_SIG0 + N_SCALES
 
@@ -68,6 +69,10 @@ class RateFilterSettings:
                           2 Hz telemetry stream) the polynomial model is used.
     ``band_order``, ``band_hz``, ``level_hz``, ``start_lam``  the band model's order, corner (Hz),
                           level bandwidth at lambda = 0 (Hz) and the lambda of its start covariance.
+    ``level_order``       the level's type: white noise on its 2nd (default) or 3rd derivative
+                          (3 needs band_order <= 5).
+    ``level_lam_max``     cap on the level's lambda (eq. 2c): lambda_l = min(lambda,
+                          level_lam_max), so the level stops widening once the band part is strong.
     ``order``             states of the rate model: omega and order-1 derivatives, white noise
                           on the order-th derivative (1, 2 or 3).
     ``bias_tau_s``        time constant of bias tracking at rest (s).  Longer: less noise in b,
@@ -92,9 +97,11 @@ class RateFilterSettings:
     model: str = "band"
     order: int = 3
     band_order: int = 6
-    band_hz: float = 3.0
-    level_hz: float = 1.5
+    band_hz: float = 2.5
+    level_hz: float = 3.0
     start_lam: float = 4.0
+    level_order: int = 2
+    level_lam_max: float = -0.5
     bias_tau_s: float = 300.0
     detect_k: float = 5.5
     bias_floor_dps: float = 0.01
@@ -190,6 +197,7 @@ def _run_block(
     out_nu: FloatArray, out_s: FloatArray, out_mov: BoolArray,
 ) -> None:
     n = int(par[P_ORDER])
+    nl = int(par[P_NLEV])
     r = par[P_R]
     af = par[P_AF]
     x = np.empty(NX)
@@ -198,10 +206,12 @@ def _run_block(
     kg = np.empty(NX)
     f = np.empty((NX, NX))
     q1 = np.empty((NX, NX))
+    q2 = np.empty((NX, NX))
     for i in range(NX):
         for j in range(NX):
             f[i, j] = par[P_F + i * NX + j]
             q1[i, j] = par[P_Q + i * NX + j]
+            q2[i, j] = par[P_QL + i * NX + j]
     for k in range(z.shape[0]):
         ok = usable[k]
         nu = math.nan
@@ -227,6 +237,7 @@ def _run_block(
         else:
             # ---- motion: rate model with fuzzy-steered process noise (eq. 2-4, 9-11)
             q = par[P_QREF] * 10.0 ** st[S_LAM]
+            ql = par[P_QREF] * 10.0 ** min(st[S_LAM], par[P_LMAX])  # the level's lambda (eq. 2c)
             # predict x = F x, P = F P F' + q Q1 (upper triangle, mirrored)
             for i in range(n):
                 acc = 0.0
@@ -242,6 +253,8 @@ def _run_block(
             for i in range(n):
                 for j in range(i, n):
                     acc = q * q1[i, j]
+                    if j < nl:  # the level's noise sits in its own leading block
+                        acc += ql * q2[i, j]
                     for m in range(n):
                         acc += fp[i, m] * f[j, m]
                     p[i, j] = acc
@@ -312,37 +325,40 @@ def _model_matrices(order: int, t: float) -> tuple[FloatArray, FloatArray]:
     return f, q
 
 
-def _band_matrices(m: int, band_hz: float, level_hz: float, t: float
-                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _band_matrices(m: int, band_hz: float, level_hz: float, t: float, level_order: int = 2
+                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The band rate model (eq. 2b): omega = c + s, s a Butterworth-m process of corner
-    band_hz (white noise through b0 / a(p)), c a level with white noise on its second
-    derivative (a type-2 tracker for slow motion).
+    band_hz (white noise through b0 / a(p)), c a level with white noise on its
+    level_order-th derivative (a type-level_order tracker for slow motion).
 
-    States (after the change of basis that puts omega first):
-    x = [c + s, c', s', ..., s^(m-1), s].  Returns F, Q1 and Sigma1, all NX x NX: Q1 is scaled
-    so that the stationary variance of s is 1 at q = 1 (so q = R 10^lambda gives s the
-    signal-to-noise ratio 10^lambda) and the level alone would be tracked with bandwidth
-    ~ level_hz 10^(lambda/4); Sigma1 is the stationary covariance of x - [c, c', 0...] at q = 1
-    (the start covariance)."""
+    States (after the change of basis that puts omega first), L = level_order:
+    x = [c + s, c', ..., c^(L-1), s', ..., s^(m-1), s].  Returns F, Q1, QL and Sigma1, all
+    NX x NX: Q1 (the band part) is scaled so that the stationary variance of s is 1 at q = 1
+    (so q = R 10^lambda gives s the signal-to-noise ratio 10^lambda); QL (the level) so that
+    the level alone would be tracked with bandwidth ~ level_hz 10^(lambda_l/(2L)) at
+    q_l = R 10^lambda_l; Sigma1 is the stationary covariance of x - [c, c', ..., 0...] at
+    q = 1 (the start covariance)."""
     from scipy import linalg as sla
     from scipy import signal as ssig
 
+    lo = level_order
     wc = 2.0 * math.pi * band_hz
     _, a = ssig.butter(m, wc, analog=True)
     a = np.asarray(a, dtype=np.float64) / a[0]  # s^m + a1 s^(m-1) + ... + am
-    k = m + 2  # u = [c, c', s, s', ..., s^(m-1)]
+    k = m + lo  # u = [c, ..., c^(L-1), s, s', ..., s^(m-1)]
     ac = np.zeros((k, k))
-    ac[0, 1] = 1.0
-    for i in range(2, m + 1):
+    for i in range(lo - 1):
         ac[i, i + 1] = 1.0
-    ac[m + 1, 2:] = -a[::-1][:m]
+    for i in range(lo, k - 1):
+        ac[i, i + 1] = 1.0
+    ac[k - 1, lo:] = -a[::-1][:m]
     bc = np.zeros((k, 1))
-    bc[m + 1, 0] = a[-1]  # unit DC gain
+    bc[k - 1, 0] = a[-1]  # unit DC gain
     # stationary variance of s for unit white-noise intensity
-    sig_s = sla.solve_continuous_lyapunov(ac[2:, 2:], -bc[2:] @ bc[2:].T)
+    sig_s = sla.solve_continuous_lyapunov(ac[lo:, lo:], -bc[lo:] @ bc[lo:].T)
     bc /= math.sqrt(sig_s[0, 0])
     sig_s /= sig_s[0, 0]
-    # Van Loan discretisation of the band part; the level's block in closed form
+    # Van Loan discretisation of the band part; the level's block in closed form (eq. 3)
     mm = np.zeros((2 * k, 2 * k))
     mm[:k, :k] = -ac
     mm[:k, k:] = bc @ bc.T
@@ -350,30 +366,32 @@ def _band_matrices(m: int, band_hz: float, level_hz: float, t: float
     em = sla.expm(mm * t)
     fd = em[k:, k:].T
     qd = fd @ em[:k, k:]
-    ql = t * (2.0 * math.pi * level_hz) ** 4
-    qd[0, 0] = ql * t**3 / 3.0
-    qd[0, 1] = qd[1, 0] = ql * t**2 / 2.0
-    qd[1, 1] = ql * t
+    qdl = np.zeros((k, k))
+    qdl[:lo, :lo] = t * (2.0 * math.pi * level_hz) ** (2 * lo) * _model_matrices(lo, t)[1][:lo, :lo]
     su = np.zeros((k, k))
-    su[2:, 2:] = sig_s
+    su[lo:, lo:] = sig_s
     # change of basis: x = tm u
     tm = np.zeros((k, k))
     tm[0, 0] = 1.0
-    tm[0, 2] = 1.0
-    tm[1, 1] = 1.0
-    for i in range(2, m + 1):
-        tm[i, i + 1] = 1.0
-    tm[m + 1, 2] = 1.0
+    tm[0, lo] = 1.0
+    for i in range(1, lo):
+        tm[i, i] = 1.0
+    for i in range(1, m):
+        tm[lo + i - 1, lo + i] = 1.0
+    tm[k - 1, lo] = 1.0
     ti = np.linalg.inv(tm)
     f = np.zeros((NX, NX))
     q = np.zeros((NX, NX))
+    q2 = np.zeros((NX, NX))
     s1 = np.zeros((NX, NX))
     f[:k, :k] = tm @ fd @ ti
     qx = tm @ qd @ tm.T
     q[:k, :k] = 0.5 * (qx + qx.T)
+    qx = tm @ qdl @ tm.T
+    q2[:k, :k] = 0.5 * (qx + qx.T)
     sx = tm @ su @ tm.T
     s1[:k, :k] = 0.5 * (sx + sx.T)
-    return f, q, s1
+    return f, q, q2, s1
 
 
 # ---- identification on the still window -------------------------------------------------
@@ -453,28 +471,36 @@ class RateFilter:
             # bandwidth of the steady-state filter ~ (q / (R T))^(1 / (2 order))  (eq. 4)
             p[P_QREF] = r * t * (2.0 * math.pi * s.ref_bandwidth_hz) ** (2 * s.order)
             f, q1 = _model_matrices(s.order, t)
+            q2 = np.zeros((NX, NX))
             # omega known to R; each derivative as poorly as differencing would give it
             for i in range(s.order):
                 p0[i, i] = r * (4.0 / (t * t)) ** i
         elif model == "band":
-            if not 1 <= s.band_order <= NX - 2:
-                raise ValueError(f"band_order must be 1..{NX - 2}")
+            lo = s.level_order
+            if lo not in (2, 3):
+                raise ValueError("level_order must be 2 or 3")
+            if not 1 <= s.band_order <= NX - lo:
+                raise ValueError(f"band_order must be 1..{NX - lo} with level_order {lo}")
             if not 0 < s.band_hz < 0.5 * fs or not s.level_hz > 0:
                 raise ValueError("band_hz must be in (0, rate/2) and level_hz positive")
-            p[P_ORDER] = s.band_order + 2
+            p[P_ORDER] = s.band_order + lo
+            p[P_NLEV] = lo
             p[P_QREF] = r  # lambda = log10 of the band process's signal-to-noise ratio
-            f, q1, s1 = _band_matrices(s.band_order, s.band_hz, s.level_hz, t)
+            f, q1, q2, s1 = _band_matrices(s.band_order, s.band_hz, s.level_hz, t, lo)
             # omega = y known to R; c absorbs the split, so omega is uncorrelated with s;
-            # the level's slope as poorly as differencing would give it
+            # the level's derivatives as poorly as differencing would give them
             p0 = r * 10.0**s.start_lam * s1
             p0[0, :] = 0.0
             p0[:, 0] = 0.0
             p0[0, 0] = r
-            p0[1, 1] = 4.0 * r / (t * t)
+            for i in range(1, lo):
+                p0[i, i] = r * (4.0 / (t * t)) ** i
         else:
             raise ValueError("model must be 'band' or 'poly'")
         p[P_F : P_F + NX * NX] = f.ravel()
         p[P_Q : P_Q + NX * NX] = q1.ravel()
+        p[P_QL : P_QL + NX * NX] = q2.ravel()
+        p[P_LMAX] = s.level_lam_max
         p[P_P0 : P_P0 + NX * NX] = p0.ravel()
         p[P_GB] = 1.0 - math.exp(-t / s.bias_tau_s)
         p[P_KON] = s.detect_k

@@ -64,6 +64,8 @@ def test_band_model_block_split_invariant_and_causal() -> None:
     assert np.array_equal(out[:9000], whole.rate_rad_s[:9000])
     with pytest.raises(ValueError):
         make_rate_filter(still, FS, model="band", band_order=9)
+    with pytest.raises(ValueError):
+        make_rate_filter(still, FS, model="band", band_order=6, level_order=3)
 
 
 def test_causal() -> None:
@@ -135,8 +137,8 @@ TARGETS = [
     ("steps", 480.0, 0.19),
     ("rot0.5", 240.0, 0.08),
     ("sin0.2", 240.0, 0.25),
-    ("sin2", 240.0, 0.32),  # target 0.30: held-out x/y/z pooled 0.302, so the margin is for the short record
-    ("vehicle", 480.0, 0.19),  # target 0.175: held-out pooled 0.177
+    ("sin2", 240.0, 0.30),  # target 0.30: held-out x/y/z pooled 0.285 (840 s); x over 240 s 0.274
+    ("vehicle", 480.0, 0.185),  # target 0.175: held-out pooled 0.172 (840 s); x over 480 s 0.180
 ]
 
 
