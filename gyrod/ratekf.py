@@ -213,7 +213,7 @@ def _run_block(
             q1[i, j] = par[P_Q + i * NX + j]
             q2[i, j] = par[P_QL + i * NX + j]
     for k in range(z.shape[0]):
-        ok = usable[k]
+        ok = usable[k] and math.isfinite(z[k])
         nu = math.nan
         sv = math.nan
         if st[S_MODE] == 0.0:
@@ -524,12 +524,12 @@ class RateFilter:
 
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         z = np.ascontiguousarray(z_rad_s, dtype=np.float64)
-        u = np.ascontiguousarray(usable, dtype=np.bool_) & np.isfinite(z)
+        u = np.ascontiguousarray(usable, dtype=np.bool_)  # the kernel also skips non-finite z
         n = z.shape[0]
-        ow, ob, oa, onu, os_ = (np.empty(n) for _ in range(5))
+        out = np.empty((5, n))  # one allocation for the five float outputs
         om = np.empty(n, np.bool_)
-        _run_block(z, u, self._st, self._par, ow, ob, oa, onu, os_, om)
-        return AxisOutput(ow, ob, oa, onu, os_, om)
+        _run_block(z, u, self._st, self._par, out[0], out[1], out[2], out[3], out[4], om)
+        return AxisOutput(out[0], out[1], out[2], out[3], out[4], om)
 
     def skip(self, n_missing: int) -> None:
         """Propagate across ``n_missing`` lost samples (predict only; rest stays rest)."""
