@@ -136,10 +136,12 @@ def fit_ar2(x: npt.NDArray[np.float64]) -> tuple[float, float, float, npt.NDArra
 
 def stabilise(a1: float, a2: float) -> tuple[float, float, bool]:
     """Pull AR(2) roots inside |z| <= MAX_ROOT.  Returns (a1, a2, changed)."""
+    disc = a1 * a1 + 4.0 * a2  # roots of z^2 - a1 z - a2: (a1 +- sqrt(disc)) / 2
+    largest = (abs(a1) + math.sqrt(disc)) / 2.0 if disc >= 0 else math.sqrt(-a2)
+    if largest < MAX_ROOT:
+        return a1, a2, False
     roots = np.roots([1.0, -a1, -a2])
     r = np.abs(roots)
-    if r.max() < MAX_ROOT:
-        return a1, a2, False
     roots = np.where(r > MAX_ROOT, roots * (MAX_ROOT / np.maximum(r, 1e-300)), roots)
     poly = np.real(np.poly(roots))
     return float(-poly[1]), float(-poly[2]), True
@@ -166,7 +168,8 @@ def _band(name: str, x: npt.NDArray[np.float64]) -> BandModel:
         e = x[2:] - a1s * x[1:-1] - a2s * x[:-2]
         q = float(e @ e / e.shape[0])
     lbq, lbp = ljung_box(e)
-    return BandModel(name, a1s, a2s, max(q, 1e-30), float(x.var()), lbq, lbp, changed)
+    mean = float(x.mean())
+    return BandModel(name, a1s, a2s, max(q, 1e-30), float(x @ x) / x.shape[0] - mean * mean, lbq, lbp, changed)
 
 
 def _check_window(window: npt.ArrayLike) -> npt.NDArray[np.float64]:

@@ -182,3 +182,15 @@ def test_unusable_samples_never_enter_the_state() -> None:
     b = make_method("ms-fakf", z[:1024], 10.0).process(poisoned, ok)
     np.testing.assert_array_equal(a.rate_rad_s, b.rate_rad_s)
     assert np.isfinite(b.rate_rad_s).all()
+
+
+def test_stabilise_decides_like_numpy_roots_and_pulls_roots_inside() -> None:
+    from gyrod.identify import MAX_ROOT, stabilise
+
+    rng = np.random.default_rng(12)
+    for a1, a2 in zip(rng.uniform(-2.5, 2.5, 5000), rng.uniform(-1.5, 1.5, 5000), strict=True):
+        largest = np.abs(np.roots([1.0, -a1, -a2])).max()
+        b1, b2, changed = stabilise(a1, a2)
+        if abs(largest - MAX_ROOT) > 1e-9:
+            assert changed is bool(largest >= MAX_ROOT)
+        assert np.abs(np.roots([1.0, -b1, -b2])).max() <= MAX_ROOT + 1e-9
