@@ -95,6 +95,7 @@ class PipelineCounters:
     rewarmups: int = 0  # events
     refits: int = 0  # events
     refits_skipped_motion: int = 0  # events
+    refits_skipped_busy: int = 0  # events: the previous refit was still running (replay at max speed)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -382,6 +383,7 @@ class Pipeline:
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
         if self._pending is not None:
+            self.counters.refits_skipped_busy += 1
             return
         t, w = self.ring.latest(self.settings.refit_window)
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):

@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         err(f"gyrod: {p['samples_in']} samples in, {p['samples_out']} filtered out, "
             f"{p['warmup_samples']} in warm-up; dropped: {p['not_finite']} not finite, "
             f"{p['out_of_order']} out of order, {p['duplicates']} duplicates; {p['saturated']} saturated; "
-            f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits; "
+            f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits "
+            f"({p['refits_skipped_motion']} skipped while moving, {p['refits_skipped_busy']} while one ran); "
             f"{summary['reconnects']} reconnects; {summary['wall_s']:.1f} s")
     return code
