@@ -36,6 +36,7 @@ import logging
 import math
 import select
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -267,6 +268,8 @@ class MavlinkDriver:
         self.counters = MavlinkCounters()
         self._clock = clock
         self._conn: Any = None
+        #: called with the bytes of every good message received (the daemon's tlog recorder)
+        self.tap: Callable[[bytes], None] | None = None
         self._sorter = MessageSorter(self.source, self.counters)
         self._next_heartbeat = 0.0
         self.signing_key = signing_key
@@ -435,8 +438,11 @@ class MavlinkDriver:
         except mav.common.MAVError:  # robust parsing returns BAD_DATA instead; belt and braces
             self.counters.bad_data += 1
             return
+        tap = self.tap
         for m in msgs or ():
             self._sorter.add(m)
+            if tap is not None and m.get_type() != "BAD_DATA":
+                tap(m.get_msgbuf())
 
     def read_block(self, timeout_s: float) -> SampleBlock:
         """Wait up to ``timeout_s`` for data, then take *everything* that has arrived

@@ -27,7 +27,7 @@ from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError
 from gyrod.methods import prepare
 from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
-from gyrod.sinks import CsvSink, Recorder
+from gyrod.sinks import CsvSink, Recorder, TlogRecorder
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -159,7 +159,7 @@ class Daemon:
         self.source, self.lost_error = make_source(cfg)
         self.mav_sinks: list[Any] = []
         self.csv_sinks: list[CsvSink] = []
-        self.recorder: Recorder | None = None
+        self.recorder: Recorder | TlogRecorder | None = None
         self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, pipeline) (rerun)
         self.stop_requested = False
         self.started = time.monotonic()
@@ -185,7 +185,11 @@ class Daemon:
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
                                                   signing_key=signing_key(self.cfg)))
-        if self.cfg.record:
+        if self.cfg.record and self.cfg.mavlink:
+            tlog = TlogRecorder(self.cfg.record)  # MAVLink in: the messages themselves, as a tlog
+            self.source.driver.tap = tlog.add  # type: ignore[attr-defined]
+            self.recorder = tlog
+        elif self.cfg.record:
             self.recorder = Recorder(self.cfg.record)
         if self.cfg.rerun != "off":
             from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
@@ -275,7 +279,7 @@ class Daemon:
             self._send_diagnostics(now)
         for d in self.diagnostics:
             d.tick(self)  # health and state changes, also while no sample is output
-        files: list[CsvSink | Recorder] = [*self.csv_sinks, *([self.recorder] if self.recorder else [])]
+        files: list[CsvSink | Recorder | TlogRecorder] = [*self.csv_sinks, *([self.recorder] if self.recorder else [])]
         for f in files:
             f.flush_if_due()  # at most a second of rows in user space, even when input stops
         if self._status_on and now >= t.status:

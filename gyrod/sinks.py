@@ -9,6 +9,7 @@ runs beside the sample path), and flush at least once a second of wall time, so 
 from __future__ import annotations
 
 import queue
+import struct
 import threading
 import time
 from pathlib import Path
@@ -144,3 +145,38 @@ class Recorder:
 
     def close(self) -> None:
         self._w.close()
+
+
+class TlogRecorder:
+    """``--record PATH`` for MAVLink input: every good message received, as a MAVLink
+    telemetry log (each message prefixed by its arrival time, big-endian uint64 microseconds
+    since the epoch, as MAVProxy and QGroundControl write them; ``gyrod --replay`` reads it).
+    Flushed at least once a second."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        try:
+            self._file: BinaryIO = open(Path(path), "wb")  # noqa: SIM115 (closed in close())
+        except OSError as e:
+            raise ConfigError(f"cannot open {path} for writing: {e.strerror}") from None
+        self.messages = 0
+        self._last_flush = time.monotonic()
+
+    def add(self, msgbuf: bytes) -> None:
+        self._file.write(struct.pack(">Q", time.time_ns() // 1000) + bytes(msgbuf))
+        self.messages += 1
+
+    def write(self, block: SampleBlock) -> None:
+        """Samples are recorded as the messages that carried them (see :meth:`add`)."""
+        del block
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= FLUSH_EVERY_S:
+            self._file.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        self._file.close()
+

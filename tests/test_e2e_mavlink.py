@@ -11,6 +11,8 @@ import pytest
 from e2e_util import Receiver, finish, free_udp_port, gyrod
 
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
+from gyrod.replay.tlog import TlogReader
+from gyrod.samples import SampleBlock
 from gyrod.simulate import simulate_adxrs300
 
 MAV_STATE_BOOT, MAV_STATE_ACTIVE = 1, 4
@@ -27,11 +29,12 @@ def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_flight_controller_to_ground_station(log: Path, tmp_path: Path) -> None:
     p_in, p_out = free_udp_port(), free_udp_port()
     out_csv = tmp_path / "out.csv"
+    rec = tmp_path / "rec.tlog"
     rx = Receiver(p_out)
     rx.start()
     daemon = gyrod("--mavlink", f"udpin:127.0.0.1:{p_in}", "--out", f"udpout:127.0.0.1:{p_out}",
                    "--out", f"csv:{out_csv}", "--warmup-s", "5", "--method", "ms-fakf", "--summary-json",
-                   "--status", "off")
+                   "--status", "off", "--record", str(rec))
     try:
         assert rx.wait_for(lambda g: len(g.heartbeats) >= 1, 30), "daemon sent no heartbeat"
         emu = gyrod("emulate", str(log), "--mavlink", f"udpout:127.0.0.1:{p_in}", "--speed", "5")
@@ -60,3 +63,8 @@ def test_flight_controller_to_ground_station(log: Path, tmp_path: Path) -> None:
     assert MAV_STATE_BOOT in hb and MAV_STATE_ACTIVE in hb
     assert hb.index(MAV_STATE_BOOT) < hb.index(MAV_STATE_ACTIVE)
     assert {"alpha_x", "bias_z", "in_errors"} <= set(rx.got.named)
+    # MAVLink input is recorded as a tlog of the messages themselves: every RAW_IMU received
+    recorded = SampleBlock.concat(list(TlogReader(rec)))
+    assert len(recorded) == p["samples_in"] == N
+    np.testing.assert_allclose(recorded.rate_rad_s, np.round(load_csv_log(log).samples.rate_rad_s * 1e3) / 1e3,
+                               atol=1e-12)
