@@ -60,7 +60,7 @@ class DaemonConfig:
     system_id: int = _f("output", "our MAVLink system id", 1)
     component_id: int = _f("output", "our MAVLink component id (200 = MAV_COMP_ID_IMU)", 200)
     imu_id: int = _f("output", "HIGHRES_IMU id field", 0)
-    record: str | None = _f("output", "record every raw input sample to this CSV")
+    record: str | None = _f("output", "record every raw input sample: a CSV (a tlog for MAVLink input)")
     # security
     signing_key: str | None = _f("security", "MAVLink 2 signing key file (32 raw bytes or a passphrase; mode 0600): "
                                  "sign what we send, reject unsigned/badly signed/replayed input")
