@@ -28,7 +28,9 @@ re-anchored and warmed up again.
 from __future__ import annotations
 
 import enum
+import logging
 import sys
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -42,6 +44,7 @@ from gyrod.methods import DEFAULT_METHOD, make_method
 from gyrod.ring import RingBuffer
 from gyrod.samples import REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
 
+log = logging.getLogger("gyrod.pipeline")
 _INT64_MIN = int(np.iinfo(np.int64).min)
 _OUT_OF_ORDER = np.uint32(SampleFlag.OUT_OF_ORDER)
 _DUPLICATE = np.uint32(SampleFlag.DUPLICATE)
@@ -96,9 +99,20 @@ class PipelineCounters:
     refits: int = 0  # events
     refits_skipped_motion: int = 0  # events
     refits_skipped_busy: int = 0  # events: the previous refit was still running (replay at max speed)
+    refits_failed: int = 0  # events: identification raised; the model in force was kept
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True, slots=True)
+class _Refit:
+    """A finished re-identification: the methods it was made for, their new models, and the
+    window (t_us, rate_rad_s) it came from."""
+
+    methods: list[Any]
+    models: list[Any]
+    window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,14 +189,15 @@ class Pipeline:
         self.last_window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future[list[Any]] | None = None
-        self._fitted_window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
+        self._pending: Future[_Refit] | None = None
+        self._saved_switch_interval = sys.getswitchinterval()
 
     # -- life cycle -------------------------------------------------------------------
     def close(self) -> None:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+            sys.setswitchinterval(self._saved_switch_interval)
 
     @property
     def warmup_progress(self) -> float:
@@ -196,6 +211,7 @@ class Pipeline:
     def _restart_warmup(self) -> None:
         self.state = PipelineState.WARMUP
         self.methods = []
+        self._pending = None  # a refit of the old filters must not land in the new ones
         self.ring.clear()
         self.warmup_start_us = None
         self.counters.rewarmups += 1
@@ -251,10 +267,8 @@ class Pipeline:
             self._ooo_run = 0
             b = block
         usable = np.isfinite(b.rate_rad_s)
-        sat = b.flags & _SATURATED
-        if sat.any():
-            for a in range(3):
-                usable[:, a] &= (sat & np.uint32(1 << a)) == 0
+        if (b.flags & _SATURATED).any():
+            usable = np.column_stack([b.usable(a) for a in range(3)])
         clean = np.where(usable, b.rate_rad_s, np.nan)
         if self.state is PipelineState.WARMUP:
             return self._warmup(b, clean)
@@ -392,18 +406,18 @@ class Pipeline:
         windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in range(3)]
         methods = list(self.methods)
 
-        def fit() -> list[Any]:
-            models = [m.fit(x) for m, x in zip(methods, windows, strict=True)]
-            self._fitted_window = (t, w)
-            return models
+        def fit() -> _Refit:
+            return _Refit(methods, [m.fit(x) for m, x in zip(methods, windows, strict=True)], (t, w))
 
         if not self.settings.refit_in_thread:
-            self._swap(fit())
+            self._land(fit)
             return
         self._pending = self._worker().submit(fit)
 
     def _worker(self) -> ThreadPoolExecutor:
         if self._executor is None:
+            # process-wide: bounds the GIL hand-off while a refit runs; restored by close()
+            self._saved_switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gyrod-refit")
         return self._executor
@@ -429,19 +443,27 @@ class Pipeline:
 
     def _poll_refit(self) -> None:
         if self._pending is not None and self._pending.done():
-            models = self._pending.result()
-            self._pending = None
-            self._swap(models)
+            self._land(self._pending.result)
 
-    def _swap(self, models: list[Any]) -> None:
-        for m, model in zip(self.methods, models, strict=True):
+    def _land(self, result: Callable[[], _Refit]) -> None:
+        """Swap in a finished refit, if it was made for the filters now in force.  A refit
+        that raised is counted (``refits_failed``) and logged; the current model stays."""
+        self._pending = None
+        try:
+            refit = result()
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+            self.counters.refits_failed += 1
+            log.warning("re-identification failed (%s); the current model stays in force", e)
+            return
+        if refit.methods != self.methods:  # the filters were rebuilt meanwhile (re-warm-up)
+            return
+        for m, model in zip(self.methods, refit.models, strict=True):
             m.swap(model)
-        self.last_window = self._fitted_window
+        self.last_window = refit.window
         self.counters.refits += 1
         self.model_version += 1
 
     def wait_refit(self) -> None:
-        """Block until a pending refit is swapped in (tests and end of replay)."""
+        """Block until a pending refit has landed (tests and end of replay)."""
         if self._pending is not None:
-            self._swap(self._pending.result())
-            self._pending = None
+            self._land(self._pending.result)
