@@ -268,6 +268,10 @@ class MavlinkDriver:
         self.counters = MavlinkCounters()
         self._clock = clock
         self._conn: Any = None
+        #: ask the sender for the IMU message at this rate (``--request-hz``; 0 = don't): after
+        #: every open, and to every new UDP peer, with the next heartbeat
+        self.request_rate_hz = 0.0
+        self._request_due = False
         #: called with the bytes of every good message received (the daemon's tlog recorder)
         self.tap: Callable[[bytes], None] | None = None
         self._sorter = MessageSorter(self.source, self.counters)
@@ -300,6 +304,7 @@ class MavlinkDriver:
         self._conn.robust_parsing = True
         self._conn.mav.robust_parsing = True
         self._next_heartbeat = self._clock()
+        self._request_due = True
 
     def close(self) -> None:
         if self._conn is not None:
@@ -374,6 +379,9 @@ class MavlinkDriver:
         if now >= self._next_heartbeat:
             self.send_heartbeat()
             self._next_heartbeat = now + self.heartbeat_period_s
+            if self.request_rate_hz > 0 and self._request_due:
+                self._request_due = False
+                self.request_hz(self.request_rate_hz)
 
     # -- receiving ---------------------------------------------------------------------
     def _drain(self) -> list[bytes]:
@@ -392,6 +400,7 @@ class MavlinkDriver:
                 if conn.udp_server:  # so our heartbeats and commands reach the sender
                     if addr not in conn.clients:
                         self._next_heartbeat = 0.0  # greet a new peer at once
+                        self._request_due = True  # and ask it for the IMU message
                     conn.clients.add(addr)
                     conn.clients_last_alive[addr] = time.time()
                 chunks.append(data)

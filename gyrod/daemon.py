@@ -19,11 +19,12 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol, TypeVar
 
 from gyrod.config import DaemonConfig
-from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError
+from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.methods import prepare
 from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
@@ -47,6 +48,7 @@ class Source(Protocol):
 
     finished: bool
 
+    def check(self) -> None: ...
     def open(self) -> None: ...
     def read_block(self, timeout_s: float) -> SampleBlock: ...
     def close(self) -> None: ...
@@ -61,6 +63,11 @@ class ReplaySource:
         self.finished = False
         self._it: Iterator[SampleBlock] | None = None
         self.blocks = 0
+
+    def check(self) -> None:
+        """InputError for a log that is missing or not a file, before anything is opened."""
+        if not Path(self.path).is_file():
+            raise InputError(self.path, "no such file")
 
     def open(self) -> None:
         from gyrod.replay import open_log, paced  # noqa: PLC0415
@@ -86,13 +93,23 @@ class ReplaySource:
 
 
 class DriverSource:
-    """A live driver (serial or MAVLink) that has ``open``/``read_block``/``close``/``counters``."""
+    """A live driver (serial or MAVLink) that has ``open``/``read_block``/``close``/``counters``.
+    ``device``: a device node that must exist at start-up (serial); ``request_hz``: ask the
+    sender for the IMU message at that rate after every (re)open (MAVLink)."""
 
-    def __init__(self, driver: Any) -> None:
+    def __init__(self, driver: Any, device: str | None = None, request_hz: float = 0.0) -> None:
         self.driver = driver
+        self.device = device
+        self.request_hz = request_hz
         self.finished = False
 
+    def check(self) -> None:
+        if self.device is not None and not Path(self.device).exists():
+            raise DeviceError(f"{self.device}: no such device (is the sampler board plugged in?)")
+
     def open(self) -> None:
+        if self.request_hz > 0:
+            self.driver.request_rate_hz = self.request_hz
         self.driver.open()
 
     def read_block(self, timeout_s: float) -> SampleBlock:
@@ -126,7 +143,7 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
 
         adc = AdcModel(bits=cfg.adc_bits, vref_v=cfg.adc_vref_v, null_v=cfg.null_v,
                        sensitivity_v_per_dps=cfg.sensitivity_v_per_dps)
-        return DriverSource(SerialDriver(cfg.port, cfg.format, adc, cfg.baud)), DeviceLost
+        return DriverSource(SerialDriver(cfg.port, cfg.format, adc, cfg.baud), device=cfg.port), DeviceLost
     from gyrod.drivers.mavlink_in import DeviceLost as MavLost  # noqa: PLC0415
     from gyrod.drivers.mavlink_in import ImuMessage, ImuSource, MavlinkDriver, RawImuUnits  # noqa: PLC0415
 
@@ -138,7 +155,7 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     )
     drv = MavlinkDriver(cfg.mavlink or "", src, system_id=cfg.system_id, component_id=cfg.component_id,
                         signing_key=signing_key(cfg), allow_unsigned=cfg.allow_unsigned)
-    return DriverSource(drv), MavLost
+    return DriverSource(drv, request_hz=cfg.request_hz), MavLost
 
 
 @dataclass
@@ -175,7 +192,11 @@ class Daemon:
 
     # -- endpoints ------------------------------------------------------------------------
     def open_endpoints(self) -> None:
-        """Sinks first, kernels compiled, then the input: nothing arrives before we can take it."""
+        """Input checked, kernels compiled, sinks opened, then the input opened: a missing
+        log or device fails before any output file is created, and nothing arrives before
+        the loop can take it."""
+        self.source.check()
+        prepare(self.cfg.method, **self.cfg.method_settings)
         for url in self.cfg.out:
             if url.startswith("csv:"):
                 self.csv_sinks.append(CsvSink(url[4:]))
@@ -195,15 +216,20 @@ class Daemon:
             from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
-        prepare(self.cfg.method, **self.cfg.method_settings)
         self.source.open()
 
     def close(self) -> None:
+        """Close everything, each on its own: one that fails is logged and the rest still
+        close (the file sinks write what they hold and flush)."""
         self.pipeline.close()
-        for closable in [self.source, *self.mav_sinks, *self.csv_sinks, *self.diagnostics]:
-            closable.close()
+        closables = [self.source, *self.mav_sinks, *self.csv_sinks, *self.diagnostics]
         if self.recorder is not None:
-            self.recorder.close()
+            closables.append(self.recorder)
+        for c in closables:
+            try:
+                c.close()
+            except OSError as e:
+                log.error("closing %s failed: %s", type(c).__name__, e)
 
     # -- state -----------------------------------------------------------------------------
     @property

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import errno
+import logging
 import math
 import socket
 import time
@@ -45,6 +46,7 @@ _GYRO_BITS = np.array(
     [int(mav.HighresImuUpdated.XGYRO), int(mav.HighresImuUpdated.YGYRO),
      int(mav.HighresImuUpdated.ZGYRO)], np.int64
 )
+log = logging.getLogger("gyrod.mavout")
 _TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
 _DROP_ERRNOS = frozenset(
     {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
@@ -200,6 +202,7 @@ class MavlinkSink:
         self._min_named_interval_s = 1.0 / named_float_max_hz if named_float_max_hz > 0 else 0.0
         self._clock = clock
         self._named_last: dict[str, float] = {}
+        self._logged_errnos: set[int | None] = set()
         self._enc = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.signed = signing_key is not None
         if signing_key is not None:
@@ -225,10 +228,13 @@ class MavlinkSink:
         try:
             self._sock.send(data)
         except OSError as e:
-            if e.errno in _DROP_ERRNOS:
-                self.counters.dropped += n_messages
-                return False
-            raise DeviceError(f"MAVLink output {self.url!r}: {e}") from None
+            # never fatal: an unreachable, refused, filtered or misconfigured peer costs the
+            # datagram (counted), not the input; unexpected errnos are logged once each
+            self.counters.dropped += n_messages
+            if e.errno not in _DROP_ERRNOS and e.errno not in self._logged_errnos:
+                self._logged_errnos.add(e.errno)
+                log.warning("MAVLink output %s: %s; dropping (counted) and carrying on", self.url, e)
+            return False
         self.counters.sent += n_messages
         self.counters.datagrams += 1
         self.counters.bytes_sent += len(data)

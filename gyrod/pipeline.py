@@ -301,6 +301,11 @@ class Pipeline:
         dt = np.diff(t)
         self.period_us = int(np.median(dt[dt > 0]))
         self.rate_hz = 1e6 / self.period_us
+        if len(t) >= self.ring.capacity:
+            log.warning("warm-up of %.0f s at %.0f Hz needs %d samples but the ring buffer holds %d: the model "
+                        "is identified from the last %.1f s (raise ring_capacity)", self.settings.warmup_s,
+                        self.rate_hz, int(self.settings.warmup_s * self.rate_hz), self.ring.capacity,
+                        (t[-1] - t[0]) / 1e6)
         self.last_window = (t, w)
         windows = [w[np.isfinite(w[:, a]), a] for a in range(3)]
         self.reference_std = np.array([np.std(x) for x in windows])

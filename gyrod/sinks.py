@@ -74,8 +74,8 @@ class _CsvWriter:
                 if dirty and now - last_flush >= FLUSH_EVERY_S:
                     self._file.flush()
                     last_flush, dirty = now, False
-            except OSError as e:  # disk full, file system gone: reported on the sample path
-                self._error = e
+            except (OSError, pa.ArrowException) as e:  # disk full, file system gone: reported on the sample path
+                self._error = e if isinstance(e, OSError) else OSError(f"{self.path}: {e}")
                 return
 
     def _raise_pending(self) -> None:
@@ -84,10 +84,16 @@ class _CsvWriter:
             raise e
 
     def write(self, arrays: list[np.ndarray]) -> None:
-        self._raise_pending()
-        if not self._thread.is_alive():
-            raise OSError(f"{self.path}: the writer thread has stopped")
-        self._queue.put(pa.record_batch(arrays, schema=self._schema))
+        batch = pa.record_batch(arrays, schema=self._schema)
+        while True:
+            self._raise_pending()
+            if not self._thread.is_alive():
+                raise OSError(f"{self.path}: the writer thread has stopped")
+            try:
+                self._queue.put(batch, timeout=0.5)
+                break
+            except queue.Full:  # the disk is slow: wait, but never past a dead writer
+                continue
         self.rows += len(arrays[0])
 
     def flush_if_due(self) -> None:
@@ -96,9 +102,13 @@ class _CsvWriter:
 
     def close(self) -> None:
         """Write what is queued, flush and close (joins the thread)."""
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
+        while self._thread.is_alive():
+            try:
+                self._queue.put(None, timeout=0.5)
+                break
+            except queue.Full:
+                continue
+        self._thread.join()
         try:
             self._writer.close()
         finally:

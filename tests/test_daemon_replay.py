@@ -102,3 +102,43 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
     cfg.write_text(text)
     assert main(["--config", str(cfg), "--print-config"]) == 0
     assert capsys.readouterr().out == text
+
+
+def test_a_missing_log_opens_no_output_file(tmp_path: Path) -> None:
+    """Exit 2 means nothing was opened: an existing csv output is left as it was."""
+    out = tmp_path / "out.csv"
+    out.write_text("precious\n")
+    r = subprocess.run([sys.executable, "-m", "gyrod", "--replay", str(tmp_path / "missing.csv"),
+                        "--out", f"csv:{out}", "--speed", "max"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no such file" in r.stderr
+    assert out.read_text() == "precious\n"
+
+
+def test_request_hz_asks_the_autopilot_for_the_message(tmp_path: Path) -> None:
+    """--request-hz sends MAV_CMD_SET_MESSAGE_INTERVAL for the selected message after opening."""
+    import os
+    import time
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from e2e_util import finish, free_udp_port, gyrod
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    daemon = gyrod("--mavlink", f"udpin:127.0.0.1:{port}", "--request-hz", "50", "--out",
+                   f"csv:{tmp_path / 'o.csv'}", "--status", "off")
+    fc = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    got = None
+    try:
+        end = time.monotonic() + 60
+        while got is None and time.monotonic() < end:
+            fc.mav.heartbeat_send(2, 3, 0, 0, 4)  # so the daemon learns our address
+            m = fc.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.5)
+            if m is not None:
+                got = m
+    finally:
+        finish(daemon)
+        fc.close()
+    assert got is not None, "no COMMAND_LONG from the daemon"
+    assert got.command == 511  # MAV_CMD_SET_MESSAGE_INTERVAL
+    assert int(got.param1) == 27  # RAW_IMU
+    assert got.param2 == pytest.approx(20_000)  # us between messages at 50 Hz
