@@ -38,7 +38,6 @@ class SampleFlag(enum.IntFlag):
     OUT_OF_ORDER = 1 << 5  # time went backwards or repeated: sample dropped
     DUPLICATE = 1 << 6  # sequence number repeated: sample dropped
     TEMP_VALID = 1 << 7  # temp_c holds a measured temperature
-    WARMUP = 1 << 8  # output produced before the filter was identified (bias removal only)
     DROPPED = 1 << 9  # the sample did not enter the filter (see the other bits for why)
 
     @staticmethod
