@@ -176,7 +176,6 @@ def test_a_refit_that_raises_is_counted_and_the_model_stays(monkeypatch: pytest.
 
 def test_a_refit_of_the_old_filters_never_lands_after_a_rewarmup(monkeypatch: pytest.MonkeyPatch) -> None:
     import threading
-    import time
 
     a = static_block(2500, 14)
     b = static_block(1500, 15, t0_us=int(a.t_us[-1]) + 30_000_000)  # re-warm-up + 5 s: no refit of its own
@@ -189,12 +188,13 @@ def test_a_refit_of_the_old_filters_never_lands_after_a_rewarmup(monkeypatch: py
             real = m.fit
             monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
         run(p, a.slice(1000, 2500), chunk=100)  # a refit starts and blocks on `release`
-        assert p._pending is not None
+        stale = p._pending
+        assert stale is not None
         run(p, b, chunk=100)  # a long gap: warm up again, new filters
         assert p.methods is not old and p.counters.rewarmups == 1
         refits = p.counters.refits
         release.set()
-        time.sleep(0.2)  # the stale fit finishes on the worker thread
+        stale.result(timeout=30)  # the stale fit has finished on the worker thread
         run(p, static_block(200, 16, t0_us=int(b.t_us[-1]) + PERIOD_US), chunk=100)
         p.wait_refit()
     finally:
