@@ -182,14 +182,15 @@ def test_a_refit_of_the_old_filters_never_lands_after_a_rewarmup(monkeypatch: py
     p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048, long_gap_s=5.0))
     release = threading.Event()
     try:
-        run(p, a.slice(0, 1000), chunk=100)  # warm-up done: ACTIVE
+        run(p, a.slice(0, 1100), chunk=100)
+        assert p.state is PipelineState.ACTIVE
         old = p.methods
         for m in old:
             real = m.fit
             monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
-        run(p, a.slice(1000, 2500), chunk=100)  # a refit starts and blocks on `release`
+        run(p, a.slice(1100, 2500), chunk=100)  # a refit starts and blocks on `release`
         stale = p._pending
-        assert stale is not None
+        assert stale is not None, p.counters
         run(p, b, chunk=100)  # a long gap: warm up again, new filters
         assert p.methods is not old and p.counters.rewarmups == 1
         refits = p.counters.refits
