@@ -82,3 +82,53 @@ def finish(proc: subprocess.Popen[str], timeout_s: float = 30.0) -> tuple[str, s
     except subprocess.TimeoutExpired:
         proc.kill()
         return proc.communicate()
+
+
+class GroundStation(threading.Thread):
+    """A ground station on 127.0.0.1:port timing what arrives: ``imu`` holds (arrival
+    monotonic time, time_usec) of every HIGHRES_IMU, ``heartbeats`` (arrival, system_status)."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.conn: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        self.imu: list[tuple[float, int]] = []
+        self.heartbeats: list[tuple[float, int]] = []
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "HIGHRES_IMU":
+                self.imu.append((time.monotonic(), int(m.time_usec)))
+            elif m.get_type() == "HEARTBEAT":
+                self.heartbeats.append((time.monotonic(), int(m.system_status)))
+
+    def wait(self, predicate: Any, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return False
+
+    def first_imu_at_or_after(self, t_us: int, timeout_s: float) -> float | None:
+        """Arrival time of the first HIGHRES_IMU with time_usec >= t_us (None on timeout).
+        Scans only what arrived since the last look, so waiting stays cheap."""
+        seen = 0
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            now_len = len(self.imu)
+            for arrived, t in self.imu[seen:now_len]:
+                if t >= t_us:
+                    return arrived
+            seen = now_len
+            time.sleep(0.005)
+        return None
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join(timeout=5)
+        self.conn.close()

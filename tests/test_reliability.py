@@ -10,16 +10,14 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from e2e_util import finish, free_udp_port, gyrod
+from e2e_util import GroundStation, finish, free_udp_port, gyrod
 
-from gyrod import mav
 from gyrod.drivers.adxrs300 import AdcModel, WireFormat, encode_binary_many
 from gyrod.emulate import PtyBoard, encode_block
 from gyrod.samples import SampleBlock, SampleFlag
@@ -31,41 +29,6 @@ ADC = AdcModel()
 REPO = Path(__file__).resolve().parent.parent
 
 
-class GroundStation(threading.Thread):
-    """HIGHRES_IMU (arrival time, time_usec) and HEARTBEAT (arrival time, status)."""
-
-    def __init__(self, port: int) -> None:
-        super().__init__(daemon=True)
-        self.conn: Any = mav.mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
-        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
-        self.imu: list[tuple[float, int]] = []
-        self.heartbeats: list[tuple[float, int]] = []
-        self._stop_event = threading.Event()
-
-    def run(self) -> None:
-        while not self._stop_event.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            if m.get_type() == "HIGHRES_IMU":
-                self.imu.append((time.monotonic(), int(m.time_usec)))
-            elif m.get_type() == "HEARTBEAT":
-                self.heartbeats.append((time.monotonic(), int(m.system_status)))
-
-    def first_at_or_after(self, t_us: int, timeout_s: float) -> float | None:
-        """Arrival time of the first HIGHRES_IMU with time_usec >= t_us."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for arrived, t in list(self.imu):
-                if t >= t_us:
-                    return arrived
-            time.sleep(0.005)
-        return None
-
-    def stop(self) -> None:
-        self._stop_event.set()
-        self.join(timeout=5)
-        self.conn.close()
 
 
 def write_all(board: PtyBoard, data: bytes) -> None:
@@ -152,14 +115,14 @@ def test_serial_unplug_replug_20_cycles(tmp_path: Path) -> None:
     rng = np.random.default_rng(20)
     resumes: list[float] = []
     try:
-        assert gs.first_at_or_after(0, 60) is not None, "no filtered output before the first unplug"
+        assert gs.first_imu_at_or_after(0, 60) is not None, "no filtered output before the first unplug"
         time.sleep(0.5)
         fds_before = fd_count(daemon.pid)
         for _ in range(20):
             board.unplug()
             time.sleep(float(rng.uniform(0.05, 0.5)))
             ready, t_next = board.plug()
-            arrived = gs.first_at_or_after(t_next, 5.0)
+            arrived = gs.first_imu_at_or_after(t_next, 5.0)
             assert arrived is not None, "daemon did not resume after a replug"
             resumes.append(arrived - ready)
             time.sleep(0.2)
@@ -168,13 +131,13 @@ def test_serial_unplug_replug_20_cycles(tmp_path: Path) -> None:
         t_unplug = time.monotonic()
         time.sleep(2.5)
         ready, t_next = board.plug()
-        long_resume = gs.first_at_or_after(t_next, 5.0)
+        long_resume = gs.first_imu_at_or_after(t_next, 5.0)
         assert long_resume is not None
         # a jump of sensor time beyond long_gap_s (board clock, no outage): warm-up again
         with board.lock:
             board.jump_us = 10_000_000
             t_after_jump = board.k * PERIOD_US + board.jump_us
-        assert gs.first_at_or_after(t_after_jump, 10.0) is not None, "no output after the re-warm-up"
+        assert gs.first_imu_at_or_after(t_after_jump, 10.0) is not None, "no output after the re-warm-up"
         fds_after = fd_count(daemon.pid)
         assert daemon.poll() is None, "daemon exited"
     finally:

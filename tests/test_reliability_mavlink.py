@@ -18,7 +18,7 @@ import time
 from typing import Any
 
 import numpy as np
-from e2e_util import finish, free_udp_port, gyrod
+from e2e_util import GroundStation, finish, free_udp_port, gyrod
 
 from gyrod import mav
 from gyrod.drivers.mavlink_in import MavlinkDriver
@@ -38,49 +38,6 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
-class GroundStation(threading.Thread):
-    """HIGHRES_IMU (arrival time, time_usec) and HEARTBEAT (arrival time, system_status)."""
-
-    def __init__(self, port: int) -> None:
-        super().__init__(daemon=True)
-        self.conn: Any = mav.mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
-        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
-        self.imu: list[tuple[float, int]] = []
-        self.heartbeats: list[tuple[float, int]] = []
-        self._stop_event = threading.Event()
-
-    def run(self) -> None:
-        while not self._stop_event.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            if m.get_type() == "HIGHRES_IMU":
-                self.imu.append((time.monotonic(), int(m.time_usec)))
-            elif m.get_type() == "HEARTBEAT":
-                self.heartbeats.append((time.monotonic(), int(m.system_status)))
-
-    def wait(self, predicate: Any, timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            time.sleep(0.01)
-        return False
-
-    def first_imu_at_or_after(self, t_us: int, timeout_s: float) -> float | None:
-        """Arrival time of the first HIGHRES_IMU with time_usec >= t_us (None on timeout)."""
-        found: list[float] = []
-
-        def seen() -> bool:
-            found[:] = [a for a, t in list(self.imu) if t >= t_us][:1]
-            return bool(found)
-
-        return found[0] if self.wait(seen, timeout_s) else None
-
-    def stop(self) -> None:
-        self._stop_event.set()
-        self.join(timeout=5)
-        self.conn.close()
 
 
 class FlightController(threading.Thread):
