@@ -413,13 +413,18 @@ def parse_binary_scan(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray
             off = np.asarray(offsets, np.int64)
             a = np.frombuffer(data, np.uint8)
             raw = a[off[:, None] + np.arange(FRAME_LEN)].view(RAW_FRAME_DTYPE).reshape(-1)
-        frames["offset"] = off
-        frames["end"] = off + FRAME_LEN
-        frames["seq"] = raw["seq"]
-        frames["t_us"] = raw["t_us"]
-        frames["counts"] = raw["counts"]
-        frames["temp"] = raw["temp"]
+        _fill_frames(frames, off, raw)
     return frames, consumed, counters
+
+
+def _fill_frames(frames: npt.NDArray[np.void], offsets: npt.NDArray[np.int64], raw: npt.NDArray[np.void]) -> None:
+    """Fill :data:`FRAME_DTYPE` rows from good raw frames found at ``offsets``."""
+    frames["offset"] = offsets
+    frames["end"] = offsets + FRAME_LEN
+    frames["seq"] = raw["seq"]
+    frames["t_us"] = raw["t_us"]
+    frames["counts"] = raw["counts"]
+    frames["temp"] = raw["temp"]
 
 
 def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.void], int, DecoderCounters]:
@@ -488,12 +493,7 @@ def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.N
     frames = np.empty(acc.size, FRAME_DTYPE)
     if acc.size:
         raw = a[acc[:, None] + np.arange(FRAME_LEN)].view(RAW_FRAME_DTYPE).reshape(-1)
-        frames["offset"] = acc
-        frames["end"] = acc + FRAME_LEN
-        frames["seq"] = raw["seq"]
-        frames["t_us"] = raw["t_us"]
-        frames["counts"] = raw["counts"]
-        frames["temp"] = raw["temp"]
+        _fill_frames(frames, acc, raw)
     return frames, consumed, counters
 
 
