@@ -23,7 +23,7 @@ if [ "$(id -u)" -ne 0 ]; then
     fi
 fi
 export DEBIAN_FRONTEND=noninteractive
-if $SUDO apt-get update -q && $SUDO apt-get install -y -q --no-install-recommends chromium; then
+if $SUDO apt-get update -q && $SUDO apt-get install -y -q chromium; then
     echo "install-chromium: installed $(command -v chromium)"
 else
     echo "install-chromium: apt-get install chromium failed; skipping (the browser test will skip)"
