@@ -206,9 +206,9 @@ class Daemon:
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
                                                   signing_key=signing_key(self.cfg)))
-        if self.cfg.record and self.cfg.mavlink:
+        if self.cfg.record and isinstance(self.source, DriverSource) and self.cfg.mavlink:
             tlog = TlogRecorder(self.cfg.record)  # MAVLink in: the messages themselves, as a tlog
-            self.source.driver.tap = tlog.add  # type: ignore[attr-defined]
+            self.source.driver.tap = tlog.add
             self.recorder = tlog
         elif self.cfg.record:
             self.recorder = Recorder(self.cfg.record)
