@@ -588,6 +588,7 @@ def _axis_models(adc_models: AdcModel | Sequence[AdcModel]) -> tuple[AdcModel, A
 _GAP = int(SampleFlag.GAP_BEFORE)
 _DUP = int(SampleFlag.DUPLICATE)
 _OOO = int(SampleFlag.OUT_OF_ORDER)
+_TEMP_VALID = np.uint32(SampleFlag.TEMP_VALID)
 _SAT_BITS = np.array([int(SampleFlag.saturated(axis)) for axis in range(3)], np.uint32)
 _INT64_MIN = np.iinfo(np.int64).min
 #: Blocks of at most this many frames are unwrapped and flagged in plain Python.
@@ -699,7 +700,10 @@ class StreamDecoder:
         flags |= sat_bits
         self._counters.saturated += int(np.count_nonzero(sat_bits))
         temp_c = frames["temp"] * self._temp_scale + self._temp_offset
-        return SampleBlock.build(t_us, rate, temp_c, seq, flags)
+        # ADC rates and temperatures are always finite: the block is built directly
+        # (SampleBlock.build would scan for NaN); every sample carries a measured temperature
+        flags |= _TEMP_VALID
+        return SampleBlock(np.asarray(t_us, np.int64), rate, temp_c, np.asarray(seq, np.int64), flags)
 
     def _order_small(self, raw_seq: list[int], raw_t: list[int]) -> tuple[list[int], list[int], npt.NDArray[np.uint32]]:
         """Unwrap and flag sample by sample (cheaper than numpy for a few frames)."""

@@ -197,6 +197,9 @@ class SerialDriver:
         return block
 
     def _watch_clock(self, flags: np.ndarray) -> None:
+        if not (flags & _OOO).any():  # the common case: time advanced everywhere
+            self._ooo_run = 0
+            return
         back = (flags & _OOO != 0) & (flags & _DUP == 0)
         self._ooo_run = self._ooo_run + len(flags) if back.all() else int(len(flags) - 1 - np.flatnonzero(~back)[-1])
         if self._ooo_run >= CLOCK_RESTART_RUN:
