@@ -155,7 +155,6 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
         _pace(rate_hz, WARMUP_S + 1.0, emit)
         cpu0 = _cpu_s(proc.pid)
         got0 = len(arrivals)
-        t0_us += n_warm * 1_000_000 // rate_hz
         written_before = len(written)
         _pace(rate_hz, MEASURE_S, lambda k, n: emit(k + n_warm, n))
         time.sleep(0.5)
