@@ -19,7 +19,7 @@ Link loss: :class:`DeviceLost` on a TCP reset or close and on a serial error.  U
 connection: silence is for the caller to watch (time since the last sample).
 
 Signing (``signing_key``): every byte received goes through
-:class:`gyrod.signing.SignatureGuard` before pymavlink parses it, so unsigned, wrongly signed
+:class:`gyrod.mavlink.signing.SignatureGuard` before pymavlink parses it, so unsigned, wrongly signed
 and replayed packets are rejected and counted (``unsigned``, ``bad_signature``,
 ``replayed``) and a stream's timestamp is learned only from a packet whose signature
 checked out; our HEARTBEAT and commands are signed with the same key.
@@ -43,10 +43,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gyrod import mav
 from gyrod.errors import ConfigError, GyrodError
+from gyrod.mavlink import dialect as mav
+from gyrod.mavlink.signing import SignatureGuard, setup_outgoing
 from gyrod.samples import SampleBlock, SampleFlag
-from gyrod.signing import SignatureGuard, setup_outgoing
 
 log = logging.getLogger("gyrod.mavlink_in")
 
@@ -240,7 +240,7 @@ class MavlinkDriver:
     ``/dev/ttyACM0`` with ``baud``).  ``system_id`` / ``component_id`` are *our* ids, used for
     the 1 Hz HEARTBEAT (``heartbeat_hz=0`` turns it off) and for commands.
 
-    ``signing_key`` (32 bytes, :func:`gyrod.signing.load_key`): verify every incoming frame
+    ``signing_key`` (32 bytes, :func:`gyrod.mavlink.signing.load_key`): verify every incoming frame
     (see the module docstring) and sign what we send on ``link_id``; ``allow_unsigned``
     lets unsigned frames through (still counted).
     """

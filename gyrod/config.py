@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gyrod.errors import ConfigError
-from gyrod.methods import method_names
+from gyrod.estimators.methods import method_names
 
 RERUN_MODES = ("off", "spawn", "connect", "save", "serve")
 
@@ -78,7 +78,7 @@ class DaemonConfig:
         """Settings passed to the method's factory."""
         if self.method != "ms-fakf":
             return {}
-        from gyrod.kalman import AlphaMode  # noqa: PLC0415
+        from gyrod.estimators.kalman import AlphaMode  # noqa: PLC0415
 
         return {"alpha_mode": AlphaMode[self.alpha_mode.upper()]}
 
@@ -214,7 +214,7 @@ def validate(cfg: DaemonConfig) -> None:
     if mode == "save" and "=" not in cfg.rerun:
         raise ConfigError("rerun save needs a file: --rerun save=FILE.rrd")
     if cfg.signing_key:
-        from gyrod.signing import load_key  # noqa: PLC0415
+        from gyrod.mavlink.signing import load_key  # noqa: PLC0415
 
         load_key(cfg.signing_key)  # ConfigError for a missing, empty or group/other-readable file
     if cfg.status not in ("auto", "on", "off"):

@@ -25,10 +25,10 @@ from typing import Any, Protocol, TypeVar
 
 from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
-from gyrod.methods import prepare
+from gyrod.estimators.methods import prepare
+from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
 from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
-from gyrod.sinks import CsvSink, Recorder, TlogRecorder
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -128,7 +128,7 @@ def signing_key(cfg: DaemonConfig) -> bytes | None:
     """The MAVLink signing key of ``cfg.signing_key`` (None without one)."""
     if not cfg.signing_key:
         return None
-    from gyrod.signing import load_key  # noqa: PLC0415
+    from gyrod.mavlink.signing import load_key  # noqa: PLC0415
 
     return load_key(cfg.signing_key)
 
@@ -201,7 +201,7 @@ class Daemon:
             if url.startswith("csv:"):
                 self.csv_sinks.append(CsvSink(url[4:]))
             else:
-                from gyrod.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
+                from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
 
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
@@ -213,7 +213,7 @@ class Daemon:
         elif self.cfg.record:
             self.recorder = Recorder(self.cfg.record)
         if self.cfg.rerun != "off":
-            from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
+            from gyrod.outputs.rerun_sink import RerunSink  # noqa: PLC0415
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
         self.source.open()
@@ -234,7 +234,7 @@ class Daemon:
     # -- state -----------------------------------------------------------------------------
     @property
     def heartbeat_state(self) -> Any:
-        from gyrod.mavout import SinkState  # noqa: PLC0415
+        from gyrod.outputs.mavout import SinkState  # noqa: PLC0415
 
         now = time.monotonic()
         if self.input_down or now - self.last_sample_wall > STALL_S:

@@ -8,7 +8,7 @@ Life cycle (sensor time):
 * **WARMUP**: the first ``warmup_s`` seconds are taken as still.  Samples go into the
   ring buffer only; nothing is output.  When the warm-up span is covered and every axis
   has at least ``MIN_WINDOW`` usable samples, each axis's method is built from the
-  window (:func:`gyrod.methods.make_method`) and the state becomes ACTIVE.
+  window (:func:`gyrod.estimators.methods.make_method`) and the state becomes ACTIVE.
 * **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds the newest
   ``refit_window`` samples of the ring buffer are tested for stillness
   (:func:`is_still`); a still window is identified on a worker thread and the new model
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gyrod.filtering import AxisOutput
-from gyrod.identify import MIN_WINDOW
-from gyrod.methods import DEFAULT_METHOD, make_method
+from gyrod.estimators.filtering import AxisOutput
+from gyrod.estimators.identify import MIN_WINDOW
+from gyrod.estimators.methods import DEFAULT_METHOD, make_method
 from gyrod.ring import RingBuffer
 from gyrod.samples import REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
 
@@ -67,7 +67,7 @@ class PipelineState(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class PipelineSettings:
-    """``method``: a name from :func:`gyrod.methods.method_names`; ``method_settings``
+    """``method``: a name from :func:`gyrod.estimators.methods.method_names`; ``method_settings``
     go to its settings dataclass.  Times in seconds of sensor time."""
 
     method: str = DEFAULT_METHOD
@@ -121,7 +121,7 @@ class OutputBlock:
 
     ``raw_rad_s`` / ``rate_rad_s`` (n, 3): input and compensated rates; ``flags`` the
     input flags plus ``DROPPED`` where any axis did not enter its filter; ``axes`` the
-    per-axis method diagnostics (:class:`~gyrod.filtering.AxisOutput`)."""
+    per-axis method diagnostics (:class:`~gyrod.estimators.filtering.AxisOutput`)."""
 
     t_us: npt.NDArray[np.int64]
     seq: npt.NDArray[np.int64]

@@ -15,9 +15,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from gyrod import mav
 from gyrod.drivers.mavlink_in import ImuSource, MavlinkCounters, MessageSorter
 from gyrod.errors import InputError
+from gyrod.mavlink import dialect as mav
 from gyrod.samples import SampleBlock
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gyrod.allan import (
+from gyrod.analysis.allan import (
     B_FACTOR,
     TERM_SYMBOLS,
     AllanDeviation,

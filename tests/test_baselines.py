@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from gyrod.baselines import make_bias_removal, make_butterworth, make_pt1
+from gyrod.estimators.baselines import make_bias_removal, make_butterworth, make_pt1
 
 FS = 100.0
 

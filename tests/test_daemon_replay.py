@@ -13,9 +13,9 @@ import pytest
 from conftest import shared_file
 
 from gyrod.cli import main
-from gyrod.methods import make_method
+from gyrod.estimators.methods import make_method
+from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
-from gyrod.simulate import simulate_adxrs300
 
 
 def daemon_summary(capsys: pytest.CaptureFixture[str], *args: str) -> dict:

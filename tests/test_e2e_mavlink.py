@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from e2e_util import Receiver, finish, free_udp_port, gyrod
 
+from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.replay.tlog import TlogReader
 from gyrod.samples import SampleBlock
-from gyrod.simulate import simulate_adxrs300
 
 MAV_STATE_BOOT, MAV_STATE_ACTIVE = 1, 4
 N = 3000  # 30 s at 100 Hz

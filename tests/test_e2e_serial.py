@@ -12,8 +12,8 @@ import pytest
 from e2e_util import Receiver, finish, free_udp_port, gyrod
 
 from gyrod.drivers.adxrs300 import AdcModel
+from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
-from gyrod.simulate import simulate_adxrs300
 
 MAV_STATE_BOOT, MAV_STATE_ACTIVE = 1, 4
 N = 3000

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from gyrod import evaluate as ev
+from gyrod.lab import evaluate as ev
 
 FS = 100.0
 N = int((ev.STILL_S + ev.SCORED_S) * FS)

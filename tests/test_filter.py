@@ -12,7 +12,7 @@ from conftest import shared_file
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag, solve_discrete_lyapunov
 
-from gyrod.identify import (
+from gyrod.estimators.identify import (
     BAND_NAMES,
     MultiscaleModel,
     companion,
@@ -20,8 +20,8 @@ from gyrod.identify import (
     identify,
     stationary_p,
 )
-from gyrod.kalman import AlphaMode, fuzzy_alpha
-from gyrod.methods import KalmanMethod, make_method
+from gyrod.estimators.kalman import AlphaMode, fuzzy_alpha
+from gyrod.estimators.methods import KalmanMethod, make_method
 from gyrod.replay.csvlog import load_csv_log
 
 ADIS_60MIN = "adis16405/imu1_gyro_first60min_100hz.csv"
@@ -86,7 +86,7 @@ def test_stationary_p_solves_lyapunov() -> None:
 
 
 def ref_membership(v: float, u: tuple[float, float, float]) -> np.ndarray:
-    """Triangles with shoulders, by np.interp (independent of gyrod.kalman)."""
+    """Triangles with shoulders, by np.interp (independent of gyrod.estimators.kalman)."""
     return np.array([
         np.interp(v, [u[0], u[1]], [1.0, 0.0]),
         np.interp(v, u, [0.0, 1.0, 0.0]),
@@ -185,7 +185,7 @@ def test_unusable_samples_never_enter_the_state() -> None:
 
 
 def test_stabilise_decides_like_numpy_roots_and_pulls_roots_inside() -> None:
-    from gyrod.identify import MAX_ROOT, stabilise
+    from gyrod.estimators.identify import MAX_ROOT, stabilise
 
     rng = np.random.default_rng(12)
     for a1, a2 in zip(rng.uniform(-2.5, 2.5, 5000), rng.uniform(-1.5, 1.5, 5000), strict=True):

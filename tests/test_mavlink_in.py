@@ -10,7 +10,6 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from gyrod import mav
 from gyrod.drivers.mavlink_in import (
     DeviceLost,
     ImuMessage,
@@ -21,6 +20,7 @@ from gyrod.drivers.mavlink_in import (
     mark_out_of_order,
 )
 from gyrod.errors import ConfigError
+from gyrod.mavlink import dialect as mav
 from gyrod.samples import SampleBlock, SampleFlag
 
 

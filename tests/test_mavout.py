@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gyrod import mav
 from gyrod.errors import ConfigError
-from gyrod.mavout import MavlinkSink, SinkState, encode_highres_imu
+from gyrod.mavlink import dialect as mav
+from gyrod.outputs.mavout import MavlinkSink, SinkState, encode_highres_imu
 from gyrod.samples import SampleFlag
 
 GYRO = int(mav.HighresImuUpdated.gyro())
@@ -158,7 +158,7 @@ def test_bad_urls() -> None:
 
 def test_small_block_encoder_gives_the_same_bytes(monkeypatch: pytest.MonkeyPatch) -> None:
     """The plain-Python path for a few samples and the numpy path produce identical frames."""
-    import gyrod.mavout as mo
+    import gyrod.outputs.mavout as mo
 
     rng = np.random.default_rng(4)
     for n in (1, 3, mo._SMALL):

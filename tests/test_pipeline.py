@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gyrod.filtering import AxisOutput
-from gyrod.methods import make_method
+from gyrod.estimators.filtering import AxisOutput
+from gyrod.estimators.methods import make_method
 from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
 from gyrod.samples import SampleBlock, SampleFlag
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from conftest import shared_file
 
-from gyrod import evaluate as ev
-from gyrod.ratekf import RateFilterSettings, make_rate_filter
+from gyrod.estimators.ratekf import RateFilterSettings, make_rate_filter
+from gyrod.lab import evaluate as ev
 
 FS = 100.0
 D2R = np.pi / 180.0

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 from e2e_util import finish, free_udp_port, gyrod
 
-from gyrod import mav
 from gyrod.drivers.adxrs300 import AdcModel, WireFormat, encode_binary_many
-from gyrod.emulate import PtyBoard
+from gyrod.lab.emulate import PtyBoard
+from gyrod.mavlink import dialect as mav
 
 RATE_HZ = 1000
 PERIOD_US = 1_000_000 // RATE_HZ

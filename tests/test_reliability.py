@@ -2,8 +2,8 @@
 serial unplug/replug on a real pty, bad samples on the wire, unreachable outputs, a
 failing component under the supervisor, and recording through SIGTERM and kill -9.
 
-The in-test sampler board writes frames encoded by :func:`gyrod.emulate.encode_block`
-(the reference encoder) on a :class:`gyrod.emulate.PtyBoard`'s master; the ground
+The in-test sampler board writes frames encoded by :func:`gyrod.lab.emulate.encode_block`
+(the reference encoder) on a :class:`gyrod.lab.emulate.PtyBoard`'s master; the ground
 station is a pymavlink receiver on 127.0.0.1."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from e2e_util import GroundStation, finish, free_udp_port, gyrod
 
 from gyrod.drivers.adxrs300 import AdcModel, WireFormat, encode_binary_many
-from gyrod.emulate import PtyBoard, encode_block
+from gyrod.lab.emulate import PtyBoard, encode_block
 from gyrod.samples import SampleBlock, SampleFlag
 
 RATE_HZ = 500

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from e2e_util import GroundStation, finish, free_udp_port, gyrod
 
-from gyrod import mav
 from gyrod.drivers.mavlink_in import MavlinkDriver
+from gyrod.mavlink import dialect as mav
 
 RATE_HZ = 200
 PERIOD_US = 1_000_000 // RATE_HZ

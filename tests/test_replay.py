@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import shared_file
 
-from gyrod import mav
 from gyrod.drivers.mavlink_in import ImuSource, RawImuUnits
 from gyrod.errors import InputError
+from gyrod.mavlink import dialect as mav
 from gyrod.replay import open_log, paced, split_by_span
 from gyrod.replay.tlog import TlogReader
 from gyrod.replay.ulog import load_ulog_gyro

@@ -13,12 +13,12 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-import gyrod.rerun_sink as rs
-from gyrod.allan import allan_deviation
+import gyrod.outputs.rerun_sink as rs
+from gyrod.analysis.allan import allan_deviation
 from gyrod.cli import main
 from gyrod.errors import ConfigError
-from gyrod.replay.csvlog import write_csv_log
-from gyrod.rerun_sink import (
+from gyrod.lab.simulate import simulate_adxrs300
+from gyrod.outputs.rerun_sink import (
     ALLAN_SHORT_SAMPLES,
     FILTER_MAX_HZ,
     GYRO_MAX_HZ,
@@ -27,7 +27,7 @@ from gyrod.rerun_sink import (
     envelope,
     parse_spec,
 )
-from gyrod.simulate import simulate_adxrs300
+from gyrod.replay.csvlog import write_csv_log
 
 RATE_HZ = 100.0
 DURATION_S = 180.0

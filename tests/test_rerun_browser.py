@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from gyrod.lab.simulate import simulate_adxrs300
+from gyrod.outputs.rerun_sink import COLOURS
 from gyrod.replay.csvlog import write_csv_log
-from gyrod.rerun_sink import COLOURS
-from gyrod.simulate import simulate_adxrs300
 
 ROOT = Path(__file__).parent.parent
 ARTIFACTS = ROOT / "artifacts"

@@ -16,11 +16,10 @@ from typing import Any
 import pytest
 from e2e_util import free_udp_port
 
-from gyrod import mav
 from gyrod.drivers.mavlink_in import ImuMessage, ImuSource, MavlinkDriver
 from gyrod.errors import ConfigError
-from gyrod.mavout import MavlinkSink
-from gyrod.signing import (
+from gyrod.mavlink import dialect as mav
+from gyrod.mavlink.signing import (
     NEW_STREAM_WINDOW,
     TIMESTAMP_UNITS_PER_S,
     SignatureGuard,
@@ -28,6 +27,7 @@ from gyrod.signing import (
     load_key,
     setup_outgoing,
 )
+from gyrod.outputs.mavout import MavlinkSink
 
 KEY = hashlib.sha256(b"gyrod test key").digest()
 WRONG = hashlib.sha256(b"not the key").digest()

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gyrod.allan import allan_deviation, fit_noise_terms
+from gyrod.analysis.allan import allan_deviation, fit_noise_terms
+from gyrod.lab.simulate import Adxrs300Params, simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.samples import DEG_PER_RAD
-from gyrod.simulate import Adxrs300Params, simulate_adxrs300
 
 
 def test_deterministic_per_seed() -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gyrod.soak import bench_soak
+from gyrod.lab.soak import bench_soak
 
 
 def test_bench_soak_small_run_reports_segments_and_keeps_every_output_row() -> None:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from gyrod.allan import (
+from gyrod.analysis.allan import (
     TERM_SYMBOLS,
     AllanDeviation,
     NoiseFit,

@@ -4,7 +4,7 @@
   predict/update loop with the same Phi, Q, H, R, on the same data and model
   (us per sample per axis, and the ratio);
 * identification (refit) time for 4,096- and 65,536-sample windows;
-* ``--e2e``: the daemon end to end (see :mod:`gyrod.e2e_bench`).
+* ``--e2e``: the daemon end to end (see :mod:`gyrod.lab.e2e_bench`).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from gyrod.console import err, out
-from gyrod.identify import companion, identify, stationary_p
-from gyrod.methods import make_method
+from gyrod.estimators.identify import companion, identify, stationary_p
+from gyrod.estimators.methods import make_method
 
 TARGET_US = 0.5
 TARGET_RATIO = 70.0
@@ -94,15 +94,15 @@ def run(args: argparse.Namespace) -> int:
     res["filter"] = bench_filter(args.samples, args.filterpy_samples)
     res["refit"] = bench_refit()
     if args.rerun:
-        from gyrod.rerun_sink import bench_rerun  # noqa: PLC0415
+        from gyrod.outputs.rerun_sink import bench_rerun  # noqa: PLC0415
 
         res["rerun"] = bench_rerun()
     if args.soak:
-        from gyrod.soak import bench_soak  # noqa: PLC0415
+        from gyrod.lab.soak import bench_soak  # noqa: PLC0415
 
         res["soak"] = bench_soak()
     if args.e2e:
-        from gyrod.e2e_bench import bench_e2e  # noqa: PLC0415
+        from gyrod.lab.e2e_bench import bench_e2e  # noqa: PLC0415
 
         res["e2e"] = bench_e2e(progress=not args.json)
     if args.json:

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gyrod.compare import COMPARED, PAPER_TABLE1, PAPER_TABLE3, Comparison, compare
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
-from gyrod.kalman import AlphaMode
+from gyrod.estimators.kalman import AlphaMode
+from gyrod.lab.compare import COMPARED, PAPER_TABLE1, PAPER_TABLE3, Comparison, compare
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.samples import AXES
 
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _default_log() -> Path:
-    from gyrod.simulate import simulate_adxrs300  # noqa: PLC0415
+    from gyrod.lab.simulate import simulate_adxrs300  # noqa: PLC0415
 
     path = Path(tempfile.gettempdir()) / "gyrod-default-adxrs300-10hz-40min.csv"
     if not path.exists():

@@ -10,8 +10,8 @@ from types import FrameType
 
 from gyrod.console import err, out
 from gyrod.drivers.adxrs300 import WireFormat
-from gyrod.emulate import MavlinkFlightController, PtyBoard, play
 from gyrod.errors import InputError
+from gyrod.lab.emulate import MavlinkFlightController, PtyBoard, play
 from gyrod.replay import open_log, paced
 from gyrod.samples import SampleBlock
 

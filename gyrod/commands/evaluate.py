@@ -1,7 +1,7 @@
 """``gyrod evaluate``: score every method on truth overlays of real static gyro noise.
 
 Results (one text table, or one JSON object with ``--json``) go to stdout; progress goes
-to stderr.  See :mod:`gyrod.evaluate` for the scenarios and metrics.
+to stderr.  See :mod:`gyrod.lab.evaluate` for the scenarios and metrics.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from gyrod import evaluate as ev
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
+from gyrod.lab import evaluate as ev
 from gyrod.samples import AXES
 
 

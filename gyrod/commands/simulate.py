@@ -1,4 +1,4 @@
-"""``gyrod simulate``: write an ADXRS300-like static log (see :mod:`gyrod.simulate`).
+"""``gyrod simulate``: write an ADXRS300-like static log (see :mod:`gyrod.lab.simulate`).
 
 Defaults (10 Hz, 2400 s) match the paper's recordings (10 Hz, 40 min).  The output is
 the CSV format of :mod:`gyrod.replay.csvlog` (``t_us, gx_dps, gy_dps, gz_dps, temp_c``).
@@ -11,8 +11,8 @@ import math
 
 from gyrod.console import err
 from gyrod.errors import InputError
+from gyrod.lab.simulate import DEFAULT_DURATION_S, DEFAULT_RATE_HZ, Adxrs300Params, simulate_adxrs300
 from gyrod.replay.csvlog import MIN_SAMPLES, write_csv_log
-from gyrod.simulate import DEFAULT_DURATION_S, DEFAULT_RATE_HZ, Adxrs300Params, simulate_adxrs300
 
 
 def build_parser() -> argparse.ArgumentParser:

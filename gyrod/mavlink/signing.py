@@ -140,13 +140,13 @@ class SignCounters:
 
 
 def _crc_extras() -> dict[int, int]:
-    from gyrod import mav  # noqa: PLC0415
+    from gyrod.mavlink import dialect as mav  # noqa: PLC0415
 
     return {msg_id: cls.crc_extra for msg_id, cls in mav.mavutil.mavlink.mavlink_map.items()}
 
 
 def _x25(data: bytes | memoryview) -> int:
-    from gyrod import mav  # noqa: PLC0415
+    from gyrod.mavlink import dialect as mav  # noqa: PLC0415
 
     return int(mav.common.x25crc(bytes(data)).crc)
 

@@ -4,10 +4,10 @@
 ``pymavlink.mavutil`` is imported: mavutil picks its wire protocol at import time, and
 without it RAW_IMU / HIGHRES_IMU lose their MAVLink 2 extension fields (``id``,
 ``temperature``).  Import pymavlink anywhere else in gyrod and that guarantee is gone:
-import :mod:`gyrod.mav` instead.
+import :mod:`gyrod.mavlink.dialect` instead.
 
 Dialects: ``common`` below is the MAVLink 2 *common* dialect, used for every constant gyrod
-names and for the encoder of :mod:`gyrod.mavout`.  Connections opened through mavutil use
+names and for the encoder of :mod:`gyrod.outputs.mavout`.  Connections opened through mavutil use
 mavutil's own dialect (``ardupilotmega`` unless ``MAVLINK_DIALECT`` says otherwise), a
 superset of common, so that logs and links from ArduPilot decode without
 "unknown message" noise.
@@ -27,8 +27,8 @@ from gyrod.errors import ConfigError, DeviceError  # noqa: E402
 
 if float(mavutil.mavlink.WIRE_PROTOCOL_VERSION) < 2:  # pragma: no cover - import-order guard
     raise ImportError(
-        "pymavlink.mavutil was imported before gyrod.mav without MAVLINK20=1; "
-        "import gyrod.mav first (or set MAVLINK20=1)"
+        "pymavlink.mavutil was imported before gyrod.mavlink.dialect without MAVLINK20=1; "
+        "import gyrod.mavlink.dialect first (or set MAVLINK20=1)"
     )
 
 __all__ = [

@@ -30,7 +30,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from gyrod.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.samples import RAD_PER_DEG
 
 #: number of dyadic detector scales: tau_j = 4**j samples, j = 0..N_SCALES-1

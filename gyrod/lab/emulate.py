@@ -120,7 +120,7 @@ class MavlinkFlightController:
     """RAW_IMU (mrad/s, mG, mgauss) and a 1 Hz HEARTBEAT, like an ArduPilot autopilot."""
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 1) -> None:
-        from gyrod import mav  # noqa: PLC0415
+        from gyrod.mavlink import dialect as mav  # noqa: PLC0415
 
         self._mav = mav
         self.conn = mav.open_connection(url, source_system=system_id, source_component=component_id)

@@ -1,7 +1,7 @@
 """Reference compensation methods: start-up bias removal, PT1 and 2nd-order Butterworth low-pass.
 
 These are the baselines the ``evaluate`` harness scores gyrod's methods against.  Each is an
-:class:`~gyrod.filtering.AxisMethod`:
+:class:`~gyrod.estimators.filtering.AxisMethod`:
 
 * ``bias``            output = z - b0, with b0 the mean of the still start-up window (rad/s);
 * ``pt1-<fc>``        bias removal, then a first-order low-pass (PT1) of corner ``fc`` Hz,
@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from scipy import signal
 
-from gyrod.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 
 
 @numba.njit(cache=True)

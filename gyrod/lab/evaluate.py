@@ -35,7 +35,7 @@ import numpy as np
 from scipy import signal
 
 from gyrod.errors import InputError
-from gyrod.filtering import AxisMethod, FloatArray
+from gyrod.estimators.filtering import AxisMethod, FloatArray
 from gyrod.samples import AXES, DEG_PER_RAD, RAD_PER_DEG
 
 STILL_S = 60.0
@@ -172,7 +172,7 @@ def score(out_dps: FloatArray, truth_dps: FloatArray, rate_hz: float) -> dict[st
 
 def baseline_methods() -> dict[str, Factory]:
     """The reference methods, by name."""
-    from gyrod import baselines as bl
+    from gyrod.estimators import baselines as bl
 
     def raw(w: FloatArray, fs: float) -> AxisMethod:
         m = bl.make_bias_removal(np.zeros(1), fs)  # raw: no bias removed
@@ -188,15 +188,15 @@ def baseline_methods() -> dict[str, Factory]:
 
 
 def all_methods(include_paper: bool = True) -> tuple[dict[str, Factory], list[str]]:
-    """Baselines, the paper's methods (when ``gyrod.methods`` is present) and ``ms-rate``.
+    """Baselines, the paper's methods (when ``gyrod.estimators.methods`` is present) and ``ms-rate``.
     Returns the factories and notes on what could not be loaded."""
-    from gyrod.ratekf import make_rate_filter
+    from gyrod.estimators.ratekf import make_rate_filter
 
     meths = baseline_methods()
     notes: list[str] = []
     if include_paper:
         try:
-            from gyrod.methods import make_method
+            from gyrod.estimators.methods import make_method
         except ImportError as e:
             notes.append(f"paper's methods unavailable ({e})")
         else:
@@ -331,7 +331,7 @@ def slow_turn_floor(noise_dps: FloatArray, rate_hz: float, axes: list[str],
                     settle_s: float = 60.0, factory: Factory | None = None) -> dict[str, Any]:
     """For constant turns of each rate: ms-rate's gain (mean output / truth) from ``settle_s``
     after onset to the end, and the time the turn was first flagged as motion (s)."""
-    from gyrod.ratekf import make_rate_filter
+    from gyrod.estimators.ratekf import make_rate_filter
 
     fac = factory or make_rate_filter
     n_still = int(round(STILL_S * rate_hz))

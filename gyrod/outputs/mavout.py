@@ -18,7 +18,7 @@ Diagnostics rate: :meth:`MavlinkSink.send_named_float` itself limits each name t
 ``named_float_max_hz`` (10 Hz by default); calls above that rate are not sent and are counted
 in ``counters.rate_limited``.  HEARTBEAT is the caller's to send at 1 Hz.
 
-Signing: with ``signing_key`` (32 bytes, :func:`gyrod.signing.load_key`) every frame is
+Signing: with ``signing_key`` (32 bytes, :func:`gyrod.mavlink.signing.load_key`) every frame is
 MAVLink 2 signed (13-byte signature block, timestamps from the wall clock, link ``link_id``).
 """
 
@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gyrod import mav
 from gyrod.errors import ConfigError, DeviceError
+from gyrod.mavlink import dialect as mav
+from gyrod.mavlink.signing import setup_outgoing
 from gyrod.samples import SampleFlag
-from gyrod.signing import setup_outgoing
 
 _GYRO_BITS = np.array(
     [int(mav.HighresImuUpdated.XGYRO), int(mav.HighresImuUpdated.YGYRO),

@@ -30,11 +30,11 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from gyrod.allan import NoiseFit, allan_deviation, fit_noise_terms
-from gyrod.filtering import FloatArray
-from gyrod.identify import BAND_NAMES, MultiscaleModel, decompose, identify
-from gyrod.kalman import AlphaMode
-from gyrod.methods import KalmanMethod, make_method
+from gyrod.analysis.allan import NoiseFit, allan_deviation, fit_noise_terms
+from gyrod.estimators.filtering import FloatArray
+from gyrod.estimators.identify import BAND_NAMES, MultiscaleModel, decompose, identify
+from gyrod.estimators.kalman import AlphaMode
+from gyrod.estimators.methods import KalmanMethod, make_method
 from gyrod.samples import DEG_PER_RAD
 
 COMPARED = ("raw", "ar-skf", "ms-skf", "ms-fakf", "ms-skf-banded")

@@ -44,12 +44,12 @@ import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
-# imported here, not on the worker at the first refresh: gyrod.allan pulls in allantools and
+# imported here, not on the worker at the first refresh: gyrod.analysis.allan pulls in allantools and
 # scipy.optimize (~50 MB resident, measured), which must be paid at start-up, not mid-run
-from gyrod.allan import AllanDeviation, allan_deviation, fit_noise_terms
+from gyrod.analysis.allan import AllanDeviation, allan_deviation, fit_noise_terms
 from gyrod.console import err
 from gyrod.errors import ConfigError
-from gyrod.identify import MIN_WINDOW, decompose
+from gyrod.estimators.identify import MIN_WINDOW, decompose
 from gyrod.pipeline import OutputBlock
 from gyrod.ring import RingBuffer
 
@@ -708,13 +708,13 @@ class RerunSink:
 
 
 def cheap_allan(rate_dps: npt.NDArray[np.float64], rate_hz: float) -> Any:
-    """An octave Allan deviation (deg/s in, :class:`gyrod.allan.AllanDeviation` out) for the live
+    """An octave Allan deviation (deg/s in, :class:`gyrod.analysis.allan.AllanDeviation` out) for the live
     plot at a bounded cost: taus below ``ALLAN_AVERAGE`` sample periods from the newest
     ``ALLAN_SHORT_SAMPLES`` samples (overlapping estimator at the full rate); longer taus from
     ``ALLAN_AVERAGE``-sample averages of the whole record (overlapping in steps of
     ``ALLAN_AVERAGE`` samples; within ~1 % of the fully overlapping estimate, checked in
     tests/test_rerun.py).  Records up to 2 x ``ALLAN_SHORT_SAMPLES`` go to
-    :func:`gyrod.allan.allan_deviation` whole."""
+    :func:`gyrod.analysis.allan.allan_deviation` whole."""
     x = np.asarray(rate_dps, np.float64)
     n = x.shape[0]
     if n <= 2 * ALLAN_SHORT_SAMPLES:
@@ -767,8 +767,8 @@ def bench_rerun(rate_hz: float = 1000.0, seconds: float = 60.0, block: int = 10)
     amortised over ``ALLAN_PERIOD_S`` of samples at ``rate_hz``; the band reconstruction is
     amortised over one identification per ``refit_s`` (600 s).
     """
+    from gyrod.lab.simulate import simulate_adxrs300  # noqa: PLC0415
     from gyrod.pipeline import Pipeline, PipelineSettings  # noqa: PLC0415
-    from gyrod.simulate import simulate_adxrs300  # noqa: PLC0415
 
     warm_s = 10.0
     data = simulate_adxrs300(duration_s=warm_s + seconds, rate_hz=rate_hz, seed=7)

@@ -1,4 +1,4 @@
-"""Compensation methods by name, all behind the :class:`~gyrod.filtering.AxisMethod` contract.
+"""Compensation methods by name, all behind the :class:`~gyrod.estimators.filtering.AxisMethod` contract.
 
 =========  ====================================================================
 name       what it is
@@ -7,11 +7,11 @@ none       start-up bias removal only: output = z - mean(still window)
 ar-skf     one AR(2) on the raw (mean-removed) signal + plain Kalman filter
 ms-skf     multiscale (bior1.5, depth 4) AR(2) per band, joint KF, alpha = 1
 ms-fakf    the paper's full method: ms-skf + the fuzzy-adaptive R (Table 2)
-ms-rate    gyrod's default: rate in the state, gain 1 (``gyrod.ratekf``)
+ms-rate    gyrod's default: rate in the state, gain 1 (``gyrod.estimators.ratekf``)
 =========  ====================================================================
 
 The three paper methods share one implementation, :class:`KalmanMethod`, over the
-compiled loop in :mod:`gyrod.kalman`; they differ only in the model (one band or five)
+compiled loop in :mod:`gyrod.estimators.kalman`; they differ only in the model (one band or five)
 and the alpha mode.
 """
 
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from gyrod.filtering import AxisOutput, BoolArray, FloatArray
-from gyrod.identify import MultiscaleModel, identify, identify_single, stationary_p
-from gyrod.kalman import AlphaMode, predict_n, run_block
+from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.estimators.identify import MultiscaleModel, identify, identify_single, stationary_p
+from gyrod.estimators.kalman import AlphaMode, predict_n, run_block
 
 #: longest gap propagated sample by sample; beyond it the state relaxes to the prior
 MAX_GAP_PREDICT = 10_000
@@ -48,7 +48,7 @@ class KalmanSettings:
 
 
 class KalmanMethod:
-    """The paper's joint multiscale Kalman filter on one axis (see :mod:`gyrod.kalman`).
+    """The paper's joint multiscale Kalman filter on one axis (see :mod:`gyrod.estimators.kalman`).
 
     The whole state lives in plain numpy arrays: ``x`` (2 nb), ``p`` (2 nb x 2 nb), the
     innovation window ``win_y`` / ``win_s`` (fixed size W), ``ist`` (ring position, fill
@@ -197,7 +197,7 @@ def make_paper_method(name: str, still_window_rad_s: FloatArray, rate_hz: float,
 
 
 def _rate_factory() -> Callable[..., Any]:
-    from gyrod.ratekf import make_rate_filter  # noqa: PLC0415 (optional until it lands)
+    from gyrod.estimators.ratekf import make_rate_filter  # noqa: PLC0415 (optional until it lands)
 
     return make_rate_filter
 

@@ -176,7 +176,7 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
 
 
 def bench_forwarder(rate_hz: int) -> dict[str, float]:
-    from gyrod import mav  # noqa: PLC0415
+    from gyrod.mavlink import dialect as mav  # noqa: PLC0415
 
     p_in, p_out = _free_port(), _free_port()
     rx = _Arrivals(p_out)

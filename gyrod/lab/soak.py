@@ -3,8 +3,8 @@ resident memory and throughput (``gyrod bench --soak`` calls :func:`bench_soak`)
 
 The input is a seeded synthetic still gyro (white noise plus a constant bias, 1 kHz sensor
 time) generated block by block, so the generator itself holds no growing state.  Each
-block goes through :class:`gyrod.pipeline.Pipeline` and a :class:`gyrod.sinks.CsvSink`
-(and, when ``gyrod.rerun_sink`` is importable and ``rerun=True``, a rerun ``save``
+block goes through :class:`gyrod.pipeline.Pipeline` and a :class:`gyrod.outputs.files.CsvSink`
+(and, when ``gyrod.outputs.rerun_sink`` is importable and ``rerun=True``, a rerun ``save``
 sink).  Resident memory (``/proc/self/statm``) is sampled at the end of every segment;
 growth is measured from the end of segment ``baseline_segment`` (default the second:
 warm-up done, buffers of the sinks and the ring buffer filled, allocator settled) to the
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from gyrod.outputs.files import CsvSink
 from gyrod.pipeline import Pipeline, PipelineSettings
 from gyrod.samples import SampleBlock
-from gyrod.sinks import CsvSink
 
 MEMORY_GROWTH_TARGET_MB = 5.0
 
@@ -62,7 +62,7 @@ def bench_soak(samples: int = 1_000_000, *, block: int = 1000, segments: int = 1
     diag: Any = None
     if rerun:
         try:
-            from gyrod.rerun_sink import RerunSink  # noqa: PLC0415
+            from gyrod.outputs.rerun_sink import RerunSink  # noqa: PLC0415
         except ImportError:
             diag = None
         else:
