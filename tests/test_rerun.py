@@ -13,20 +13,14 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-import gyrod.outputs.rerun_sink as rs
+import gyrod.outputs.rerun_layout as layout
 from gyrod.analysis.allan import allan_deviation
 from gyrod.cli import main
 from gyrod.errors import ConfigError
 from gyrod.lab.simulate import simulate_adxrs300
-from gyrod.outputs.rerun_sink import (
-    ALLAN_SHORT_SAMPLES,
-    FILTER_MAX_HZ,
-    GYRO_MAX_HZ,
-    cheap_allan,
-    entity_paths,
-    envelope,
-    parse_spec,
-)
+from gyrod.outputs.rerun_analysis import ALLAN_SHORT_SAMPLES, cheap_allan, envelope
+from gyrod.outputs.rerun_layout import HEALTH, HEALTH_NAMES, entity_paths
+from gyrod.outputs.rerun_sink import FILTER_MAX_HZ, GYRO_MAX_HZ, parse_spec
 from gyrod.replay.csvlog import write_csv_log
 
 RATE_HZ = 100.0
@@ -86,9 +80,9 @@ def test_every_documented_entity_path_is_recorded(saved_run: Run) -> None:
     expected = {"/" + p for p in entity_paths(with_model=True, with_r=True)}
     assert sorted(expected - recorded) == []
     docs = (Path(__file__).parent.parent / "docs" / "rerun.md").read_text(encoding="utf-8")
-    templates = [getattr(rs, n) for n in dir(rs) if n.isupper() and isinstance(getattr(rs, n), str)
-                 and ("{axis}" in getattr(rs, n) or getattr(rs, n).startswith("health/"))]
-    templates += [rs.HEALTH.format(name=n) for n in rs.HEALTH_NAMES]
+    templates = [getattr(layout, n) for n in dir(layout) if n.isupper() and isinstance(getattr(layout, n), str)
+                 and ("{axis}" in getattr(layout, n) or getattr(layout, n).startswith("health/"))]
+    templates += [HEALTH.format(name=n) for n in HEALTH_NAMES]
     assert len(templates) > 20
     missing = [t for t in templates if f"`{t}`" not in docs]
     assert missing == [], f"not documented in docs/rerun.md: {missing}"

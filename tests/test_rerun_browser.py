@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from gyrod.lab.simulate import simulate_adxrs300
-from gyrod.outputs.rerun_sink import COLOURS
+from gyrod.outputs.rerun_layout import COLOURS
 from gyrod.replay.csvlog import write_csv_log
 
 ROOT = Path(__file__).parent.parent

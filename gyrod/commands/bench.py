@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     res["filter"] = bench_filter(args.samples, args.filterpy_samples)
     res["refit"] = bench_refit()
     if args.rerun:
-        from gyrod.outputs.rerun_sink import bench_rerun  # noqa: PLC0415
+        from gyrod.lab.rerun_bench import bench_rerun  # noqa: PLC0415
 
         res["rerun"] = bench_rerun()
     if args.soak:
