@@ -8,11 +8,18 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
   tracked, b <- b + g_b (z - b) (eq. 5); motion is declared when an EWMA of z - b at any of the
   dyadic scales tau_j = 2^(2j) samples leaves k_on sigma_j, the sigma_j being measured per scale
   on the still window (the multiscale noise model);
-* in motion the bias is frozen and a 2-state Kalman filter [omega, omega_dot] with white jerk
-  (eq. 2-4) follows the rate at gain 1; its process noise q = q_ref 10^lambda is steered by a
-  **fuzzy controller** over many decades (eq. 9-11) from the mean and variance of the normalised
-  innovations: it lowers q while the innovations stay consistent (trust the model, smooth) and
-  raises it when they are biased or too large (trust the measurement);
+* in motion the bias is frozen and a Kalman filter follows the rate at gain 1.  Its motion
+  model (``RateFilterSettings.model``) is by default the **band model** (eq. 2b-2c), 8 states:
+  omega = c + s, a type-2 level c (white noise on its second derivative; states c, c') plus a
+  band-limited part s (white noise through a Butterworth of order ``band_order`` = 6 and corner
+  ``band_hz`` = 2.5 Hz; states s .. s^(5)), ordered x = [c + s, c', s', ..., s^(5), s] so that
+  omega is the first state; band process noise q = R 10^lambda, the level's lambda capped at
+  ``level_lam_max``.  ``model = "poly"`` (eq. 2-4; also used where ``band_hz`` is not below
+  0.8 x Nyquist) is omega and its ``order`` - 1 derivatives (3 states by default) with white noise
+  on the order-th, q = q_ref 10^lambda.  Either way lambda is steered by a **fuzzy controller**
+  over many decades (eq. 9-11) from the mean and variance of the normalised innovations: it
+  lowers q while the innovations stay consistent (trust the model, smooth) and raises it when
+  they are biased or too large (trust the measurement);
 * motion ends when the filter itself is sure that |omega| < rest_rate (eq. 8), held for
   rest_hold_s.
 
