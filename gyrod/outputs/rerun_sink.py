@@ -10,8 +10,8 @@ Modes (``cfg.rerun``, see :mod:`gyrod.config`):
   counts the rows it dropped, and starts streaming when a viewer appears.
 * ``save=FILE.rrd``: write a recording (no footer, so memory stays bounded; a killed daemon
   leaves a readable file).
-* ``serve[=PORT]``: a gRPC server plus the web viewer (URL on 127.0.0.1; rerun 0.41 binds both
-  on 0.0.0.0 with no option to narrow it) (web viewer on PORT,
+* ``serve[=PORT]``: a gRPC server plus the web viewer (URL on 127.0.0.1; rerun 0.46, as 0.41,
+  binds both on 0.0.0.0 with no option to narrow it) (web viewer on PORT,
   default 9090; gRPC on PORT + 1, default 9876 when PORT is not given); the URL to open is
   printed.  The server keeps at most ``SERVE_MEMORY_LIMIT`` for late viewers.
 
