@@ -27,6 +27,11 @@ checked out; our HEARTBEAT and commands are signed with the same key.
 Listening address: a ``udpin:`` / ``tcpin:`` URL without a host listens on 127.0.0.1; a
 wildcard host (0.0.0.0, ::) is honoured but logged once as a warning.  Nothing received
 is ever used as a file path.
+
+Size (~520 lines), kept in one module: the driver (:class:`MavlinkDriver`, about half) and the
+message helpers it shares with the tlog reader (:class:`ImuSource`, :class:`MessageSorter`,
+:class:`MavlinkCounters`) are one contract, how a RAW_IMU / SCALED_IMU / HIGHRES_IMU becomes a
+sample, and the reader imports them from here so that replay and live decode alike.
 """
 
 from __future__ import annotations

@@ -26,6 +26,10 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
 The hot loop is one numba function over a block; all state is in two float64 arrays, so any
 split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
 Units: rad/s at the interface, internally rad/s too; settings named with their units.
+
+Size (~590 lines), kept in one module: the state and parameter vector layouts (the index
+constants below) are shared by the settings, the numba kernel and the host class; split, one
+layout would be spread over three files that must change together.
 """
 
 from __future__ import annotations

@@ -24,6 +24,10 @@ entity.  The Allan deviation and the band reconstructions (:mod:`gyrod.outputs.r
 run on one worker thread (a refresh is skipped while the previous one runs).
 :func:`gyrod.lab.rerun_bench.bench_rerun` measures the CPU per sample against the same pipeline
 without rerun.
+
+Size (~510 lines, the layout and the analysis worker already split off): what is left is one
+class whose per-block path, viewer connection and health logging share one buffer and lock,
+plus the ``--rerun`` spec it is built from.
 """
 
 from __future__ import annotations
