@@ -53,7 +53,8 @@ def shared_data_dir() -> Path:
     env = os.environ.get("GYROD_SHARED_DATA")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2] / "shared" / "data"
+    checkout = Path(__file__).resolve().parents[2]  # gyrod/lab/evaluate.py -> the checkout
+    return checkout.parent / "shared" / "data"
 
 
 def default_noise_path() -> Path:
