@@ -45,7 +45,13 @@ S_MODE, S_B, S_LAM, S_M, S_V, S_HOLD, S_NREST = range(7)
 S_X = 7  # NX rate-model states
 S_P = S_X + NX  # NX x NX covariance, row-major
 S_E0 = S_P + NX * NX  # EWMAs of z - b at the N_SCALES scales
-STATE_LEN = S_E0 + N_SCALES
+S_QUIET = S_E0 + N_SCALES  # consecutive motion samples in which every scale is quiet again
+S_TRIG = S_QUIET + 1  # the shortest scale that declared the motion bout
+#: tracked vibration lines: per line [on, cos theta, sin theta, c, s, P_cc, P_cs, P_ss]
+MAX_LINES = 2
+LINE_LEN = 8
+S_L0 = S_TRIG + 1
+STATE_LEN = S_L0 + MAX_LINES * LINE_LEN
 
 # ---- parameter vector layout --------------------------------------------------------------
 (P_T, P_R, P_QREF, P_GB, P_KON, P_LAMMIN, P_LAMMAX, P_LAMENTRY, P_AF, P_UP, P_DOWN,
@@ -55,7 +61,12 @@ P_Q = P_F + NX * NX  # NX x NX unit process-noise matrix (q = 1)
 P_QL = P_Q + NX * NX  # NX x NX unit process noise of the band model's level (q_l = 1)
 P_P0 = P_QL + NX * NX  # NX x NX covariance on (re)start, for omega = y exactly known to R
 P_SIG0 = P_P0 + NX * NX  # thresholds sigma_j (rad/s)
-PAR_LEN = P_SIG0 + N_SCALES
+P_KOFF = P_SIG0 + N_SCALES  # quiet threshold, sigmas
+P_QUIETN = P_KOFF + 1  # quiet samples that end a motion bout
+P_QJMIN = P_QUIETN + 1  # first scale of the quiet test
+P_QTRIGMAX = P_QJMIN + 1  # bouts declared at this scale or shorter may end by the quiet test
+P_QLINE = P_QTRIGMAX + 1  # process noise of a line's phasor per sample, (rad/s)^2
+PAR_LEN = P_QLINE + 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +127,19 @@ class RateFilterSettings:
     rest_rate_dps: float = 0.05
     rest_k: float = 2.0
     rest_hold_s: float = 0.3
+    quiet_k: float = 5.5
+    quiet_hold_s: float = 1.0
+    quiet_min_scale: int = 1
+    quiet_max_trigger: int = 3
+    vib_lines: int = 2
+    vib_min_hz: float = 4.0
+    vib_window_s: float = 2.5
+    vib_detect: float = 25.0
+    vib_keep: float = 6.0
+    vib_confirm: int = 2
+    vib_drop: int = 3
+    vib_bw_hz: float = 0.3
+    vib_min_dps: float = 0.0
 
 
 # ---- the compiled core -------------------------------------------------------------------
@@ -169,6 +193,20 @@ def _rest_reset(st: FloatArray) -> None:
         st[S_P + i] = 0.0
     for j in range(N_SCALES):
         st[S_E0 + j] = 0.0
+    st[S_QUIET] = 0.0
+
+
+@numba.njit(cache=True)
+def _rest_quiet(st: FloatArray) -> None:
+    """A short bout ends because the data are quiet again at every scale: rest, with the
+    scales' memory kept (a slow turn still building up at a long scale is not forgotten)."""
+    st[S_MODE] = 0.0
+    st[S_HOLD] = 0.0
+    st[S_QUIET] = 0.0
+    for i in range(NX):
+        st[S_X + i] = 0.0
+    for i in range(NX * NX):
+        st[S_P + i] = 0.0
 
 
 @numba.njit(cache=True)
@@ -188,13 +226,14 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     st[S_M] = 0.0
     st[S_V] = 1.0
     st[S_HOLD] = 0.0
+    st[S_QUIET] = 0.0
 
 
 @numba.njit(cache=True)
 def _run_block(
     z: FloatArray, usable: BoolArray, st: FloatArray, par: FloatArray,
     out_w: FloatArray, out_b: FloatArray, out_alpha: FloatArray,
-    out_nu: FloatArray, out_s: FloatArray, out_mov: BoolArray,
+    out_nu: FloatArray, out_s: FloatArray, out_mov: BoolArray, out_line: FloatArray,
 ) -> None:
     n = int(par[P_ORDER])
     nl = int(par[P_NLEV])
@@ -216,21 +255,67 @@ def _run_block(
         ok = usable[k] and math.isfinite(z[k])
         nu = math.nan
         sv = math.nan
+        # ---- vibration lines: rotate each phasor, update on what the rate model does not explain
+        line = 0.0
+        nlines = 0
+        for li in range(MAX_LINES):
+            o = S_L0 + li * LINE_LEN
+            if st[o] != 0.0:
+                nlines += 1
+                cs, sn = st[o + 1], st[o + 2]
+                c0, s0 = st[o + 3], st[o + 4]
+                st[o + 3] = cs * c0 - sn * s0
+                st[o + 4] = sn * c0 + cs * s0
+                a00, a01, a11 = st[o + 5], st[o + 6], st[o + 7]
+                # P = Rot P Rot' + q I
+                b00 = cs * cs * a00 - 2 * cs * sn * a01 + sn * sn * a11
+                b01 = cs * sn * (a00 - a11) + (cs * cs - sn * sn) * a01
+                b11 = sn * sn * a00 + 2 * cs * sn * a01 + cs * cs * a11
+                st[o + 5] = b00 + par[P_QLINE]
+                st[o + 6] = b01
+                st[o + 7] = b11 + par[P_QLINE]
+                line += st[o + 3]
+        if nlines and ok:
+            w_prior = 0.0
+            if st[S_MODE] != 0.0:
+                for j in range(n):
+                    w_prior += f[0, j] * st[S_X + j]
+            nul = z[k] - st[S_B] - w_prior - line
+            sl = r
+            for li in range(MAX_LINES):
+                o = S_L0 + li * LINE_LEN
+                if st[o] != 0.0:
+                    sl += st[o + 5]
+            line = 0.0
+            for li in range(MAX_LINES):
+                o = S_L0 + li * LINE_LEN
+                if st[o] != 0.0:
+                    k0 = st[o + 5] / sl
+                    k1 = st[o + 6] / sl
+                    st[o + 3] += k0 * nul
+                    st[o + 4] += k1 * nul
+                    a00, a01, a11 = st[o + 5], st[o + 6], st[o + 7]
+                    st[o + 5] = a00 - k0 * a00
+                    st[o + 6] = a01 - k0 * a01
+                    st[o + 7] = a11 - k1 * a01
+                    line += st[o + 3]
+        zk = z[k] - line
         if st[S_MODE] == 0.0:
             # ---- rest: omega = 0, track bias (eq. 5), watch the scales (eq. 6-7)
             if ok:
-                y = z[k] - st[S_B]
+                y = zk - st[S_B]
                 nu = y
                 sv = r
-                moving = False
+                trig = -1
                 for j in range(N_SCALES):
                     a = 1.0 / (4.0**j)
                     e = st[S_E0 + j] + a * (y - st[S_E0 + j])
                     st[S_E0 + j] = e
-                    if abs(e) > par[P_KON] * par[P_SIG0 + j]:
-                        moving = True
-                if moving:
+                    if trig < 0 and abs(e) > par[P_KON] * par[P_SIG0 + j]:
+                        trig = j
+                if trig >= 0:
                     _motion_start(st, par, y)
+                    st[S_TRIG] = trig
                 else:
                     st[S_B] += par[P_GB] * y
                     st[S_NREST] += 1.0
@@ -260,7 +345,7 @@ def _run_block(
                     p[i, j] = acc
                     p[j, i] = acc
             if ok:
-                y = z[k] - st[S_B]
+                y = zk - st[S_B]
                 nu = y - x[0]
                 sv = p[0, 0] + r
                 e2 = nu * nu / sv
@@ -293,6 +378,19 @@ def _run_block(
                 st[S_X + i] = x[i]
                 for j in range(n):
                     st[S_P + i * NX + j] = p[i, j]
+            # ---- the data look still again at every scale (the detector's hysteresis)
+            quiet_end = False
+            if ok and par[P_QUIETN] > 0 and st[S_TRIG] <= par[P_QTRIGMAX]:
+                y = zk - st[S_B]
+                quiet = True
+                for j in range(N_SCALES):
+                    a = 1.0 / (4.0**j)
+                    e = st[S_E0 + j] + a * (y - st[S_E0 + j])
+                    st[S_E0 + j] = e
+                    if j >= par[P_QJMIN] and abs(e) > par[P_KOFF] * par[P_SIG0 + j]:
+                        quiet = False
+                st[S_QUIET] = st[S_QUIET] + 1.0 if quiet else 0.0
+                quiet_end = st[S_QUIET] >= par[P_QUIETN]
             # ---- end of motion (eq. 8)
             if ok and abs(x[0]) + par[P_RESTK2] * math.sqrt(p[0, 0]) < par[P_RESTW]:
                 st[S_HOLD] += 1.0
@@ -300,7 +398,10 @@ def _run_block(
                     _rest_reset(st)
             else:
                 st[S_HOLD] = 0.0
-        out_w[k] = st[S_X]
+            if quiet_end and st[S_MODE] != 0.0:
+                _rest_quiet(st)
+        out_w[k] = st[S_X] + line
+        out_line[k] = line
         out_b[k] = st[S_B]
         out_alpha[k] = 10.0 ** (-st[S_LAM]) if st[S_MODE] != 0.0 else 10.0 ** (-par[P_LAMMIN])
         out_nu[k] = nu
@@ -429,6 +530,137 @@ def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple
     return r, sig
 
 
+def fft_size(rate_hz: float, s: RateFilterSettings) -> int:
+    """Length of the line search's FFT: the power of 2 nearest above vib_window_s (128..16384)."""
+    return 1 << max(7, min(14, int(math.ceil(math.log2(max(s.vib_window_s * rate_hz, 2.0))))))
+
+
+def noise_psd(w: FloatArray, n: int) -> FloatArray | None:
+    """Welch power spectrum (Hann, half overlap, the line search's scaling) of a still window,
+    smoothed over 5 bins; None when the window holds fewer than 4 segments."""
+    x = w - np.mean(w)
+    hop = n // 2
+    m = (x.size - n) // hop + 1
+    if m < 4:
+        return None
+    win = np.hanning(n)
+    idx = np.arange(n)[None, :] + hop * np.arange(m)[:, None]
+    pw = (np.abs(np.fft.rfft(x[idx] * win, axis=1)) ** 2).mean(axis=0)
+    return np.convolve(np.pad(pw, 2, mode="edge"), np.ones(5) / 5.0, mode="valid")
+
+
+class LineSearch:
+    """Finds vibration lines in what the rate model leaves unexplained (a Hann-windowed FFT of
+    the last ``n_fft`` samples every ``n_fft / 2`` samples) and hands them to the kernel's line
+    trackers.  A line is a local maximum of the power spectrum at or above ``vib_min_hz``
+    holding ``vib_detect`` times the median power of its neighbourhood, seen in
+    ``vib_confirm`` searches in a row within two bins; it is dropped after ``vib_drop``
+    searches in a row without a peak of ``vib_keep`` times the median there."""
+
+    def __init__(self, rate_hz: float, s: RateFilterSettings, r: float) -> None:
+        self.fs = rate_hz
+        self.s = s
+        self.r = r
+        n = fft_size(rate_hz, s)
+        self.noise_psd: FloatArray | None = None
+        self.n_fft = n
+        self.hop = n // 2
+        self.buf = np.zeros(n)
+        self.count = 0
+        self.win = np.hanning(n)
+        self.kmin = max(3, int(math.ceil(s.vib_min_hz * n / rate_hz)))
+        self.cand: list[tuple[float, int]] = []  # (bin, searches seen)
+        self.miss = [0] * MAX_LINES
+        self.bin = [0.0] * MAX_LINES
+
+    def until_next(self) -> int:
+        return self.hop - self.count % self.hop
+
+    def push(self, v: FloatArray) -> bool:
+        """Append samples; True when a search is due (at most one per call: see until_next)."""
+        m = v.shape[0]
+        if m >= self.n_fft:
+            self.buf[:] = v[-self.n_fft:]
+        else:
+            self.buf[:-m] = self.buf[m:]
+            self.buf[-m:] = v
+        self.count += m
+        return self.count % self.hop == 0 and self.count >= self.n_fft
+
+    def _peaks(self, thresh: float) -> list[tuple[float, float]]:
+        """(fractional bin, power / local median) of every qualifying peak, strongest first."""
+        x = self.buf - self.buf.mean()
+        pw = np.abs(np.fft.rfft(x * self.win)) ** 2
+        nb = pw.shape[0]
+        k1 = nb - 2
+        found = []
+        lo_all = self.kmin
+        for k in range(lo_all, k1):
+            if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
+                continue
+            a, b = max(1, k - 12), min(nb, k + 13)
+            nb_pw = np.concatenate([pw[a : max(a, k - 2)], pw[k + 3 : b]])
+            if nb_pw.size < 6:
+                continue
+            med = float(np.median(nb_pw))
+            if med <= 0 or pw[k] < thresh * med:
+                continue
+            if self.noise_psd is not None and pw[k] < thresh * self.noise_psd[k]:
+                continue  # a hump of the sensor's own noise spectrum (identified at rest), not a line
+            la, lb, lc = np.log(pw[k - 1] + 1e-300), np.log(pw[k] + 1e-300), np.log(pw[k + 1] + 1e-300)
+            den = la - 2 * lb + lc
+            off = 0.5 * (la - lc) / den if den != 0 else 0.0
+            amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (self.n_fft * 1.22)  # sine amplitude, Hann
+            if amp < self.s.vib_min_dps * RAD_PER_DEG:
+                continue
+            found.append((k + float(np.clip(off, -0.5, 0.5)), float(pw[k] / med)))
+        found.sort(key=lambda t: -t[1])
+        return found
+
+    def update(self, st: FloatArray) -> None:
+        s = self.s
+        keep = self._peaks(s.vib_keep)
+        used: set[int] = set()
+        # tracked lines: refresh their frequency or count a miss
+        for li in range(MAX_LINES):
+            o = S_L0 + li * LINE_LEN
+            if st[o] == 0.0:
+                continue
+            match = next((i for i, (b, _) in enumerate(keep) if i not in used and abs(b - self.bin[li]) <= 2.0), None)
+            if match is None:
+                self.miss[li] += 1
+                if self.miss[li] >= s.vib_drop:
+                    st[o : o + LINE_LEN] = 0.0
+                continue
+            used.add(match)
+            self.miss[li] = 0
+            self.bin[li] = keep[match][0]
+            th = 2.0 * math.pi * self.bin[li] / self.n_fft
+            st[o + 1], st[o + 2] = math.cos(th), math.sin(th)
+        # candidates: strong new peaks seen vib_confirm times in a row become lines
+        strong = [(b, q) for i, (b, q) in enumerate(keep) if i not in used and q >= s.vib_detect]
+        cand = []
+        for b, _ in strong:
+            seen = next((c for (cb, c) in self.cand if abs(cb - b) <= 2.0), 0) + 1
+            cand.append((b, seen))
+        self.cand = []
+        for b, seen in cand:
+            if seen < s.vib_confirm:
+                self.cand.append((b, seen))
+                continue
+            free = next((li for li in range(min(s.vib_lines, MAX_LINES)) if st[S_L0 + li * LINE_LEN] == 0.0), None)
+            if free is None:
+                break
+            o = S_L0 + free * LINE_LEN
+            th = 2.0 * math.pi * b / self.n_fft
+            st[o : o + LINE_LEN] = (1.0, math.cos(th), math.sin(th), 0.0, 0.0, 10.0 * self.r, 0.0, 10.0 * self.r)
+            self.bin[free] = b
+            self.miss[free] = 0
+
+    def lines_hz(self, st: FloatArray) -> list[float]:
+        return [self.bin[li] * self.fs / self.n_fft for li in range(MAX_LINES) if st[S_L0 + li * LINE_LEN] != 0.0]
+
+
 class RateFilter:
     """One axis of ``ms-rate``.  Build with :func:`make_rate_filter`."""
 
@@ -444,6 +676,10 @@ class RateFilter:
         _rest_reset(self._st)
         self._st[S_B] = b0
         self._st[S_LAM] = settings.lam_min
+        self._lines = LineSearch(self.rate_hz, settings, self._par[P_R]) if settings.vib_lines > 0 else None
+        if self._lines is not None:
+            w = np.asarray(still_window_rad_s, dtype=np.float64)
+            self._lines.noise_psd = noise_psd(w[np.isfinite(w)], self._lines.n_fft)
 
     def _identify(self, still_window_rad_s: FloatArray) -> tuple[FloatArray, float]:
         """The parameter vector (model) and the window mean (the start-up bias)."""
@@ -515,6 +751,11 @@ class RateFilter:
         p[P_RESTK2] = s.rest_k
         p[P_HOLDN] = max(1.0, round(s.rest_hold_s * fs))
         p[P_SIG0 : P_SIG0 + N_SCALES] = sig
+        p[P_KOFF] = s.quiet_k
+        p[P_QUIETN] = round(s.quiet_hold_s * fs)
+        p[P_QJMIN] = s.quiet_min_scale
+        p[P_QTRIGMAX] = s.quiet_max_trigger
+        p[P_QLINE] = r * (2.0 * math.pi * s.vib_bw_hz / fs) ** 2
         return p, float(np.mean(w))
 
     @property
@@ -526,9 +767,22 @@ class RateFilter:
         z = np.ascontiguousarray(z_rad_s, dtype=np.float64)
         u = np.ascontiguousarray(usable, dtype=np.bool_)  # the kernel also skips non-finite z
         n = z.shape[0]
-        out = np.empty((5, n))  # one allocation for the five float outputs
+        out = np.empty((6, n))  # one allocation for the six float outputs
         om = np.empty(n, np.bool_)
-        _run_block(z, u, self._st, self._par, out[0], out[1], out[2], out[3], out[4], om)
+        if self._lines is None:
+            _run_block(z, u, self._st, self._par, out[0], out[1], out[2], out[3], out[4], om, out[5])
+        else:
+            i = 0
+            while i < n:  # the line search runs at fixed sample counts: any block split gives the same output
+                m = min(n - i, self._lines.until_next())
+                j = i + m
+                _run_block(z[i:j], u[i:j], self._st, self._par, out[0, i:j], out[1, i:j], out[2, i:j],
+                           out[3, i:j], out[4, i:j], om[i:j], out[5, i:j])
+                # what the rate model leaves unexplained: lines + noise
+                v = z[i:j] - out[1, i:j] - out[0, i:j] + out[5, i:j]
+                if self._lines.push(np.where(u[i:j] & np.isfinite(v), v, 0.0)):
+                    self._lines.update(self._st)
+                i = j
         return AxisOutput(out[0], out[1], out[2], out[3], out[4], om)
 
     def skip(self, n_missing: int) -> None:
