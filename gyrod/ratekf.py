@@ -133,13 +133,13 @@ class RateFilterSettings:
     quiet_max_trigger: int = 3
     vib_lines: int = 2
     vib_min_hz: float = 4.0
-    vib_window_s: float = 2.5
-    vib_detect: float = 25.0
-    vib_keep: float = 6.0
-    vib_confirm: int = 2
+    vib_window_s: float = 10.0
+    vib_detect: float = 15.0
+    vib_keep: float = 5.0
+    vib_confirm: int = 3
     vib_drop: int = 3
     vib_bw_hz: float = 0.3
-    vib_min_dps: float = 0.0
+    vib_min_dps: float = 0.45
 
 
 # ---- the compiled core -------------------------------------------------------------------
@@ -665,6 +665,7 @@ class RateFilter:
     """One axis of ``ms-rate``.  Build with :func:`make_rate_filter`."""
 
     name = "ms-rate"
+    has_rest_decision = True
 
     def __init__(self, still_window_rad_s: FloatArray, rate_hz: float, settings: RateFilterSettings) -> None:
         if not rate_hz > 0:
@@ -794,6 +795,22 @@ class RateFilter:
             m = min(n, 65536)
             self.process(np.zeros(m), np.zeros(m, np.bool_))
             n -= m
+
+    def restart(self) -> None:
+        """Forget the dynamic state (motion decision, rate, covariance, scale memory, line
+        phasors), keep the model and the tracked bias: after a long gap or a saved state."""
+        b = self._st[S_B]
+        lines = self._st[S_L0 : S_L0 + MAX_LINES * LINE_LEN].copy()
+        _rest_reset(self._st)
+        self._st[S_B] = b
+        self._st[S_LAM] = self.settings.lam_min
+        for li in range(MAX_LINES):  # keep the line frequencies, forget their phase
+            o = li * LINE_LEN
+            if lines[o] != 0.0:
+                lines[o + 3 : o + 5] = 0.0
+                lines[o + 5] = lines[o + 7] = 10.0 * self._par[P_R]
+                lines[o + 6] = 0.0
+        self._st[S_L0 : S_L0 + MAX_LINES * LINE_LEN] = lines
 
     def fit(self, still_window_rad_s: FloatArray) -> list[float]:
         """Identify R and the scale sigmas from a new still window (no state touched)."""
