@@ -58,10 +58,13 @@ S_P = S_X + NX  # NX x NX covariance, row-major
 S_E0 = S_P + NX * NX  # EWMAs of z - b at the N_SCALES scales
 S_QUIET = S_E0 + N_SCALES  # consecutive motion samples in which every scale is quiet again
 S_TRIG = S_QUIET + 1  # the shortest scale that declared the motion bout
+S_ABS = S_TRIG + 1  # EWMA of |z - b - line|: the size of what arrives (rest is only where it is noise-sized)
+S_PTC = S_ABS + 1  # motion samples with lambda at its cap in a row
+S_PT = S_PTC + 1  # 1 while the motion is beyond the model: the output is the measurement (pass-through)
 #: tracked vibration lines: per line [on, cos theta, sin theta, c, s, P_cc, P_cs, P_ss]
 MAX_LINES = 2
 LINE_LEN = 8
-S_L0 = S_TRIG + 1
+S_L0 = S_PT + 1
 STATE_LEN = S_L0 + MAX_LINES * LINE_LEN
 
 # ---- parameter vector layout --------------------------------------------------------------
@@ -77,7 +80,12 @@ P_QUIETN = P_KOFF + 1  # quiet samples that end a motion bout
 P_QJMIN = P_QUIETN + 1  # first scale of the quiet test
 P_QTRIGMAX = P_QJMIN + 1  # bouts declared at this scale or shorter may end by the quiet test
 P_QLINE = P_QTRIGMAX + 1  # process noise of a line's phasor per sample, (rad/s)^2
-PAR_LEN = P_QLINE + 1
+P_ABSA = P_QLINE + 1  # EWMA weight of S_ABS per sample
+P_ABSON = P_ABSA + 1  # S_ABS above this (rad/s) starts motion / forbids rest
+P_ABSOFF = P_ABSON + 1  # ... and rest needs S_ABS below this (rad/s)
+P_PTN = P_ABSOFF + 1  # samples with lambda at its cap before pass-through
+P_PTLAM = P_PTN + 1  # "at its cap": lambda >= this; pass-through ends below it - 1
+PAR_LEN = P_PTLAM + 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +150,10 @@ class RateFilterSettings:
     quiet_hold_s: float = 1.0
     quiet_min_scale: int = 1
     quiet_max_trigger: int = 3
+    loud_tau_s: float = 0.5
+    loud_on: float = 1.45
+    loud_off: float = 1.25
+    passthrough_s: float = 0.5
     vib_lines: int = 2
     vib_min_hz: float = 4.0
     vib_window_s: float = 10.0
@@ -205,6 +217,8 @@ def _rest_reset(st: FloatArray) -> None:
     for j in range(N_SCALES):
         st[S_E0 + j] = 0.0
     st[S_QUIET] = 0.0
+    st[S_PTC] = 0.0
+    st[S_PT] = 0.0
 
 
 @numba.njit(cache=True)
@@ -214,6 +228,8 @@ def _rest_quiet(st: FloatArray) -> None:
     st[S_MODE] = 0.0
     st[S_HOLD] = 0.0
     st[S_QUIET] = 0.0
+    st[S_PTC] = 0.0
+    st[S_PT] = 0.0
     for i in range(NX):
         st[S_X + i] = 0.0
     for i in range(NX * NX):
@@ -238,6 +254,8 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     st[S_V] = 1.0
     st[S_HOLD] = 0.0
     st[S_QUIET] = 0.0
+    st[S_PTC] = 0.0
+    st[S_PT] = 0.0
 
 
 @numba.njit(cache=True)
@@ -287,11 +305,9 @@ def _run_block(
                 st[o + 7] = b11 + par[P_QLINE]
                 line += st[o + 3]
         if nlines and ok:
-            w_prior = 0.0
-            if st[S_MODE] != 0.0:
-                for j in range(n):
-                    w_prior += f[0, j] * st[S_X + j]
-            nul = z[k] - st[S_B] - w_prior - line
+            # the lines see the whole bias-compensated measurement: motion below vib_min_hz
+            # leaks into a narrow tracker only slightly, and what leaks is added back below
+            nul = z[k] - st[S_B] - line
             sl = r
             for li in range(MAX_LINES):
                 o = S_L0 + li * LINE_LEN
@@ -311,6 +327,10 @@ def _run_block(
                     st[o + 7] = a11 - k1 * a01
                     line += st[o + 3]
         zk = z[k] - line
+        loud = False
+        if ok:
+            st[S_ABS] += par[P_ABSA] * (abs(zk - st[S_B]) - st[S_ABS])
+            loud = st[S_ABS] > par[P_ABSOFF]
         if st[S_MODE] == 0.0:
             # ---- rest: omega = 0, track bias (eq. 5), watch the scales (eq. 6-7)
             if ok:
@@ -324,6 +344,8 @@ def _run_block(
                     st[S_E0 + j] = e
                     if trig < 0 and abs(e) > par[P_KON] * par[P_SIG0 + j]:
                         trig = j
+                if trig < 0 and st[S_ABS] > par[P_ABSON]:
+                    trig = 0  # more than noise arrives, though no scale's mean moved: vibration
                 if trig >= 0:
                     _motion_start(st, par, y)
                     st[S_TRIG] = trig
@@ -374,6 +396,14 @@ def _run_block(
                     lv = math.log2(max(st[S_V], 1e-6))
                     lam = st[S_LAM] + _fuzzy_step(zm, lv, par[P_UP], par[P_DOWN])
                     st[S_LAM] = min(max(lam, par[P_LAMMIN]), par[P_LAMMAX])
+                    if st[S_LAM] >= par[P_PTLAM]:
+                        st[S_PTC] += 1.0
+                        if st[S_PTC] >= par[P_PTN]:
+                            st[S_PT] = 1.0
+                    else:
+                        st[S_PTC] = 0.0
+                        if st[S_LAM] < par[P_PTLAM] - 1.0:
+                            st[S_PT] = 0.0
                     for i in range(n):
                         kg[i] = p[i, 0] / sv
                         x[i] += kg[i] * nu
@@ -403,15 +433,18 @@ def _run_block(
                 st[S_QUIET] = st[S_QUIET] + 1.0 if quiet else 0.0
                 quiet_end = st[S_QUIET] >= par[P_QUIETN]
             # ---- end of motion (eq. 8)
-            if ok and abs(x[0]) + par[P_RESTK2] * math.sqrt(p[0, 0]) < par[P_RESTW]:
+            if ok and not loud and abs(x[0]) + par[P_RESTK2] * math.sqrt(p[0, 0]) < par[P_RESTW]:
                 st[S_HOLD] += 1.0
                 if st[S_HOLD] >= par[P_HOLDN]:
                     _rest_reset(st)
             else:
                 st[S_HOLD] = 0.0
-            if quiet_end and st[S_MODE] != 0.0:
+            if quiet_end and not loud and st[S_MODE] != 0.0:
                 _rest_quiet(st)
-        out_w[k] = st[S_X] + line
+        if st[S_PT] != 0.0 and st[S_MODE] != 0.0 and ok:
+            out_w[k] = z[k] - st[S_B]
+        else:
+            out_w[k] = st[S_X] + line
         out_line[k] = line
         out_b[k] = st[S_B]
         out_alpha[k] = 10.0 ** (-st[S_LAM]) if st[S_MODE] != 0.0 else 10.0 ** (-par[P_LAMMIN])
@@ -546,17 +579,71 @@ def fft_size(rate_hz: float, s: RateFilterSettings) -> int:
     return 1 << max(7, min(14, int(math.ceil(math.log2(max(s.vib_window_s * rate_hz, 2.0))))))
 
 
-def noise_psd(w: FloatArray, n: int) -> FloatArray | None:
-    """Welch power spectrum (Hann, half overlap, the line search's scaling) of a still window,
-    smoothed over 5 bins; None when the window holds fewer than 4 segments."""
-    x = w - np.mean(w)
+def line_search_possible(rate_hz: float, s: RateFilterSettings) -> bool:
+    """Lines are searched when enabled and vib_min_hz is below 0.9 x Nyquist."""
+    return s.vib_lines > 0 and s.vib_min_hz < 0.45 * rate_hz
+
+
+def _welch(x: FloatArray, n: int) -> FloatArray | None:
     hop = n // 2
     m = (x.size - n) // hop + 1
     if m < 4:
         return None
     win = np.hanning(n)
     idx = np.arange(n)[None, :] + hop * np.arange(m)[:, None]
-    pw = (np.abs(np.fft.rfft(x[idx] * win, axis=1)) ** 2).mean(axis=0)
+    return (np.abs(np.fft.rfft((x - np.mean(x))[idx] * win, axis=1)) ** 2).mean(axis=0)
+
+
+def still_lines(w: FloatArray, rate_hz: float, s: RateFilterSettings
+                ) -> tuple[FloatArray, list[tuple[float, float, float]]]:
+    """Vibration lines in a still window and the window with them removed.
+
+    A line is a local maximum of the window's Welch spectrum (the line search's FFT size) at
+    or above ``vib_min_hz`` holding ``vib_detect`` x the median of its +-12-bin neighbourhood
+    and a sine amplitude of at least ``vib_min_dps``; its frequency is refined to the maximum
+    of the window's own Fourier amplitude, and amplitude and phase are fitted by least
+    squares.  Returns (cleaned window, [(f_hz, c, s)]) with (c, s) the line's phasor at the
+    last sample: line(t) = Re{(c + j s) exp(j 2 pi f (t - t_last))}."""
+    n = fft_size(rate_hz, s)
+    pw = _welch(w, n)
+    if pw is None:
+        return w, []
+    kmin = max(3, int(math.ceil(s.vib_min_hz * n / rate_hz)))
+    found = []
+    for k in range(kmin, pw.shape[0] - 2):
+        if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
+            continue
+        nb = np.concatenate([pw[max(1, k - 12) : max(1, k - 2)], pw[k + 3 : k + 13]])
+        if nb.size < 6 or pw[k] < s.vib_detect * float(np.median(nb)):
+            continue
+        amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (n * 1.22)
+        if amp >= s.vib_min_dps * RAD_PER_DEG:
+            found.append((amp, k))
+    found.sort(reverse=True)
+    t = np.arange(w.size, dtype=np.float64)
+    x = w.copy()
+    lines = []
+    for _, k in found[: min(s.vib_lines, MAX_LINES)]:
+        grid = (k + np.linspace(-1.5, 1.5, 61)) * rate_hz / n
+        xc = x - x.mean()
+        amps = [abs(np.dot(xc, np.exp(-2j * np.pi * f / rate_hz * t))) for f in grid]
+        f = float(grid[int(np.argmax(amps))])
+        ph = 2.0 * np.pi * f / rate_hz * t
+        design = np.column_stack([np.cos(ph), np.sin(ph), np.ones_like(ph)])
+        (a, b, _), *_ = np.linalg.lstsq(design, x, rcond=None)
+        x = x - (a * np.cos(ph) + b * np.sin(ph))
+        end = ph[-1]
+        pc = complex(a, -b) * complex(math.cos(end), math.sin(end))
+        lines.append((f, pc.real, pc.imag))
+    return x, lines
+
+
+def noise_psd(w: FloatArray, n: int) -> FloatArray | None:
+    """Welch power spectrum (Hann, half overlap, the line search's scaling) of a still window,
+    smoothed over 5 bins; None when the window holds fewer than 4 segments."""
+    pw = _welch(w, n)
+    if pw is None:
+        return None
     return np.convolve(np.pad(pw, 2, mode="edge"), np.ones(5) / 5.0, mode="valid")
 
 
@@ -662,11 +749,32 @@ class LineSearch:
             free = next((li for li in range(min(s.vib_lines, MAX_LINES)) if st[S_L0 + li * LINE_LEN] == 0.0), None)
             if free is None:
                 break
-            o = S_L0 + free * LINE_LEN
-            th = 2.0 * math.pi * b / self.n_fft
-            st[o : o + LINE_LEN] = (1.0, math.cos(th), math.sin(th), 0.0, 0.0, 10.0 * self.r, 0.0, 10.0 * self.r)
-            self.bin[free] = b
-            self.miss[free] = 0
+            self.start_line(st, free, b, 0.0, 0.0)
+            st[S_L0 + free * LINE_LEN + 5] = st[S_L0 + free * LINE_LEN + 7] = 10.0 * self.r
+
+    def start_line(self, st: FloatArray, li: int, bin_: float, c: float, sn: float) -> None:
+        """Track a line in slot li from phasor (c, sn) at the last sample."""
+        o = S_L0 + li * LINE_LEN
+        th = 2.0 * math.pi * bin_ / self.n_fft
+        st[o : o + LINE_LEN] = (1.0, math.cos(th), math.sin(th), c, sn, self.r, 0.0, self.r)
+        self.bin[li] = bin_
+        self.miss[li] = 0
+
+    def get_state(self) -> dict[str, Any]:
+        return {"buf": self.buf.tolist(), "count": self.count, "cand": [list(c) for c in self.cand],
+                "miss": list(self.miss), "bin": list(self.bin),
+                "noise_psd": None if self.noise_psd is None else self.noise_psd.tolist()}
+
+    def set_state(self, d: dict[str, Any]) -> None:
+        buf = np.array(d["buf"], dtype=np.float64)
+        if buf.shape != self.buf.shape:
+            raise ValueError("line-search buffer has the wrong length")
+        self.buf = buf
+        self.count = int(d["count"])
+        self.cand = [(float(b), int(c)) for b, c in d["cand"]]
+        self.miss = [int(m) for m in d["miss"]]
+        self.bin = [float(b) for b in d["bin"]]
+        self.noise_psd = None if d["noise_psd"] is None else np.array(d["noise_psd"], dtype=np.float64)
 
     def lines_hz(self, st: FloatArray) -> list[float]:
         return [self.bin[li] * self.fs / self.n_fft for li in range(MAX_LINES) if st[S_L0 + li * LINE_LEN] != 0.0]
@@ -684,23 +792,35 @@ class RateFilter:
         self.settings = settings
         self.rate_hz = float(rate_hz)
         self._st = np.zeros(STATE_LEN)
-        self._par, b0 = self._identify(still_window_rad_s)
+        self._lines: LineSearch | None = None
+        self._par, b0, psd, lines = self._identify(still_window_rad_s)
         _rest_reset(self._st)
         self._st[S_B] = b0
         self._st[S_LAM] = settings.lam_min
-        self._lines = LineSearch(self.rate_hz, settings, self._par[P_R]) if settings.vib_lines > 0 else None
-        if self._lines is not None:
-            w = np.asarray(still_window_rad_s, dtype=np.float64)
-            self._lines.noise_psd = noise_psd(w[np.isfinite(w)], self._lines.n_fft)
+        self._st[S_ABS] = math.sqrt(2.0 * self._par[P_R] / math.pi)
+        if line_search_possible(self.rate_hz, settings):
+            self._lines = LineSearch(self.rate_hz, settings, self._par[P_R])
+            self._lines.noise_psd = psd
+            for li, (f_hz, c, sn) in enumerate(lines[:MAX_LINES]):
+                self._lines.start_line(self._st, li, f_hz * self._lines.n_fft / self.rate_hz, c, sn)
 
-    def _identify(self, still_window_rad_s: FloatArray) -> tuple[FloatArray, float]:
-        """The parameter vector (model) and the window mean (the start-up bias)."""
+    def _identify(self, still_window_rad_s: FloatArray
+                  ) -> tuple[FloatArray, float, FloatArray | None, list[tuple[float, float, float]]]:
+        """The parameter vector (model), the window mean (the start-up bias), the noise power
+        spectrum of the line search and the vibration lines of the window (Hz, phasor at its
+        last sample): lines are removed from the window before R and the sigmas are measured,
+        so vibration present from power-on is neither taken for noise nor erased."""
         w = np.asarray(still_window_rad_s, dtype=np.float64)
         w = w[np.isfinite(w)]
         if w.size < 16:
             raise ValueError("the still window needs at least 16 finite samples")
         s = self.settings
         fs = self.rate_hz
+        lines: list[tuple[float, float, float]] = []
+        psd = None
+        if line_search_possible(fs, s):
+            w, lines = still_lines(w, fs, s)
+            psd = noise_psd(w, fft_size(fs, s))
         t = 1.0 / fs
         r, sig = _scale_sigmas(w, fs, s)
         p = np.zeros(PAR_LEN)
@@ -768,7 +888,13 @@ class RateFilter:
         p[P_QJMIN] = s.quiet_min_scale
         p[P_QTRIGMAX] = s.quiet_max_trigger
         p[P_QLINE] = r * (2.0 * math.pi * s.vib_bw_hz / fs) ** 2
-        return p, float(np.mean(w))
+        mean_abs = math.sqrt(2.0 * r / math.pi)  # E|v| of the still window's noise
+        p[P_ABSA] = min(1.0, t / s.loud_tau_s)
+        p[P_ABSON] = s.loud_on * mean_abs
+        p[P_ABSOFF] = s.loud_off * mean_abs
+        p[P_PTN] = max(1.0, round(s.passthrough_s * fs))
+        p[P_PTLAM] = s.lam_max - 0.5
+        return p, float(np.mean(w)), psd, lines
 
     @property
     def r_current(self) -> float:
@@ -790,8 +916,8 @@ class RateFilter:
                 j = i + m
                 _run_block(z[i:j], u[i:j], self._st, self._par, out[0, i:j], out[1, i:j], out[2, i:j],
                            out[3, i:j], out[4, i:j], om[i:j], out[5, i:j])
-                # what the rate model leaves unexplained: lines + noise
-                v = z[i:j] - out[1, i:j] - out[0, i:j] + out[5, i:j]
+                # the bias-compensated measurement: motion, lines and noise
+                v = z[i:j] - out[1, i:j]
                 if self._lines.push(np.where(u[i:j] & np.isfinite(v), v, 0.0)):
                     self._lines.update(self._st)
                 i = j
@@ -823,25 +949,37 @@ class RateFilter:
                 lines[o + 6] = 0.0
         self._st[S_L0 : S_L0 + MAX_LINES * LINE_LEN] = lines
 
-    def fit(self, still_window_rad_s: FloatArray) -> list[float]:
-        """Identify R and the scale sigmas from a new still window (no state touched)."""
-        return self._identify(still_window_rad_s)[0].tolist()
+    def fit(self, still_window_rad_s: FloatArray) -> dict[str, Any]:
+        """Identify R, the scale sigmas and the noise spectrum from a new still window (no
+        state touched; lines found in it are not started: the live line search owns them)."""
+        par, _, psd, _ = self._identify(still_window_rad_s)
+        return {"par": par.tolist(), "noise_psd": None if psd is None else psd.tolist()}
 
     def swap(self, model: Any) -> None:
         """Put a model from :meth:`fit` in force.  The bias and rate states carry on, so the
         output does not jump (the bias keeps its tracked value; it follows through eq. 5)."""
-        par = np.array(model, dtype=np.float64)
+        par = np.array(model["par"], dtype=np.float64)
         if par.shape != (PAR_LEN,):
             raise ValueError("model has the wrong length")
         self._par = par
+        if self._lines is not None:
+            psd = model.get("noise_psd")
+            self._lines.noise_psd = None if psd is None else np.array(psd, dtype=np.float64)
+            self._lines.r = float(par[P_R])
 
     def refit(self, still_window_rad_s: FloatArray) -> None:
         """``swap(fit(window))``."""
         self.swap(self.fit(still_window_rad_s))
 
+    @property
+    def lines_hz(self) -> list[float]:
+        """Frequencies of the vibration lines tracked now (Hz)."""
+        return [] if self._lines is None else self._lines.lines_hz(self._st)
+
     def get_state(self) -> dict[str, Any]:
         return {"name": self.name, "rate_hz": self.rate_hz, "settings": asdict(self.settings),
-                "par": self._par.tolist(), "state": self._st.tolist()}
+                "par": self._par.tolist(), "state": self._st.tolist(),
+                "lines": None if self._lines is None else self._lines.get_state()}
 
     def set_state(self, state: dict[str, Any]) -> None:
         if state.get("name") != self.name:
@@ -854,6 +992,10 @@ class RateFilter:
         self._st = st
         self.rate_hz = float(state["rate_hz"])
         self.settings = RateFilterSettings(**state["settings"])
+        self._lines = None
+        if state.get("lines") is not None:
+            self._lines = LineSearch(self.rate_hz, self.settings, float(par[P_R]))
+            self._lines.set_state(state["lines"])
 
 
 def make_rate_filter(still_window_rad_s: FloatArray, rate_hz: float, **settings: Any) -> RateFilter:
