@@ -499,8 +499,13 @@ def _band_matrices(m: int, band_hz: float, level_hz: float, t: float, level_orde
     ac[k - 1, lo:] = -a[::-1][:m]
     bc = np.zeros((k, 1))
     bc[k - 1, 0] = a[-1]  # unit DC gain
-    # stationary variance of s for unit white-noise intensity
-    sig_s = sla.solve_continuous_lyapunov(ac[lo:, lo:], -bc[lo:] @ bc[lo:].T)
+    # stationary variance of s for unit white-noise intensity, solved on the system scaled to
+    # s^(i) / wc^i (the companion matrix's entries span wc^m otherwise: a 6th-order corner
+    # near 30 Hz gave a negative variance)
+    dv = wc ** -np.arange(m, dtype=np.float64)
+    a_s = ac[lo:, lo:] * dv[:, None] / dv[None, :]
+    b_s = dv[:, None] * bc[lo:]
+    sig_s = sla.solve_continuous_lyapunov(a_s, -b_s @ b_s.T) / (dv[:, None] * dv[None, :])
     bc /= math.sqrt(sig_s[0, 0])
     sig_s /= sig_s[0, 0]
     # Van Loan discretisation of the band part; the level's block in closed form (eq. 3)
@@ -822,6 +827,11 @@ class RateFilter:
             w, lines = still_lines(w, fs, s)
             psd = noise_psd(w, fft_size(fs, s))
         t = 1.0 / fs
+        for name in ("ref_bandwidth_hz", "vib_bw_hz"):
+            v = getattr(s, name)
+            if not 0 < v < 0.5 * fs:
+                raise ValueError(f"{name} = {v:g} Hz must be above 0 and below the Nyquist frequency {0.5 * fs:g} Hz "
+                                 f"of a {fs:g} Hz stream")
         r, sig = _scale_sigmas(w, fs, s)
         p = np.zeros(PAR_LEN)
         p[P_T] = t
@@ -849,8 +859,12 @@ class RateFilter:
                 raise ValueError("level_order must be 2 or 3")
             if not 1 <= s.band_order <= NX - lo:
                 raise ValueError(f"band_order must be 1..{NX - lo} with level_order {lo}")
-            if not 0 < s.band_hz < 0.5 * fs or not s.level_hz > 0:
-                raise ValueError("band_hz must be in (0, rate/2) and level_hz positive")
+            if not 0 < s.band_hz < 0.5 * fs:
+                raise ValueError(f"band_hz = {s.band_hz:g} Hz must be above 0 and below the Nyquist frequency "
+                                 f"{0.5 * fs:g} Hz of a {fs:g} Hz stream")
+            if not 0 < s.level_hz < 0.5 * fs:
+                raise ValueError(f"level_hz = {s.level_hz:g} Hz must be above 0 and below the Nyquist frequency "
+                                 f"{0.5 * fs:g} Hz of a {fs:g} Hz stream")
             p[P_ORDER] = s.band_order + lo
             p[P_NLEV] = lo
             p[P_QREF] = r  # lambda = log10 of the band process's signal-to-noise ratio
