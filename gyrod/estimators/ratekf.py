@@ -85,7 +85,8 @@ P_ABSON = P_ABSA + 1  # S_ABS above this (rad/s) starts motion / forbids rest
 P_ABSOFF = P_ABSON + 1  # ... and rest needs S_ABS below this (rad/s)
 P_PTN = P_ABSOFF + 1  # samples with lambda at its cap before pass-through
 P_PTLAM = P_PTN + 1  # "at its cap": lambda >= this; pass-through ends below it - 1
-PAR_LEN = P_PTLAM + 1
+P_QCLAMP = P_PTLAM + 1  # scale memory kept within this many sigmas at a quiet end
+PAR_LEN = P_QCLAMP + 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,9 +148,10 @@ class RateFilterSettings:
     rest_k: float = 2.0
     rest_hold_s: float = 0.3
     quiet_k: float = 5.5
-    quiet_hold_s: float = 1.0
+    quiet_hold_s: float = 0.5
     quiet_min_scale: int = 1
     quiet_max_trigger: int = 3
+    quiet_clamp: float = 2.0
     loud_tau_s: float = 0.5
     loud_on: float = 1.45
     loud_off: float = 1.25
@@ -222,9 +224,11 @@ def _rest_reset(st: FloatArray) -> None:
 
 
 @numba.njit(cache=True)
-def _rest_quiet(st: FloatArray) -> None:
-    """A short bout ends because the data are quiet again at every scale: rest, with the
-    scales' memory kept (a slow turn still building up at a long scale is not forgotten)."""
+def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
+    """A short bout ends because the data are quiet again at every scale: rest.  The scales'
+    memory is kept but pulled within +-quiet_clamp sigma_j, so a slow turn still building up
+    at a long scale is not forgotten, while the transient's own area does not start a new
+    bout a moment later."""
     st[S_MODE] = 0.0
     st[S_HOLD] = 0.0
     st[S_QUIET] = 0.0
@@ -234,6 +238,9 @@ def _rest_quiet(st: FloatArray) -> None:
         st[S_X + i] = 0.0
     for i in range(NX * NX):
         st[S_P + i] = 0.0
+    for j in range(N_SCALES):
+        lim = par[P_QCLAMP] * par[P_SIG0 + j]
+        st[S_E0 + j] = min(max(st[S_E0 + j], -lim), lim)
 
 
 @numba.njit(cache=True)
@@ -440,7 +447,7 @@ def _run_block(
             else:
                 st[S_HOLD] = 0.0
             if quiet_end and not loud and st[S_MODE] != 0.0:
-                _rest_quiet(st)
+                _rest_quiet(st, par)
         if st[S_PT] != 0.0 and st[S_MODE] != 0.0 and ok:
             out_w[k] = z[k] - st[S_B]
         else:
@@ -901,6 +908,7 @@ class RateFilter:
         p[P_QUIETN] = round(s.quiet_hold_s * fs)
         p[P_QJMIN] = s.quiet_min_scale
         p[P_QTRIGMAX] = s.quiet_max_trigger
+        p[P_QCLAMP] = s.quiet_clamp
         p[P_QLINE] = r * (2.0 * math.pi * s.vib_bw_hz / fs) ** 2
         mean_abs = math.sqrt(2.0 * r / math.pi)  # E|v| of the still window's noise
         p[P_ABSA] = min(1.0, t / s.loud_tau_s)
