@@ -32,13 +32,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--part", choices=["tune", "heldout", "all"], default="heldout",
                    help="which half of the noise record (ms-rate was tuned on the first half of "
                         "the x axis; default heldout: the second half)")
-    p.add_argument("--scenario", action="append", choices=list(ev.SCENARIOS), default=None,
+    p.add_argument("--scenario", action="append", choices=list(ev.SCENARIOS + ev.FIELD_SCENARIOS), default=None,
                    help="only these scenarios (repeatable; default all)")
     p.add_argument("--scored-s", type=float, default=ev.SCORED_S,
                    help=f"scored seconds per trial after the {ev.STILL_S:g} s still start "
                         f"(default {ev.SCORED_S:g})")
     p.add_argument("--no-paper", action="store_true", help="skip the paper's methods")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--field", action="store_true",
+                   help="the scenarios outside the lab protocol: knocks, vibration lines 5-45 Hz, vibration "
+                        "from power-on, broadband vibration")
     p.add_argument("--plot", metavar="DIR", default=None, help="write one PNG per scenario")
     return p
 
@@ -95,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     noise, rate_hz, source = ev.load_noise(args.noise)
     noise = ev.split_noise(noise, args.part)
     axes = list(AXES) if args.axis == "all" else [args.axis]
-    scenarios = args.scenario or list(ev.SCENARIOS)
+    scenarios = args.scenario or list(ev.FIELD_SCENARIOS if args.field else ev.SCENARIOS)
     if args.scored_s <= 0:
         raise InputError("--scored-s", "must be positive")
     trials = ev.make_trials(noise, rate_hz, axes, scenarios, scored_s=args.scored_s)

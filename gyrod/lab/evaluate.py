@@ -13,6 +13,11 @@ Scenarios (:func:`make_truth`), truth in deg/s:
 ``vehicle``    band-limited (0-3 Hz) random rate of ~15 deg/s RMS in bouts of 10-60 s,
                separated by 30-120 s rests, each bout faded in and out over 0.5 s.
 
+Field scenarios (:data:`FIELD_SCENARIOS`, ``gyrod evaluate --field``): ``knock`` (a 15 deg/s
+half-sine of 5 samples every 60 s), ``vibF`` (a 1 deg/s line at F Hz from the scored part on;
+vibration is real rotation, so the truth holds it), ``vib-power-on`` (a 1 deg/s 12 Hz line
+from the first sample, in the warm-up too), ``vib-broadband`` (0.7 deg/s RMS, 10-40 Hz).
+
 Metrics (:func:`score`), all in deg/s unless named otherwise, over the scored part:
 RMS error, max error, mean error over the last 10 minutes, gain (least-squares slope of
 output on truth where the truth moves), delay (ms, lag of the best cross-correlation of
@@ -42,6 +47,9 @@ STILL_S = 60.0
 SCORED_S = 840.0
 DEFAULT_NOISE = "adis16405/imu1_gyro_first60min_100hz.csv"
 SCENARIOS = ("static", "steps", "rot0.5", "rot0.1", "sin0.2", "sin2", "vehicle")
+#: outside the lab protocol (``gyrod evaluate --field``): knocks, vibration lines, vibration from
+#: power-on, broadband vibration
+FIELD_SCENARIOS = ("knock", "vib5", "vib8", "vib13", "vib20", "vib45", "vib-power-on", "vib-broadband")
 MOVE_EPS_DPS = 1e-9
 ADEV_TAUS_S = (1.0, 10.0, 100.0)
 
@@ -106,8 +114,22 @@ def make_truth(scenario: str, n: int, rate_hz: float, seed: int = 0) -> FloatArr
             seg = x * win
             truth[k : min(n, k + m)] = seg[: max(0, min(n, k + m) - k)]
             k += m + int(round(rng.uniform(30.0, 120.0) * fs))
+    elif scenario == "knock":  # 5 samples of a 15 deg/s half-sine every 60 s on a still sensor
+        knock = 15.0 * np.sin(np.pi * (np.arange(5) + 0.5) / 5)
+        for k in range(n0 + int(10 * fs), n - 5, int(60 * fs)):
+            truth[k : k + 5] = knock
+    elif scenario.startswith("vib") and scenario[3:].replace(".", "").isdigit():
+        truth[n0:] = np.sin(2.0 * np.pi * float(scenario[3:]) * ts)  # a 1 deg/s line from STILL_S
+    elif scenario == "vib-power-on":  # engine on from power-on: a 1 deg/s 12 Hz line, warm-up included
+        truth[:] = np.sin(2.0 * np.pi * 12.0 * t + 0.3)
+    elif scenario == "vib-broadband":  # 0.7 deg/s RMS of 10-40 Hz band-limited vibration from STILL_S
+        rng = np.random.default_rng(2000 + seed)
+        hi = min(40.0, 0.45 * fs)
+        sos = signal.butter(4, [min(10.0, 0.5 * hi), hi], btype="band", fs=fs, output="sos")
+        x = signal.sosfilt(sos, rng.standard_normal(n))
+        truth[n0:] = (x * 0.7 / np.std(x))[n0:]
     else:
-        raise ValueError(f"unknown scenario {scenario!r} (want one of {', '.join(SCENARIOS)})")
+        raise ValueError(f"unknown scenario {scenario!r} (want one of {', '.join(SCENARIOS + FIELD_SCENARIOS)})")
     return truth
 
 
