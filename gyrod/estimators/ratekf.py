@@ -21,15 +21,33 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
   lowers q while the innovations stay consistent (trust the model, smooth) and raises it when
   they are biased or too large (trust the measurement);
 * motion ends when the filter itself is sure that |omega| < rest_rate (eq. 8), held for
-  rest_hold_s.
+  rest_hold_s, or (eq. 8b) when a short bout (declared at scale <= ``quiet_max_trigger``: a
+  knock, not a slow turn) sees every scale j >= 1 quiet again (|EWMA_j| <= quiet_k sigma_j) for
+  ``quiet_hold_s``; the scales' memory is then kept within +-quiet_clamp sigma_j;
+* rest is only declared, and kept, where what arrives is noise-sized (eq. 8c): an EWMA of
+  |z - b - line| (``loud_tau_s``) above ``loud_on`` x the still window's E|v| starts motion
+  and one above ``loud_off`` x forbids rest, so broadband vibration is never zeroed;
+* while lambda sits at its cap for ``passthrough_s`` the motion is beyond the model and the
+  output is the bias-compensated measurement itself (pass-through, eq. 11b), never a resonant
+  or shrunk version of it;
+* **vibration lines** (eq. 12-13): a :class:`LineSearch` FFT (``vib_window_s``, Hann, every half
+  window) of z - b finds narrow lines at or above ``vib_min_hz`` that stand ``vib_detect`` x
+  above both their +-12-bin neighbourhood and the still window's own noise spectrum (the
+  ADIS16405 z axis has a 20-22 Hz noise hump that is not a line), with a sine amplitude of at
+  least ``vib_min_dps``; each line (at most ``MAX_LINES``) is tracked by a phasor Kalman filter
+  of bandwidth ~``vib_bw_hz`` on z - b; the rate model sees z minus the lines and the output
+  adds them back, so a line is passed at gain 1 and its noise is not.  Lines already in the
+  still window (vibration from power-on) are fitted, removed before R and the sigma_j are
+  measured, and tracked from the first sample.
 
 The hot loop is one numba function over a block; all state is in two float64 arrays, so any
 split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
 Units: rad/s at the interface, internally rad/s too; settings named with their units.
 
-Size (~590 lines), kept in one module: the state and parameter vector layouts (the index
-constants below) are shared by the settings, the numba kernel and the host class; split, one
-layout would be spread over three files that must change together.
+Size (~1,000 lines), kept in one module for now: the state and parameter vector layouts (the
+index constants below) are shared by the settings, the numba kernel, the line search and the
+host class; split, one layout would be spread over files that must change together.  The next
+split is the layout constants into their own module, then the line search beside them.
 """
 
 from __future__ import annotations
