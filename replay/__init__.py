@@ -1,7 +1,10 @@
-"""Log replay: CSV, MAVLink tlog and PX4 ULog files as SampleBlocks, and pacing.
+"""Log reading and replay: CSV, MAVLink tlog, PX4 ULog and ArduPilot DataFlash as SampleBlocks.
 
-``open_log(path, **opts)`` picks the reader by extension; ``paced(...)`` (in
-:mod:`gyrod.replay.pacing`) turns any block iterator into a real-time stream.
+The log type is recognised from the content (:func:`sniff`), not the name.
+:mod:`gyrod.replay.logs` is the layer every command reads logs through (:func:`load_log`,
+:func:`open_blocks`, :func:`load_noise_dps`, :class:`LogSelect`); ``open_log(path, **opts)``
+is the replay entry the daemon uses; ``paced(...)`` (in :mod:`gyrod.replay.pacing`) turns
+any block iterator into a real-time stream.
 """
 
 from __future__ import annotations
@@ -10,45 +13,57 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from gyrod.errors import InputError
 from gyrod.samples import SampleBlock
 
+from .binstream import TruncationPolicy
+from .logs import (
+    DEFAULT_BLOCK_SIZE,
+    MESSAGES,
+    AccelSeries,
+    GyroLog,
+    LogSelect,
+    RawUnits,
+    load_log,
+    load_noise_dps,
+    open_blocks,
+)
 from .pacing import paced, split_by_span
-
-DEFAULT_BLOCK_SIZE = 256
+from .sniff import LogKind, sniff
 
 
 def open_log(path: str | Path, **opts: Any) -> Iterator[SampleBlock]:
-    """Samples of a recorded log as blocks.
+    """Samples of a recorded log as blocks (see :func:`gyrod.replay.logs.open_blocks`); the
+    type is recognised from the content: CSV (plain or gzip), tlog, ULog, DataFlash ``.BIN``.
 
-    * ``.csv`` / ``.csv.gz``: :func:`gyrod.replay.csvlog.load_csv_log` (``strict=False``:
-      non-finite rows kept and flagged), sliced into ``block_size`` blocks;
-    * ``.tlog``: :class:`gyrod.replay.tlog.TlogReader` (options ``source`` an
-      :class:`~gyrod.drivers.mavlink_in.ImuSource`, ``block_size``);
-    * ``.ulg``: :func:`gyrod.replay.ulog.read_ulog` (options ``instance``, ``block_size``).
-
-    Raises :class:`InputError` for an unknown extension or an unreadable file, and
-    :class:`TypeError` for an option the reader does not take.
+    Options: ``block_size``; ``select`` a :class:`LogSelect`; or, as before, ``instance``
+    (ULog, DataFlash, tlog) and ``source`` (tlog: an :class:`~gyrod.drivers.mavlink_in.ImuSource`,
+    used as given).  Raises :class:`~gyrod.errors.InputError` at once for a missing file, one
+    that is no log, is cut short or holds no gyro data, and :class:`TypeError` for an
+    option the log type does not take.
     """
-    p = Path(path)
-    name = p.name.lower()
     block_size = int(opts.pop("block_size", DEFAULT_BLOCK_SIZE))
-    if name.endswith((".csv", ".csv.gz")):
-        from .csvlog import load_csv_log
+    select: LogSelect = opts.pop("select", None) or LogSelect()
+    source = opts.pop("source", None)
+    if "instance" in opts:
+        select = LogSelect(**{**_fields(select), "instance": int(opts.pop("instance"))})
+    if opts:
+        raise TypeError(f"open_log takes no options {sorted(opts)}")
+    if source is not None:
+        kind = sniff(path)
+        if kind is not LogKind.TLOG:
+            raise TypeError(f"the source option is for tlogs, not {kind.value} logs")
+        from .tlog import TlogReader  # noqa: PLC0415
 
-        if opts:
-            raise TypeError(f"CSV logs take no options {sorted(opts)}")
-        block = load_csv_log(p, strict=False).samples
-        return (block.slice(i, i + block_size) for i in range(0, len(block), block_size))
-    if name.endswith(".tlog"):
-        from .tlog import TlogReader
-
-        return iter(TlogReader(p, block_size=block_size, **opts))
-    if name.endswith(".ulg"):
-        from .ulog import read_ulog
-
-        return read_ulog(p, block_size=block_size, **opts)
-    raise InputError(str(path), "unknown log type (want .csv, .csv.gz, .tlog or .ulg)")
+        return iter(TlogReader(path, source, block_size=block_size))
+    return open_blocks(path, select, block_size)
 
 
-__all__ = ["DEFAULT_BLOCK_SIZE", "open_log", "paced", "split_by_span"]
+def _fields(sel: LogSelect) -> dict[str, Any]:
+    return {k: getattr(sel, k) for k in LogSelect.__dataclass_fields__}
+
+
+__all__ = [
+    "DEFAULT_BLOCK_SIZE", "MESSAGES", "AccelSeries", "GyroLog", "LogKind", "LogSelect", "RawUnits",
+    "TruncationPolicy", "load_log", "load_noise_dps", "open_blocks", "open_log", "paced", "sniff",
+    "split_by_span",
+]

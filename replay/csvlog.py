@@ -6,9 +6,12 @@ Format: a header line, then one row per sample, comma separated.  Optional ``.gz
 * gyro columns whose names carry their unit: ``gx_dps gy_dps gz_dps`` (deg/s) or
   ``gx_rad_s gy_rad_s gz_rad_s`` (rad/s).  Units are converted, never guessed: a column
   named ``gx`` with no unit is an error;
-* optional ``temp_c``, ``seq``, ``flags``; any other column is ignored.
+* optional ``temp_c``, ``seq``, ``flags``;
+* optional accelerometer columns, also named with their unit: ``ax_g ay_g az_g`` (standard
+  gravity, 9.80665 m/s^2), ``ax_mg``, or ``ax_m_s2`` (all three or none);
+* any other column is ignored.
 
-Rates are returned in rad/s, time in integer microseconds.
+Rates are returned in rad/s, acceleration in m/s^2, time in integer microseconds.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from gyrod.samples import RAD_PER_DEG, SampleBlock, median_rate_hz
 
 #: unit suffix of a gyro column -> factor to rad/s
 RATE_UNITS = {"dps": RAD_PER_DEG, "rad_s": 1.0, "mrad_s": 1e-3}
+#: unit suffix of an accelerometer column -> factor to m/s^2
+ACCEL_UNITS = {"g": 9.80665, "mg": 9.80665e-3, "m_s2": 1.0}
 TIME_COLUMNS = {"t_us": 1, "timestamp_us": 1, "time_us": 1, "t_s": 1_000_000}
 #: fewest samples a log needs: a depth-4 wavelet decomposition and an AR(2) fit
 MIN_SAMPLES = 64
@@ -41,6 +46,8 @@ class CsvLog:
     samples: SampleBlock
     rate_hz: float
     rate_columns: tuple[str, str, str]
+    #: (n, 3) acceleration in m/s^2 at the same times, when the log has accelerometer columns
+    accel_m_s2: np.ndarray | None = None
 
 
 def _open_text(path: Path) -> io.TextIOBase:
@@ -79,6 +86,13 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
         rate_idx.append(idx)
         factor = f
     extra: dict[str, int] = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
+    for unit in ACCEL_UNITS:
+        cols = [f"a{axis}_{unit}" for axis in "xyz"]
+        if all(c in names for c in cols):
+            for axis, c in zip("xyz", cols, strict=True):
+                extra[f"accel_{axis}"] = names.index(c)
+            extra["accel_unit_" + unit] = names.index(cols[0])
+            break
     return time_idx, time_scale, rate_idx, factor, extra
 
 
@@ -150,6 +164,8 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
         raise InputError(source, "empty file")
     header = first.rstrip("\r\n").split(",")
     time_idx, time_scale, rate_idx, factor, extra = _map_columns(source, header)
+    accel_unit = next((k[len("accel_unit_"):] for k in extra if k.startswith("accel_unit_")), None)
+    extra = {k: v for k, v in extra.items() if not k.startswith("accel_unit_")}
     usecols = [time_idx, *rate_idx, *extra.values()]
     data = _read_fast(p, [header[i] for i in usecols])
     if data is None:
@@ -173,6 +189,9 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     seq = cols["seq"].astype(np.int64) if "seq" in cols else None
     flags = cols["flags"].astype(np.uint32) if "flags" in cols else None
     block = SampleBlock.build(t_us, rate, temp, seq, flags)
+    accel = None
+    if accel_unit is not None:
+        accel = np.column_stack([cols[f"accel_{a}"] for a in "xyz"]) * ACCEL_UNITS[accel_unit]
     try:
         rate_hz = median_rate_hz(t_us)
     except ValueError as e:
@@ -180,7 +199,7 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     if not math.isfinite(rate_hz):
         raise InputError(source, "cannot measure the sample rate from the time column")
     names = tuple(header[i].strip() for i in rate_idx)
-    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]))
+    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]), accel)
 
 
 def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps") -> None:

@@ -1,14 +1,36 @@
-"""PX4 ULog files (``.ulg``) via pyulog: gyro samples with the log's real timestamps.
+"""PX4 ULog files (``.ulg``): gyro (and accelerometer) samples with the log's real timestamps.
 
-Topic: ``sensor_gyro`` (instance ``instance``; rad/s, deg C, ``timestamp_sample`` when the
-log has it, else ``timestamp``) is preferred; without it ``sensor_combined`` (``gyro_rad``,
-``timestamp``; no temperature).  Time is PX4's boot time in us.  Samples after an interval
-longer than ``gap_factor`` times the median interval get ``GAP_BEFORE``.
+gyrod parses the ULog framing itself (https://docs.px4.io/main/en/dev_log/ulog_file_format.html),
+in one forward pass over anything with ``read(n)`` (:mod:`gyrod.replay.binstream`); pyulog is
+the independent reference its tests compare with.  Why not pyulog: it reads a file cut in the
+middle without saying so (it prints a warning on stdout and returns what it got), and a
+reader must tell a clean end from a truncated file.
+
+Framing: a 16-byte header (magic ``ULog 01 12 35``, version, start time), then messages of
+``uint16 size, uint8 type, payload[size]``.  Used here: ``F`` (format definitions), ``A``
+(subscriptions: multi_id, msg_id, topic name), ``R`` (unsubscribe), ``D`` (data: msg_id,
+then the topic's fields, little-endian, packed; trailing ``_padding`` fields are not
+written), ``I`` (information: ``sys_name``, ``ver_hw``), ``O`` (dropout, ms).  Every other
+type is skipped by its size, and a type the spec does not name is counted
+(``unknown_types``) and skipped too, as the spec asks.
+
+Topics (rad/s and m/s^2 as PX4 logs them):
+
+* gyro: ``sensor_gyro`` instance ``instance`` preferred (``x y z``, ``temperature`` deg C,
+  time ``timestamp_sample`` where the log has it, else ``timestamp``); else
+  ``sensor_combined`` (``gyro_rad[3]``, ``timestamp``; no temperature);
+* accelerometer: ``sensor_accel`` of the same instance (``x y z``), else ``sensor_combined``
+  (``accelerometer_m_s2[3]`` at ``timestamp + accelerometer_timestamp_relative``).
+
+Time is PX4's boot time in integer microseconds.  A sample after an interval longer than
+``gap_factor`` times the median interval gets ``GAP_BEFORE``.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,35 +39,246 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock, SampleFlag
 
+from .binstream import ChunkReader, Readable, Truncated, TruncationPolicy
 
-def load_ulog_gyro(path: str | Path, instance: int = 0, gap_factor: float = 2.0) -> SampleBlock:
-    """All gyro samples of a ULog as one block (see the module docstring)."""
+HEADER_BYTES = 16
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+#: message types of the ULog spec (definitions and data sections)
+KNOWN_TYPES = frozenset(b"BFIMPQARDLCSO")
+GYRO_TOPICS = ("sensor_gyro", "sensor_combined")
+#: sensor_combined's "no accelerometer sample" relative time stamp
+RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF
+
+_BASE = {
+    "int8_t": "i1", "uint8_t": "u1", "int16_t": "<i2", "uint16_t": "<u2", "int32_t": "<i4",
+    "uint32_t": "<u4", "int64_t": "<i8", "uint64_t": "<u8", "float": "<f4", "double": "<f8",
+    "bool": "u1", "char": "S1",
+}
+
+
+@dataclass
+class ULogCounters:
+    """What one pass over a ULog met."""
+
+    messages: int = 0  #: framed messages after the header
+    data_messages: int = 0  #: ``D`` messages of any topic
+    unknown_types: int = 0  #: messages of a type the spec does not name (skipped)
+    unsubscribed_data: int = 0  #: ``D`` messages whose msg_id no ``A`` message announced
+    bad_size: int = 0  #: ``D`` messages of the selected topic whose size differs from the rest
+    dropouts: int = 0  #: ``O`` messages (the logger lost data)
+    dropout_ms: int = 0  #: their total duration
+    truncated_bytes: int = 0  #: bytes of a record cut by the end of the file (policy KEEP)
+
+
+@dataclass
+class ULogScan:
+    """The inventory of a ULog: formats, subscriptions, message counts per topic."""
+
+    version: int
+    formats: dict[str, str] = field(default_factory=dict)
+    #: msg_id -> (topic, multi_id)
+    topics: dict[int, tuple[str, int]] = field(default_factory=dict)
+    #: msg_id -> D messages
+    data_counts: dict[int, int] = field(default_factory=dict)
+    info: dict[str, str] = field(default_factory=dict)
+    counters: ULogCounters = field(default_factory=ULogCounters)
+    truncated: Truncated | None = None
+
+    def topic_counts(self) -> dict[tuple[str, int], int]:
+        """(topic, instance) -> data messages."""
+        out: dict[tuple[str, int], int] = {}
+        for mid, key in self.topics.items():
+            out[key] = out.get(key, 0) + self.data_counts.get(mid, 0)
+        return out
+
+    def msg_ids(self, topic: str, instance: int) -> list[int]:
+        return [mid for mid, key in self.topics.items() if key == (topic, instance)]
+
+    def describe(self, limit: int = 6) -> str:
+        """The busiest topics, for a message that says what the log holds."""
+        counts = sorted(self.topic_counts().items(), key=lambda kv: -kv[1])
+        if not counts:
+            return "no logged topic"
+        shown = ", ".join(f"{t}[{i}] {n}" for (t, i), n in counts[:limit])
+        more = f" and {len(counts) - limit} more" if len(counts) > limit else ""
+        return f"topics {shown}{more}"
+
+
+# ---------------------------------------------------------------------------- framing (pure)
+
+
+def parse_header(head: bytes) -> tuple[int, int]:
+    """(version, start time in us) of a 16-byte ULog file header; ValueError if it is none."""
+    if len(head) < HEADER_BYTES or not head.startswith(ULOG_MAGIC):
+        raise ValueError("no ULog file header")
+    version = head[7]
+    (t0,) = struct.unpack_from("<Q", head, 8)
+    return version, int(t0)
+
+
+def iter_messages(reader: ChunkReader) -> Iterator[tuple[int, int, bytes]]:
+    """``(offset, type, payload)`` of every message after the file header.  Ends at a
+    clean end of the stream; raises :class:`Truncated` when the stream ends inside one."""
+    while True:
+        start = reader.offset
+        hdr = reader.take(3)
+        if hdr is None:
+            return
+        size, mtype = struct.unpack("<HB", hdr)
+        payload = reader.take_more(start, size) if size else b""
+        yield start, mtype, payload
+
+
+def parse_format(text: str) -> tuple[str, list[tuple[str, int, str]]]:
+    """A ``F`` message's ``name:type field;...`` as (name, [(type, count, field), ...])
+    (``count`` 0 for a scalar)."""
+    name, _, body = text.partition(":")
+    fields: list[tuple[str, int, str]] = []
+    for item in body.split(";"):
+        item = item.strip()
+        if not item:
+            continue
+        typ, _, fname = item.rpartition(" ")
+        count = 0
+        if typ.endswith("]") and "[" in typ:
+            typ, _, n = typ[:-1].partition("[")
+            count = int(n)
+        fields.append((typ, count, fname))
+    return name, fields
+
+
+def _type_size(formats: dict[str, str], typ: str, depth: int = 0) -> int:
+    if typ in _BASE:
+        return np.dtype(_BASE[typ]).itemsize
+    if depth > 16 or typ not in formats:
+        raise ValueError(f"unknown ULog type {typ!r}")
+    _, fields = parse_format(formats[typ])
+    return sum(_type_size(formats, t, depth + 1) * max(c, 1) for t, c, _ in fields)
+
+
+def field_layout(formats: dict[str, str], topic: str) -> dict[str, tuple[int, str, int]]:
+    """Top-level fields of ``topic``: name -> (byte offset after the msg_id, numpy base
+    type or ``""`` for a nested type, count (0 = scalar))."""
+    _, fields = parse_format(formats[topic])
+    out: dict[str, tuple[int, str, int]] = {}
+    off = 0
+    for typ, count, fname in fields:
+        out[fname] = (off, _BASE.get(typ, ""), count)
+        off += _type_size(formats, typ) * max(count, 1)
+    return out
+
+
+def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) -> ULogScan:
+    """Walk every message of a ULog stream once: formats, subscriptions, counts.
+
+    Raises ValueError for a stream with no ULog header and :class:`Truncated` for a cut
+    one under ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
+    reader = ChunkReader(stream)
+    head = reader.take(HEADER_BYTES) or b""
+    version, _ = parse_header(head)
+    s = ULogScan(version)
+    c = s.counters
     try:
-        from pyulog import ULog
-    except ImportError as e:  # pragma: no cover - pyulog is a dependency
-        raise InputError(str(path), f"pyulog is not installed: {e}") from None
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(str(path), "no such file")
+        for _, mtype, payload in iter_messages(reader):
+            c.messages += 1
+            if mtype == 0x44:  # 'D'
+                c.data_messages += 1
+                (mid,) = struct.unpack_from("<H", payload)
+                if mid in s.topics:
+                    s.data_counts[mid] = s.data_counts.get(mid, 0) + 1
+                else:
+                    c.unsubscribed_data += 1
+            elif mtype == 0x46:  # 'F'
+                name, _ = parse_format(payload.decode("utf-8", "replace"))
+                s.formats[name] = payload.decode("utf-8", "replace")
+            elif mtype == 0x41:  # 'A'
+                multi, mid = struct.unpack_from("<BH", payload)
+                s.topics[mid] = (payload[3:].decode("utf-8", "replace"), multi)
+            elif mtype == 0x49:  # 'I'
+                klen = payload[0]
+                key = payload[1:1 + klen].decode("utf-8", "replace")
+                kname = key.rpartition(" ")[2]
+                if key.startswith("char[") and kname in ("sys_name", "ver_hw"):
+                    s.info[kname] = payload[1 + klen:].decode("utf-8", "replace").rstrip("\x00")
+            elif mtype == 0x4F:  # 'O'
+                c.dropouts += 1
+                c.dropout_ms += struct.unpack_from("<H", payload)[0] if len(payload) >= 2 else 0
+            elif mtype not in KNOWN_TYPES:
+                c.unknown_types += 1
+    except Truncated as t:
+        if policy is TruncationPolicy.ERROR:
+            raise
+        s.truncated = t
+        c.truncated_bytes = t.got
+    return s
+
+
+def collect(stream: Readable, msg_ids: set[int]) -> dict[int, list[bytes]]:
+    """The payloads (after the msg_id) of every ``D`` message of ``msg_ids``, in order; stops
+    quietly at a cut record (:func:`scan` decides about truncation first)."""
+    reader = ChunkReader(stream)
+    reader.take(HEADER_BYTES)
+    out: dict[int, list[bytes]] = {m: [] for m in msg_ids}
     try:
-        ulog = ULog(str(p), ["sensor_gyro", "sensor_combined"])
-    except (OSError, ValueError, IndexError, KeyError, TypeError) as e:  # pyulog's parse errors
-        raise InputError(str(path), f"not a readable ULog: {e}") from None
-    by_name = {(d.name, d.multi_id): d for d in ulog.data_list}
-    temp: npt.NDArray[np.float64] | None = None
-    if ("sensor_gyro", instance) in by_name:
-        d = by_name[("sensor_gyro", instance)].data
-        t = d["timestamp_sample"] if "timestamp_sample" in d else d["timestamp"]
-        rate = np.column_stack([d["x"], d["y"], d["z"]])
-        if "temperature" in d:
-            temp = np.asarray(d["temperature"], np.float64)
-    elif ("sensor_combined", instance) in by_name:
-        d = by_name[("sensor_combined", instance)].data
-        t = d["timestamp"]
-        rate = np.column_stack([d["gyro_rad[0]"], d["gyro_rad[1]"], d["gyro_rad[2]"]])
-    else:
-        raise InputError(str(path), f"no sensor_gyro or sensor_combined instance {instance}")
-    t_us = np.asarray(t, np.int64)
+        for _, mtype, payload in iter_messages(reader):
+            if mtype == 0x44:
+                (mid,) = struct.unpack_from("<H", payload)
+                if mid in out:
+                    out[mid].append(payload[2:])
+    except Truncated:
+        pass
+    return out
+
+
+def columns(formats: dict[str, str], topic: str, payloads: list[bytes], wanted: list[str],
+            counters: ULogCounters | None = None) -> dict[str, np.ndarray]:
+    """Decode ``wanted`` top-level fields of ``payloads`` (``D`` messages of ``topic``, all of
+    one size: messages of another size are counted in ``bad_size`` and left out) as arrays;
+    an array field comes back (n, count).  A field the topic lacks is left out."""
+    layout = field_layout(formats, topic)
+    if not payloads:
+        return {}
+    sizes = np.fromiter((len(p) for p in payloads), np.int64, len(payloads))
+    size = int(np.bincount(sizes).argmax())
+    keep = [p for p in payloads if len(p) == size]
+    if counters is not None:
+        counters.bad_size += len(payloads) - len(keep)
+    names, fmts, offs = [], [], []
+    for w in wanted:
+        if w not in layout:
+            continue
+        off, base, count = layout[w]
+        if not base:
+            continue
+        item = np.dtype((base, (count,))) if count else np.dtype(base)
+        if off + item.itemsize > size:
+            continue  # cut off with the trailing padding: not in this log's data
+        names.append(w)
+        fmts.append(item)
+        offs.append(off)
+    dt = np.dtype({"names": names, "formats": fmts, "offsets": offs, "itemsize": size})
+    rec = np.frombuffer(b"".join(keep), dtype=dt)
+    return {n: np.asarray(rec[n]) for n in names}
+
+
+# ---------------------------------------------------------------------------- file level
+
+
+@dataclass(frozen=True)
+class ULogGyro:
+    """The gyro (and accelerometer) samples of one ULog, and what was chosen."""
+
+    samples: SampleBlock
+    topic: str
+    instance: int
+    accel_t_us: npt.NDArray[np.int64] | None
+    accel_m_s2: npt.NDArray[np.float64] | None
+    accel_topic: str
+    scan: ULogScan
+
+
+def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArray[np.uint32]:
+    """``GAP_BEFORE`` where an interval exceeds ``gap_factor`` times the median interval."""
     flags = np.zeros(t_us.shape[0], np.uint32)
     if t_us.shape[0] >= 2:
         dt = np.diff(t_us)
@@ -53,11 +286,116 @@ def load_ulog_gyro(path: str | Path, instance: int = 0, gap_factor: float = 2.0)
         if pos.size:
             gap = np.flatnonzero(dt > gap_factor * float(np.median(pos))) + 1
             flags[gap] |= np.uint32(SampleFlag.GAP_BEFORE)
-    return SampleBlock.build(t_us, rate.astype(np.float64), temp, flags=flags)
+    return flags
 
 
-def read_ulog(path: str | Path, instance: int = 0, block_size: int = 256) -> Iterator[SampleBlock]:
-    """The gyro samples of a ULog in blocks of ``block_size``."""
-    block = load_ulog_gyro(path, instance)
-    for i in range(0, len(block), max(1, block_size)):
-        yield block.slice(i, i + block_size)
+def _scan_file(p: Path, policy: TruncationPolicy) -> ULogScan:
+    source = str(p)
+    try:
+        with open(p, "rb") as f:
+            return scan(f, policy)
+    except OSError as e:
+        raise InputError(source, f"cannot read: {e.strerror or e}") from None
+    except ValueError as e:
+        raise InputError(source, f"not a ULog: {e}") from None
+    except Truncated as t:
+        raise InputError(source, f"truncated ULog: {t}: the file was cut short") from None
+
+
+def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> str:
+    counts = s.topic_counts()
+    candidates = [topic] if topic else list(GYRO_TOPICS)
+    for t in candidates:
+        if t not in GYRO_TOPICS:
+            raise InputError(source, f"ULog gyro topic must be one of {', '.join(GYRO_TOPICS)}, not {t!r}")
+        if counts.get((t, instance), 0) > 0 and t in s.formats:
+            return t
+    have = sorted({f"{t}[{i}]" for (t, i), n in counts.items() if t in GYRO_TOPICS and n > 0})
+    want = " or ".join(f"{t}[{instance}]" for t in candidates)
+    if have:
+        raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
+                                 "(choose another instance)")
+    trunc = " before the cut" if s.truncated else ""
+    raise InputError(source, f"no gyro data: no {want} samples{trunc}; found {s.describe()} "
+                             f"({s.counters.messages} messages)")
+
+
+def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
+              policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
+              with_accel: bool = False) -> ULogGyro:
+    """The gyro samples of a ULog (see the module docstring) and, with ``with_accel``,
+    its accelerometer samples.  ``topic``: ``sensor_gyro`` / ``sensor_combined`` or None
+    (the preferred one present).  Raises :class:`InputError` for a missing, cut (policy
+    ``ERROR``) or non-ULog file, and for one with no gyro samples, naming what it holds."""
+    p = Path(path)
+    source = str(path)
+    if not p.is_file():
+        raise InputError(source, "no such file")
+    s = _scan_file(p, policy)
+    chosen = _pick_topic(s, source, topic, instance)
+    gyro_ids = s.msg_ids(chosen, instance)
+    accel_topic = ""
+    accel_ids: list[int] = []
+    if with_accel:
+        counts = s.topic_counts()
+        for name in (("sensor_accel", "sensor_combined") if chosen == "sensor_gyro" else ("sensor_combined",)):
+            if counts.get((name, instance), 0) > 0 and name in s.formats:
+                accel_topic, accel_ids = name, s.msg_ids(name, instance)
+                break
+    with open(p, "rb") as f:
+        got = collect(f, set(gyro_ids) | set(accel_ids))
+    payloads = [b for mid in gyro_ids for b in got[mid]]
+    if chosen == "sensor_gyro":
+        cols = columns(s.formats, chosen, payloads, ["timestamp", "timestamp_sample", "x", "y", "z",
+                                                     "temperature"], s.counters)
+        t = cols.get("timestamp_sample", cols.get("timestamp"))
+        rate = np.column_stack([cols[k] for k in "xyz"]) if all(k in cols for k in "xyz") else None
+        temp = cols["temperature"].astype(np.float64) if "temperature" in cols else None
+    else:
+        cols = columns(s.formats, chosen, payloads, ["timestamp", "gyro_rad"], s.counters)
+        t = cols.get("timestamp")
+        rate = cols.get("gyro_rad")
+        temp = None
+    if t is None or rate is None:
+        raise InputError(source, f"ULog topic {chosen} has no time or gyro fields")
+    t_us = np.asarray(t, np.int64)
+    order = np.argsort(t_us, kind="stable") if np.any(np.diff(t_us) < 0) else None
+    if order is not None:  # several msg_ids for one topic: merge by time
+        t_us, rate = t_us[order], rate[order]
+        temp = temp[order] if temp is not None else None
+    block = SampleBlock.build(t_us, np.asarray(rate, np.float64), temp, flags=gap_flags(t_us, gap_factor))
+    acc_t: npt.NDArray[np.int64] | None = None
+    acc: npt.NDArray[np.float64] | None = None
+    if accel_ids:
+        ap = [b for mid in accel_ids for b in got[mid]]
+        if accel_topic == "sensor_accel":
+            ac = columns(s.formats, accel_topic, ap, ["timestamp", "timestamp_sample", "x", "y", "z"])
+            at = ac.get("timestamp_sample", ac.get("timestamp"))
+            if at is not None and all(k in ac for k in "xyz"):
+                acc_t, acc = np.asarray(at, np.int64), np.column_stack([ac[k] for k in "xyz"]).astype(np.float64)
+        else:
+            ac = columns(s.formats, accel_topic, ap, ["timestamp", "accelerometer_timestamp_relative",
+                                                      "accelerometer_m_s2"])
+            if "timestamp" in ac and "accelerometer_m_s2" in ac:
+                rel = ac.get("accelerometer_timestamp_relative")
+                at = np.asarray(ac["timestamp"], np.int64)
+                ok = np.ones(at.shape[0], bool)
+                if rel is not None:
+                    ok = rel != RELATIVE_TIMESTAMP_INVALID
+                    at = at + rel.astype(np.int64)
+                acc_t, acc = at[ok], np.asarray(ac["accelerometer_m_s2"], np.float64)[ok]
+    return ULogGyro(block, chosen, instance, acc_t, acc, accel_topic if acc is not None else "", s)
+
+
+def load_ulog_gyro(path: str | Path, instance: int = 0, gap_factor: float = 2.0) -> SampleBlock:
+    """All gyro samples of a ULog as one block (see the module docstring)."""
+    return load_ulog(path, instance=instance, gap_factor=gap_factor).samples
+
+
+def read_ulog(path: str | Path, instance: int = 0, block_size: int = 256, topic: str | None = None,
+              policy: TruncationPolicy = TruncationPolicy.ERROR) -> Iterator[SampleBlock]:
+    """The gyro samples of a ULog in blocks of ``block_size`` (the file is checked, and a
+    missing, cut or gyro-less one refused, before the first block)."""
+    block = load_ulog(path, topic, instance, policy).samples
+    step = max(1, block_size)
+    return (block.slice(i, i + step) for i in range(0, len(block), step))

@@ -1,0 +1,129 @@
+"""Reading binary logs from anything with ``read(n)``: clean end of file told from truncation.
+
+:class:`ChunkReader` buffers a byte stream (a file, ``io.BytesIO``, a gzip stream) in
+large chunks, so that framing code can take, peek and skip a few bytes at a time without a
+system call per message.  It never seeks: the framing of ULog and DataFlash logs is
+parsed in one forward pass.
+
+End of file is one of two things, kept apart on purpose:
+
+* :meth:`ChunkReader.take` returns ``None`` when the stream ends *between* records: a
+  clean end;
+* it raises :class:`Truncated` when the stream ends *inside* a record (fewer bytes than
+  the record's header announced): the file was cut.
+
+What to do about a cut file is one :class:`TruncationPolicy` for every reader.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Protocol
+
+#: bytes per read() on the underlying stream
+CHUNK_BYTES = 1 << 20
+
+
+class Readable(Protocol):
+    def read(self, n: int = -1, /) -> bytes: ...
+
+
+class TruncationPolicy(enum.Enum):
+    """What a reader does with a log that ends inside a record.
+
+    ``ERROR`` (default): an :class:`~gyrod.errors.InputError` naming the byte offset, before
+    any sample is delivered (readers scan the framing first).  ``KEEP``: deliver every
+    complete record before the cut and count the cut bytes (``truncated_bytes``).
+    """
+
+    ERROR = "error"
+    KEEP = "keep"
+
+
+class Truncated(Exception):
+    """The stream ended inside a record: ``offset`` is where the record began, ``want``
+    the bytes it needed, ``got`` the bytes that were there."""
+
+    def __init__(self, offset: int, want: int, got: int) -> None:
+        self.offset, self.want, self.got = offset, want, got
+        super().__init__(f"ends inside a record at byte {offset} ({got} of {want} bytes present)")
+
+
+class ChunkReader:
+    """Forward-only buffered reading of ``stream``; ``offset`` is the stream position of
+    the next byte :meth:`take` returns."""
+
+    def __init__(self, stream: Readable, chunk_bytes: int = CHUNK_BYTES) -> None:
+        self._stream = stream
+        self._chunk = max(1, int(chunk_bytes))
+        self._buf = b""
+        self._pos = 0
+        self._eof = False
+        self.offset = 0
+
+    def _fill(self, n: int) -> int:
+        """Make at least ``n`` bytes available if the stream has them; returns how many are."""
+        avail = len(self._buf) - self._pos
+        while avail < n and not self._eof:
+            more = self._stream.read(max(self._chunk, n - avail))
+            if not more:
+                self._eof = True
+                break
+            self._buf = self._buf[self._pos:] + more
+            self._pos = 0
+            avail = len(self._buf)
+        return avail
+
+    def take(self, n: int) -> bytes | None:
+        """The next ``n`` bytes; ``None`` at a clean end (no byte left); :class:`Truncated`
+        when some but fewer than ``n`` bytes are left."""
+        avail = self._fill(n)
+        if avail == 0 and n > 0:
+            return None
+        if avail < n:
+            raise Truncated(self.offset, n, avail)
+        out = self._buf[self._pos:self._pos + n]
+        self._pos += n
+        self.offset += n
+        return out
+
+    def take_more(self, start: int, n: int) -> bytes:
+        """The next ``n`` bytes of a record that began at ``start``: a short stream is
+        always :class:`Truncated` here (the record's header was already read)."""
+        avail = self._fill(n)
+        if avail < n:
+            raise Truncated(start, self.offset - start + n, self.offset - start + avail)
+        out = self._buf[self._pos:self._pos + n]
+        self._pos += n
+        self.offset += n
+        return out
+
+    def peek(self, n: int) -> bytes:
+        """Up to ``n`` next bytes without consuming them (fewer near the end)."""
+        avail = self._fill(n)
+        return self._buf[self._pos:self._pos + min(n, avail)]
+
+    def skip(self, n: int) -> None:
+        """Drop up to ``n`` bytes (fewer near the end)."""
+        avail = self._fill(n)
+        k = min(n, avail)
+        self._pos += k
+        self.offset += k
+
+    def find(self, pattern: bytes, limit: int = CHUNK_BYTES) -> int:
+        """Skip forward to the next occurrence of ``pattern`` (at most ``limit`` bytes at a
+        time); returns the number of bytes skipped.  At the end, skips everything."""
+        skipped = 0
+        while True:
+            avail = self._fill(len(pattern))
+            if avail < len(pattern):
+                self.skip(avail)
+                return skipped + avail
+            i = self._buf.find(pattern, self._pos, self._pos + min(avail, limit))
+            if i >= 0:
+                k = i - self._pos
+                self.skip(k)
+                return skipped + k
+            k = max(1, min(avail, limit) - len(pattern) + 1)
+            self.skip(k)
+            skipped += k

@@ -1,0 +1,362 @@
+"""The one log-reading layer every command uses: a path in, gyro samples out.
+
+``analyze``, ``compare``, ``evaluate --noise``, ``emulate`` and the daemon's ``--replay`` all
+read logs through here, so that each reads every log type the same way:
+
+* :func:`sniff` (:mod:`gyrod.replay.sniff`) recognises the type from the content;
+* :func:`load_log` reads a whole log into a :class:`GyroLog` (the analysis commands);
+* :func:`open_blocks` yields it as :class:`~gyrod.samples.SampleBlock` s (replay, emulate);
+* :func:`load_noise_dps` is what ``gyrod evaluate --noise`` needs.
+
+Which gyro stream of a log is read is one :class:`LogSelect` for every type (message or
+topic, instance, sender, truncation policy); its defaults pick the preferred stream the log
+holds.  Every reader raises :class:`~gyrod.errors.InputError` (exit 2, one line naming the
+file and what was found in it) for a file that is no log, is cut short, or holds no gyro data.
+
+Types, and what each yields (rad/s, integer us of sensor time; details in each module):
+
+=================  ==========================================================================
+CSV (``.csv``,     :mod:`gyrod.replay.csvlog`: ``t_us``/``t_s``, ``gx_dps``/``gx_rad_s``...,
+``.csv.gz``)       optional ``temp_c``, accelerometer ``ax_g``/``ax_m_s2``...
+MAVLink tlog       :mod:`gyrod.replay.tlog`: RAW_IMU, SCALED_IMU/2/3, HIGHRES_IMU; instance,
+                   sender; accelerometer from the same message
+PX4 ULog           :mod:`gyrod.replay.ulog`: ``sensor_gyro`` (preferred) or ``sensor_combined``;
+                   instance; accelerometer ``sensor_accel`` / ``sensor_combined``
+DataFlash ``.BIN`` :mod:`gyrod.replay.dataflash`: ``IMU`` (preferred) or ``GYR``; instance;
+                   temperature (IMU); accelerometer ``IMU`` / ``ACC``
+=================  ==========================================================================
+
+Axes: every reader today delivers three axes; :attr:`GyroLog.axes` says which of them hold
+data (an axis NaN throughout is absent), so that a later axis subset (one or two gyros)
+fits without changing the record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gyrod.errors import InputError
+from gyrod.samples import AXES, DEG_PER_RAD, SampleBlock, SampleFlag, median_rate_hz
+
+from .binstream import TruncationPolicy
+from .sniff import LogKind, sniff
+
+#: fewest samples a log needs for analysis: a depth-4 wavelet decomposition and an AR(2) fit
+MIN_SAMPLES = 64
+DEFAULT_BLOCK_SIZE = 256
+
+#: the message or topic names each log type accepts in :attr:`LogSelect.message`
+MESSAGES = {
+    LogKind.TLOG: ("RAW_IMU", "SCALED_IMU", "HIGHRES_IMU"),
+    LogKind.ULOG: ("sensor_gyro", "sensor_combined"),
+    LogKind.DATAFLASH: ("IMU", "GYR"),
+    LogKind.CSV: (),
+}
+
+
+class RawUnits(enum.Enum):
+    """Units of a tlog's RAW_IMU gyro fields (as :class:`gyrod.drivers.mavlink_in.RawImuUnits`)."""
+
+    MRAD_S = "mrad_s"
+    COUNTS = "counts"
+
+
+@dataclass(frozen=True, slots=True)
+class LogSelect:
+    """Which gyro stream of a log to read.
+
+    ``message``   tlog: RAW_IMU / SCALED_IMU / HIGHRES_IMU; ULog: sensor_gyro /
+                  sensor_combined; DataFlash: IMU / GYR; None (default): the first of those
+                  the log holds for ``instance``.  CSV logs hold one stream: must be None.
+    ``instance``  IMU instance, 0-based (tlog SCALED_IMU/2/3 = 0/1/2, RAW_IMU and HIGHRES_IMU
+                  their ``id``; ULog multi-instance; DataFlash ``I``).
+    ``system_id``, ``component_id``  tlog only: the sender (None = any).
+    ``raw_units``, ``counts_to_rad_s``  tlog RAW_IMU only (ArduPilot sends mrad/s).
+    ``truncated`` what to do with a ULog or DataFlash log cut inside a record.
+    """
+
+    message: str | None = None
+    instance: int = 0
+    system_id: int | None = None
+    component_id: int | None = None
+    raw_units: RawUnits = RawUnits.MRAD_S
+    counts_to_rad_s: float | None = None
+    truncated: TruncationPolicy = TruncationPolicy.ERROR
+
+    def check(self, kind: LogKind, source: str) -> None:
+        """InputError for a choice that does not apply to a log of ``kind``."""
+        if kind is LogKind.CSV:
+            if self.message is not None or self.instance != 0:
+                raise InputError(source, "a CSV log holds one gyro stream: no message or instance to choose")
+            return
+        if self.message is not None and self.message not in MESSAGES[kind]:
+            raise InputError(source, f"a {kind.value} log has no gyro message {self.message!r} "
+                                     f"(want {' or '.join(MESSAGES[kind])})")
+        if kind is not LogKind.TLOG and (self.system_id is not None or self.component_id is not None):
+            raise InputError(source, f"a {kind.value} log has no MAVLink senders to choose from")
+        if self.instance < 0:
+            raise InputError(source, f"instance must be 0 or more, got {self.instance}")
+
+
+@dataclass(frozen=True)
+class AccelSeries:
+    """Accelerometer samples of a log: time (us), acceleration (n, 3) in m/s^2, rate (Hz)."""
+
+    t_us: npt.NDArray[np.int64]
+    accel_m_s2: npt.NDArray[np.float64]
+    rate_hz: float
+    stream: str
+
+
+@dataclass(frozen=True)
+class GyroLog:
+    """A whole log's gyro samples and what they are.
+
+    ``stream``         what was read, e.g. ``sensor_combined[0]``, ``IMU[0]``,
+                       ``RAW_IMU id 0 (mrad/s)``, ``gx_dps,gy_dps,gz_dps``.
+    ``samples``        the samples in file order (out-of-order ones removed, see ``notes``).
+    ``rate_hz``        median sample rate.
+    ``axes``           the axes holding any finite rate (a subset of ``x y z``).
+    ``rate_columns``   each axis's name in the log, for messages.
+    ``accel``          the accelerometer, when the log has one and it was asked for.
+    ``accel_note``     where the accelerometer came from, or why there is none.
+    ``counters``       the reader's counts (messages, corrupt frames, dropouts...).
+    ``notes``          things a user should know (samples dropped, gaps).
+    """
+
+    source: str
+    kind: LogKind
+    stream: str
+    samples: SampleBlock
+    rate_hz: float
+    axes: tuple[str, ...]
+    rate_columns: tuple[str, str, str]
+    accel: AccelSeries | None = None
+    accel_note: str = ""
+    counters: dict[str, int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    def where(self, index: int) -> tuple[str, int | None]:
+        """(problem suffix, line) locating sample ``index``: a CSV line number, else the
+        sample number."""
+        if self.kind is LogKind.CSV:
+            return "", index + 2
+        return f" at sample {index}", None
+
+    def axis_rad_s(self, axis: int) -> npt.NDArray[np.float64]:
+        """One axis's rate in rad/s; :class:`InputError` at its first NaN or inf."""
+        col = self.samples.rate_rad_s[:, axis]
+        finite = np.isfinite(col)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            at, line = self.where(bad)
+            raise InputError(self.source, f"{self.rate_columns[axis]} is not finite (NaN or inf){at}", line)
+        return np.asarray(col, np.float64)
+
+    def axis_dps(self, axis: int) -> npt.NDArray[np.float64]:
+        """One axis's rate in deg/s (see :meth:`axis_rad_s`)."""
+        return self.axis_rad_s(axis) * DEG_PER_RAD
+
+
+# ---------------------------------------------------------------------------- readers
+
+
+def _tlog_source(sel: LogSelect) -> dict[str, Any]:
+    from gyrod.drivers.mavlink_in import RawImuUnits  # noqa: PLC0415
+
+    return {"instance": sel.instance, "system_id": sel.system_id, "component_id": sel.component_id,
+            "raw_units": RawImuUnits(sel.raw_units.value), "counts_to_rad_s": sel.counts_to_rad_s}
+
+
+def _tlog_reader(path: Path, sel: LogSelect, block_size: int, collect_accel: bool) -> Any:
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+    from gyrod.errors import ConfigError  # noqa: PLC0415
+
+    from .tlog import TlogReader, choose_source, scan_tlog  # noqa: PLC0415
+
+    try:
+        if sel.message is None:
+            src = choose_source(scan_tlog(path), str(path), None, **_tlog_source(sel))
+        else:
+            src = ImuSource(ImuMessage(sel.message), **_tlog_source(sel))
+    except ConfigError as e:
+        raise InputError(str(path), str(e)) from None
+    return TlogReader(path, src, block_size, collect_accel)
+
+
+def _stream_name(kind: LogKind, reader_info: str, inst: int) -> str:
+    return f"{reader_info}[{inst}]" if kind in (LogKind.ULOG, LogKind.DATAFLASH) else reader_info
+
+
+def _accel_series(t: npt.NDArray[np.int64] | None, a: npt.NDArray[np.float64] | None,
+                  stream: str) -> AccelSeries | None:
+    if t is None or a is None or t.shape[0] < 2:
+        return None
+    keep: npt.NDArray[np.bool_] = np.asarray(np.isfinite(a).all(axis=1))
+    keep[1:] &= t[1:] > np.maximum.accumulate(t)[:-1]
+    t, a = t[keep], a[keep]
+    try:
+        return AccelSeries(t, a, median_rate_hz(t), stream)
+    except ValueError:
+        return None
+
+
+def _drop_out_of_order(block: SampleBlock) -> tuple[SampleBlock, int]:
+    """Remove samples whose time is not after every time before them (or flagged so)."""
+    t = block.t_us
+    keep: npt.NDArray[np.bool_] = np.asarray((block.flags & np.uint32(SampleFlag.OUT_OF_ORDER)) == 0)
+    if t.shape[0] >= 2:
+        keep[1:] &= t[1:] > np.maximum.accumulate(t)[:-1]
+    if keep.all():
+        return block, 0
+    idx = np.flatnonzero(keep)
+    out = SampleBlock(block.t_us[idx], block.rate_rad_s[idx], block.temp_c[idx], block.seq[idx],
+                      block.flags[idx])
+    return out, int(t.shape[0] - idx.size)
+
+
+def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: bool = False,
+             min_samples: int = MIN_SAMPLES) -> GyroLog:
+    """Read the gyro stream ``select`` picks from the log at ``path`` (type from its content).
+
+    Samples whose time does not advance are removed (counted in ``notes``); NaN rates are
+    kept (``NOT_FINITE``) for the caller to refuse per axis (:meth:`GyroLog.axis_rad_s`).
+    Raises :class:`InputError` for a file that is missing, no log, cut short (policy
+    ``ERROR``), holds no gyro data or fewer than ``min_samples`` samples.
+    """
+    sel = select or LogSelect()
+    source = str(path)
+    p = Path(path)
+    kind = sniff(p)
+    sel.check(kind, source)
+    accel_t: npt.NDArray[np.int64] | None = None
+    accel: npt.NDArray[np.float64] | None = None
+    accel_stream = ""
+    notes: list[str] = []
+    counters: dict[str, int]
+    if kind is LogKind.CSV:
+        from .csvlog import load_csv_log  # noqa: PLC0415
+
+        c = load_csv_log(p, strict=False)
+        block, stream, names = c.samples, ",".join(c.rate_columns), c.rate_columns
+        counters = {"rows": len(block)}
+        if c.accel_m_s2 is not None:
+            accel_t, accel, accel_stream = c.samples.t_us, c.accel_m_s2, "accelerometer columns"
+    elif kind is LogKind.TLOG:
+        reader = _tlog_reader(p, sel, 4096, with_accel)
+        block = SampleBlock.concat(list(reader))
+        src = reader.source
+        unit = "rad/s" if src.type_name == "HIGHRES_IMU" else (
+            "raw counts" if sel.raw_units is RawUnits.COUNTS and src.type_name == "RAW_IMU" else "mrad/s")
+        inst = "" if src.type_name.startswith("SCALED") else f" id {src.instance}"
+        stream = f"{src.type_name}{inst} ({unit})"
+        names = (f"{src.type_name}.xgyro", f"{src.type_name}.ygyro", f"{src.type_name}.zgyro")
+        counters = dataclasses.asdict(reader.counters)
+        if reader.accel_t_us:
+            accel_t = np.array(reader.accel_t_us, np.int64)
+            accel = np.array(reader.accel_m_s2, np.float64)
+            accel_stream = f"{src.type_name} xacc..zacc"
+        if not len(block):
+            from .tlog import choose_source, scan_tlog  # noqa: PLC0415
+
+            choose_source(scan_tlog(p), source, src.message, **_tlog_source(sel))  # raises, naming what is there
+        if reader.counters.bad_data:
+            notes.append(f"{reader.counters.bad_data} corrupt MAVLink frames skipped")
+    elif kind is LogKind.ULOG:
+        from .ulog import load_ulog  # noqa: PLC0415
+
+        u = load_ulog(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
+        block, stream = u.samples, _stream_name(kind, u.topic, u.instance)
+        names = ((f"{u.topic}.x", f"{u.topic}.y", f"{u.topic}.z") if u.topic == "sensor_gyro"
+                 else tuple(f"{u.topic}.gyro_rad[{i}]" for i in range(3)))  # type: ignore[assignment]
+        counters = dataclasses.asdict(u.scan.counters)
+        accel_t, accel, accel_stream = u.accel_t_us, u.accel_m_s2, u.accel_topic
+        if u.scan.truncated is not None:
+            notes.append(f"file cut short at byte {u.scan.truncated.offset}: read what is before it")
+        if u.scan.counters.dropouts:
+            notes.append(f"the logger recorded {u.scan.counters.dropouts} dropouts "
+                         f"({u.scan.counters.dropout_ms} ms)")
+    else:
+        from .dataflash import load_dataflash  # noqa: PLC0415
+
+        d = load_dataflash(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
+        block, stream = d.samples, _stream_name(kind, d.message, d.instance)
+        names = (f"{d.message}.GyrX", f"{d.message}.GyrY", f"{d.message}.GyrZ")
+        counters = dataclasses.asdict(d.scan.counters)
+        accel_t, accel, accel_stream = d.accel_t_us, d.accel_m_s2, d.accel_message
+        if d.scan.truncated is not None:
+            notes.append(f"file cut short at byte {d.scan.truncated.offset}: read what is before it")
+        if d.scan.counters.bad_bytes:
+            notes.append(f"{d.scan.counters.bad_bytes} corrupt bytes skipped")
+    block, dropped = _drop_out_of_order(block)
+    if dropped:
+        notes.append(f"{dropped} samples whose time did not advance removed")
+    if len(block) < min_samples:
+        raise InputError(source, f"only {len(block)} gyro samples in {stream}; at least {min_samples} are needed")
+    try:
+        rate_hz = median_rate_hz(block.t_us)
+    except ValueError as e:
+        raise InputError(source, f"{stream}: {e}") from None
+    gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
+    if gaps:
+        notes.append(f"{gaps} gaps in the sample times (analysed as if contiguous)")
+    axes = tuple(a for i, a in enumerate(AXES) if np.isfinite(block.rate_rad_s[:, i]).any())
+    acc = None
+    accel_note = ""
+    if with_accel:
+        acc = _accel_series(accel_t, accel, accel_stream)
+        accel_note = (f"accelerometer from {accel_stream}" if acc is not None
+                      else f"the {kind.value} log has no accelerometer samples in {stream}"
+                      if kind is not LogKind.CSV else "the CSV log has no accelerometer columns "
+                      "(ax_g, ax_mg or ax_m_s2)")
+    return GyroLog(source, kind, stream, block, rate_hz, axes, (names[0], names[1], names[2]),
+                   acc, accel_note, counters, tuple(notes))
+
+
+def open_blocks(path: str | Path, select: LogSelect | None = None,
+                block_size: int = DEFAULT_BLOCK_SIZE) -> Iterator[SampleBlock]:
+    """The gyro samples of a log as blocks of at most ``block_size``, in file order, as a
+    replay delivers them (out-of-order and non-finite samples kept, flagged, for the
+    daemon to count and drop).
+
+    The file is checked when this is called: :class:`InputError` for a missing file, one
+    that is no log, is cut short (policy ``ERROR``) or holds no gyro data, before any block.
+    """
+    sel = select or LogSelect()
+    source = str(path)
+    p = Path(path)
+    kind = sniff(p)
+    sel.check(kind, source)
+    step = max(1, int(block_size))
+    if kind is LogKind.TLOG:
+        return iter(_tlog_reader(p, sel, step, False))
+    if kind is LogKind.CSV:
+        from .csvlog import load_csv_log  # noqa: PLC0415
+
+        block = load_csv_log(p, strict=False).samples
+    elif kind is LogKind.ULOG:
+        from .ulog import load_ulog  # noqa: PLC0415
+
+        block = load_ulog(p, sel.message, sel.instance, sel.truncated).samples
+    else:
+        from .dataflash import load_dataflash  # noqa: PLC0415
+
+        block = load_dataflash(p, sel.message, sel.instance, sel.truncated).samples
+    return (block.slice(i, i + step) for i in range(0, len(block), step))
+
+
+def load_noise_dps(path: str | Path, select: LogSelect | None = None) -> tuple[npt.NDArray[np.float64], float, str]:
+    """What ``gyrod evaluate --noise`` needs: the (n, 3) gyro record in deg/s, its sample
+    rate in Hz and the source name.  Every axis must be finite throughout
+    (:class:`InputError` naming the first bad sample otherwise)."""
+    log = load_log(path, select)
+    rate = np.column_stack([log.axis_dps(i) for i in range(3)])
+    return rate, log.rate_hz, log.source
