@@ -4,11 +4,15 @@ Prints, per axis, the ADEV curve (tau, ADEV, 1-sigma error, clusters), the fitte
 B, K, R in conventional units with the tau range the fit used (terms the range does not
 constrain are marked so, with an upper bound) and the classic slope readings.
 ``--json`` prints one JSON object instead (axes under ``"axes"`` with ``--axis all``);
-``--plot FILE.png`` writes a log-log plot with error bars and each term's asymptote.
+``--plot FILE.png`` writes a log-log plot with error bars and each term's asymptote;
+``--kalibr imu.yaml`` writes Kalibr's IMU noise file (:mod:`gyrod.analysis.kalibr`: noise
+density from N, random walk from K or its upper bound, the accelerometer too where the log
+has one).
 
-Input is loaded with :func:`gyrod.replay.csvlog.load_csv_log`; NaN/inf rates are refused
-for every analysed axis (an axis that is NaN throughout, as ``gyrod simulate --axes 1``
-writes for x and y, is skipped with a note under ``--axis all``).
+Input is any log :func:`gyrod.replay.load_log` reads (CSV, tlog, ULog, DataFlash; the
+``log selection`` options pick the stream); NaN/inf rates are refused for every analysed
+axis (an axis that is NaN throughout, as ``gyrod simulate --axes 1`` writes for x and y, is
+skipped with a note under ``--axis all``).
 """
 
 from __future__ import annotations
@@ -27,42 +31,73 @@ from gyrod.analysis.allan import (
     allan_deviation,
     fit_noise_terms,
 )
+from gyrod.analysis.kalibr import kalibr_yaml
+from gyrod.commands.logopts import LOG_TYPES_HELP, add_log_options, log_select
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
-from gyrod.replay.csvlog import CsvLog, load_csv_log
-from gyrod.samples import AXES, DEG_PER_RAD
+from gyrod.replay import GyroLog, load_log
+from gyrod.samples import AXES
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gyrod analyze",
-        description="Overlapping Allan deviation and the IEEE Std 952 noise terms of a CSV log.",
+        description="Overlapping Allan deviation and the IEEE Std 952 noise terms of a gyro log; "
+                    "optionally Kalibr's imu.yaml.",
     )
-    p.add_argument("log", metavar="LOG", help="CSV gyro log (see gyrod.replay.csvlog)")
+    p.add_argument("log", metavar="LOG", help="gyro log: " + LOG_TYPES_HELP)
     p.add_argument("--axis", choices=("x", "y", "z", "all"), default="all",
                    help="axis to analyse (default all)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="write a log-log ADEV plot")
+    p.add_argument("--kalibr", metavar="FILE.yaml",
+                   help="write Kalibr's IMU noise file (gyroscope_noise_density rad/s/sqrt(Hz) from N, "
+                        "gyroscope_random_walk rad/s^2/sqrt(Hz) from K, accelerometer keys where the log "
+                        "has an accelerometer, update_rate, rostopic)")
+    p.add_argument("--rostopic", default="/imu0", help="rostopic written with --kalibr (default /imu0)")
+    add_log_options(p)
     return p
 
 
-def _load(path: str) -> CsvLog:
-    # not strict at load, strict per analysed axis below: a log whose x and y hold no
-    # sensor (NaN throughout) is still analysable on z
-    return load_csv_log(path, strict=False)
-
-
-def _axis_rate(log: CsvLog, axis: int, explicit: bool) -> np.ndarray | None:
+def _axis_rate(log: GyroLog, axis: int, explicit: bool) -> np.ndarray | None:
     """deg/s rate of one axis; None for an axis with no data under --axis all."""
-    col = log.samples.rate_rad_s[:, axis]
-    finite = np.isfinite(col)
-    if not finite.any() and not explicit:
+    # strict per analysed axis: a log whose x and y hold no sensor (NaN throughout) is
+    # still analysable on z
+    if AXES[axis] not in log.axes and not explicit:
         return None
-    if not finite.all():
-        bad = int(np.flatnonzero(~finite)[0])
-        raise InputError(log.source, f"{log.rate_columns[axis]} is not finite (NaN or inf)",
-                         bad + 2)
-    return np.asarray(col * DEG_PER_RAD, dtype=np.float64)
+    return log.axis_dps(axis)
+
+
+def _accel_fits(log: GyroLog, axes: list[str]) -> dict[str, NoiseFit] | None:
+    """Five-term fits of the accelerometer axes (m/s^2 units), or None without one."""
+    acc = log.accel
+    if acc is None:
+        return None
+    fits: dict[str, NoiseFit] = {}
+    for name in axes:
+        try:
+            fits[name] = fit_noise_terms(allan_deviation(acc.accel_m_s2[:, AXES.index(name)], acc.rate_hz))
+        except ValueError as e:
+            raise InputError(log.source, f"accelerometer axis {name}: {e}") from None
+    return fits
+
+
+def _write_kalibr(path: str, log: GyroLog, results: dict[str, tuple[AllanDeviation, NoiseFit]],
+                  rostopic: str) -> dict[str, Any]:
+    accel = _accel_fits(log, list(results))
+    text = kalibr_yaml({a: fit for a, (_, fit) in results.items()}, log.rate_hz, source=log.source,
+                       stream=log.stream, rostopic=rostopic, accel=accel, accel_note=log.accel_note)
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError as e:
+        raise InputError(path, f"cannot write the Kalibr file: {e.strerror or e}") from None
+    doc: dict[str, Any] = {"path": path}
+    for line in text.splitlines():
+        key, sep, rest = line.partition(":")
+        if sep and not line.startswith("#") and key.endswith(("density", "walk")):
+            doc[key] = float(rest.split("#")[0])
+    return doc
 
 
 def _jnum(x: float) -> float | None:
@@ -182,7 +217,7 @@ def _plot(path: str, source: str, results: dict[str, tuple[AllanDeviation, Noise
 
 def run(args: argparse.Namespace) -> int:
     with Progress("analyze", 1.0, enabled=not args.json) as prog:
-        log = _load(args.log)
+        log = load_log(args.log, log_select(args), with_accel=bool(args.kalibr))
         prog.update(0.3)
         wanted = list(range(3)) if args.axis == "all" else [AXES.index(args.axis)]
         results: dict[str, tuple[AllanDeviation, NoiseFit]] = {}
@@ -203,11 +238,17 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(log.source, "no axis holds any finite rate")
     for name in skipped:
         err(f"gyrod analyze: axis {name} holds no data (NaN throughout), skipped")
+    for note in log.notes:
+        err(f"gyrod analyze: {log.source}: {note}")
     if args.plot:
         _plot(args.plot, log.source, results)
+    kalibr = _write_kalibr(args.kalibr, log, results, args.rostopic) if args.kalibr else None
     if args.json:
         reports = {name: axis_report(ad, fit) for name, (ad, fit) in results.items()}
-        doc: dict[str, Any] = {"source": log.source, "rate_hz": log.rate_hz}
+        doc: dict[str, Any] = {"source": log.source, "log_type": log.kind.value, "stream": log.stream,
+                               "rate_hz": log.rate_hz, "notes": list(log.notes)}
+        if kalibr is not None:
+            doc["kalibr"] = kalibr
         if args.axis == "all":
             doc["axes"] = reports
             doc["skipped_axes"] = skipped
@@ -216,9 +257,14 @@ def run(args: argparse.Namespace) -> int:
             doc.update(reports[args.axis])
         out(json.dumps(doc, allow_nan=False))
         return 0
-    out(f"{log.source}: {len(log.samples)} samples at {log.rate_hz:g} Hz")
+    out(f"{log.source}: {log.kind.value}, {log.stream}, {len(log.samples)} samples at {log.rate_hz:g} Hz")
     for name, (ad, fit) in results.items():
         _print_axis(name, ad, fit)
     if args.plot:
         out(f"plot written to {args.plot}")
+    if kalibr is not None:
+        out(f"Kalibr imu.yaml written to {args.kalibr}: gyroscope_noise_density "
+            f"{kalibr['gyroscope_noise_density']:.4g} rad/s/sqrt(Hz), gyroscope_random_walk "
+            f"{kalibr['gyroscope_random_walk']:.4g} rad/s^2/sqrt(Hz)"
+            + ("" if "accelerometer_noise_density" in kalibr else f" (no accelerometer keys: {log.accel_note})"))
     return 0

@@ -9,11 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
+from gyrod.commands.logopts import LOG_TYPES_HELP, add_log_options, log_select
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
 from gyrod.estimators.kalman import AlphaMode
 from gyrod.lab.compare import COMPARED, PAPER_TABLE1, PAPER_TABLE3, Comparison, compare
-from gyrod.replay.csvlog import load_csv_log, write_csv_log
+from gyrod.replay import load_log
+from gyrod.replay.csvlog import write_csv_log
 from gyrod.samples import AXES
 
 DEFAULT_SIM = {"duration_s": 2400.0, "rate_hz": 10.0, "seed": 1}
@@ -31,13 +33,14 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         epilog="Without LOG, a 40 min, 10 Hz ADXRS300-like log is simulated (seed 1), like the paper's.",
     )
-    p.add_argument("log", nargs="?", help="CSV log (t_s or t_us, gx_dps/gx_rad_s...); default: simulated")
+    p.add_argument("log", nargs="?", help="static gyro log: " + LOG_TYPES_HELP + "; default: simulated")
     p.add_argument("--axis", choices=[*AXES, "all"], default="x", help="gyro axis (default x)")
     p.add_argument("--decimate", type=int, default=1, metavar="N",
                    help="average blocks of N samples first (e.g. 10 turns 100 Hz into the paper's 10 Hz)")
     p.add_argument("--alpha-mode", choices=["nominal", "cumulative"], default="nominal",
                    help="ms-fakf's reading of alpha: R_k = alpha_k R0 (nominal, default) or alpha_k R_k-1")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    add_log_options(p)
     return p
 
 
@@ -92,21 +95,27 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.log) if args.log else _default_log()
     if not args.log and not args.json:
         err(f"gyrod compare: no LOG given; using a simulated ADXRS300 log {path}")
-    log = load_csv_log(path, strict=True)
+    log = load_log(path, log_select(args))
+    if not args.json:
+        for note in log.notes:
+            err(f"gyrod compare: {log.source}: {note}")
     axes = list(AXES) if args.axis == "all" else [args.axis]
     results = []
     rate_hz = log.rate_hz / args.decimate
     with Progress("compare", len(axes) * len(COMPARED), enabled=not args.json) as bar:
         for i, axis in enumerate(axes):
-            z = log.samples.rate_rad_s[:, AXES.index(axis)]
+            z = log.axis_rad_s(AXES.index(axis))
             if args.decimate > 1:
                 n = z.shape[0] // args.decimate
                 z = z[: n * args.decimate].reshape(n, args.decimate).mean(axis=1)
             def step(k: float, i: int = i) -> None:
                 bar.update(i * len(COMPARED) + k)
 
-            results.append(compare(z, rate_hz, source=str(path), axis=axis,
-                                   alpha_mode=AlphaMode[args.alpha_mode.upper()], progress=step))
+            try:
+                results.append(compare(z, rate_hz, source=str(path), axis=axis,
+                                       alpha_mode=AlphaMode[args.alpha_mode.upper()], progress=step))
+            except ValueError as e:
+                raise InputError(log.source, f"{log.stream} axis {axis}: cannot compare: {e}") from None
     if args.json:
         objs = [r.to_dict() for r in results]
         out(json.dumps(objs[0] if len(objs) == 1 else {"log": str(path), "axes": {o["axis"]: o for o in objs}},

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Iterator
 from types import FrameType
 
+from gyrod.commands.logopts import LOG_TYPES_HELP, add_log_options, log_select
 from gyrod.console import err, out
 from gyrod.drivers.adxrs300 import WireFormat
 from gyrod.errors import InputError
@@ -27,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         epilog="example: gyrod emulate log.csv --pty --link /tmp/gyro0 &  gyrod --port /tmp/gyro0",
     )
-    p.add_argument("log", help="log to play (.csv, .csv.gz, .tlog, .ulg)")
+    p.add_argument("log", help="log to play: " + LOG_TYPES_HELP)
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--pty", action="store_true", help="emulate the sampler board on a new pseudo-terminal")
     mode.add_argument("--mavlink", metavar="URL", help="emulate a flight controller, e.g. udpout:127.0.0.1:14560")
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", default="1", help="1 = recorded pace (default), 10 = ten times faster, max")
     p.add_argument("--loop", action="store_true", help="play the log again and again")
     p.add_argument("--count", type=int, metavar="N", help="stop after N samples")
+    add_log_options(p)
     return p
 
 
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--speed", f"not a number or max: {args.speed!r}") from None
     if speed is not None and speed <= 0:
         raise InputError("--speed", "must be positive")
-    first = open_log(args.log)  # opens (and checks) the log before any device is made
+    select = log_select(args)
+    first = open_log(args.log, select=select)  # opens (and checks) the log before any device is made
     target: PtyBoard | MavlinkFlightController
     if args.pty:
         target = PtyBoard(WireFormat(args.format), link=args.link)
@@ -66,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         if not started[0]:
             started[0] = True
             return first
-        return open_log(args.log)
+        return open_log(args.log, select=select)
 
     try:
         sent = play(paced(blocks, speed, loop=args.loop), target, args.count)
