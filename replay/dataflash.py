@@ -326,7 +326,7 @@ def _pick(s: DfScan, source: str, message: str | None, instance: int) -> tuple[s
     want = " or ".join(f"{m}[{instance}]" for m in candidates)
     if have:
         raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
-                                 "(choose another instance)")
+                                 "(choose one of those with --message / --instance)")
     trunc = " before the cut" if s.truncated else ""
     raise InputError(source, f"no gyro data: no {want} messages{trunc}; found {s.describe()} "
                              f"({s.counters.messages} messages)")

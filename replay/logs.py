@@ -98,10 +98,10 @@ class LogSelect:
                 raise InputError(source, "a CSV log holds one gyro stream: no message or instance to choose")
             return
         if self.message is not None and self.message not in MESSAGES[kind]:
-            raise InputError(source, f"a {kind.value} log has no gyro message {self.message!r} "
+            raise InputError(source, f"{kind.value} logs have no gyro message {self.message!r} "
                                      f"(want {' or '.join(MESSAGES[kind])})")
         if kind is not LogKind.TLOG and (self.system_id is not None or self.component_id is not None):
-            raise InputError(source, f"a {kind.value} log has no MAVLink senders to choose from")
+            raise InputError(source, f"{kind.value} logs have no MAVLink senders to choose from")
         if self.instance < 0:
             raise InputError(source, f"instance must be 0 or more, got {self.instance}")
 
@@ -177,16 +177,16 @@ def _tlog_source(sel: LogSelect) -> dict[str, Any]:
 
 
 def _tlog_reader(path: Path, sel: LogSelect, block_size: int, collect_accel: bool) -> Any:
-    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415 (pymavlink only for tlogs)
     from gyrod.errors import ConfigError  # noqa: PLC0415
 
     from .tlog import TlogReader, choose_source, scan_tlog  # noqa: PLC0415
 
     try:
-        if sel.message is None:
-            src = choose_source(scan_tlog(path), str(path), None, **_tlog_source(sel))
-        else:
-            src = ImuSource(ImuMessage(sel.message), **_tlog_source(sel))
+        message = None if sel.message is None else ImuMessage(sel.message)
+        ImuSource(message or ImuMessage.RAW_IMU, **_tlog_source(sel))  # ConfigError for a bad choice
+        # one pass to choose (or, for a named message, to check that the log has it)
+        src = choose_source(scan_tlog(path), str(path), message, **_tlog_source(sel))
     except ConfigError as e:
         raise InputError(str(path), str(e)) from None
     return TlogReader(path, src, block_size, collect_accel)
@@ -264,10 +264,6 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
             accel_t = np.array(reader.accel_t_us, np.int64)
             accel = np.array(reader.accel_m_s2, np.float64)
             accel_stream = f"{src.type_name} xacc..zacc"
-        if not len(block):
-            from .tlog import choose_source, scan_tlog  # noqa: PLC0415
-
-            choose_source(scan_tlog(p), source, src.message, **_tlog_source(sel))  # raises, naming what is there
         if reader.counters.bad_data:
             notes.append(f"{reader.counters.bad_data} corrupt MAVLink frames skipped")
     elif kind is LogKind.ULOG:
@@ -307,7 +303,7 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
         raise InputError(source, f"{stream}: {e}") from None
     gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
     if gaps:
-        notes.append(f"{gaps} gaps in the sample times (analysed as if contiguous)")
+        notes.append(f"{gaps} gap{'s' if gaps > 1 else ''} in the sample times (analysed as if contiguous)")
     axes = tuple(a for i, a in enumerate(AXES) if np.isfinite(block.rate_rad_s[:, i]).any())
     acc = None
     accel_note = ""

@@ -314,7 +314,7 @@ def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> s
     want = " or ".join(f"{t}[{instance}]" for t in candidates)
     if have:
         raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
-                                 "(choose another instance)")
+                                 "(choose one of those with --message / --instance)")
     trunc = " before the cut" if s.truncated else ""
     raise InputError(source, f"no gyro data: no {want} samples{trunc}; found {s.describe()} "
                              f"({s.counters.messages} messages)")

@@ -379,7 +379,7 @@ def test_tlog_scaled_imu2_and_sender_selection() -> None:
     with pytest.raises(InputError, match=r"no gyro data in RAW_IMU instance 0 from system 7 / component any; "
                                          r"the log has RAW_IMU id 0 from 1/1, SCALED_IMU2 from 1/1"):
         load_log(path, LogSelect(message="RAW_IMU", system_id=7))
-    with pytest.raises(InputError, match="a MAVLink tlog log has no gyro message 'IMU'"):
+    with pytest.raises(InputError, match="MAVLink tlog logs have no gyro message 'IMU'"):
         load_log(path, LogSelect(message="IMU"))
 
 

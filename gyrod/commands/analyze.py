@@ -31,7 +31,7 @@ from gyrod.analysis.allan import (
     allan_deviation,
     fit_noise_terms,
 )
-from gyrod.analysis.kalibr import kalibr_yaml
+from gyrod.analysis.kalibr import accel_values, gyro_values, kalibr_yaml
 from gyrod.commands.logopts import LOG_TYPES_HELP, add_log_options, log_select
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
@@ -84,19 +84,20 @@ def _accel_fits(log: GyroLog, axes: list[str]) -> dict[str, NoiseFit] | None:
 
 def _write_kalibr(path: str, log: GyroLog, results: dict[str, tuple[AllanDeviation, NoiseFit]],
                   rostopic: str) -> dict[str, Any]:
+    """Write the Kalibr file; returns its figures (key -> value, and which are bounds)."""
+    gyro = {a: fit for a, (_, fit) in results.items()}
     accel = _accel_fits(log, list(results))
-    text = kalibr_yaml({a: fit for a, (_, fit) in results.items()}, log.rate_hz, source=log.source,
-                       stream=log.stream, rostopic=rostopic, accel=accel, accel_note=log.accel_note)
+    text = kalibr_yaml(gyro, log.rate_hz, source=log.source, stream=log.stream, rostopic=rostopic,
+                       accel=accel, accel_note=log.accel_note)
     try:
         with open(path, "w", encoding="utf-8") as f:
             f.write(text)
     except OSError as e:
         raise InputError(path, f"cannot write the Kalibr file: {e.strerror or e}") from None
-    doc: dict[str, Any] = {"path": path}
-    for line in text.splitlines():
-        key, sep, rest = line.partition(":")
-        if sep and not line.startswith("#") and key.endswith(("density", "walk")):
-            doc[key] = float(rest.split("#")[0])
+    values = [*gyro_values(gyro), *(accel_values(accel) if accel else ())]
+    doc: dict[str, Any] = {"path": path, "update_rate": log.rate_hz, "rostopic": rostopic}
+    doc.update({v.key: v.value for v in values})
+    doc["upper_bounds"] = [v.key for v in values if v.bound]
     return doc
 
 
