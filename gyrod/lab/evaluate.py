@@ -254,12 +254,11 @@ class Result:
 
 
 def load_noise(path: str | Path | None) -> tuple[FloatArray, float, str]:
-    """(n, 3) noise in deg/s, its sample rate and source name."""
-    from gyrod.replay.csvlog import load_csv_log
+    """(n, 3) noise in deg/s, its sample rate and source name: any log type gyrod reads
+    (CSV, tlog, ULog, DataFlash .BIN), recognised from its content."""
+    from gyrod.replay import load_noise_dps
 
-    p = default_noise_path() if path is None else Path(path)
-    log = load_csv_log(p)
-    return log.samples.rate_rad_s * DEG_PER_RAD, log.rate_hz, log.source
+    return load_noise_dps(default_noise_path() if path is None else Path(path))
 
 
 def split_noise(noise_dps: FloatArray, part: str) -> FloatArray:
