@@ -1,28 +1,49 @@
-"""The sample pipeline: validation, warm-up, per-axis filtering, gaps and re-identification.
+"""The sample pipeline: validation, guarded warm-up, per-axis filtering, gaps, saved state
+and re-identification.
 
 Pure sensor-time logic: no I/O, no wall clock.  The daemon feeds it whatever blocks
 arrived and hands the :class:`OutputBlock` to its sinks.
 
 Life cycle (sensor time):
 
-* **WARMUP**: the first ``warmup_s`` seconds are taken as still.  Samples go into the
-  ring buffer only; nothing is output.  When the warm-up span is covered and every axis
-  has at least ``MIN_WINDOW`` usable samples, each axis's method is built from the
-  window (:func:`gyrod.estimators.methods.make_method`) and the state becomes ACTIVE.
+* **WARMUP**: samples go into the ring buffer and through the warm-up guard
+  (:class:`gyrod.warmup.WarmupGuard`); nothing is output.  The guard tests every segment
+  (>= 1 s and >= 8 samples) for stillness; motion is never identified as noise.  The
+  warm-up completes at the first sample at which a verified still stretch covers
+  ``warmup_s`` with at least ``MIN_WINDOW`` usable samples per axis, or, when motion (or a
+  long gap) ends a stretch of at least ``warmup_min_s``, at the sample where that is seen:
+  each axis's method is built from the stretch (:func:`gyrod.estimators.methods.make_method`)
+  at that exact sample, whatever the block boundaries, and the state becomes ACTIVE.  A
+  warm-up that cannot complete (the replay ended, or a live input has not completed after
+  ``STALL_WARMUPS`` x ``warmup_s``) says why once (:attr:`Pipeline.warmup_reason`, a log
+  line, a :class:`Notice`).
 * **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds the newest
   ``refit_window`` samples of the ring buffer are tested for stillness
   (:func:`is_still`); a still window is identified on a worker thread and the new model
-  is swapped in at the start of a later block (``swap``: the filter state X, P carries
-  over, so the output does not jump).
+  is swapped in at the start of a later block (``swap``: the filter state carries over,
+  so the output does not jump).  While the model in force is **provisional** (from a
+  saved state, or from a stretch shorter than ``warmup_s``) the guard keeps watching, and
+  the first complete still stretch it verifies replaces the model (a refit from it).
+
+Saved state (:meth:`Pipeline.export_state`, ``Pipeline(settings, saved=state)``): a
+matching state (method, sensor; the rate is checked on the first samples, within
+``RATE_TOLERANCE``) makes the pipeline ACTIVE from its first sample, the methods restarted
+(model and bias kept, dynamic state forgotten).  A state that does not match is logged
+once and ignored: the pipeline warms up fresh.
 
 Input checks, each counted under its own name (:class:`PipelineCounters`), none reaching
 the filter state or the identification: NaN / inf and saturated axes (predicted across),
 time that does not advance (``OUT_OF_ORDER``, dropped), repeated sequence numbers
 (``DUPLICATE``, from the decoder, dropped).  A time step over 1.5 nominal periods is a
 gap: the method is told how many samples are missing (``skip``) instead of being fed
-made-up ones; a gap longer than ``long_gap_s`` restarts the warm-up.  A source whose
-time restarted (``reset_after`` consecutive samples behind the last good time) is
-re-anchored and warmed up again.
+made-up ones.  A gap longer than ``long_gap_s`` keeps the model in force: every method is
+restarted (``AxisMethod.restart``) and the sample after the gap is output, flagged
+``GAP_BEFORE``.  A source whose time restarted (``reset_after`` consecutive samples behind
+the last good time) is re-anchored the same way (in warm-up: the warm-up starts over).
+
+Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decision judged
+the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
+``VIBRATION`` where some axis tracks a vibration line.
 """
 
 from __future__ import annotations
@@ -30,6 +51,7 @@ from __future__ import annotations
 import enum
 import logging
 import sys
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
@@ -42,7 +64,8 @@ from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.estimators.methods import DEFAULT_METHOD, make_method
 from gyrod.ring import RingBuffer
-from gyrod.samples import REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
+from gyrod.samples import RAD_PER_DEG, REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
+from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
 
 log = logging.getLogger("gyrod.pipeline")
 _INT64_MIN = int(np.iinfo(np.int64).min)
@@ -54,6 +77,21 @@ _REJECT = np.uint32(REJECT_MASK)
 _COUNTED = np.uint32(_OUT_OF_ORDER | _DUPLICATE | _NOT_FINITE | _SATURATED)
 _GAP_BEFORE = np.uint32(SampleFlag.GAP_BEFORE)
 _DROPPED = np.uint32(SampleFlag.DROPPED)
+_STILL = tuple(np.uint32(SampleFlag.still(a)) for a in range(3))
+_SAVED_MODEL = np.uint32(SampleFlag.SAVED_MODEL)
+_VIBRATION = np.uint32(SampleFlag.VIBRATION)
+
+#: the saved-state format this pipeline writes and reads
+STATE_FORMAT = "gyrod-state"
+STATE_VERSION = 1
+#: a saved state's rate must match the input's within this fraction
+RATE_TOLERANCE = 0.02
+#: intervals of the input the rate check of a saved state looks at
+RATE_CHECK_INTERVALS = 8
+#: a live warm-up that has not completed after this many warmup_s says why
+STALL_WARMUPS = 3.0
+#: notices kept for the daemon to send (STATUSTEXT) and log (rerun); older ones are dropped
+MAX_NOTICES = 32
 
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
 #: refit can impose on sample processing (Python's default is 5 ms).
@@ -63,6 +101,32 @@ SWITCH_INTERVAL_S = 0.0002
 class PipelineState(enum.Enum):
     WARMUP = "warmup"
     ACTIVE = "active"
+
+
+class ModelSource(enum.Enum):
+    """Where the model in force came from."""
+
+    NONE = "none"  #: no model yet (warm-up)
+    FRESH = "fresh"  #: identified on a still stretch of this run
+    SAVED = "saved"  #: loaded from a saved state, not yet re-verified in this run
+
+
+class Severity(enum.IntEnum):
+    """Notice severities, MAVLink's MAV_SEVERITY values."""
+
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """A one-line message for the operator (sent as STATUSTEXT, logged by rerun);
+    ``t_us`` the sensor time it refers to."""
+
+    severity: Severity
+    text: str
+    t_us: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +143,8 @@ class PipelineSettings:
     long_gap_s: float = 5.0
     reset_after: int = 50
     refit_in_thread: bool = True
+    sensor: str = DEFAULT_SENSOR
+    warmup_min_s: float = 15.0  # at most warmup_s (clamped)
 
 
 @dataclass(slots=True)
@@ -95,7 +161,14 @@ class PipelineCounters:
     gaps: int = 0  # events
     samples_missing: int = 0
     time_resets: int = 0  # events
-    rewarmups: int = 0  # events
+    rewarmups: int = 0  # events: the warm-up started over (a saved state whose rate did not match)
+    warmup_motion: int = 0  # events: segments judged moving during warm-up
+    warmup_stretches_discarded: int = 0  # events: still stretches shorter than warmup_min_s ended by motion
+    warmup_short: int = 0  # events: identified on a stretch ended by motion / a gap (provisional model)
+    restarts_after_gap: int = 0  # events: long gaps bridged by restarting the filters (model kept)
+    saved_state_loaded: int = 0  # 1 when the run started from a saved state
+    saved_state_rejected: int = 0  # events: a saved state that did not match was ignored
+    models_verified: int = 0  # events: a provisional model replaced from a verified still stretch
     refits: int = 0  # events
     refits_skipped_motion: int = 0  # events
     refits_skipped_busy: int = 0  # events: the previous refit was still running (replay at max speed)
@@ -113,6 +186,7 @@ class _Refit:
     methods: list[Any]
     models: list[Any]
     window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]
+    verified: bool = False  # from a guard-verified stretch: replaces a provisional model
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,13 +220,18 @@ class OutputBlock:
                            (axes[0], axes[1], axes[2]))
 
 
+#: what bias instability moves a segment mean by within a refit window (a few minutes)
+REFIT_BIAS_ALLOWANCE_RAD_S = 0.05 * RAD_PER_DEG
+
+
 def is_still(window_rad_s: npt.NDArray[np.float64], rate_hz: float, reference_std: float) -> bool:
     """Stillness test for a re-identification window (one axis, NaN = unusable).
 
     Still when at least 90 % of the samples are usable, the window's standard deviation
     is at most 1.5 x the warm-up's (``reference_std``), and no 1-second segment mean
     departs from the window mean by more than 6 standard errors of a segment mean plus
-    0.05 deg/s (what bias instability moves in a few minutes).
+    0.05 deg/s (what bias instability moves in a few minutes): the warm-up guard's mean
+    test, :func:`gyrod.warmup.means_consistent`.
     """
     ok = np.isfinite(window_rad_s)
     if ok.mean() < 0.9:
@@ -165,14 +244,16 @@ def is_still(window_rad_s: npt.NDArray[np.float64], rate_hz: float, reference_st
     if n < 2 * seg:
         return True
     means = w[:n].reshape(-1, seg).mean(axis=1)
-    limit = 6.0 * reference_std / np.sqrt(seg) + np.deg2rad(0.05)
-    return bool(np.max(np.abs(means - w.mean())) <= limit)
+    return bool(means_consistent(means, float(w.mean()), reference_std, seg, REFIT_BIAS_ALLOWANCE_RAD_S).all())
 
 
 class Pipeline:
-    """Feed :meth:`process` consecutive :class:`SampleBlock` s; see the module docstring."""
+    """Feed :meth:`process` consecutive :class:`SampleBlock` s; see the module docstring.
 
-    def __init__(self, settings: PipelineSettings) -> None:
+    ``saved``: a state from :meth:`export_state` (this run's or an earlier one's) to start
+    from; one that does not match is logged and ignored (fresh warm-up)."""
+
+    def __init__(self, settings: PipelineSettings, saved: dict[str, Any] | None = None) -> None:
         self.settings = settings
         self.counters = PipelineCounters()
         self.ring = RingBuffer(settings.ring_capacity)
@@ -187,10 +268,26 @@ class Pipeline:
         self.model_version = 0  # incremented whenever a (re)identification puts models in force
         #: (t_us, rate_rad_s (n, 3), NaN = unusable) of the window the models in force came from
         self.last_window: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
+        #: the still stretch the last warm-up identification used (None before one / from a saved state)
+        self.last_stretch: Stretch | None = None
+        self.model_source = ModelSource.NONE
+        #: the model in force is provisional (saved, or a short stretch): the guard keeps watching
+        self.provisional = False
+        #: why the warm-up cannot complete (None while it can, or once it has)
+        self.warmup_reason: str | None = None
+        self.notices: deque[Notice] = deque(maxlen=MAX_NOTICES)
+        warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
+        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, warmup_min_s, MIN_WINDOW)
+        self._rate_probe: list[int] = []  # first intervals of the input, while a saved rate is checked
+        self._rate_checked = True  # False from loading a saved state until the input's rate is checked
+        self._said_motion = False
+        self._said_identify_error = False
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[_Refit] | None = None
         self._saved_switch_interval = sys.getswitchinterval()
+        if saved is not None:
+            self._load(saved)
 
     # -- life cycle -------------------------------------------------------------------
     def close(self) -> None:
@@ -201,20 +298,144 @@ class Pipeline:
 
     @property
     def warmup_progress(self) -> float:
-        """Fraction of the warm-up covered (1.0 once ACTIVE)."""
+        """Fraction of the warm-up covered by the current still stretch (1.0 once ACTIVE)."""
         if self.state is PipelineState.ACTIVE:
             return 1.0
-        if self.warmup_start_us is None or self.last_t_us is None:
-            return 0.0
-        return min((self.last_t_us - self.warmup_start_us) / (self.settings.warmup_s * 1e6), 1.0)
+        return min(self.guard.stretch_s() / self.settings.warmup_s, 1.0)
+
+    def _notice(self, severity: Severity, text: str, t_us: int | None = None) -> None:
+        """Log ``text`` once and keep it for the daemon (STATUSTEXT, rerun)."""
+        level = logging.WARNING if severity is Severity.WARNING else logging.INFO
+        log.log(level, "%s", text)
+        if t_us is None:
+            t_us = self.last_t_us if self.last_t_us is not None else 0
+        self.notices.append(Notice(severity, text, int(t_us)))
+
+    def pop_notices(self) -> list[Notice]:
+        """The notices since the last call, oldest first."""
+        out = list(self.notices)
+        self.notices.clear()
+        return out
 
     def _restart_warmup(self) -> None:
         self.state = PipelineState.WARMUP
         self.methods = []
+        self.model_source = ModelSource.NONE
+        self.provisional = False
         self._pending = None  # a refit of the old filters must not land in the new ones
         self.ring.clear()
+        self.guard.reset()
         self.warmup_start_us = None
         self.counters.rewarmups += 1
+
+    def _restart_filters(self) -> None:
+        """Keep the model, forget the dynamic state (a long gap, a clock restart, a load)."""
+        for m in self.methods:
+            m.restart()
+
+    def finish(self) -> str | None:
+        """End of input (a replay): a warm-up that did not complete says why, once.
+        Returns the reason (None when ACTIVE)."""
+        if self.state is PipelineState.WARMUP:
+            self._cannot_complete(ended=True)
+        return self.warmup_reason
+
+    def _cannot_complete(self, ended: bool) -> None:
+        if self.warmup_reason is not None:
+            return
+        g = self.guard
+        need = f"{self.settings.warmup_s:g} s"
+        seen = 0.0 if g.first_t_us is None or g.last_t_us is None else (g.last_t_us - g.first_t_us) / 1e6
+        n = self.counters.warmup_samples
+        if n < MIN_WINDOW or seen < self.settings.warmup_s:
+            why = (f"too few samples: {n} in {seen:.1f} s of input, a still stretch of {need} with at least "
+                   f"{MIN_WINDOW} samples per axis is needed")
+        else:
+            why = (f"never still for {need}: the longest still stretch was {g.longest_s:.1f} s "
+                   f"({g.motion_events} moving segments)")
+        self.warmup_reason = f"warm-up did not complete{' (input ended)' if ended else ''}: {why}; no output"
+        self._notice(Severity.WARNING, self.warmup_reason, g.last_t_us)
+
+    # -- saved state ----------------------------------------------------------------------
+    def export_state(self) -> dict[str, Any] | None:
+        """The model, bias and filter state in force as JSON-able data (None while no
+        model is in force).  Start a later pipeline from it with ``Pipeline(settings,
+        saved=state)``."""
+        if self.state is not PipelineState.ACTIVE or not self.methods:
+            return None
+        return {
+            "format": STATE_FORMAT, "version": STATE_VERSION,
+            "method": self.settings.method, "sensor": self.settings.sensor,
+            "rate_hz": self.rate_hz, "period_us": self.period_us,
+            "model_version": self.model_version, "t_us": self.last_t_us,
+            "model_source": self.model_source.value,
+            "reference_std_rad_s": [float(x) for x in self.reference_std],
+            "axes": [m.get_state() for m in self.methods],
+        }
+
+    def _reject_saved(self, why: str) -> None:
+        self.counters.saved_state_rejected += 1
+        self._notice(Severity.WARNING, f"saved state ignored: {why}; warming up fresh")
+
+    def _load(self, saved: dict[str, Any]) -> None:
+        s = self.settings
+        try:
+            if saved.get("format") != STATE_FORMAT or saved.get("version") != STATE_VERSION:
+                return self._reject_saved(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
+            if saved.get("method") != s.method:
+                return self._reject_saved(f"it is for method {saved.get('method')!r}, this run uses {s.method!r}")
+            if saved.get("sensor") != s.sensor:
+                return self._reject_saved(f"it is for sensor {saved.get('sensor')!r}, this run uses {s.sensor!r}")
+            rate_hz = float(saved["rate_hz"])
+            period_us = int(saved["period_us"])
+            ref = np.array(saved["reference_std_rad_s"], np.float64)
+            axes = saved["axes"]
+            if not (rate_hz > 0 and period_us > 0 and ref.shape == (3,) and len(axes) == 3):
+                return self._reject_saved("its rate, noise or axes are malformed")
+            rng = np.random.default_rng(0)
+            methods = []
+            for a in range(3):
+                # a stand-in still window at the saved noise level; set_state replaces the model
+                n = int(min(max(4096, 20 * rate_hz), 65_536))
+                w = rng.normal(0.0, float(ref[a]) or 1e-3, n)
+                m = make_method(s.method, w, rate_hz, **s.method_settings)
+                m.set_state(axes[a])
+                methods.append(m)
+        except (KeyError, TypeError, ValueError) as e:
+            return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
+        self.methods = methods
+        self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref
+        self._restart_filters()
+        self.state = PipelineState.ACTIVE
+        self.model_source = ModelSource.SAVED
+        self.provisional = True
+        self.model_version += 1
+        self.counters.saved_state_loaded = 1
+        self._rate_probe = []
+        self._rate_checked = False
+        self._notice(Severity.INFO, f"started from a saved state ({s.method}, {s.sensor}, {rate_hz:.3g} Hz): "
+                     "filtering from the first sample; the next verified still stretch replaces the model")
+        return None
+
+    def _check_saved_rate(self, t_us: npt.NDArray[np.int64]) -> bool:
+        """Collect the first intervals; False (and a fresh warm-up) when they say the rate
+        differs from the saved state's by more than ``RATE_TOLERANCE``."""
+        probe = self._rate_probe
+        prev = self.last_t_us
+        for t in t_us[: RATE_CHECK_INTERVALS + 1].tolist():
+            if prev is not None and t > prev:
+                probe.append(t - prev)
+            prev = t
+        if len(probe) < RATE_CHECK_INTERVALS:
+            return True
+        measured_hz = 1e6 / float(np.median(probe[:RATE_CHECK_INTERVALS]))
+        self._rate_probe = []
+        self._rate_checked = True
+        if abs(measured_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
+            return True
+        self._reject_saved(f"it is for {self.rate_hz:.4g} Hz, the input runs at {measured_hz:.4g} Hz")
+        self._restart_warmup()
+        return False
 
     # -- input checks -------------------------------------------------------------------
     def _reject(self, block: SampleBlock) -> npt.NDArray[np.uint32]:
@@ -252,11 +473,7 @@ class Pipeline:
             ooo = (flags & _OUT_OF_ORDER) != 0
             self._ooo_run = self._ooo_run + n if ooo.all() else int(n - 1 - np.flatnonzero(~ooo)[-1])
             if self._ooo_run >= self.settings.reset_after:
-                # the source's clock restarted: re-anchor on the newest sample, warm up again
-                self.counters.time_resets += 1
-                self._ooo_run = 0
-                self.last_t_us = None
-                self._restart_warmup()
+                self._time_reset()
                 return None
             keep = ~rejected
             if not keep.any():
@@ -274,45 +491,125 @@ class Pipeline:
             return self._warmup(b, clean)
         return self._active(b, usable, clean)
 
+    def _time_reset(self) -> None:
+        """The source's clock restarted: re-anchor on the next sample.  The model stays in
+        force (the filters restart); in warm-up the warm-up starts over."""
+        self.counters.time_resets += 1
+        self._ooo_run = 0
+        self.last_t_us = None
+        self.ring.clear()
+        self.guard.reset()
+        if self.state is PipelineState.WARMUP:
+            self.warmup_start_us = None
+            return
+        self._pending = None  # its window is on the old clock
+        self._restart_filters()
+        self._notice(Severity.NOTICE, "the input's clock restarted: re-anchored, model kept, filters restarted")
+
     def _warmup(self, b: SampleBlock, clean: npt.NDArray[np.float64]) -> OutputBlock | None:
         if self.warmup_start_us is None:
             self.warmup_start_us = int(b.t_us[0])
-        end_us = self.warmup_start_us + int(self.settings.warmup_s * 1e6)
-        cut = int(np.searchsorted(b.t_us, end_us, side="left"))
-        self.ring.extend(b.t_us[:cut], clean[:cut])
-        self.counters.warmup_samples += cut
-        if cut:
-            self.last_t_us = int(b.t_us[cut - 1])
-        if cut == len(b) or not self._identify():
-            if cut < len(b):  # not enough usable samples yet: keep warming up
-                self.ring.extend(b.t_us[cut:], clean[cut:])
-                self.counters.warmup_samples += len(b) - cut
-                self.last_t_us = int(b.t_us[-1])
-            return None
-        rest = b.slice(cut, len(b))
-        return self._active(rest, np.isfinite(clean[cut:]), clean[cut:])
+        t = b.t_us
+        n = len(b)
+        # long gaps end a still stretch: scan up to each one separately
+        stops = [n]
+        if n > 1 or self.last_t_us is not None:
+            prev = t[0] if self.last_t_us is None else self.last_t_us
+            dt = np.diff(t, prepend=prev)
+            stops = [*np.flatnonzero(dt > self.settings.long_gap_s * 1e6).tolist(), n]
+        pos = 0
+        for stop in stops:
+            while pos < stop:
+                motion0, discarded0 = self.guard.motion_events, self.guard.stretches_discarded
+                ev = self.guard.scan(t[pos:stop], clean[pos:stop])
+                end = stop if ev is None else pos + ev[0]
+                self._warm(b, clean, pos, end)
+                self._note_motion(motion0, discarded0)
+                pos = end
+                if ev is not None and self._identify(ev[1]):
+                    return self._active_rest(b, clean, end)
+            if stop < n:  # a long gap before sample `stop`
+                self.counters.gaps += 1
+                stretch = self.guard.interrupt()
+                if stretch is not None and self._identify(stretch):
+                    return self._active_rest(b, clean, stop)
+        if (self.state is PipelineState.WARMUP and self.last_t_us is not None
+                and self.last_t_us - self.warmup_start_us >= STALL_WARMUPS * self.settings.warmup_s * 1e6):
+            self._cannot_complete(ended=False)
+        return None
 
-    def _identify(self) -> bool:
-        """Build every axis's method from the warm-up window; False when some axis has
-        too few usable samples yet."""
+    def _warm(self, b: SampleBlock, clean: npt.NDArray[np.float64], i0: int, i1: int) -> None:
+        """Samples i0..i1-1 of the block into the ring buffer as warm-up samples."""
+        if i1 <= i0:
+            return
+        self.ring.extend(b.t_us[i0:i1], clean[i0:i1])
+        self.counters.warmup_samples += i1 - i0
+        self.last_t_us = int(b.t_us[i1 - 1])
+
+    def _active_rest(self, b: SampleBlock, clean: npt.NDArray[np.float64], i: int) -> OutputBlock | None:
+        if i >= len(b):
+            return None
+        rest = b.slice(i, len(b))
+        return self._active(rest, np.isfinite(clean[i:]), clean[i:])
+
+    def _note_motion(self, motion0: int, discarded0: int) -> None:
+        g = self.guard
+        moved = g.motion_events - motion0
+        if not moved:
+            return
+        self.counters.warmup_motion += moved
+        self.counters.warmup_stretches_discarded += g.stretches_discarded - discarded0
+        if not self._said_motion:
+            self._said_motion = True
+            t = g.last_motion_t_us if g.last_motion_t_us is not None else 0
+            rel = (t - (self.warmup_start_us if self.warmup_start_us is not None else t)) / 1e6
+            self._notice(Severity.NOTICE, f"motion during warm-up at {rel:.1f} s: it is not taken as noise; "
+                         f"waiting for a still stretch of {self.settings.warmup_s:g} s (or "
+                         f"{min(self.settings.warmup_min_s, self.settings.warmup_s):g} s that motion ends)", t)
+
+    def _identify(self, stretch: Stretch) -> bool:
+        """Build every axis's method from the samples of a verified still stretch; False
+        (the warm-up goes on) when some axis has too few usable samples or the method
+        cannot be built from them (logged once)."""
         t, w = self.ring.latest()
+        sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
+        if len(t) >= self.ring.capacity and t[0] > stretch.t0_us:
+            log.warning("the still stretch of %.0f s needs more samples than the ring buffer holds (%d): the model "
+                        "is identified from the last %.1f s (raise ring_capacity)", stretch.duration_s,
+                        self.ring.capacity, (t[-1] - t[0]) / 1e6)
+        t, w = t[sel], w[sel]
         if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in range(3)) < MIN_WINDOW:
             return False
         dt = np.diff(t)
-        self.period_us = int(np.median(dt[dt > 0]))
-        self.rate_hz = 1e6 / self.period_us
-        if len(t) >= self.ring.capacity:
-            log.warning("warm-up of %.0f s at %.0f Hz needs %d samples but the ring buffer holds %d: the model "
-                        "is identified from the last %.1f s (raise ring_capacity)", self.settings.warmup_s,
-                        self.rate_hz, int(self.settings.warmup_s * self.rate_hz), self.ring.capacity,
-                        (t[-1] - t[0]) / 1e6)
-        self.last_window = (t, w)
+        period_us = int(np.median(dt[dt > 0]))
+        rate_hz = 1e6 / period_us
         windows = [w[np.isfinite(w[:, a]), a] for a in range(3)]
+        try:
+            methods = [make_method(self.settings.method, x, rate_hz, **self.settings.method_settings)
+                       for x in windows]
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+            if not self._said_identify_error:
+                self._said_identify_error = True
+                self._notice(Severity.WARNING, f"cannot build {self.settings.method} at {rate_hz:.4g} Hz: {e}")
+            return False
+        self.period_us, self.rate_hz = period_us, rate_hz
+        self.last_window = (t, w)
+        self.last_stretch = stretch
         self.reference_std = np.array([np.std(x) for x in windows])
-        self.methods = [make_method(self.settings.method, x, self.rate_hz, **self.settings.method_settings)
-                        for x in windows]
+        self.methods = methods
         self.model_version += 1
         self.state = PipelineState.ACTIVE
+        self.model_source = ModelSource.FRESH
+        self.provisional = stretch.verdict is not Verdict.COMPLETE
+        self.warmup_reason = None
+        self.guard.reset()
+        if self.provisional:
+            self.counters.warmup_short += 1
+            self._notice(Severity.NOTICE, f"identified on the {stretch.duration_s:.1f} s still stretch before "
+                         f"{stretch.verdict.value} (of {self.settings.warmup_s:g} s wanted): filtering; the next "
+                         "verified still stretch refines the model", stretch.t1_us)
+        else:
+            log.info("identified on the %.1f s still stretch at %.4g Hz: filtering", stretch.duration_s, rate_hz)
         if self.counters.rewarmups == 0:
             self._rehearse_refit()
         assert self.last_t_us is not None
@@ -344,6 +641,10 @@ class Pipeline:
 
     def _active(self, b: SampleBlock, usable: npt.NDArray[np.bool_],
                 clean: npt.NDArray[np.float64]) -> OutputBlock | None:
+        if not self._rate_checked and not self._check_saved_rate(b.t_us):
+            return self._warmup(b, clean)
+        if self.last_t_us is None:  # first sample from a saved state, or after a clock restart
+            self.last_t_us = int(b.t_us[0]) - self.period_us
         self._poll_refit()
         missing = self._gaps(b.t_us)
         flags = b.flags
@@ -377,25 +678,65 @@ class Pipeline:
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
         self.counters.samples_out += len(b)
+        if self.provisional:
+            self._watch(b.t_us, clean)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
         rate = np.empty((len(b), 3))
         for a, ax in enumerate(axes):
             rate[:, a] = ax.rate_rad_s
+        flags = self._output_flags(flags, b.flags, axes)
         return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (axes[0], axes[1], axes[2]))
+
+    def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
+                      axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
+        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION."""
+        extra = np.zeros(flags.shape[0], np.uint32)
+        for a, (m, ax) in enumerate(zip(self.methods, axes, strict=True)):
+            if getattr(m, "has_rest_decision", False):
+                extra |= np.where(ax.moving, np.uint32(0), _STILL[a])
+            if ax.vib_hz is not None and (ax.vib_hz > 0).any():
+                extra |= np.where(ax.vib_hz > 0, _VIBRATION, np.uint32(0))
+        if self.model_source is ModelSource.SAVED:
+            extra |= _SAVED_MODEL
+        if not extra.any():
+            return flags
+        return (flags if flags is not input_flags else flags.copy()) | extra
 
     def _long_gap(self, b: SampleBlock, usable: npt.NDArray[np.bool_], clean: npt.NDArray[np.float64],
                   missing: npt.NDArray[np.int64], i: int) -> OutputBlock | None:
         """A gap longer than ``long_gap_s`` before sample i: filter what precedes it, then
-        warm up again from sample i."""
+        restart the filters (the model stays in force) and filter from sample i on, that
+        sample flagged GAP_BEFORE."""
         head = self._active(b.slice(0, i), usable[:i], clean[:i]) if i else None
         self.counters.gaps += 1
         self.counters.samples_missing += int(missing[i])
-        self._restart_warmup()
-        self.last_t_us = int(b.t_us[i]) - 1
-        tail = self._warmup(b.slice(i, len(b)), clean[i:])
+        self.counters.restarts_after_gap += 1
+        self._restart_filters()
+        self.guard.reset()
+        gap_s = (int(b.t_us[i]) - (self.last_t_us if self.last_t_us is not None else int(b.t_us[i]))) / 1e6
+        log.info("a %.1f s gap in the input: the model stays in force, the filters restart", gap_s)
+        self.last_t_us = int(b.t_us[i]) - self.period_us
+        fl = b.flags[i:].copy()
+        fl[0] |= _GAP_BEFORE
+        rest = SampleBlock(b.t_us[i:], b.rate_rad_s[i:], b.temp_c[i:], b.seq[i:], fl)
+        tail = self._active(rest, usable[i:], clean[i:])
         parts = [o for o in (head, tail) if o is not None]
         return OutputBlock.concat(parts) if parts else None
+
+    def _watch(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64]) -> None:
+        """While the model is provisional: a complete still stretch verified by the guard
+        replaces it (a refit from that stretch)."""
+        ev = self.guard.scan(t_us, clean, allow_short=False)
+        if ev is None:
+            return
+        stretch = ev[1]
+        t, w = self.ring.latest()
+        sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
+        if min(int(np.isfinite(w[sel, a]).sum()) for a in range(3)) < MIN_WINDOW:
+            return
+        self.provisional = False  # one verification; from now on the periodic refits
+        self._submit_refit(t[sel], w[sel], verified=True)
 
     # -- re-identification ----------------------------------------------------------------
     def _start_refit(self) -> None:
@@ -408,11 +749,19 @@ class Pipeline:
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):
             self.counters.refits_skipped_motion += 1
             return
+        self._submit_refit(t, w)
+
+    def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
+        if self._pending is not None:
+            if not verified:
+                self.counters.refits_skipped_busy += 1
+                return
+            self._land(self._pending.result)  # a verified stretch must not be lost to a busy worker
         windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in range(3)]
         methods = list(self.methods)
 
         def fit() -> _Refit:
-            return _Refit(methods, [m.fit(x) for m, x in zip(methods, windows, strict=True)], (t, w))
+            return _Refit(methods, [m.fit(x) for m, x in zip(methods, windows, strict=True)], (t, w), verified)
 
         if not self.settings.refit_in_thread:
             self._land(fit)
@@ -467,6 +816,15 @@ class Pipeline:
         self.last_window = refit.window
         self.counters.refits += 1
         self.model_version += 1
+        if refit.verified:
+            t = refit.window[0]
+            was = self.model_source
+            self.model_source = ModelSource.FRESH
+            self.counters.models_verified += 1
+            span = (int(t[-1]) - int(t[0])) / 1e6 if len(t) else 0.0
+            self._notice(Severity.INFO, f"model {'from the saved state ' if was is ModelSource.SAVED else ''}"
+                         f"replaced by one identified on a verified {span:.1f} s still stretch",
+                         int(t[-1]) if len(t) else None)
 
     def wait_refit(self) -> None:
         """Block until a pending refit has landed (tests and end of replay)."""

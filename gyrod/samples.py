@@ -39,11 +39,22 @@ class SampleFlag(enum.IntFlag):
     DUPLICATE = 1 << 6  # sequence number repeated: sample dropped
     TEMP_VALID = 1 << 7  # temp_c holds a measured temperature
     DROPPED = 1 << 9  # the sample did not enter the filter (see the other bits for why)
+    # what the output is (set by the pipeline on filtered samples only):
+    STILL_X = 1 << 10  # the method judged axis x still: its output there is 0 (or the vibration line)
+    STILL_Y = 1 << 11
+    STILL_Z = 1 << 12
+    SAVED_MODEL = 1 << 13  # the model in force came from a saved state, not yet re-verified in this run
+    VIBRATION = 1 << 14  # a vibration line is tracked on some axis (``AxisOutput.vib_hz`` > 0)
 
     @staticmethod
     def saturated(axis: int) -> SampleFlag:
         """The saturation bit of axis 0, 1 or 2."""
         return SampleFlag(1 << axis)
+
+    @staticmethod
+    def still(axis: int) -> SampleFlag:
+        """The zero-rate decision bit of axis 0, 1 or 2."""
+        return SampleFlag(1 << (10 + axis))
 
 
 SATURATED_ANY = SampleFlag.SATURATED_X | SampleFlag.SATURATED_Y | SampleFlag.SATURATED_Z

@@ -13,7 +13,10 @@ All are causal and block-split invariant: the IIR state (direct form II transpos
 in plain arrays.  An unusable sample (``usable`` False) does not enter the filter: the last
 output is fed back as the input (the filter coasts), and that held value is the output.
 ``refit`` measures a new start-up bias and slews to it over ``refit_ramp_s`` seconds, so the
-output does not jump.
+output does not jump.  ``restart`` (after a long gap or a load from a saved state) forgets the
+filter memory and starts the filter at steady state on the next usable sample's bias-removed
+value (``scipy.signal.lfilter_zi``), so a restart in motion passes the rate at once instead of
+ramping up from 0.
 """
 
 from __future__ import annotations
@@ -80,6 +83,8 @@ class LowPassSettings:
 class LowPassMethod:
     """Start-up bias removal, optionally followed by a PT1 or Butterworth low-pass."""
 
+    has_rest_decision = False
+
     def __init__(self, still_window_rad_s: FloatArray, rate_hz: float, settings: LowPassSettings) -> None:
         w = np.asarray(still_window_rad_s, dtype=np.float64)
         w = w[np.isfinite(w)]
@@ -95,13 +100,17 @@ class LowPassMethod:
             self._a = np.array([1.0])
         elif settings.kind == "pt1":
             self.name = f"pt1-{settings.corner_hz:g}"
+            if not 0 < settings.corner_hz < rate_hz / 2:
+                raise ValueError(f"PT1 corner {settings.corner_hz:g} Hz must lie in (0, {rate_hz / 2:g}) Hz, "
+                                 f"below the Nyquist rate of {rate_hz:g} Hz")
             alpha = 1.0 - np.exp(-2.0 * np.pi * settings.corner_hz / rate_hz)
             self._b = np.array([alpha, 0.0])
             self._a = np.array([1.0, -(1.0 - alpha)])
         elif settings.kind == "bw2":
             self.name = f"bw2-{settings.corner_hz:g}"
             if not 0 < settings.corner_hz < rate_hz / 2:
-                raise ValueError("Butterworth corner must lie below the Nyquist rate")
+                raise ValueError(f"Butterworth corner {settings.corner_hz:g} Hz must lie in (0, {rate_hz / 2:g}) Hz, "
+                                 f"below the Nyquist rate of {rate_hz:g} Hz")
             bb, aa = signal.butter(2, settings.corner_hz, fs=rate_hz)
             self._b = np.asarray(bb, np.float64)
             self._a = np.asarray(aa, np.float64)
@@ -110,6 +119,9 @@ class LowPassMethod:
         self._zi = np.zeros(self._b.shape[0] - 1)
         # bias, slew per sample, slew samples left, last output
         self._bias = np.array([float(np.mean(w)), 0.0, 0.0, 0.0])
+        #: the state of a unit step at steady state (``restart`` scales it by the first input)
+        self._zi_unit = np.asarray(signal.lfilter_zi(self._b, self._a), np.float64) if self._zi.size else self._zi
+        self._restart_pending = False
 
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         z = np.ascontiguousarray(z_rad_s, dtype=np.float64)
@@ -117,8 +129,27 @@ class LowPassMethod:
         n = z.shape[0]
         out = np.empty(n)
         ob = np.empty(n)
-        _iir_block(z, u, self._b, self._a, self._zi, self._bias, out, ob)
+        k0 = 0
+        if self._restart_pending and u.any():
+            k0 = int(np.flatnonzero(u)[0])
+            if k0:  # unusable samples before the first usable one coast on the held output
+                _iir_block(z[:k0], u[:k0], self._b, self._a, self._zi, self._bias, out[:k0], ob[:k0])
+            x0 = z[k0] - self._bias[0]
+            self._zi = self._zi_unit * x0
+            self._bias[3] = x0
+            self._restart_pending = False
+        _iir_block(z[k0:], u[k0:], self._b, self._a, self._zi, self._bias, out[k0:], ob[k0:])
         return AxisOutput(out, ob, np.ones(n), np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, np.bool_))
+
+    def restart(self) -> None:
+        """Forget the filter memory; keep the bias (a pending slew completes at once).  The
+        filter restarts at steady state on the next usable sample."""
+        if self._bias[2] > 0:
+            self._bias[0] += self._bias[1] * self._bias[2]
+            self._bias[1] = self._bias[2] = 0.0
+        self._zi = np.zeros_like(self._zi)
+        self._bias[3] = 0.0
+        self._restart_pending = True
 
     def skip(self, n_missing: int) -> None:
         if n_missing <= 0:
@@ -152,6 +183,7 @@ class LowPassMethod:
                          "refit_ramp_s": self.settings.refit_ramp_s},
             "zi": self._zi.tolist(),
             "bias": self._bias.tolist(),
+            "restart_pending": self._restart_pending,
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -159,6 +191,7 @@ class LowPassMethod:
             raise ValueError(f"state of {state.get('name')!r} cannot load into {self.name!r}")
         self._zi = np.array(state["zi"], dtype=np.float64)
         self._bias = np.array(state["bias"], dtype=np.float64)
+        self._restart_pending = bool(state.get("restart_pending", False))
 
 
 def make_bias_removal(still_window_rad_s: FloatArray, rate_hz: float, **settings: Any) -> LowPassMethod:

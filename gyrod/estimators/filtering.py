@@ -30,7 +30,11 @@ class AxisOutput:
     ``alpha``            the fuzzy weight on R (1.0 for methods without one).
     ``innovation_rad_s`` measurement minus prediction (NaN where not updated).
     ``innovation_var``   theoretical innovation variance, (rad/s)^2 (NaN where none).
-    ``moving``           the method's rest / motion decision (False for methods without one).
+    ``moving``           the method's rest / motion decision (False for methods without one;
+                         meaningful only where the method's ``has_rest_decision`` is True).
+    ``vib_hz``           frequency of the strongest vibration line the method tracks at that
+                         sample, Hz (0 where none).  Optional in the constructor: ``None``
+                         (the default) means "no line tracked" and becomes zeros.
     """
 
     rate_rad_s: FloatArray
@@ -39,6 +43,17 @@ class AxisOutput:
     innovation_rad_s: FloatArray
     innovation_var: FloatArray
     moving: BoolArray
+    vib_hz: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.vib_hz is None:
+            object.__setattr__(self, "vib_hz", np.zeros(self.rate_rad_s.shape[0]))
+
+    @property
+    def vib_hz_array(self) -> FloatArray:
+        """``vib_hz`` typed as an array (never None after construction)."""
+        assert self.vib_hz is not None
+        return self.vib_hz
 
     @staticmethod
     def concat(parts: list[AxisOutput]) -> AxisOutput:
@@ -50,6 +65,10 @@ class AxisMethod(Protocol):
     ``(still_window_rad_s, rate_hz, **settings)``."""
 
     name: str
+    #: True when ``AxisOutput.moving`` is a real rest / motion decision (an output of
+    #: exactly 0, or the tracked vibration line, where ``moving`` is False).  Methods
+    #: without the attribute have none (read it with ``getattr(m, "has_rest_decision", False)``).
+    has_rest_decision: bool
 
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         """Filter a block of consecutive samples.  ``usable[k]`` False (NaN, saturated,
@@ -61,6 +80,12 @@ class AxisMethod(Protocol):
     def skip(self, n_missing: int) -> None:
         """Tell the method that ``n_missing`` samples were lost (a gap): it propagates
         its state across them without measurements."""
+        ...
+
+    def restart(self) -> None:
+        """Forget the dynamic state (motion decision, rate estimate, filter covariance and
+        memory) and keep the model and the bias: the next sample is filtered as the first
+        one after a long gap, a clock restart or a load from a saved state."""
         ...
 
     def fit(self, still_window_rad_s: FloatArray) -> Any:

@@ -55,6 +55,8 @@ class KalmanMethod:
     count, R-clamp hits) and ``fst`` (current R, running window sums).
     """
 
+    has_rest_decision = False
+
     def __init__(self, name: str, model: MultiscaleModel, mode: AlphaMode, window: int,
                  r_scale: float = 1.0) -> None:
         if window < 2:
@@ -105,6 +107,18 @@ class KalmanMethod:
             return
         predict_n(self.x, self.p, self.a1, self.a2, self.q, n_missing)
 
+    def restart(self) -> None:
+        """Forget the dynamic state: X = 0, P = the model's stationary covariance, an empty
+        innovation window (alpha = 1 until it fills again), R back to R0; the model (and
+        its mean, the bias) stays."""
+        self.x[:] = 0.0
+        self.p = stationary_p(self.model)
+        self.win_y[:] = 0.0
+        self.win_s[:] = 0.0
+        self.ist[0] = self.ist[1] = 0
+        self.fst[:] = 0.0
+        self.fst[0] = self.model.R
+
     def fit(self, still_window_rad_s: FloatArray) -> MultiscaleModel:
         """Identify a model from a still window; touches no state (safe on a worker thread)."""
         single = len(self.model.bands) == 1
@@ -152,6 +166,8 @@ class KalmanMethod:
 class BiasRemoval:
     """``none``: subtract the still window's mean; nothing else (the daemon's pass-through)."""
 
+    has_rest_decision = False
+
     def __init__(self, still_window_rad_s: FloatArray) -> None:
         self.name = "none"
         self.bias = float(np.mean(still_window_rad_s))
@@ -164,6 +180,10 @@ class BiasRemoval:
         return AxisOutput(rate, np.full(n, self.bias), np.ones(n), nan, nan, np.zeros(n, np.bool_))
 
     def skip(self, n_missing: int) -> None:
+        return None
+
+    def restart(self) -> None:
+        """Nothing dynamic to forget: the output is z - bias."""
         return None
 
     def fit(self, still_window_rad_s: FloatArray) -> float:

@@ -1,0 +1,329 @@
+"""The guarded warm-up: which samples are still enough to become the drift model.
+
+Pure sensor-time logic (no I/O, no wall clock), fixed-size state.  The pipeline feeds
+every warm-up sample (and, while the model in force is provisional, every filtered one)
+to :meth:`WarmupGuard.scan`; the guard answers at the exact sample where a verified still
+stretch is ready, whatever the block boundaries.
+
+Segments.  The input is cut into consecutive **segments** of at least ``SEGMENT_S`` (1 s)
+of sensor time and at least ``SEGMENT_MIN_SAMPLES`` (8) samples: a segment closes at the
+first sample that satisfies both (that sample opens the next segment), so a 1 Hz log gets
+8-sample segments and a 100 Hz one 1-second segments.  A closed segment is
+**still-consistent** with the current still stretch when, on every axis with at least two
+usable samples,
+
+(a) its standard deviation s is at most the sensor profile's plausibility bound
+    (:meth:`SensorProfile.noise_bound_rad_s`) and at most ``STD_RATIO_MAX`` (2) x the
+    stretch's typical segment standard deviation s_typ (the median of its last
+    ``TYPICAL_KEEP`` segments), and
+(b) its mean departs from the stretch's running mean by at most ``MEAN_K`` (6) standard
+    errors, 6 s_typ sqrt(1/n + 1/N) (n samples in the segment, N in the stretch), plus
+    the profile's bias-instability allowance (:func:`means_consistent`, the same test
+    :func:`gyrod.pipeline.is_still` applies to refit windows).
+
+That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
+own noise) with a plausibility bound from the datasheet.  A segment whose standard
+deviation is below s_typ / ``STD_RATIO_MAX_QUIET`` (3) says the stretch so far was not still
+(vibration): the stretch restarts from that segment.  An inconsistent segment is
+**motion**: when the stretch collected so far covers ``warmup_min_s`` (and holds
+``min_samples`` usable samples per axis) it is offered for identification, else it is
+discarded and a new stretch starts after the moving segment.
+
+A stretch is **complete** at the first sample at which it covers ``warmup_s`` of sensor
+time and holds at least ``min_samples`` usable samples on every axis: a ~1 Hz log
+completes after ~64 samples, not never.
+
+Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from gyrod.samples import RAD_PER_DEG
+
+SEGMENT_S = 1.0
+SEGMENT_MIN_SAMPLES = 8
+STD_RATIO_MAX = 2.0
+STD_RATIO_MAX_QUIET = 3.0
+MEAN_K = 6.0
+TYPICAL_KEEP = 64
+#: the plausibility bound is this many times the profile's full-band noise
+NOISE_BOUND_K = 3.0
+#: the bias allowance is this many times the profile's bias instability
+BIAS_ALLOWANCE_K = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class SensorProfile:
+    """Datasheet figures of a gyro, for the warm-up's plausibility bound.
+
+    ``noise_density_dps_rt_hz``  rate noise density, deg/s/sqrt(Hz);
+    ``bandwidth_hz``             the sensor's own output bandwidth, Hz;
+    ``bias_stability_dps``       in-run bias stability (Allan minimum), deg/s.
+    """
+
+    name: str
+    noise_density_dps_rt_hz: float
+    bandwidth_hz: float
+    bias_stability_dps: float
+
+    def noise_bound_rad_s(self, rate_hz: float) -> float:
+        """The largest standard deviation a still segment may plausibly have, rad/s:
+        ``NOISE_BOUND_K`` x noise density x sqrt(B), B = max(rate / 2, bandwidth): a stream
+        sampled below twice the sensor's bandwidth (telemetry) carries its full-band noise
+        (aliased), one sampled faster carries up to rate / 2."""
+        b = max(rate_hz / 2.0, self.bandwidth_hz)
+        return NOISE_BOUND_K * self.noise_density_dps_rt_hz * math.sqrt(b) * RAD_PER_DEG
+
+    @property
+    def bias_allowance_rad_s(self) -> float:
+        """What bias instability may move a segment mean by within a warm-up, rad/s."""
+        return BIAS_ALLOWANCE_K * self.bias_stability_dps * RAD_PER_DEG
+
+
+#: ``--sensor`` profiles.  Sources:
+#: ADXRS300: Analog Devices ADXRS300 datasheet (Rev. B): rate noise density 0.1 deg/s/sqrt(Hz),
+#: bandwidth 40 Hz (set by the external capacitors; the datasheet's typical value).  The
+#: datasheet gives no in-run bias stability; 0.02 deg/s is an assumption for that generation of
+#: MEMS rate gyros (it only widens the mean test by 0.1 deg/s).
+#: ADIS16405: Analog Devices ADIS16400/ADIS16405 datasheet (Rev. B): rate noise density
+#: 0.05 deg/s/sqrt(Hz), in-run bias stability 0.007 deg/s, bandwidth 330 Hz.
+#: generic: permissive figures (6x the ADXRS300's noise, a wide bandwidth): any MEMS gyro fits;
+#: the warm-up then rests on the consistency tests alone.
+SENSOR_PROFILES: dict[str, SensorProfile] = {
+    "adxrs300": SensorProfile("adxrs300", 0.1, 40.0, 0.02),
+    "adis16405": SensorProfile("adis16405", 0.05, 330.0, 0.007),
+    "generic": SensorProfile("generic", 0.6, 250.0, 0.01),
+}
+DEFAULT_SENSOR = "generic"
+
+
+def sensor_profile(name: str) -> SensorProfile:
+    """The profile of ``name``; ValueError listing the known ones."""
+    try:
+        return SENSOR_PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown sensor {name!r}; known: {', '.join(SENSOR_PROFILES)}") from None
+
+
+def means_consistent(means: npt.ArrayLike, center: float, noise_std: float, n_per_mean: float,
+                     allowance_rad_s: float, n_center: float = math.inf) -> npt.NDArray[np.bool_]:
+    """True where a sub-window mean (rad/s) of ``n_per_mean`` samples lies within
+    ``MEAN_K`` standard errors of ``center`` plus ``allowance_rad_s`` (bias instability).
+    The standard error is ``noise_std`` sqrt(1 / n_per_mean + 1 / n_center) (``n_center``:
+    samples behind ``center``; inf when the center is exact)."""
+    se = noise_std * math.sqrt(1.0 / n_per_mean + (0.0 if math.isinf(n_center) else 1.0 / n_center))
+    return np.abs(np.asarray(means, np.float64) - center) <= MEAN_K * se + allowance_rad_s
+
+
+class Verdict(enum.Enum):
+    """Why :meth:`WarmupGuard.scan` stopped."""
+
+    COMPLETE = "complete"  #: the stretch covers warmup_s with enough samples
+    MOTION = "motion"  #: motion ended a stretch that covers warmup_min_s (usable, but short)
+    GAP = "gap"  #: a long gap in the input ended a stretch that covers warmup_min_s
+
+
+@dataclass(frozen=True, slots=True)
+class Stretch:
+    """A verified still stretch: samples with ``t0_us <= t < t1_us`` (``t1_us`` is the
+    time of the sample at which it was offered); ``verdict`` why it was offered."""
+
+    t0_us: int
+    t1_us: int
+    n_usable: tuple[int, int, int]
+    verdict: Verdict
+
+    @property
+    def duration_s(self) -> float:
+        return (self.t1_us - self.t0_us) / 1e6
+
+
+class WarmupGuard:
+    """Segments, the current still stretch, and what became of earlier ones (see the module
+    docstring).  All state is scalars and fixed-size arrays."""
+
+    def __init__(self, profile: SensorProfile, warmup_s: float, warmup_min_s: float, min_samples: int) -> None:
+        if not 0 < warmup_min_s <= warmup_s:
+            raise ValueError(f"warmup_min_s must be in (0, warmup_s = {warmup_s:g}] s, got {warmup_min_s:g}")
+        self.profile = profile
+        self.warmup_us = int(round(warmup_s * 1e6))
+        self.warmup_min_us = int(round(warmup_min_s * 1e6))
+        self.min_samples = int(min_samples)
+        self.segment_us = int(SEGMENT_S * 1e6)
+        # the open segment: start time, samples, per-axis usable count, sum, sum of squares
+        self._seg_t0: int | None = None
+        self._seg_n = 0
+        self._seg_cnt = np.zeros(3)
+        self._seg_sum = np.zeros(3)
+        self._seg_sq = np.zeros(3)
+        # the current stretch
+        self._st_t0: int | None = None
+        self._st_cnt = np.zeros(3)
+        self._st_sum = np.zeros(3)
+        self._stds = np.full((TYPICAL_KEEP, 3), np.nan)
+        self._n_segs = 0
+        # history (for the "cannot complete" message and the diagnostics)
+        self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
+        self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
+        self.longest_s = 0.0  #: longest verified still stretch so far, s
+        self.first_t_us: int | None = None
+        self.last_t_us: int | None = None
+        self.last_motion_t_us: int | None = None
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def stretch_t0_us(self) -> int | None:
+        """Start of the current still stretch (None when none has started)."""
+        return self._st_t0
+
+    def stretch_s(self) -> float:
+        """Length of the current verified stretch, s (up to the open segment's start)."""
+        if self._st_t0 is None or self._seg_t0 is None:
+            return 0.0
+        return max(self._seg_t0 - self._st_t0, 0) / 1e6
+
+    def reset(self) -> None:
+        """Forget the open segment and the current stretch (a gap, a clock restart, a new
+        warm-up); the history counters stay."""
+        self._seg_t0 = None
+        self._seg_n = 0
+        self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        self._drop_stretch()
+
+    def _drop_stretch(self) -> None:
+        self._st_t0 = None
+        self._st_cnt[:] = self._st_sum[:] = 0.0
+        self._stds[:] = np.nan
+        self._n_segs = 0
+
+    # -- segments ---------------------------------------------------------------------------
+    def _add(self, clean: npt.NDArray[np.float64]) -> None:
+        ok = np.isfinite(clean)
+        x = np.where(ok, clean, 0.0)
+        self._seg_n += clean.shape[0]
+        self._seg_cnt += ok.sum(axis=0)
+        self._seg_sum += x.sum(axis=0)
+        self._seg_sq += (x * x).sum(axis=0)
+
+    def _typical(self) -> npt.NDArray[np.float64]:
+        k = min(self._n_segs, TYPICAL_KEEP)
+        return np.asarray(np.nanmedian(self._stds[:k], axis=0)) if k else np.full(3, np.nan)
+
+    def _close_segment(self, t_close_us: int) -> bool:
+        """Judge the open segment against the stretch; True when it was moving.  The rate
+        for the plausibility bound is the segment's own (samples / duration), so the
+        verdict does not depend on how the input was split into blocks."""
+        seg_t0 = self._seg_t0
+        assert seg_t0 is not None
+        rate_hz = self._seg_n / max((t_close_us - seg_t0) / 1e6, 1e-6)
+        cnt, s, sq = self._seg_cnt.copy(), self._seg_sum.copy(), self._seg_sq.copy()
+        self._seg_t0, self._seg_n = t_close_us, 0
+        self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        has = cnt >= 2
+        mean = np.where(has, s / np.maximum(cnt, 1), np.nan)
+        var = np.where(has, (sq - cnt * mean * mean) / np.maximum(cnt - 1, 1), np.nan)
+        std = np.sqrt(np.maximum(var, 0.0))
+        bound = self.profile.noise_bound_rad_s(rate_hz)
+        moving = bool((has & (std > bound)).any())
+        quiet = False
+        if not moving and self._st_t0 is not None and self._n_segs:
+            typ = self._typical()
+            center = self._st_sum / np.maximum(self._st_cnt, 1)
+            for a in range(3):
+                if not has[a] or not np.isfinite(typ[a]) or self._st_cnt[a] < 2:
+                    continue
+                if std[a] > STD_RATIO_MAX * typ[a]:
+                    moving = True
+                elif std[a] * STD_RATIO_MAX_QUIET < typ[a]:
+                    quiet = True
+                elif not means_consistent(mean[a], float(center[a]), float(typ[a]), float(cnt[a]),
+                                          self.profile.bias_allowance_rad_s, float(self._st_cnt[a])):
+                    moving = True
+        if moving:
+            self.motion_events += 1
+            self.last_motion_t_us = seg_t0
+            return True
+        if quiet or self._st_t0 is None:  # a (new) stretch starts with this segment
+            self._drop_stretch()
+            self._st_t0 = seg_t0
+        self._st_cnt += cnt
+        self._st_sum += np.where(has, s, 0.0)
+        self._stds[self._n_segs % TYPICAL_KEEP] = np.where(has, std, np.nan)
+        self._n_segs += 1
+        self.longest_s = max(self.longest_s, (t_close_us - self._st_t0) / 1e6)
+        return False
+
+    def _stretch(self, t1_us: int, verdict: Verdict) -> Stretch:
+        assert self._st_t0 is not None
+        n = self._st_cnt.astype(int)
+        return Stretch(self._st_t0, t1_us, (int(n[0]), int(n[1]), int(n[2])), verdict)
+
+    def _enough(self) -> bool:
+        return bool((self._st_cnt >= self.min_samples).all())
+
+    def interrupt(self, allow_short: bool = True) -> Stretch | None:
+        """A long gap in the input: the open segment is dropped; the verified stretch is
+        returned when it covers ``warmup_min_s`` with enough samples (and ``allow_short``),
+        else discarded.  The guard starts over at the next sample."""
+        result = None
+        if self._st_t0 is not None and self._seg_t0 is not None:
+            if allow_short and self._seg_t0 - self._st_t0 >= self.warmup_min_us and self._enough():
+                result = self._stretch(self._seg_t0, Verdict.GAP)
+            else:
+                self.stretches_discarded += 1
+        self.reset()
+        return result
+
+    # -- main entry -------------------------------------------------------------------------
+    def scan(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64],
+             allow_short: bool = True) -> tuple[int, Stretch] | None:
+        """Feed consecutive samples (``clean``: (n, 3) rad/s, NaN = unusable) until a stretch
+        is ready.  Returns ``(j, stretch)``: the stretch is ready at sample j of this call
+        (samples 0..j-1 consumed; sample j, the first after the stretch, is not), or None
+        when every sample was consumed.  ``allow_short``: offer a stretch of
+        ``warmup_min_s`` that motion ends (warm-up); False while a model is in force (only
+        complete stretches matter then).
+        After a returned stretch the guard starts a new one at sample j."""
+        n = t_us.shape[0]
+        if n == 0:
+            return None
+        if self.first_t_us is None:
+            self.first_t_us = int(t_us[0])
+        pos = 0
+        if self._seg_t0 is None:
+            self._seg_t0 = int(t_us[0])
+        while pos < n:
+            j = int(np.searchsorted(t_us, self._seg_t0 + self.segment_us, side="left"))
+            j = max(j, pos + SEGMENT_MIN_SAMPLES - self._seg_n, pos)
+            if j >= n:
+                self._add(clean[pos:])
+                break
+            self._add(clean[pos:j])
+            t_j = int(t_us[j])
+            st_t0 = self._st_t0
+            if self._close_segment(t_j):
+                if st_t0 is not None:
+                    seg_start = self.last_motion_t_us if self.last_motion_t_us is not None else t_j
+                    long_enough = seg_start - st_t0 >= self.warmup_min_us
+                    if allow_short and long_enough and self._enough():
+                        result = self._stretch(seg_start, Verdict.MOTION)
+                        self._drop_stretch()
+                        self.last_t_us = int(t_us[j - 1])
+                        return j, result
+                    self.stretches_discarded += 1
+                self._drop_stretch()
+            elif self._st_t0 is not None and t_j - self._st_t0 >= self.warmup_us and self._enough():
+                result = self._stretch(t_j, Verdict.COMPLETE)
+                self._drop_stretch()
+                self.last_t_us = int(t_us[j - 1])
+                return j, result
+            pos = j
+        self.last_t_us = int(t_us[-1])
+        return None
