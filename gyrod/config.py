@@ -14,6 +14,7 @@ from typing import Any
 
 from gyrod.errors import ConfigError
 from gyrod.estimators.methods import method_names
+from gyrod.warmup import SENSOR_PROFILES
 
 RERUN_MODES = ("off", "spawn", "connect", "save", "serve")
 
@@ -50,10 +51,19 @@ class DaemonConfig:
     method: str = _f("filter", f"compensation method: {', '.join(method_names())}", "ms-rate")
     alpha_mode: str = _f("filter", "ms-fakf only: nominal (R_k = alpha_k R0) or cumulative (R_k = alpha_k R_k-1)",
                          "nominal")
-    warmup_s: float = _f("filter", "start-up still period used to identify the model, s", 60.0)
+    warmup_s: float = _f("filter", "still time the drift model is identified from, s of sensor time; segments "
+                         "that move are never taken as noise", 60.0)
+    warmup_min_s: float = _f("filter", "shortest still stretch identified on when motion ends it before warmup_s, "
+                             "s (at most warmup_s)", 15.0)
+    sensor: str = _f("filter", f"gyro profile for the warm-up's noise bound: {', '.join(SENSOR_PROFILES)} "
+                     "(datasheet noise density and bias stability; generic is permissive)", "generic")
+    state_file: str | None = _f("filter", "save the identified model, bias and filter state here (JSON, written "
+                                "atomically after each identification or refit and at exit); a matching state "
+                                "makes the next start ACTIVE from its first sample, e.g. /var/lib/gyrod/state.json")
     refit_s: float = _f("filter", "re-identify from a still ring-buffer window every this many s", 600.0)
     ring_capacity: int = _f("filter", "ring buffer length per axis, samples", 65_536)
-    long_gap_s: float = _f("filter", "a gap longer than this restarts the warm-up, s", 5.0)
+    long_gap_s: float = _f("filter", "a gap longer than this restarts the filters (the model stays in force), s",
+                           5.0)
     # output
     out: tuple[str, ...] = _f("output", "outputs: pymavlink udpout:HOST:PORT or csv:PATH (repeatable)",
                               default_factory=lambda: ("udpout:127.0.0.1:14550",))
@@ -193,7 +203,16 @@ def validate(cfg: DaemonConfig) -> None:
             ok = False
         if not ok:
             raise ConfigError(f"speed must be a positive number or max, got {cfg.speed!r}")
-    positive = {"warmup_s": cfg.warmup_s, "refit_s": cfg.refit_s, "long_gap_s": cfg.long_gap_s,
+    if cfg.sensor not in SENSOR_PROFILES:
+        raise ConfigError(f"sensor must be one of {', '.join(SENSOR_PROFILES)}, got {cfg.sensor!r}")
+    if cfg.state_file is not None:
+        if not cfg.state_file:
+            raise ConfigError("state_file must be a file path (omit it for no saved state)")
+        from gyrod.state_file import check_writable  # noqa: PLC0415
+
+        check_writable(cfg.state_file, "state_file")
+    positive = {"warmup_s": cfg.warmup_s, "warmup_min_s": cfg.warmup_min_s, "refit_s": cfg.refit_s,
+                "long_gap_s": cfg.long_gap_s,
                 "baud": cfg.baud, "adc_vref_v": cfg.adc_vref_v, "sensitivity_v_per_dps": cfg.sensitivity_v_per_dps}
     for key, v in positive.items():
         if v <= 0:

@@ -6,8 +6,14 @@ diagnostics and the status line going on wall-clock timers.  The only broad ``ex
 of the code base is here, in :meth:`Daemon.run`, the supervisor: an unexpected error is
 logged with the component it came from and, where that is safe, the loop carries on.
 
-Heartbeat ``system_status``: BOOT during warm-up, ACTIVE while filtering, CRITICAL when
-no sample has arrived for over ``STALL_S`` (or the input is being reconnected).
+Heartbeat ``system_status``: BOOT during warm-up (also one that cannot complete), ACTIVE
+while filtering (with a model from a saved state too), CRITICAL when no sample has arrived
+for over ``STALL_S`` (or the input is being reconnected).
+
+The pipeline's notices (motion in the warm-up, a warm-up that cannot complete, a saved state
+ignored or replaced) go out as STATUSTEXT on every MAVLink output.  With ``state_file`` the
+pipeline's state is read at start (:mod:`gyrod.state_file`) and written after each
+identification or refit and at exit.
 """
 
 from __future__ import annotations
@@ -27,8 +33,9 @@ from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
 from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
-from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState
+from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
+from gyrod.state_file import read_state, write_state
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -170,9 +177,14 @@ class Daemon:
 
     def __init__(self, cfg: DaemonConfig, *, status_stream: Any = None) -> None:
         self.cfg = cfg
+        saved = read_state(cfg.state_file) if cfg.state_file else None
         self.pipeline = Pipeline(PipelineSettings(
             method=cfg.method, method_settings=cfg.method_settings, warmup_s=cfg.warmup_s, refit_s=cfg.refit_s,
-            ring_capacity=cfg.ring_capacity, refit_window=cfg.ring_capacity, long_gap_s=cfg.long_gap_s))
+            ring_capacity=cfg.ring_capacity, refit_window=cfg.ring_capacity, long_gap_s=cfg.long_gap_s,
+            sensor=cfg.sensor, warmup_min_s=cfg.warmup_min_s), saved=saved)
+        self._saved_version = self.pipeline.model_version  # the model version last written to state_file
+        self.state_writes = 0
+        self.state_write_errors = 0
         self.source, self.lost_error = make_source(cfg)
         self.mav_sinks: list[Any] = []
         self.csv_sinks: list[CsvSink] = []
@@ -219,8 +231,11 @@ class Daemon:
         self.source.open()
 
     def close(self) -> None:
-        """Close everything, each on its own: one that fails is logged and the rest still
-        close (the file sinks write what they hold and flush)."""
+        """Write the state file (when a model is in force), then close everything, each on
+        its own: one that fails is logged and the rest still close (the file sinks write
+        what they hold and flush)."""
+        self.pipeline.wait_refit()
+        self.save_state(force=True)
         self.pipeline.close()
         closables = [self.source, *self.mav_sinks, *self.csv_sinks, *self.diagnostics]
         if self.recorder is not None:
@@ -230,6 +245,35 @@ class Daemon:
                 c.close()
             except OSError as e:
                 log.error("closing %s failed: %s", type(c).__name__, e)
+
+    # -- saved state -------------------------------------------------------------------------
+    def save_state(self, force: bool = False) -> bool:
+        """Write the pipeline's state to ``state_file`` when its model changed since the last
+        write (or ``force``, at exit); a failed write is logged in one line and counted,
+        the old file stays.  True when written."""
+        if not self.cfg.state_file:
+            return False
+        version = self.pipeline.model_version
+        if not force and version == self._saved_version:
+            return False
+        state = self.pipeline.export_state()
+        if state is None:
+            return False
+        try:
+            write_state(self.cfg.state_file, state)
+        except OSError as e:
+            self.state_write_errors += 1
+            log.warning("cannot write the state file %s: %s (the previous one is kept)", self.cfg.state_file, e)
+            return False
+        self._saved_version = version
+        self.state_writes += 1
+        return True
+
+    def _send_notices(self) -> None:
+        """The pipeline's notices as STATUSTEXT (they were logged where they arose)."""
+        for n in self.pipeline.pop_notices():
+            for m in self.mav_sinks:
+                m.send_statustext(int(n.severity), n.text)
 
     # -- state -----------------------------------------------------------------------------
     @property
@@ -319,11 +363,17 @@ class Daemon:
         c = self.pipeline.counters
         values: dict[str, float] = {"in_errors": float(c.not_finite + c.saturated + c.out_of_order
                                                        + c.duplicates + c.samples_missing)}
+        values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
         last = self.last_out
         if last is not None and len(last):
+            rest = [getattr(m, "has_rest_decision", False) for m in self.pipeline.methods]
             for a, axis in enumerate("xyz"):
-                values[f"bias_{axis}"] = float(last.axes[a].bias_rad_s[-1])
-                values[f"alpha_{axis}"] = float(last.axes[a].alpha[-1])
+                ax = last.axes[a]
+                values[f"bias_{axis}"] = float(ax.bias_rad_s[-1])
+                values[f"alpha_{axis}"] = float(ax.alpha[-1])
+                # 1: the output on that axis is 0 (or the vibration line) because it is judged still
+                values[f"still_{axis}"] = 1.0 if a < len(rest) and rest[a] and not bool(ax.moving[-1]) else 0.0
+                values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
         for m in self.mav_sinks:
             for name, v in values.items():
                 m.send_named_float(name, v, ms)
@@ -334,6 +384,10 @@ class Daemon:
         state = self.pipeline.state.value
         if self.pipeline.state is PipelineState.WARMUP:
             state += f" {100 * self.pipeline.warmup_progress:3.0f}%"
+            if self.pipeline.warmup_reason:
+                state = "warmup FAILED"
+        elif self.pipeline.model_source is ModelSource.SAVED:
+            state += " (saved)"
         if self.input_down:
             state = "INPUT LOST"
         src = self.source.counters_dict()
@@ -341,13 +395,25 @@ class Daemon:
         line = (f"\rgyrod {state:12s} in {c.samples_in / elapsed:7.1f}/s out {c.samples_out / elapsed:7.1f}/s "
                 f"dropped {c.not_finite + c.saturated + c.out_of_order + c.duplicates} gaps {c.gaps} "
                 f"crc {crc} reconnects {self.reconnects}")
+        if self.pipeline.warmup_reason:
+            line += f" | {self.pipeline.warmup_reason}"
         stream = self._status_stream or sys.stderr
         stream.write(line)
         stream.flush()
 
     def summary(self) -> dict[str, Any]:
+        p = self.pipeline
+        stretch = p.last_stretch
         return {
-            "pipeline": self.pipeline.counters.as_dict(),
+            "pipeline": p.counters.as_dict(),
+            "warmup": {
+                "state": p.state.value, "source": p.model_source.value, "reason": p.warmup_reason,
+                "stretch_t0_us": None if stretch is None else stretch.t0_us,
+                "stretch_t1_us": None if stretch is None else stretch.t1_us,
+                "longest_still_s": p.guard.longest_s,
+            },
+            "state_file": {"path": self.cfg.state_file, "writes": self.state_writes,
+                           "write_errors": self.state_write_errors},
             "input": self.source.counters_dict(),
             "outputs": {getattr(m, "url", "mavlink"): vars(m.counters) for m in self.mav_sinks},
             "reconnects": self.reconnects,
@@ -383,12 +449,20 @@ class Daemon:
             out = self._guard("pipeline", partial(self.pipeline.process, block), None)
             for component, write in self._outputs(block, out):
                 self._guard(component, write, None)
+            if self.pipeline.notices:
+                self._guard("statustext", self._send_notices, None)
+            if self.pipeline.model_version != self._saved_version:
+                self._guard("state file", self.save_state, False)
             self._guard("timers", partial(self._tick, time.monotonic()), None)
             consecutive = consecutive + 1 if self._failed_this_round else 0
             if consecutive >= MAX_CONSECUTIVE_ERRORS:
                 log.error("giving up after %d iterations in a row with an unexpected error", consecutive)
                 return EXIT_INTERNAL
         self.pipeline.wait_refit()
+        if self.source.finished:
+            self.pipeline.finish()  # a warm-up that did not complete says why, once
+        self._guard("statustext", self._send_notices, None)
         if self._status_on:
+            self._status_line()
             (self._status_stream or sys.stderr).write("\n")
         return EXIT_OK

@@ -202,6 +202,7 @@ class MavlinkSink:
         self._min_named_interval_s = 1.0 / named_float_max_hz if named_float_max_hz > 0 else 0.0
         self._clock = clock
         self._named_last: dict[str, float] = {}
+        self._statustext_id = 0
         self._logged_errnos: set[int | None] = set()
         self._enc = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.signed = signing_key is not None
@@ -281,6 +282,21 @@ class MavlinkSink:
             int(mav.MavType.IMU), int(mav.MavAutopilot.INVALID), 0, 0, int(state.value)
         )
         return self._send_message(msg)
+
+    def send_statustext(self, severity: int, text: str) -> bool:
+        """STATUSTEXT: ``severity`` a MAV_SEVERITY value (4 warning, 5 notice, 6 info),
+        ``text`` ASCII; longer than 50 characters it goes out as chunks of 50 that share one
+        ``id`` (``chunk_seq`` 0, 1, ...), as MAVLink 2 specifies.  True when every chunk was
+        sent."""
+        raw = text.encode("ascii", errors="replace")
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)] or [b""]
+        self._statustext_id = self._statustext_id % 65535 + 1
+        msg_id = self._statustext_id if len(chunks) > 1 else 0
+        ok = True
+        for k, c in enumerate(chunks):
+            msg = self._enc.statustext_encode(int(severity), c, msg_id, k)
+            ok = self._send_message(msg) and ok
+        return ok
 
     def send_named_float(self, name: str, value: float, time_boot_ms: int) -> bool:
         """NAMED_VALUE_FLOAT ``name`` (ASCII, at most 10 characters) = ``value``;

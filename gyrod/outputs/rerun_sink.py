@@ -464,7 +464,12 @@ class RerunSink:
                  "heartbeat": getattr(getattr(daemon, "heartbeat_state", None), "name", None),
                  "input": "lost" if getattr(daemon, "input_down", False) else "up",
                  "rewarmups": c.rewarmups, "time_resets": c.time_resets,
-                 "refits_skipped_motion": c.refits_skipped_motion}
+                 "refits_skipped_motion": c.refits_skipped_motion,
+                 # the warm-up guard: motion seen, where the model came from, why it cannot complete
+                 "warmup_motion": getattr(c, "warmup_motion", None),
+                 "model_source": getattr(getattr(pipeline, "model_source", None), "value", None),
+                 "warmup": getattr(pipeline, "warmup_reason", None),
+                 "restarts_after_gap": getattr(c, "restarts_after_gap", None)}
         for k, v in state.items():
             if v is not None and self._events_prev.get(k) != v:
                 if k in self._events_prev:
