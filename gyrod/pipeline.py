@@ -561,11 +561,11 @@ class Pipeline:
         self.counters.warmup_stretches_discarded += g.stretches_discarded - discarded0
         if not self._said_motion:
             self._said_motion = True
-            t = g.last_motion_t_us if g.last_motion_t_us is not None else 0
+            t = g.first_motion_t_us if g.first_motion_t_us is not None else 0
             rel = (t - (self.warmup_start_us if self.warmup_start_us is not None else t)) / 1e6
-            self._notice(Severity.NOTICE, f"motion during warm-up at {rel:.1f} s: it is not taken as noise; "
-                         f"waiting for a still stretch of {self.settings.warmup_s:g} s (or "
-                         f"{min(self.settings.warmup_min_s, self.settings.warmup_s):g} s that motion ends)", t)
+            self._notice(Severity.NOTICE, f"motion during warm-up at {rel:.1f} s: not taken as noise; the model "
+                         f"needs a still stretch of {self.settings.warmup_s:g} s, or of "
+                         f"{min(self.settings.warmup_min_s, self.settings.warmup_s):g} s that motion ends", t)
 
     def _identify(self, stretch: Stretch) -> bool:
         """Build every axis's method from the samples of a verified still stretch; False
@@ -645,6 +645,16 @@ class Pipeline:
             return self._warmup(b, clean)
         if self.last_t_us is None:  # first sample from a saved state, or after a clock restart
             self.last_t_us = int(b.t_us[0]) - self.period_us
+        if self.provisional:
+            ev = self.guard.scan(b.t_us, clean, allow_short=False)
+            if ev is not None:  # a verified still stretch is complete at sample j: refit from it there
+                j = ev[0]
+                self.provisional = False  # one verification; from then on the periodic refits
+                head = self._active(b.slice(0, j), usable[:j], clean[:j]) if j else None
+                self._verified_refit(ev[1])
+                tail = self._active(b.slice(j, len(b)), usable[j:], clean[j:]) if j < len(b) else None
+                parts = [o for o in (head, tail) if o is not None]
+                return OutputBlock.concat(parts) if parts else None
         self._poll_refit()
         missing = self._gaps(b.t_us)
         flags = b.flags
@@ -678,8 +688,6 @@ class Pipeline:
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
         self.counters.samples_out += len(b)
-        if self.provisional:
-            self._watch(b.t_us, clean)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
         rate = np.empty((len(b), 3))
@@ -724,18 +732,13 @@ class Pipeline:
         parts = [o for o in (head, tail) if o is not None]
         return OutputBlock.concat(parts) if parts else None
 
-    def _watch(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64]) -> None:
-        """While the model is provisional: a complete still stretch verified by the guard
-        replaces it (a refit from that stretch)."""
-        ev = self.guard.scan(t_us, clean, allow_short=False)
-        if ev is None:
-            return
-        stretch = ev[1]
+    def _verified_refit(self, stretch: Stretch) -> None:
+        """Replace the provisional model by one identified on a guard-verified still
+        stretch (on the worker thread when refits run there; at once otherwise)."""
         t, w = self.ring.latest()
         sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
         if min(int(np.isfinite(w[sel, a]).sum()) for a in range(3)) < MIN_WINDOW:
             return
-        self.provisional = False  # one verification; from now on the periodic refits
         self._submit_refit(t[sel], w[sel], verified=True)
 
     # -- re-identification ----------------------------------------------------------------

@@ -15,7 +15,8 @@ usable samples,
 (a) its standard deviation s is at most the sensor profile's plausibility bound
     (:meth:`SensorProfile.noise_bound_rad_s`) and at most ``STD_RATIO_MAX`` (2) x the
     stretch's typical segment standard deviation s_typ (the median of its last
-    ``TYPICAL_KEEP`` segments), and
+    ``TYPICAL_KEEP`` segments), the ratio widened by two standard errors of a sample
+    standard deviation, 1 + 2 / sqrt(2 (n - 1)) (x 1.53 for 8 samples, x 1.14 for 100), and
 (b) its mean departs from the stretch's running mean by at most ``MEAN_K`` (6) standard
     errors, 6 s_typ sqrt(1/n + 1/N) (n samples in the segment, N in the stretch), plus
     the profile's bias-instability allowance (:func:`means_consistent`, the same test
@@ -176,6 +177,7 @@ class WarmupGuard:
         self.first_t_us: int | None = None
         self.last_t_us: int | None = None
         self.last_motion_t_us: int | None = None
+        self.first_motion_t_us: int | None = None
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -239,9 +241,12 @@ class WarmupGuard:
             for a in range(3):
                 if not has[a] or not np.isfinite(typ[a]) or self._st_cnt[a] < 2:
                     continue
-                if std[a] > STD_RATIO_MAX * typ[a]:
+                # the ratio limits widen by two standard errors of a sample standard
+                # deviation of n samples (sigma / sqrt(2 (n - 1))): 8-sample segments scatter
+                spread = 2.0 / math.sqrt(2.0 * (cnt[a] - 1.0))
+                if std[a] > STD_RATIO_MAX * (1.0 + spread) * typ[a]:
                     moving = True
-                elif std[a] * STD_RATIO_MAX_QUIET < typ[a]:
+                elif std[a] * STD_RATIO_MAX_QUIET < typ[a] * max(1.0 - spread, 0.0):
                     quiet = True
                 elif not means_consistent(mean[a], float(center[a]), float(typ[a]), float(cnt[a]),
                                           self.profile.bias_allowance_rad_s, float(self._st_cnt[a])):
@@ -249,6 +254,8 @@ class WarmupGuard:
         if moving:
             self.motion_events += 1
             self.last_motion_t_us = seg_t0
+            if self.first_motion_t_us is None:
+                self.first_motion_t_us = seg_t0
             return True
         if quiet or self._st_t0 is None:  # a (new) stretch starts with this segment
             self._drop_stretch()

@@ -28,6 +28,8 @@ class Received:
     highres: list[tuple[int, float, float, float, int]] = field(default_factory=list)
     heartbeats: list[int] = field(default_factory=list)
     named: dict[str, float] = field(default_factory=dict)
+    named_all: dict[str, list[float]] = field(default_factory=dict)
+    statustext: list[tuple[int, str]] = field(default_factory=list)
 
 
 class Receiver(threading.Thread):
@@ -53,6 +55,9 @@ class Receiver(threading.Thread):
                 self.got.heartbeats.append(m.system_status)
             elif kind == "NAMED_VALUE_FLOAT":
                 self.got.named[m.name] = m.value
+                self.got.named_all.setdefault(m.name, []).append(m.value)
+            elif kind == "STATUSTEXT":
+                self.got.statustext.append((m.severity, m.text))
 
     def wait_for(self, predicate: Any, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s

@@ -22,8 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Drift-compensated gyro rates from an ADXRS300 sampler board (--port), a MAVLink IMU "
             "(--mavlink) or a recorded log (--replay), republished as MAVLink HIGHRES_IMU in rad/s.\n\n"
-            "The first --warmup-s seconds must be still: the drift model is identified from them "
-            "(heartbeat BOOT), then every sample is filtered (ACTIVE).\n\n"
+            "Warm-up: the drift model is identified from the first still stretch of --warmup-s seconds "
+            "(heartbeat BOOT); segments that move are never taken as noise (--sensor sets the noise bound). "
+            "Motion after a still stretch of --warmup-min-s seconds identifies on that stretch. Then every "
+            "sample is filtered (ACTIVE). With --state-file the model survives restarts: a matching saved "
+            "state makes the daemon ACTIVE from its first sample.\n\n"
             "examples:\n"
             "  gyrod --port /dev/ttyUSB0                   sampler board, out to udpout:127.0.0.1:14550\n"
             "  gyrod --mavlink udpin:127.0.0.1:14551 --message SCALED_IMU --imu-instance 1\n"
@@ -87,4 +90,9 @@ def run(args: argparse.Namespace) -> int:
             f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits "
             f"({p['refits_skipped_motion']} skipped while moving, {p['refits_skipped_busy']} while one ran); "
             f"{summary['reconnects']} reconnects; {summary['wall_s']:.1f} s")
+        w = summary["warmup"]
+        if w["reason"]:
+            err(f"gyrod: {w['reason']}")
+        elif w["source"] == "saved":
+            err("gyrod: the model came from the saved state and was not re-verified by a still stretch in this run")
     return code

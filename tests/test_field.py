@@ -1,0 +1,409 @@
+"""A gyro that never lies in the field (issue 9): motion inside the warm-up, outages and
+restarts in motion, low-rate logs, warm-ups that cannot complete.
+
+Real static noise: the ADIS16405 run ``imu2_100hz.csv.gz`` of ../shared/data (bias
+included), plus a synthetic truth.  Gain = least-squares slope of output on truth
+(through the origin) over the stated window.  The filter's internals are tuned by another
+engineer: these tests assert behaviour (gain, flags, counts), not filter numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from conftest import shared_file
+
+from gyrod.cli import main
+from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
+from gyrod.replay.csvlog import load_csv_log
+from gyrod.samples import SampleBlock, SampleFlag
+
+RATE_HZ = 100.0
+FIELD_ROWS = 60_000  # 10 minutes of the 100 Hz run
+
+
+@pytest.fixture(scope="module")
+def adis_noise_dps() -> npt.NDArray[np.float64]:
+    """(FIELD_ROWS, 3) real static ADIS16405 gyro samples, deg/s, bias included."""
+    import pyarrow.csv as pacsv
+
+    path = shared_file("adis16405/imu2_100hz.csv.gz")
+    tab = pacsv.read_csv(path, read_options=pacsv.ReadOptions(block_size=1 << 22))
+    g = np.column_stack([tab.column(c).to_numpy() for c in ("gx_dps", "gy_dps", "gz_dps")])
+    return np.ascontiguousarray(g[:FIELD_ROWS], np.float64)
+
+
+def t_axis_s(n: int) -> npt.NDArray[np.float64]:
+    return np.arange(n) / RATE_HZ
+
+
+def block_of(t_s: npt.NDArray[np.float64], rate_dps: npt.NDArray[np.float64]) -> SampleBlock:
+    return SampleBlock.build(np.rint(t_s * 1e6).astype(np.int64), np.deg2rad(rate_dps))
+
+
+def feed(p: Pipeline, b: SampleBlock, size: int = 256) -> OutputBlock | None:
+    outs = [o for i in range(0, len(b), size) if (o := p.process(b.slice(i, i + size))) is not None]
+    return OutputBlock.concat(outs) if outs else None
+
+
+def gain(out: OutputBlock, truth_of: npt.NDArray[np.float64], t0_s: float, t1_s: float, axis: int) -> float:
+    """Slope of output on truth (deg/s) over samples with t0 <= t < t1; ``truth_of`` is
+    indexed by sample number (t_us / 10 ms)."""
+    sel = (out.t_us >= t0_s * 1e6) & (out.t_us < t1_s * 1e6)
+    assert sel.sum() > 0.8 * (t1_s - t0_s) * RATE_HZ, "the window is not covered by output"
+    y = np.rad2deg(out.rate_rad_s[sel, axis])
+    tr = truth_of[(out.t_us[sel] // 10_000).astype(np.int64)]
+    return float(y @ tr / (tr @ tr))
+
+
+def bout_truth(t_s: npt.NDArray[np.float64], t0_s: float, t1_s: float) -> npt.NDArray[np.float64]:
+    """2 deg/s plus a 3 deg/s, 0.5 Hz sine between t0 and t1, 0 elsewhere."""
+    truth = np.zeros_like(t_s)
+    m = (t_s >= t0_s) & (t_s < t1_s)
+    truth[m] = 2.0 + 3.0 * np.sin(2 * np.pi * 0.5 * (t_s[m] - t0_s))
+    return truth
+
+
+# -- 1. motion inside the warm-up ------------------------------------------------------------------
+def test_motion_inside_the_warmup_is_not_identified_as_noise(adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    n = 36_000
+    t = t_axis_s(n)
+    truth = np.zeros(n)
+    truth[(t >= 20) & (t < 40)] = 10.0  # a turn inside the 60 s warm-up
+    truth[(t >= 300) & (t < 330)] = 5.0  # the turn that must come through
+    rate = adis_noise_dps[:n].copy()
+    rate[:, 0] += truth
+    p = Pipeline(PipelineSettings())
+    out = feed(p, block_of(t, rate), size=4096)
+    assert out is not None
+    assert p.counters.warmup_motion >= 1
+    assert p.last_stretch is not None and p.last_stretch.t1_us <= 20_000_000
+    # the turn at 300 s comes through at gain 1 (today: 0.00, the warm-up took the first turn as noise)
+    g = gain(out, truth, 295.0, 335.0, 0)
+    assert abs(g - 1.0) <= 0.05, g
+    # and the output before the identification is nothing: no sample before 20 s is output
+    assert int(out.t_us[0]) >= 20_000_000
+
+
+def test_a_still_stretch_too_short_before_motion_is_discarded(adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    n = 12_000
+    t = t_axis_s(n)
+    rate = adis_noise_dps[:n].copy()
+    rate[(t >= 5) & (t < 15), 1] += 10.0  # motion after 5 s: shorter than warmup_min_s = 15 s
+    p = Pipeline(PipelineSettings(warmup_s=60.0, warmup_min_s=15.0))
+    out = feed(p, block_of(t, rate), size=1000)
+    assert p.counters.warmup_stretches_discarded >= 1
+    assert p.state is PipelineState.ACTIVE and out is not None
+    assert p.last_stretch is not None and p.last_stretch.t0_us >= 15_000_000  # after the motion
+
+
+# -- 2. an outage in motion ------------------------------------------------------------------------
+def test_an_outage_in_motion_keeps_the_model_and_tracks_right_after(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    n = 24_000
+    t = t_axis_s(n)
+    truth = bout_truth(t, 100.0, 200.0)
+    rate = adis_noise_dps[:n] + truth[:, None]
+    keep = ~((t >= 140.0) & (t < 150.0))  # a 10 s outage in the middle of the bout
+    p = Pipeline(PipelineSettings())
+    out = feed(p, block_of(t[keep], rate[keep]))
+    assert out is not None
+    c = p.counters
+    assert c.restarts_after_gap == 1 and c.rewarmups == 0 and p.state is PipelineState.ACTIVE
+    first = int(np.flatnonzero(out.t_us >= 150_000_000)[0])
+    assert int(out.t_us[first]) == 150_000_000  # the sample after the gap is output: no re-warm-up
+    assert out.flags[first] & SampleFlag.GAP_BEFORE
+    for axis in range(3):
+        g = gain(out, truth, 150.0, 155.0, axis)
+        assert abs(g - 1.0) <= 0.05, (axis, g)
+
+
+# -- 3. a restart in motion ------------------------------------------------------------------------
+def test_a_restart_in_motion_from_a_saved_state_tracks_from_its_first_sample(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    n = 28_000
+    t = t_axis_s(n)
+    truth = bout_truth(t, 100.0, 200.0)
+    rate = adis_noise_dps[:n] + truth[:, None]
+    before, after = t < 140.0, t >= 140.0
+    first = Pipeline(PipelineSettings())
+    feed(first, block_of(t[before], rate[before]))
+    saved = first.export_state()
+    assert saved is not None
+    saved = json.loads(json.dumps(saved))  # what a state file holds
+    second = Pipeline(PipelineSettings(refit_in_thread=False), saved=saved)
+    assert second.state is PipelineState.ACTIVE and second.model_source is ModelSource.SAVED
+    out = feed(second, block_of(t[after], rate[after]))
+    assert out is not None
+    assert int(out.t_us[0]) == 140_000_000  # output from the first sample
+    assert second.counters.warmup_samples == 0 and second.counters.saved_state_loaded == 1
+    assert out.flags[0] & SampleFlag.SAVED_MODEL
+    for axis in range(3):
+        g = gain(out, truth, 140.0, 145.0, axis)
+        assert abs(g - 1.0) <= 0.05, (axis, g)
+    # the still stretch after the bout is verified by the guard and replaces the saved model
+    second.wait_refit()
+    second.close()
+    assert second.counters.models_verified == 1 and second.model_source is ModelSource.FRESH
+    assert not out.flags[-1] & SampleFlag.SAVED_MODEL
+
+
+def test_a_daemon_restart_in_motion_with_a_state_file(adis_noise_dps: npt.NDArray[np.float64], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from gyrod.replay.csvlog import write_csv_log
+
+    n = 16_000
+    t = t_axis_s(n)
+    truth = bout_truth(t, 100.0, 200.0)
+    rate = adis_noise_dps[:n] + truth[:, None]
+    cut = int(140 * RATE_HZ)
+    logs = []
+    for name, sl in (("a", slice(0, cut)), ("b", slice(cut, n))):
+        path = tmp_path / f"{name}.csv"
+        write_csv_log(path, block_of(t[sl], rate[sl]))
+        logs.append(path)
+    state = tmp_path / "state" / "gyrod.json"
+    state.parent.mkdir()
+    summaries = []
+    for i, log in enumerate(logs):
+        out_csv = tmp_path / f"out{i}.csv"
+        code = main(["--replay", str(log), "--speed", "max", "--summary-json", "--status", "off",
+                     "--state-file", str(state), "--out", f"csv:{out_csv}"])
+        captured = capsys.readouterr()
+        assert code == 0, captured.err
+        summaries.append(json.loads(captured.out.strip().splitlines()[-1]))
+        assert state.is_file()
+    assert summaries[0]["warmup"]["source"] == "fresh"
+    assert summaries[1]["warmup"]["source"] == "saved" and summaries[1]["pipeline"]["warmup_samples"] == 0
+    got = np.genfromtxt(tmp_path / "out1.csv", delimiter=",", names=True)
+    assert int(got["t_us"][0]) == 140_000_000
+    assert int(got["flags"][0]) & SampleFlag.SAVED_MODEL
+    sel = got["t_us"] < 145e6
+    tr = truth[(got["t_us"][sel] // 10_000).astype(np.int64)]
+    for axis in "xyz":
+        y = np.rad2deg(got[f"{axis}_rad_s"][sel])
+        g = float(y @ tr / (tr @ tr))
+        assert abs(g - 1.0) <= 0.05, (axis, g)
+
+
+# -- 4. the PX4 log moves first ---------------------------------------------------------------------
+def test_px4_ulog_identification_excludes_the_motion_at_its_start() -> None:
+    from gyrod.replay import open_log
+
+    path = shared_file("px4_ulog/sample.ulg")
+    blocks = list(open_log(str(path), block_size=4096))
+    whole = SampleBlock.concat(blocks)
+    t0 = int(whole.t_us[0])
+    # an independent look at the data: the last 1 s window whose std is 10x the median window's
+    secs = ((whole.t_us - t0) // 1_000_000).astype(np.int64)
+    stds = np.array([whole.rate_rad_s[secs == k].std(axis=0).max() for k in range(int(secs.max()))])
+    moving = np.flatnonzero(stds > 10 * np.median(stds))
+    assert moving.size and moving.max() < 15  # the log's known shape: motion in its first seconds
+    motion_end_us = t0 + (int(moving.max()) + 1) * 1_000_000
+    for warmup_s in (60.0, 20.0):  # the default, and the shorter warm-up a user may give
+        p = Pipeline(PipelineSettings(warmup_s=warmup_s))
+        for b in blocks:
+            p.process(b)
+        assert p.state is PipelineState.ACTIVE, p.finish()
+        assert p.last_window is not None and p.last_stretch is not None
+        assert int(p.last_window[0].min()) >= motion_end_us
+        assert p.counters.warmup_motion >= 1
+
+
+# -- 5. a ~1 Hz log with irregular intervals --------------------------------------------------------
+def irregular_low_rate(adis_noise_dps: npt.NDArray[np.float64], duration_s: float,
+                       seed: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Times (s) 0.5-3.8 s apart over ``duration_s`` and the real noise sampled at them
+    (a telemetry stream's snapshots of the 100 Hz sensor), deg/s."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.5, 3.8, int(duration_s)))
+    t = t[t < duration_s]
+    idx = np.rint(t * RATE_HZ).astype(np.int64) % adis_noise_dps.shape[0]
+    return t, adis_noise_dps[idx].copy()
+
+
+@pytest.mark.parametrize("block", [1, 4096])
+def test_a_low_rate_irregular_log_gives_output_from_the_end_of_its_warmup(
+        adis_noise_dps: npt.NDArray[np.float64], block: int) -> None:
+    t, rate = irregular_low_rate(adis_noise_dps, 1200.0, seed=3)
+    truth = np.where((t >= 600) & (t < 700), 20.0, 0.0)
+    rate[:, 2] += truth
+    p = Pipeline(PipelineSettings())
+    out = feed(p, block_of(t, rate), size=block)
+    assert out is not None, p.finish()
+    c = p.counters
+    assert c.warmup_samples + c.samples_out == len(t)
+    # the warm-up ends at the first sample where the still stretch covers 60 s AND holds 64
+    # samples (within one 8-sample segment), not at the end of the block
+    ready = int(max(np.flatnonzero(t - t[0] >= 60.0)[0], 64))
+    assert ready <= c.warmup_samples <= ready + 8
+    assert out.t_us[0] == np.rint(t[c.warmup_samples] * 1e6)
+    sel = (out.t_us >= 610e6) & (out.t_us < 700e6)
+    assert abs(np.rad2deg(out.rate_rad_s[sel, 2]).mean() / 20.0 - 1.0) <= 0.05
+
+
+def test_a_low_rate_log_too_short_to_warm_up_says_so_in_one_line(
+        adis_noise_dps: npt.NDArray[np.float64], caplog: pytest.LogCaptureFixture) -> None:
+    t, rate = irregular_low_rate(adis_noise_dps, 100.0, seed=4)  # ~45 samples: fewer than 64
+    p = Pipeline(PipelineSettings())
+    with caplog.at_level(logging.INFO, logger="gyrod.pipeline"):
+        assert feed(p, block_of(t, rate), size=4096) is None
+        reason = p.finish()
+        p.finish()  # said once only
+    assert reason is not None and "too few samples" in reason and f"{len(t)} in" in reason
+    lines = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert [r.getMessage() for r in lines] == [reason]
+    assert p.state is PipelineState.WARMUP and p.counters.warmup_samples == len(t)
+
+
+# -- 6. identification at the exact sample -------------------------------------------------------------
+def test_warmup_identifies_at_the_same_sample_whatever_the_block_size(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    n = 9_000
+    t = t_axis_s(n)
+    rate = adis_noise_dps[:n].copy()
+    rate[(t >= 17.3) & (t < 25), 0] += 8.0  # motion ends a 17.3 s stretch, then a full warm-up
+    b = block_of(t, rate)
+    outs = []
+    for size in (1, 7, 4096):
+        # refits at once (not on a thread), so the provisional model's verified refit also
+        # lands at its exact sample
+        p = Pipeline(PipelineSettings(warmup_s=30.0, refit_s=1e9, refit_in_thread=False))
+        out = feed(p, b, size=size)
+        assert out is not None and p.counters.models_verified == 1
+        outs.append((p.counters.warmup_samples, out))
+    (w0, o0), *rest = outs
+    assert w0 == 1800  # 17 complete 1 s segments, then the moving segment [17 s, 18 s)
+    for w, o in rest:
+        assert w == w0
+        np.testing.assert_array_equal(o.t_us, o0.t_us)
+        np.testing.assert_array_equal(o.rate_rad_s, o0.rate_rad_s)
+        np.testing.assert_array_equal(o.flags, o0.flags)
+
+
+# -- 7. never still ------------------------------------------------------------------------------------
+def test_a_never_still_replay_says_why_once_and_in_the_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                caplog: pytest.LogCaptureFixture) -> None:
+    from gyrod.replay.csvlog import write_csv_log
+
+    rng = np.random.default_rng(7)
+    n = 30_000
+    t = t_axis_s(n)
+    rate = rng.normal(0.0, 0.3, (n, 3))
+    # a vehicle that never stops: a new slow turn rate every 2 s
+    rate += np.repeat(rng.uniform(-20, 20, (n // 200, 3)), 200, axis=0)
+    path = tmp_path / "moving.csv"
+    write_csv_log(path, block_of(t, rate))
+    with caplog.at_level(logging.INFO):
+        code = main(["--replay", str(path), "--speed", "max", "--summary-json", "--status", "off",
+                     "--out", f"csv:{tmp_path / 'o.csv'}"])
+    captured = capsys.readouterr()
+    assert code == 0
+    s = json.loads(captured.out.strip().splitlines()[-1])
+    w = s["warmup"]
+    assert w["state"] == "warmup" and w["source"] == "none"
+    assert w["reason"] is not None and "never still" in w["reason"] and "longest still stretch" in w["reason"]
+    assert s["pipeline"]["samples_out"] == 0 and s["pipeline"]["warmup_samples"] == n
+    said = [r.getMessage() for r in caplog.records if "did not complete" in r.getMessage()]
+    assert said == [w["reason"]]
+
+
+def test_a_live_warmup_that_cannot_complete_says_so_after_three_warmups(caplog: pytest.LogCaptureFixture) -> None:
+    rng = np.random.default_rng(8)
+    n = 20_000
+    t = t_axis_s(n)
+    rate = rng.normal(0.0, 0.3, (n, 3)) + np.repeat(rng.uniform(-20, 20, (n // 200, 3)), 200, axis=0)
+    p = Pipeline(PipelineSettings(warmup_s=60.0))
+    b = block_of(t, rate)
+    with caplog.at_level(logging.WARNING, logger="gyrod.pipeline"):
+        feed(p, b.slice(0, 17_900))
+        assert p.warmup_reason is None  # 179 s < 3 x 60 s
+        feed(p, b.slice(17_900, n))
+    assert p.warmup_reason is not None and "never still" in p.warmup_reason
+    assert sum("warm-up did not complete" in r.getMessage() for r in caplog.records) == 1
+    notices = p.pop_notices()
+    assert [x.text for x in notices if "did not complete" in x.text] == [p.warmup_reason]
+
+
+# -- 9 (pipeline half). mismatching saved states are ignored ----------------------------------------
+def _saved_state(adis_noise_dps: npt.NDArray[np.float64], **kw: object) -> dict:
+    n = 3000
+    p = Pipeline(PipelineSettings(warmup_s=20.0, **kw))  # type: ignore[arg-type]
+    feed(p, block_of(t_axis_s(n), adis_noise_dps[:n]))
+    state = p.export_state()
+    assert state is not None
+    return state
+
+
+@pytest.mark.parametrize("what", ["method", "sensor", "format"])
+def test_a_saved_state_that_does_not_match_is_ignored_with_one_line(
+        adis_noise_dps: npt.NDArray[np.float64], caplog: pytest.LogCaptureFixture, what: str) -> None:
+    state = _saved_state(adis_noise_dps)
+    settings = PipelineSettings(warmup_s=20.0)
+    if what == "method":
+        settings = PipelineSettings(warmup_s=20.0, method="ms-fakf")
+    elif what == "sensor":
+        settings = PipelineSettings(warmup_s=20.0, sensor="adis16405")
+    else:
+        state["version"] = 99
+    with caplog.at_level(logging.WARNING, logger="gyrod.pipeline"):
+        p = Pipeline(settings, saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+    msgs = [r.getMessage() for r in caplog.records]
+    assert len(msgs) == 1 and msgs[0].startswith("saved state ignored") and "warming up fresh" in msgs[0]
+
+
+def test_a_saved_state_at_another_rate_is_ignored_once_the_input_shows_its_rate(
+        adis_noise_dps: npt.NDArray[np.float64], caplog: pytest.LogCaptureFixture) -> None:
+    state = _saved_state(adis_noise_dps)
+    n = 3000
+    t = np.arange(n) / 50.0  # the same sensor at 50 Hz
+    p = Pipeline(PipelineSettings(warmup_s=20.0), saved=state)
+    with caplog.at_level(logging.WARNING, logger="gyrod.pipeline"):
+        out = feed(p, block_of(t, adis_noise_dps[:n]))
+    assert p.counters.saved_state_rejected == 1 and p.counters.rewarmups == 1
+    assert any("the input runs at 50 Hz" in r.getMessage() for r in caplog.records)
+    assert p.state is PipelineState.ACTIVE and p.model_source is ModelSource.FRESH  # warmed up fresh
+    assert out is not None and abs(p.rate_hz - 50.0) < 0.01
+
+
+def test_a_saved_state_with_broken_axes_is_ignored(adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    state = _saved_state(adis_noise_dps)
+    state["axes"][1]["state"] = [1.0, 2.0]
+    p = Pipeline(PipelineSettings(warmup_s=20.0), saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+
+
+def test_csv_round_trip_of_the_flags(tmp_path: Path, adis_noise_dps: npt.NDArray[np.float64],
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """STILL_X/Y/Z in the CSV agree with the output being exactly 0 on that axis."""
+    from gyrod.replay.csvlog import write_csv_log
+
+    n = 9000
+    t = t_axis_s(n)
+    rate = adis_noise_dps[:n].copy()
+    rate[(t >= 50) & (t < 60), 2] += 5.0
+    log_path = tmp_path / "l.csv"
+    write_csv_log(log_path, block_of(t, rate))
+    out_csv = tmp_path / "o.csv"
+    code = main(["--replay", str(log_path), "--speed", "max", "--status", "off", "--warmup-s", "20",
+                 "--out", f"csv:{out_csv}"])
+    capsys.readouterr()
+    assert code == 0
+    got = np.genfromtxt(out_csv, delimiter=",", names=True)
+    flags = got["flags"].astype(np.int64)
+    for a, axis in enumerate("xyz"):
+        still = (flags & int(SampleFlag.still(a))) != 0
+        assert still.any() and (~still).any() if axis == "z" else still.any()
+        assert (got[f"{axis}_rad_s"][still] == 0.0).all()  # ms-rate without a vibration line
+    t_us = got["t_us"]
+    still_z = (flags & int(SampleFlag.STILL_Z)) != 0
+    assert still_z[t_us < 50e6].all()  # still before the turn
+    assert not still_z[(t_us >= 50.5e6) & (t_us < 60e6)].any()  # moving in it
+    assert not (flags & int(SampleFlag.SAVED_MODEL)).any()
+    assert load_csv_log(log_path).samples.t_us.shape[0] == n
