@@ -102,17 +102,24 @@ def test_gap_is_counted_and_predicted_across_not_filled() -> None:
     assert len(out) == 3000 - 1000 - 20
 
 
-def test_long_gap_restarts_warmup() -> None:
+def test_long_gap_keeps_the_model_and_restarts_the_filters() -> None:
     a = static_block(2000, 4)
     b = static_block(2000, 5, t0_us=int(a.t_us[-1]) + 30_000_000)
     p = Pipeline(settings(long_gap_s=5.0))
     run(p, a)
     assert p.state is PipelineState.ACTIVE
+    models = [m.model for m in p.methods]
     out = p.process(b.slice(0, 500))
-    assert out is None and p.state is PipelineState.WARMUP
-    assert p.counters.rewarmups == 1
-    run(p, b.slice(500, 2000))
-    assert p.state is PipelineState.ACTIVE
+    assert out is not None and p.state is PipelineState.ACTIVE  # no re-warm-up: output right after the gap
+    np.testing.assert_array_equal(out.t_us, b.t_us[:500])
+    assert out.flags[0] & SampleFlag.GAP_BEFORE and not (out.flags[1:] & SampleFlag.GAP_BEFORE).any()
+    assert [m.model for m in p.methods] == models
+    c = p.counters
+    assert (c.rewarmups, c.restarts_after_gap, c.gaps) == (0, 1, 1)
+    # the filters restarted: each axis continues as a fresh filter on the same model
+    ref = make_method("ms-fakf", a.rate_rad_s[:1000, 0], RATE_HZ)
+    direct = ref.process(b.rate_rad_s[:500, 0], np.ones(500, np.bool_))
+    np.testing.assert_allclose(out.rate_rad_s[:, 0], direct.rate_rad_s, rtol=0, atol=1e-15)
 
 
 def test_time_reset_re_anchors() -> None:
@@ -174,26 +181,24 @@ def test_a_refit_that_raises_is_counted_and_the_model_stays(monkeypatch: pytest.
     assert len(out) == 4500  # every later block still filtered
 
 
-def test_a_refit_of_the_old_filters_never_lands_after_a_rewarmup(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_refit_started_before_a_clock_restart_never_lands(monkeypatch: pytest.MonkeyPatch) -> None:
     import threading
 
-    a = static_block(2500, 14)
-    b = static_block(1500, 15, t0_us=int(a.t_us[-1]) + 30_000_000)  # re-warm-up + 5 s: no refit of its own
-    p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048, long_gap_s=5.0))
+    a = static_block(2500, 14, t0_us=10_000_000_000)
+    b = static_block(1500, 15, t0_us=0)  # the source rebooted: its clock starts again
+    p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048, reset_after=50))
     release = threading.Event()
     try:
         run(p, a.slice(0, 1100), chunk=100)
         assert p.state is PipelineState.ACTIVE
-        old = p.methods
-        for m in old:
+        for m in p.methods:
             real = m.fit
             monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
         run(p, a.slice(1100, 2500), chunk=100)  # a refit starts and blocks on `release`
         stale = p._pending
         assert stale is not None, p.counters
-        run(p, b, chunk=100)  # a long gap: warm up again, new filters
-        assert p.methods is not old and p.counters.rewarmups == 1
-        refits = p.counters.refits
+        run(p, b, chunk=100)  # re-anchored: same model, new clock
+        assert p.counters.time_resets == 1 and p.state is PipelineState.ACTIVE
         release.set()
         stale.result(timeout=30)  # the stale fit has finished on the worker thread
         run(p, static_block(200, 16, t0_us=int(b.t_us[-1]) + PERIOD_US), chunk=100)
@@ -201,8 +206,8 @@ def test_a_refit_of_the_old_filters_never_lands_after_a_rewarmup(monkeypatch: py
     finally:
         release.set()
         p.close()
-    assert refits == 0 and p.counters.refits == 0  # the stale result was dropped, not swapped in
-    assert p.last_window is not None and int(p.last_window[0].min()) >= int(b.t_us[0])
+    assert p.counters.refits == 0  # the stale result (a window on the old clock) was dropped
+    assert p.last_window is not None and int(p.last_window[0].max()) < 10_000_000_000 + 10_000_000
 
 
 def test_refit_skipped_while_moving() -> None:

@@ -1,0 +1,82 @@
+"""``AxisMethod.restart``: forget the dynamic state, keep the model and the bias."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gyrod.estimators.baselines import make_butterworth, make_pt1
+from gyrod.estimators.filtering import AxisOutput
+from gyrod.estimators.identify import stationary_p
+from gyrod.estimators.methods import make_method
+
+RATE_HZ = 100.0
+
+
+def window(seed: int, n: int = 3000, bias: float = 0.007) -> np.ndarray:
+    return bias + np.random.default_rng(seed).normal(0.0, 0.006, n)
+
+
+@pytest.mark.parametrize("name", ["ar-skf", "ms-fakf"])
+def test_kalman_restart_is_a_fresh_filter_on_the_same_model(name: str) -> None:
+    w = window(1)
+    m = make_method(name, w, RATE_HZ)
+    fresh = make_method(name, w, RATE_HZ)
+    ones = np.ones(500, np.bool_)
+    m.process(window(2, 500) + 0.05, ones)  # some motion: x, P, the innovation window move
+    model = m.model
+    m.restart()
+    assert m.model is model
+    assert not m.x.any()
+    np.testing.assert_array_equal(m.p, stationary_p(model))
+    z = window(3, 500)
+    np.testing.assert_array_equal(m.process(z, ones).rate_rad_s, fresh.process(z, ones).rate_rad_s)
+
+
+@pytest.mark.parametrize("factory", [make_pt1, make_butterworth])
+def test_a_low_pass_restarted_in_motion_passes_the_rate_at_once(factory: object) -> None:
+    w = window(4)
+    m = factory(w, RATE_HZ, corner_hz=5.0)  # type: ignore[operator]
+    bias = float(np.mean(w))
+    m.process(np.full(200, bias), np.ones(200, np.bool_))  # at rest: the filter holds 0
+    m.restart()
+    out = m.process(np.full(50, bias + 0.1), np.ones(50, np.bool_))  # 0.1 rad/s from the first sample
+    np.testing.assert_allclose(out.rate_rad_s, 0.1, rtol=1e-12)
+    np.testing.assert_allclose(out.bias_rad_s, bias)
+    # without the restart the same input ramps up from 0 (the filter's memory)
+    m2 = factory(w, RATE_HZ, corner_hz=5.0)  # type: ignore[operator]
+    m2.process(np.full(200, bias), np.ones(200, np.bool_))
+    assert m2.process(np.full(50, bias + 0.1), np.ones(50, np.bool_)).rate_rad_s[0] < 0.05
+
+
+def test_a_restart_keeps_a_pending_bias_slew_as_its_target() -> None:
+    m = make_pt1(window(5), RATE_HZ, corner_hz=5.0)
+    m.swap(0.02)
+    m.restart()
+    out = m.process(np.full(10, 0.02), np.ones(10, np.bool_))
+    np.testing.assert_allclose(out.bias_rad_s, 0.02)
+    np.testing.assert_allclose(out.rate_rad_s, 0.0, atol=1e-15)
+
+
+def test_pt1_corner_is_checked_against_the_rate() -> None:
+    with pytest.raises(ValueError, match="below the Nyquist rate of 10 Hz"):
+        make_pt1(window(6), 10.0, corner_hz=5.0)
+
+
+def test_bias_removal_and_ms_rate_restart_keep_the_bias() -> None:
+    w = window(7)
+    for name in ("none", "ms-rate"):
+        m = make_method(name, w, RATE_HZ)
+        m.process(window(8, 1000), np.ones(1000, np.bool_))
+        before = m.process(np.full(1, 0.007), np.ones(1, np.bool_)).bias_rad_s[-1]
+        m.restart()
+        after = m.process(np.full(1, 0.007), np.ones(1, np.bool_)).bias_rad_s[-1]
+        assert after == pytest.approx(before, abs=1e-6)
+
+
+def test_axis_output_vib_hz_defaults_to_zeros_and_concatenates() -> None:
+    e = np.ones(3)
+    a = AxisOutput(e, e, e, e, e, np.zeros(3, np.bool_))
+    assert a.vib_hz is not None and a.vib_hz.tolist() == [0.0, 0.0, 0.0]
+    b = AxisOutput(e, e, e, e, e, np.zeros(3, np.bool_), np.full(3, 12.5))
+    assert AxisOutput.concat([a, b]).vib_hz_array.tolist() == [0, 0, 0, 12.5, 12.5, 12.5]
