@@ -81,11 +81,11 @@ def test_motion_inside_the_warmup_is_not_identified_as_noise(adis_noise_dps: npt
     p = Pipeline(PipelineSettings())
     out = feed(p, block_of(t, rate), size=4096)
     assert out is not None
-    assert p.counters.warmup_motion >= 1
-    assert p.last_stretch is not None and p.last_stretch.t1_us <= 20_000_000
-    # the turn at 300 s comes through at gain 1 (today: 0.00, the warm-up took the first turn as noise)
+    # the turn at 300 s comes through at gain 1 (before issue 9: 0.00, the warm-up took the first turn as noise)
     g = gain(out, truth, 295.0, 335.0, 0)
     assert abs(g - 1.0) <= 0.05, g
+    assert p.counters.warmup_motion >= 1
+    assert p.last_stretch is not None and p.last_stretch.t1_us <= 20_000_000
     # and the output before the identification is nothing: no sample before 20 s is output
     assert int(out.t_us[0]) >= 20_000_000
 
@@ -113,14 +113,14 @@ def test_an_outage_in_motion_keeps_the_model_and_tracks_right_after(
     p = Pipeline(PipelineSettings())
     out = feed(p, block_of(t[keep], rate[keep]))
     assert out is not None
-    c = p.counters
-    assert c.restarts_after_gap == 1 and c.rewarmups == 0 and p.state is PipelineState.ACTIVE
     first = int(np.flatnonzero(out.t_us >= 150_000_000)[0])
     assert int(out.t_us[first]) == 150_000_000  # the sample after the gap is output: no re-warm-up
-    assert out.flags[first] & SampleFlag.GAP_BEFORE
     for axis in range(3):
         g = gain(out, truth, 150.0, 155.0, axis)
         assert abs(g - 1.0) <= 0.05, (axis, g)
+    assert out.flags[first] & SampleFlag.GAP_BEFORE
+    c = p.counters
+    assert c.restarts_after_gap == 1 and c.rewarmups == 0 and p.state is PipelineState.ACTIVE
 
 
 # -- 3. a restart in motion ------------------------------------------------------------------------
@@ -210,9 +210,9 @@ def test_px4_ulog_identification_excludes_the_motion_at_its_start() -> None:
         for b in blocks:
             p.process(b)
         assert p.state is PipelineState.ACTIVE, p.finish()
-        assert p.last_window is not None and p.last_stretch is not None
-        assert int(p.last_window[0].min()) >= motion_end_us
-        assert p.counters.warmup_motion >= 1
+        assert p.last_window is not None
+        assert int(p.last_window[0].min()) >= motion_end_us, (warmup_s, (p.last_window[0].min() - t0) / 1e6)
+        assert p.last_stretch is not None and p.counters.warmup_motion >= 1
 
 
 # -- 5. a ~1 Hz log with irregular intervals --------------------------------------------------------
