@@ -42,15 +42,17 @@ def write_state(path: str, state: dict[str, Any]) -> None:
     d = p.parent if str(p.parent) else Path(".")
     data = json.dumps(state, allow_nan=True, separators=(",", ":")).encode()
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
+    done = False
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        done = True
+    finally:
+        if not done:  # whatever went wrong, no temporary is left behind
+            Path(tmp).unlink(missing_ok=True)
     try:
         dfd = os.open(d, os.O_RDONLY)
     except OSError:

@@ -133,11 +133,12 @@ def test_serial_unplug_replug_20_cycles(tmp_path: Path) -> None:
         ready, t_next = board.plug()
         long_resume = gs.first_imu_at_or_after(t_next, 5.0)
         assert long_resume is not None
-        # a jump of sensor time beyond long_gap_s (board clock, no outage): warm-up again
+        # a jump of sensor time beyond long_gap_s (board clock, no outage): the model stays, the
+        # filters restart, output continues with the sample after the jump
         with board.lock:
             board.jump_us = 10_000_000
             t_after_jump = board.k * PERIOD_US + board.jump_us
-        assert gs.first_imu_at_or_after(t_after_jump, 10.0) is not None, "no output after the re-warm-up"
+        assert gs.first_imu_at_or_after(t_after_jump, 10.0) is not None, "no output after the long gap"
         fds_after = fd_count(daemon.pid)
         assert daemon.poll() is None, "daemon exited"
     finally:
@@ -150,7 +151,8 @@ def test_serial_unplug_replug_20_cycles(tmp_path: Path) -> None:
     s = summary_of(out)
     assert s["reconnects"] == 21, err
     p = s["pipeline"]
-    assert p["rewarmups"] == 1  # only the 10 s jump; every outage up to 2.5 s kept the filter
+    # only the 10 s jump restarted the filters (no warm-up again); every outage up to 2.5 s kept them
+    assert p["restarts_after_gap"] == 1 and p["rewarmups"] == 0
     assert p["gaps"] >= 22 and p["time_resets"] == 0
     assert p["not_finite"] == p["duplicates"] == p["out_of_order"] == 0
     assert s["input"]["crc_errors"] == 0
@@ -243,7 +245,7 @@ def test_bad_samples_through_the_daemon_are_counted_flagged_and_kept_from_the_fi
         assert p["saturated"] == 3 and src["saturated"] == 3
         assert p["duplicates"] == 3 and src["duplicates"] == 3
         assert p["out_of_order"] >= 2 + 50  # the two crafted ones and the run before the clock restart
-        assert p["time_resets"] == 1 and p["rewarmups"] == 1
+        assert p["time_resets"] == 1 and p["rewarmups"] == 0  # re-anchored, the model kept
         assert p["gaps"] == 1 and p["samples_missing"] == 300_000 // PERIOD_US  # 0.3 s added to one period
         assert p["not_finite"] == 0 and src["crc_errors"] == 0
     def before(r: Any) -> Any:  # the rows output before the clock restart

@@ -104,3 +104,15 @@ def test_the_daemon_warms_up_fresh_past_a_bad_state_file_and_then_writes_a_good_
     assert saved["method"] == "ms-rate" and saved["sensor"] == "generic"
     assert abs(saved["rate_hz"] - 100.0) < 1e-6 and len(saved["axes"]) == 3
     assert summary["state_file"]["writes"] >= 1 and np.isfinite(saved["t_us"])
+
+
+@pytest.mark.parametrize("flag, value, says", [("--sensor", "mpu6000", "sensor must be one of adxrs300, adis16405, generic"),
+                                               ("--warmup-min-s", "0", "warmup_min_s must be positive")])
+def test_warmup_settings_are_validated_before_anything_opens(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                             flag: str, value: str, says: str) -> None:
+    log = tmp_path / "sim.csv"
+    write_csv_log(log, simulate_adxrs300(5.0, 100.0, seed=2))
+    code = main(["--replay", str(log), flag, value, "--out", f"csv:{tmp_path / 'o.csv'}"])
+    err = capsys.readouterr().err
+    assert code == 2 and says in err
+    assert not (tmp_path / "o.csv").exists()
