@@ -106,8 +106,9 @@ def test_the_daemon_warms_up_fresh_past_a_bad_state_file_and_then_writes_a_good_
     assert summary["state_file"]["writes"] >= 1 and np.isfinite(saved["t_us"])
 
 
-@pytest.mark.parametrize("flag, value, says", [("--sensor", "mpu6000", "sensor must be one of adxrs300, adis16405, generic"),
-                                               ("--warmup-min-s", "0", "warmup_min_s must be positive")])
+@pytest.mark.parametrize("flag, value, says", [
+    ("--sensor", "mpu6000", "sensor must be one of adxrs300, adis16405, generic"),
+    ("--warmup-min-s", "0", "warmup_min_s must be positive")])
 def test_warmup_settings_are_validated_before_anything_opens(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                              flag: str, value: str, says: str) -> None:
     log = tmp_path / "sim.csv"
