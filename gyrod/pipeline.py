@@ -44,6 +44,12 @@ the last good time) is re-anchored the same way (in warm-up: the warm-up starts 
 Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decision judged
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
 ``VIBRATION`` where some axis tracks a vibration line.
+
+Size (~830 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
+refit paths share one state (ring, guard, methods, ``last_t_us``, model source) and hand a
+block to each other at sample-exact split points.  The seam to split along, when it grows
+again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module
+of their own, re-exported here.
 """
 
 from __future__ import annotations
