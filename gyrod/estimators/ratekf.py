@@ -947,6 +947,7 @@ class RateFilter:
         n = z.shape[0]
         out = np.empty((6, n))  # one allocation for the six float outputs
         om = np.empty(n, np.bool_)
+        vib = np.zeros(n)
         if self._lines is None:
             _run_block(z, u, self._st, self._par, out[0], out[1], out[2], out[3], out[4], om, out[5])
         else:
@@ -954,6 +955,9 @@ class RateFilter:
             while i < n:  # the line search runs at fixed sample counts: any block split gives the same output
                 m = min(n - i, self._lines.until_next())
                 j = i + m
+                hz = self._lines.lines_hz(self._st)  # the line set changes only between chunks
+                if hz:
+                    vib[i:j] = hz[0]
                 _run_block(z[i:j], u[i:j], self._st, self._par, out[0, i:j], out[1, i:j], out[2, i:j],
                            out[3, i:j], out[4, i:j], om[i:j], out[5, i:j])
                 # the bias-compensated measurement: motion, lines and noise
@@ -961,7 +965,7 @@ class RateFilter:
                 if self._lines.push(np.where(u[i:j] & np.isfinite(v), v, 0.0)):
                     self._lines.update(self._st)
                 i = j
-        return AxisOutput(out[0], out[1], out[2], out[3], out[4], om)
+        return AxisOutput(out[0], out[1], out[2], out[3], out[4], om, vib)
 
     def skip(self, n_missing: int) -> None:
         """Propagate across ``n_missing`` lost samples (predict only; rest stays rest)."""
