@@ -852,8 +852,8 @@ class RateFilter:
             w, lines = still_lines(w, fs, s)
             psd = noise_psd(w, fft_size(fs, s))
         t = 1.0 / fs
-        for name in ("ref_bandwidth_hz", "vib_bw_hz"):
-            v = getattr(s, name)
+        for name in ("vib_bw_hz",) if line_search_possible(fs, s) else ():
+            v = getattr(s, name)  # ref_bandwidth_hz only scales q_ref: it may exceed Nyquist
             if not 0 < v < 0.5 * fs:
                 raise ValueError(f"{name} = {v:g} Hz must be above 0 and below the Nyquist frequency {0.5 * fs:g} Hz "
                                  f"of a {fs:g} Hz stream")
