@@ -32,7 +32,7 @@ class AxisOutput:
     ``innovation_var``   theoretical innovation variance, (rad/s)^2 (NaN where none).
     ``moving``           the method's rest / motion decision (False for methods without one;
                          meaningful only where the method's ``has_rest_decision`` is True).
-    ``vib_hz``           frequency of the strongest vibration line the method tracks at that
+    ``vib_hz``           frequency of the first-found vibration line the method tracks at that
                          sample, Hz (0 where none).  Optional in the constructor: ``None``
                          (the default) means "no line tracked" and becomes zeros.
     """

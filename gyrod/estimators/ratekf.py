@@ -226,19 +226,25 @@ def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
 
 
 @numba.njit(cache=True)
-def _rest_reset(st: FloatArray) -> None:
-    st[S_MODE] = 0.0
+def _clear_rate_model(st: FloatArray) -> None:
+    """Zero the rate model (x, P) and the bout's counters (hold, quiet, pass-through)."""
     st[S_HOLD] = 0.0
-    st[S_NREST] = 0.0
+    st[S_QUIET] = 0.0
+    st[S_PTC] = 0.0
+    st[S_PT] = 0.0
     for i in range(NX):
         st[S_X + i] = 0.0
     for i in range(NX * NX):
         st[S_P + i] = 0.0
+
+
+@numba.njit(cache=True)
+def _rest_reset(st: FloatArray) -> None:
+    st[S_MODE] = 0.0
+    st[S_NREST] = 0.0
+    _clear_rate_model(st)
     for j in range(N_SCALES):
         st[S_E0 + j] = 0.0
-    st[S_QUIET] = 0.0
-    st[S_PTC] = 0.0
-    st[S_PT] = 0.0
 
 
 @numba.njit(cache=True)
@@ -248,14 +254,7 @@ def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
     at a long scale is not forgotten, while the transient's own area does not start a new
     bout a moment later."""
     st[S_MODE] = 0.0
-    st[S_HOLD] = 0.0
-    st[S_QUIET] = 0.0
-    st[S_PTC] = 0.0
-    st[S_PT] = 0.0
-    for i in range(NX):
-        st[S_X + i] = 0.0
-    for i in range(NX * NX):
-        st[S_P + i] = 0.0
+    _clear_rate_model(st)
     for j in range(N_SCALES):
         lim = par[P_QCLAMP] * par[P_SIG0 + j]
         st[S_E0 + j] = min(max(st[S_E0 + j], -lim), lim)
@@ -267,20 +266,13 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     n = int(par[P_ORDER])
     st[S_MODE] = 1.0
     st[S_LAM] = par[P_LAMENTRY]
-    for i in range(NX * NX):
-        st[S_P + i] = 0.0
-    for i in range(NX):
-        st[S_X + i] = 0.0
+    _clear_rate_model(st)
     st[S_X] = y
     for i in range(n):
         for j in range(n):
             st[S_P + i * NX + j] = par[P_P0 + i * NX + j]
     st[S_M] = 0.0
     st[S_V] = 1.0
-    st[S_HOLD] = 0.0
-    st[S_QUIET] = 0.0
-    st[S_PTC] = 0.0
-    st[S_PT] = 0.0
 
 
 @numba.njit(cache=True)
@@ -309,7 +301,7 @@ def _run_block(
         ok = usable[k] and math.isfinite(z[k])
         nu = math.nan
         sv = math.nan
-        # ---- vibration lines: rotate each phasor, update on what the rate model does not explain
+        # ---- vibration lines (eq. 12): rotate each phasor, update on z - b - the other lines
         line = 0.0
         nlines = 0
         for li in range(MAX_LINES):
@@ -624,6 +616,38 @@ def _welch(x: FloatArray, n: int) -> FloatArray | None:
     return (np.abs(np.fft.rfft((x - np.mean(x))[idx] * win, axis=1)) ** 2).mean(axis=0)
 
 
+def _line_peaks(pw: FloatArray, kmin: int, n_fft: int, thresh: float, min_amp_rad_s: float,
+                ref_psd: FloatArray | None = None) -> list[tuple[float, float, float, int]]:
+    """The line criterion shared by the still window and the live search: every local maximum
+    k >= kmin of the power spectrum ``pw`` (Hann, ``n_fft`` points) holding ``thresh`` x the
+    median of its +-12-bin neighbourhood (+-2 bins left out) and, where given, ``thresh`` x
+    the reference noise spectrum, with a sine amplitude of at least ``min_amp_rad_s``.
+    Returns (fractional bin by parabolic interpolation of log power, power / local median,
+    amplitude rad/s, bin), in frequency order."""
+    nb = pw.shape[0]
+    found = []
+    for k in range(kmin, nb - 2):
+        if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
+            continue
+        a = max(1, k - 12)
+        around = np.concatenate([pw[a : max(a, k - 2)], pw[k + 3 : min(nb, k + 13)]])
+        if around.size < 6:
+            continue
+        med = float(np.median(around))
+        if med <= 0 or pw[k] < thresh * med:
+            continue
+        if ref_psd is not None and pw[k] < thresh * ref_psd[k]:
+            continue  # a hump of the sensor's own noise spectrum (identified at rest), not a line
+        amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (n_fft * 1.22)  # sine amplitude, Hann
+        if amp < min_amp_rad_s:
+            continue
+        la, lb, lc = (float(np.log(pw[i] + 1e-300)) for i in (k - 1, k, k + 1))
+        den = la - 2 * lb + lc
+        off = 0.5 * (la - lc) / den if den != 0 else 0.0
+        found.append((k + min(max(off, -0.5), 0.5), float(pw[k] / med), amp, k))
+    return found
+
+
 def still_lines(w: FloatArray, rate_hz: float, s: RateFilterSettings
                 ) -> tuple[FloatArray, list[tuple[float, float, float]]]:
     """Vibration lines in a still window and the window with them removed.
@@ -639,16 +663,7 @@ def still_lines(w: FloatArray, rate_hz: float, s: RateFilterSettings
     if pw is None:
         return w, []
     kmin = max(3, int(math.ceil(s.vib_min_hz * n / rate_hz)))
-    found = []
-    for k in range(kmin, pw.shape[0] - 2):
-        if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
-            continue
-        nb = np.concatenate([pw[max(1, k - 12) : max(1, k - 2)], pw[k + 3 : k + 13]])
-        if nb.size < 6 or pw[k] < s.vib_detect * float(np.median(nb)):
-            continue
-        amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (n * 1.22)
-        if amp >= s.vib_min_dps * RAD_PER_DEG:
-            found.append((amp, k))
+    found = [(amp, k) for _, _, amp, k in _line_peaks(pw, kmin, n, s.vib_detect, s.vib_min_dps * RAD_PER_DEG)]
     found.sort(reverse=True)
     t = np.arange(w.size, dtype=np.float64)
     x = w.copy()
@@ -678,12 +693,11 @@ def noise_psd(w: FloatArray, n: int) -> FloatArray | None:
 
 
 class LineSearch:
-    """Finds vibration lines in what the rate model leaves unexplained (a Hann-windowed FFT of
+    """Finds vibration lines in the bias-compensated measurement z - b (a Hann-windowed FFT of
     the last ``n_fft`` samples every ``n_fft / 2`` samples) and hands them to the kernel's line
-    trackers.  A line is a local maximum of the power spectrum at or above ``vib_min_hz``
-    holding ``vib_detect`` times the median power of its neighbourhood, seen in
-    ``vib_confirm`` searches in a row within two bins; it is dropped after ``vib_drop``
-    searches in a row without a peak of ``vib_keep`` times the median there."""
+    trackers.  A line meets :func:`_line_peaks` with ``vib_detect`` (against the still window's
+    noise spectrum too) in ``vib_confirm`` searches in a row within two bins; it is dropped
+    after ``vib_drop`` searches in a row without a peak meeting ``vib_keep`` there."""
 
     def __init__(self, rate_hz: float, s: RateFilterSettings, r: float) -> None:
         self.fs = rate_hz
@@ -717,31 +731,9 @@ class LineSearch:
 
     def _peaks(self, thresh: float) -> list[tuple[float, float]]:
         """(fractional bin, power / local median) of every qualifying peak, strongest first."""
-        x = self.buf - self.buf.mean()
-        pw = np.abs(np.fft.rfft(x * self.win)) ** 2
-        nb = pw.shape[0]
-        k1 = nb - 2
-        found = []
-        lo_all = self.kmin
-        for k in range(lo_all, k1):
-            if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
-                continue
-            a, b = max(1, k - 12), min(nb, k + 13)
-            nb_pw = np.concatenate([pw[a : max(a, k - 2)], pw[k + 3 : b]])
-            if nb_pw.size < 6:
-                continue
-            med = float(np.median(nb_pw))
-            if med <= 0 or pw[k] < thresh * med:
-                continue
-            if self.noise_psd is not None and pw[k] < thresh * self.noise_psd[k]:
-                continue  # a hump of the sensor's own noise spectrum (identified at rest), not a line
-            la, lb, lc = np.log(pw[k - 1] + 1e-300), np.log(pw[k] + 1e-300), np.log(pw[k + 1] + 1e-300)
-            den = la - 2 * lb + lc
-            off = 0.5 * (la - lc) / den if den != 0 else 0.0
-            amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (self.n_fft * 1.22)  # sine amplitude, Hann
-            if amp < self.s.vib_min_dps * RAD_PER_DEG:
-                continue
-            found.append((k + float(np.clip(off, -0.5, 0.5)), float(pw[k] / med)))
+        pw = np.abs(np.fft.rfft((self.buf - self.buf.mean()) * self.win)) ** 2
+        found = [(b, q) for b, q, _, _ in _line_peaks(pw, self.kmin, self.n_fft, thresh,
+                                                        self.s.vib_min_dps * RAD_PER_DEG, self.noise_psd)]
         found.sort(key=lambda t: -t[1])
         return found
 
