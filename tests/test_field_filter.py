@@ -167,3 +167,16 @@ def test_every_corner_validated_against_the_rate(noise_dps: np.ndarray) -> None:
         make_rate_filter(z, FS, level_hz=60.0)
     with pytest.raises(ValueError, match="Nyquist"):
         make_rate_filter(z, FS, vib_bw_hz=80.0)
+
+
+def test_from_state_continues_bit_exactly_without_identifying(noise_dps: np.ndarray) -> None:
+    z = (noise_dps[:, 0] + _line(8.0)) * D2R
+    u = np.ones(N, bool)
+    m = make_rate_filter(z[:N0], FS)
+    m.process(z[:20000], u[:20000])
+    from gyrod.estimators.ratekf import RateFilter
+
+    restored = RateFilter.from_state(json.loads(json.dumps(m.get_state())))
+    assert np.array_equal(restored.process(z[20000:], u[20000:]).rate_rad_s, m.process(z[20000:], u[20000:]).rate_rad_s)
+    with pytest.raises(ValueError):
+        RateFilter.from_state({"name": "ms-fakf"})

@@ -25,9 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gyrod evaluate",
         description="Score every method on real static gyro noise plus synthetic true rates.",
     )
-    p.add_argument("--noise", metavar="LOG", default=None,
-                   help="static noise log (CSV, bias included); default: the ADIS16405 run in "
-                        "../shared/data (or $GYROD_SHARED_DATA)")
+    p.add_argument("--noise", metavar="LOG", nargs="+", default=None,
+                   help="static noise log(s), any type gyrod reads (bias included); several logs are scored "
+                        "one after the other (e.g. runs not used for tuning); default: the ADIS16405 run 1 "
+                        "in ../shared/data (or $GYROD_SHARED_DATA)")
     p.add_argument("--axis", choices=[*AXES, "all"], default="x", help="noise axis (default x)")
     p.add_argument("--part", choices=["tune", "heldout", "all"], default="heldout",
                    help="which half of the noise record (ms-rate was tuned on the first half of "
@@ -41,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--field", action="store_true",
                    help="the scenarios outside the lab protocol: knocks, vibration lines 5-45 Hz, vibration "
-                        "from power-on, broadband vibration")
+                        "from power-on, broadband vibration, and through the whole pipeline: motion inside the "
+                        "warm-up, a 25 s still start, an outage and a restart (saved state) in motion")
     p.add_argument("--plot", metavar="DIR", default=None, help="write one PNG per scenario")
     return p
 
@@ -95,7 +97,23 @@ def _plot(results: list[ev.Result], summary: dict[str, Any], scenarios: list[str
 
 
 def run(args: argparse.Namespace) -> int:
-    noise, rate_hz, source = ev.load_noise(args.noise)
+    logs = args.noise or [None]
+    if args.json:
+        outs = [_run_one(args, log) for log in logs]
+        out(json.dumps(_clean(outs[0] if len(outs) == 1 else outs)))
+        return 0
+    for i, log in enumerate(logs):
+        if i:
+            out("")
+        _run_one(args, log)
+    return 0
+
+
+def _run_one(args: argparse.Namespace, log: str | None) -> dict[str, Any]:
+    """Score one noise log; prints the tables (unless --json) and returns the JSON record."""
+    from gyrod.lab import field_eval as fe
+
+    noise, rate_hz, source = ev.load_noise(log)
     noise = ev.split_noise(noise, args.part)
     axes = list(AXES) if args.axis == "all" else [args.axis]
     scenarios = args.scenario or list(ev.FIELD_SCENARIOS if args.field else ev.SCENARIOS)
@@ -111,12 +129,15 @@ def run(args: argparse.Namespace) -> int:
     summary = ev.summarize(results)
     floor = ev.slow_turn_floor(noise, rate_hz, axes)
     plots = _plot(results, summary, scenarios, Path(args.plot)) if args.plot else []
+    field: dict[str, Any] = {}
+    if args.field and not args.scenario:
+        with Progress("pipeline scenarios", len(fe.PIPELINE_SCENARIOS) * len(fe.PIPELINE_METHODS),
+                      enabled=not args.json) as bar:
+            field = fe.evaluate_field(noise, rate_hz, list(fe.PIPELINE_SCENARIOS), progress=bar.update)
+    record = {"noise": source, "part": args.part, "axes": axes, "rate_hz": rate_hz, "scored_s": args.scored_s,
+              "summary": summary, "slow_turn": floor, "pipeline": field, "plots": plots, "notes": notes}
     if args.json:
-        out(json.dumps(_clean({"noise": source, "part": args.part, "axes": axes,
-                               "rate_hz": rate_hz, "scored_s": args.scored_s,
-                               "summary": summary, "slow_turn": floor, "plots": plots,
-                               "notes": notes})))
-        return 0
+        return record
     out(f"noise {source}, part {args.part}, axes {','.join(axes)}, {rate_hz:g} Hz, "
         f"{args.scored_s:g} s scored per trial")
     for line in ev.format_table(summary, scenarios):
@@ -128,6 +149,10 @@ def run(args: argparse.Namespace) -> int:
         g = ", ".join(f"{x:.3f}" for x in d["gain_after_settle"])
         f = ", ".join("never" if not math.isfinite(x) else f"{x:.1f}" for x in d["first_motion_s"])
         out(f"  {rate:>5} deg/s: gain {g}; flagged at {f}")
+    if field:
+        out("")
+        for line in fe.format_field(field):
+            out(line)
     for p in plots:
         out(f"plot: {p}")
-    return 0
+    return record

@@ -1017,6 +1017,17 @@ class RateFilter:
                 "par": self._par.tolist(), "state": self._st.tolist(),
                 "lines": None if self._lines is None else self._lines.get_state()}
 
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> RateFilter:
+        """A filter restored from :meth:`get_state` without identifying anything (a saved state
+        at start-up); ValueError / KeyError / TypeError for a state that does not fit."""
+        if not isinstance(state, dict):
+            raise TypeError("an ms-rate state is a JSON object")
+        self = cls.__new__(cls)
+        self._lines = None
+        self.set_state(state)
+        return self
+
     def set_state(self, state: dict[str, Any]) -> None:
         if state.get("name") != self.name:
             raise ValueError(f"state of {state.get('name')!r} cannot load into {self.name!r}")

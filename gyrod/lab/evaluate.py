@@ -40,7 +40,7 @@ import numpy as np
 from scipy import signal
 
 from gyrod.errors import InputError
-from gyrod.estimators.filtering import AxisMethod, FloatArray
+from gyrod.estimators.filtering import AxisMethod, AxisOutput, BoolArray, FloatArray
 from gyrod.samples import AXES, DEG_PER_RAD, RAD_PER_DEG
 
 STILL_S = 60.0
@@ -193,8 +193,69 @@ def score(out_dps: FloatArray, truth_dps: FloatArray, rate_hz: float) -> dict[st
 # ---------------------------------------------------------------------------- methods
 
 
+class FusionBias:
+    """xioTechnologies Fusion's run-time gyroscope bias correction (``imufusion.Bias``, test
+    extra) on one axis, as a baseline: no warm-up at all; it averages the offset whenever the
+    rate stays within its threshold (3 deg/s) for its period (3 s).  The still window is not
+    used (Fusion needs none)."""
+
+    name = "fusion"
+    has_rest_decision = False
+
+    def __init__(self, rate_hz: float) -> None:
+        import imufusion
+
+        settings = imufusion.BiasSettings()
+        settings.sample_rate = float(rate_hz)
+        self._bias = imufusion.Bias()
+        self._bias.set_settings(settings)
+        self._g = np.zeros(3)
+
+    def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
+        n = z_rad_s.shape[0]
+        rate = np.full(n, np.nan)
+        bias = np.empty(n)
+        g = self._g
+        upd = self._bias.update
+        for k, (zk, ok) in enumerate(zip((z_rad_s * DEG_PER_RAD).tolist(), usable.tolist(), strict=True)):
+            if ok and math.isfinite(zk):
+                g[0] = zk
+                rate[k] = float(upd(g)[0]) * RAD_PER_DEG
+            bias[k] = float(self._bias.get_offset()[0]) * RAD_PER_DEG
+        return AxisOutput(rate, bias, np.ones(n), np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, np.bool_))
+
+    # the rest of the AxisMethod contract: Fusion has no model to identify and no time model
+    def skip(self, n_missing: int) -> None:
+        del n_missing
+
+    def restart(self) -> None:
+        return None
+
+    def fit(self, still_window_rad_s: FloatArray) -> None:
+        del still_window_rad_s
+
+    def swap(self, model: Any) -> None:
+        del model
+
+    def refit(self, still_window_rad_s: FloatArray) -> None:
+        del still_window_rad_s
+
+    def get_state(self) -> dict[str, Any]:
+        return {"name": self.name, "offset_dps": float(self._bias.get_offset()[0])}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self._bias.set_offset(np.array([float(state["offset_dps"]), 0.0, 0.0]))
+
+
+def fusion_available() -> bool:
+    """imufusion (the Fusion baseline) is installed (it is in the test extra)."""
+    import importlib.util
+
+    return importlib.util.find_spec("imufusion") is not None
+
+
 def baseline_methods() -> dict[str, Factory]:
-    """The reference methods, by name."""
+    """The reference methods, by name (``fusion`` where imufusion is installed)."""
     from gyrod.estimators import baselines as bl
 
     def raw(w: FloatArray, fs: float) -> AxisMethod:
@@ -207,6 +268,8 @@ def baseline_methods() -> dict[str, Factory]:
         meths[f"pt1-{fc:g}"] = lambda w, fs, fc=fc: bl.make_pt1(w, fs, corner_hz=fc)
     for fc in (5.0, 20.0):
         meths[f"bw2-{fc:g}"] = lambda w, fs, fc=fc: bl.make_butterworth(w, fs, corner_hz=fc)
+    if fusion_available():
+        meths["fusion"] = lambda w, fs: FusionBias(fs)
     return meths
 
 
