@@ -102,9 +102,10 @@ P_ABSA = P_QLINE + 1  # EWMA weight of S_ABS per sample
 P_ABSON = P_ABSA + 1  # S_ABS above this (rad/s) starts motion / forbids rest
 P_ABSOFF = P_ABSON + 1  # ... and rest needs S_ABS below this (rad/s)
 P_PTN = P_ABSOFF + 1  # samples with lambda at its cap before pass-through
-P_PTLAM = P_PTN + 1  # "at its cap": lambda >= this; pass-through ends below it - 1
+P_PTLAM = P_PTN + 1  # "at its cap": lambda >= this
 P_QCLAMP = P_PTLAM + 1  # scale memory kept within this many sigmas at a quiet end
-PAR_LEN = P_QCLAMP + 1
+P_PTOFF = P_QCLAMP + 1  # pass-through ends when lambda falls below this
+PAR_LEN = P_PTOFF + 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,7 +174,8 @@ class RateFilterSettings:
     loud_tau_s: float = 0.5
     loud_on: float = 1.45
     loud_off: float = 1.25
-    passthrough_s: float = 0.5
+    passthrough_s: float = 0.1
+    passthrough_exit_dec: float = 1.5
     vib_lines: int = 2
     vib_min_hz: float = 4.0
     vib_window_s: float = 10.0
@@ -419,7 +421,7 @@ def _run_block(
                             st[S_PT] = 1.0
                     else:
                         st[S_PTC] = 0.0
-                        if st[S_LAM] < par[P_PTLAM] - 1.0:
+                        if st[S_LAM] < par[P_PTOFF]:
                             st[S_PT] = 0.0
                     for i in range(n):
                         kg[i] = p[i, 0] / sv
@@ -926,6 +928,7 @@ class RateFilter:
         p[P_ABSOFF] = s.loud_off * mean_abs
         p[P_PTN] = max(1.0, round(s.passthrough_s * fs))
         p[P_PTLAM] = s.lam_max - 0.5
+        p[P_PTOFF] = s.lam_max - s.passthrough_exit_dec
         return p, float(np.mean(w)), psd, lines
 
     @property
