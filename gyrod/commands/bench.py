@@ -93,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         err("gyrod bench: filter loop (gyrod vs filterpy)...")
     res["filter"] = bench_filter(args.samples, args.filterpy_samples)
     res["refit"] = bench_refit()
+    from gyrod.lab.ratekf_bench import bench_ratekf  # noqa: PLC0415
+
+    res["ms_rate"] = bench_ratekf()
     if args.rerun:
         from gyrod.lab.rerun_bench import bench_rerun  # noqa: PLC0415
 
@@ -114,6 +117,11 @@ def run(args: argparse.Namespace) -> int:
         f"ratio {f['ratio']:.0f}x (target >= {TARGET_RATIO:.0f}x)")
     out(f"refit        4,096 samples {r['refit_ms_4096']:.2f} ms; 65,536 samples "
         f"{r['refit_ms_65536']:.2f} ms (target <= {TARGET_REFIT_MS:.0f} ms)")
+    m = res["ms_rate"]
+    out(f"ms-rate      us/sample/axis: rest {m['ms_rate_rest_us']:.2f}, motion {m['ms_rate_motion_us']:.2f}, "
+        f"motion + vibration line {m['ms_rate_motion_line_us']:.2f}, broadband pass-through "
+        f"{m['ms_rate_broadband_us']:.2f}; ms-fakf same run {m['ms_fakf_us']:.2f} "
+        f"(line case {m['ratio_motion_line_to_ms_fakf']:.1f}x)")
     if "rerun" in res:
         out("rerun        " + ", ".join(f"{k} {v:.3g}" for k, v in res["rerun"].items()))
     if "soak" in res:

@@ -621,32 +621,32 @@ def _welch(x: FloatArray, n: int) -> FloatArray | None:
 def _line_peaks(pw: FloatArray, kmin: int, n_fft: int, thresh: float, min_amp_rad_s: float,
                 ref_psd: FloatArray | None = None) -> list[tuple[float, float, float, int]]:
     """The line criterion shared by the still window and the live search: every local maximum
-    k >= kmin of the power spectrum ``pw`` (Hann, ``n_fft`` points) holding ``thresh`` x the
-    median of its +-12-bin neighbourhood (+-2 bins left out) and, where given, ``thresh`` x
-    the reference noise spectrum, with a sine amplitude of at least ``min_amp_rad_s``.
+    k >= kmin of the power spectrum ``pw`` (Hann, ``n_fft`` points) with a sine amplitude of
+    at least ``min_amp_rad_s``, holding ``thresh`` x the reference noise spectrum (where
+    given) and ``thresh`` x the median of its +-12-bin neighbourhood (+-2 bins left out).
     Returns (fractional bin by parabolic interpolation of log power, power / local median,
-    amplitude rad/s, bin), in frequency order."""
+    amplitude rad/s, bin), in frequency order.  The cheap tests run on every bin at once; the
+    neighbourhood median only on the few peaks that pass them."""
     nb = pw.shape[0]
+    k = np.arange(kmin, nb - 2)
+    k = k[(pw[k] > pw[k - 1]) & (pw[k] >= pw[k + 1])]
+    amp = 4.0 * np.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (n_fft * 1.22)  # sine amplitude, Hann
+    keep = amp >= min_amp_rad_s
+    if ref_psd is not None:
+        keep &= pw[k] >= thresh * ref_psd[k]  # else a hump of the sensor's own noise spectrum, not a line
     found = []
-    for k in range(kmin, nb - 2):
-        if not (pw[k] > pw[k - 1] and pw[k] >= pw[k + 1]):
-            continue
-        a = max(1, k - 12)
-        around = np.concatenate([pw[a : max(a, k - 2)], pw[k + 3 : min(nb, k + 13)]])
+    for kk, a_k in zip(k[keep].tolist(), amp[keep].tolist(), strict=True):
+        lo = max(1, kk - 12)
+        around = np.concatenate([pw[lo : max(lo, kk - 2)], pw[kk + 3 : min(nb, kk + 13)]])
         if around.size < 6:
             continue
         med = float(np.median(around))
-        if med <= 0 or pw[k] < thresh * med:
+        if med <= 0 or pw[kk] < thresh * med:
             continue
-        if ref_psd is not None and pw[k] < thresh * ref_psd[k]:
-            continue  # a hump of the sensor's own noise spectrum (identified at rest), not a line
-        amp = 4.0 * math.sqrt(pw[k] + pw[k - 1] + pw[k + 1]) / (n_fft * 1.22)  # sine amplitude, Hann
-        if amp < min_amp_rad_s:
-            continue
-        la, lb, lc = (float(np.log(pw[i] + 1e-300)) for i in (k - 1, k, k + 1))
+        la, lb, lc = (float(np.log(pw[i] + 1e-300)) for i in (kk - 1, kk, kk + 1))
         den = la - 2 * lb + lc
         off = 0.5 * (la - lc) / den if den != 0 else 0.0
-        found.append((k + min(max(off, -0.5), 0.5), float(pw[k] / med), amp, k))
+        found.append((kk + min(max(off, -0.5), 0.5), float(pw[kk] / med), a_k, kk))
     return found
 
 
