@@ -27,15 +27,17 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from types import FrameType
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
-from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import SampleBlock
 from gyrod.state_file import read_state, write_state
+
+if TYPE_CHECKING:  # imported where a file sink is opened: pyarrow only when a CSV is written
+    from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -211,6 +213,8 @@ class Daemon:
         prepare(self.cfg.method, **self.cfg.method_settings)
         for url in self.cfg.out:
             if url.startswith("csv:"):
+                from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
+
                 self.csv_sinks.append(CsvSink(url[4:]))
             else:
                 from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
@@ -219,10 +223,14 @@ class Daemon:
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
                                                   signing_key=signing_key(self.cfg)))
         if self.cfg.record and isinstance(self.source, DriverSource) and self.cfg.mavlink:
+            from gyrod.outputs.files import TlogRecorder  # noqa: PLC0415
+
             tlog = TlogRecorder(self.cfg.record)  # MAVLink in: the messages themselves, as a tlog
             self.source.driver.tap = tlog.add
             self.recorder = tlog
         elif self.cfg.record:
+            from gyrod.outputs.files import Recorder  # noqa: PLC0415
+
             self.recorder = Recorder(self.cfg.record)
         if self.cfg.rerun != "off":
             from gyrod.outputs.rerun_sink import RerunSink  # noqa: PLC0415

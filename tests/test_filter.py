@@ -21,7 +21,8 @@ from gyrod.estimators.identify import (
     stationary_p,
 )
 from gyrod.estimators.kalman import AlphaMode, fuzzy_alpha
-from gyrod.estimators.methods import KalmanMethod, make_method
+from gyrod.estimators.methods import make_method
+from gyrod.estimators.paper import KalmanMethod
 from gyrod.replay.csvlog import load_csv_log
 
 ADIS_60MIN = "adis16405/imu1_gyro_first60min_100hz.csv"

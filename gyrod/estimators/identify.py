@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-import pywt
-from scipy.special import chdtrc
+
+from gyrod.estimators.numerics import chi2_sf
 
 WAVELET = "bior1.5"
 DEPTH = 4
@@ -102,7 +102,11 @@ def decompose(signal: npt.ArrayLike, wavelet: str = WAVELET, depth: int = DEPTH)
 
     Equivalent to ``pywt.waverec`` of the coefficients with every other band zeroed, but a
     band starts its inverse transform at its own level (the levels above it are all zero),
-    so D1 costs one inverse step instead of four."""
+    so D1 costs one inverse step instead of four.  pywt is imported here, by the
+    identification that needs it, not with the module (a daemon running ``ms-rate`` never
+    loads it)."""
+    import pywt  # noqa: PLC0415
+
     x = np.asarray(signal, dtype=np.float64)
     n = x.shape[0]
     coeffs = pywt.wavedec(x, wavelet, level=depth)
@@ -158,7 +162,7 @@ def ljung_box(e: npt.NDArray[np.float64], lags: int = LJUNG_BOX_LAGS, fitted: in
     k = np.arange(1, lags + 1)
     rho = np.array([d[j:] @ d[:-j] for j in k]) / c0  # BLAS dot products
     q = float(n * (n + 2) * np.sum(rho**2 / (n - k)))
-    return q, float(chdtrc(max(lags - fitted, 1), q))  # chi-square survival function
+    return q, chi2_sf(max(lags - fitted, 1), q)  # chi-square survival function
 
 
 def _band(name: str, x: npt.NDArray[np.float64]) -> BandModel:

@@ -500,12 +500,11 @@ def _band_matrices(m: int, band_hz: float, level_hz: float, t: float, level_orde
     the level alone would be tracked with bandwidth ~ level_hz 10^(lambda_l/(2L)) at
     q_l = R 10^lambda_l; Sigma1 is the stationary covariance of x - [c, c', ..., 0...] at
     q = 1 (the start covariance)."""
-    from scipy import linalg as sla
-    from scipy import signal as ssig
+    from gyrod.estimators import numerics as sla  # noqa: PLC0415 (numpy, not scipy)
 
     lo = level_order
     wc = 2.0 * math.pi * band_hz
-    _, a = ssig.butter(m, wc, analog=True)
+    a = sla.butter_analog_den(m, wc)
     a = np.asarray(a, dtype=np.float64) / a[0]  # s^m + a1 s^(m-1) + ... + am
     k = m + lo  # u = [c, ..., c^(L-1), s, s', ..., s^(m-1)]
     ac = np.zeros((k, k))

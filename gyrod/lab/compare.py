@@ -34,7 +34,8 @@ from gyrod.analysis.allan import NoiseFit, allan_deviation, fit_noise_terms
 from gyrod.estimators.filtering import FloatArray
 from gyrod.estimators.identify import BAND_NAMES, MultiscaleModel, decompose, identify
 from gyrod.estimators.kalman import AlphaMode
-from gyrod.estimators.methods import KalmanMethod, make_method
+from gyrod.estimators.methods import make_method
+from gyrod.estimators.paper import KalmanMethod
 from gyrod.samples import DEG_PER_RAD
 
 COMPARED = ("raw", "ar-skf", "ms-skf", "ms-fakf", "ms-skf-banded")
