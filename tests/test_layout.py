@@ -3,7 +3,10 @@ that a built wheel holds (and imports) every module of the source tree.
 
 * The daemon's runtime import closure must not reach the lab, the Allan analysis, the rerun
   sink or the heavy optional dependencies (each is loaded only by the command or option that
-  needs it).  Checked in a fresh interpreter, since this test process has imported everything.
+  needs it).  Checked in a fresh interpreter, since this test process has imported everything;
+  and a MAVLink daemon that warms up and filters over loopback UDP reports in its summary
+  (``heavy_modules``) that it loaded no scipy (beyond what numba itself loads), pandas,
+  matplotlib, pyarrow, pywt or rerun.
 * Nothing outside ``gyrod/lab`` and ``gyrod/commands`` imports ``gyrod.lab``, not even lazily.
 * setuptools drops a sub-package that ``pyproject.toml`` does not list from the wheel while an
   editable install still finds it, so the wheel is built, installed into a throwaway venv with
@@ -30,9 +33,12 @@ SOURCE_ROOTS = {"gyrod": REPO / "gyrod", "gyrod.drivers": REPO / "drivers", "gyr
 #: gyrod modules the daemon must not import at start-up (prefixes)
 NOT_IN_DAEMON = ("gyrod.lab", "gyrod.analysis", "gyrod.outputs.rerun", "gyrod.outputs.mavout", "gyrod.mavlink",
                  "gyrod.commands", "gyrod.estimators.baselines", "gyrod.estimators.ratekf", "gyrod.drivers",
-                 "gyrod.replay")
+                 "gyrod.replay", "gyrod.estimators.paper", "gyrod.estimators.kalman", "gyrod.outputs.files")
 #: third-party modules the daemon must not import at start-up
-HEAVY = ("rerun", "allantools", "matplotlib", "pymavlink", "serial", "scipy.signal", "scipy.optimize", "pyulog")
+HEAVY = ("rerun", "allantools", "matplotlib", "pymavlink", "serial", "scipy", "pyulog", "pandas", "pyarrow", "pywt",
+         "numba", "llvmlite")
+#: what numba loads itself once it compiles or loads a kernel (its linear algebra binds to scipy's LAPACK)
+NUMBA_OWN = {"numba", "llvmlite", "scipy", "scipy.linalg"}
 
 
 def source_modules() -> list[str]:
@@ -62,6 +68,37 @@ def test_daemon_import_closure_leaves_out_the_lab_and_heavy_dependencies() -> No
     assert bad == [], f"gyrod.daemon imports {bad} at start-up"
     heavy = sorted(m for m in HEAVY if m in loaded)
     assert heavy == [], f"gyrod.daemon imports {heavy} at start-up"
+
+
+def test_a_mavlink_daemon_loads_only_what_it_uses(tmp_path: Path) -> None:
+    """A real ``gyrod --mavlink`` in a fresh interpreter: RAW_IMU in over loopback UDP (the
+    emulator), a 2 s warm-up, filtered HIGHRES_IMU out; its summary lists the heavy modules
+    it loaded.  ms-rate needs numba (and what numba loads itself); nothing else heavy."""
+    from e2e_util import Receiver, finish, free_udp_port, gyrod
+
+    from gyrod.lab.simulate import simulate_adxrs300
+    from gyrod.replay.csvlog import write_csv_log
+
+    log = tmp_path / "sim.csv"
+    write_csv_log(log, simulate_adxrs300(6.0, 100.0, seed=3))
+    p_in, p_out = free_udp_port(), free_udp_port()
+    rx = Receiver(p_out)
+    rx.start()
+    daemon = gyrod("--mavlink", f"udpin:127.0.0.1:{p_in}", "--out", f"udpout:127.0.0.1:{p_out}", "--warmup-s", "2",
+                   "--summary-json", "--status", "off", cwd=tmp_path)
+    try:
+        assert rx.wait_for(lambda g: len(g.heartbeats) >= 1, 60), "daemon sent no heartbeat"
+        emu = gyrod("emulate", str(log), "--mavlink", f"udpout:127.0.0.1:{p_in}", "--speed", "3")
+        assert emu.wait(timeout=60) == 0, finish(emu)[1]
+        assert rx.wait_for(lambda g: len(g.highres) >= 100, 20), "no filtered sample came out"
+    finally:
+        out, err = finish(daemon)
+        rx.stop()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["pipeline"]["samples_out"] > 0, err
+    loaded = set(summary["heavy_modules"])
+    assert loaded - NUMBA_OWN == set(), f"the MAVLink daemon loaded {sorted(loaded - NUMBA_OWN)}"
+    assert not {"scipy.signal", "scipy.special", "scipy.optimize"} & loaded
 
 
 def _imports(path: Path) -> set[str]:

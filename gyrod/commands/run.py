@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
+import sys
 from dataclasses import fields
 
 from gyrod.commands import COMMAND_HELP
@@ -13,6 +15,15 @@ from gyrod.console import err, out
 from gyrod.daemon import Daemon
 
 FLAG_NAMES = {"port": "--port", "mavlink": "--mavlink", "replay": "--replay"}
+#: the large third-party modules a run may or may not load (README, "Sizing a small board"):
+#: the summary's ``heavy_modules`` lists those this run loaded
+HEAVY_MODULES = ("scipy", "scipy.linalg", "scipy.signal", "scipy.special", "scipy.optimize", "pandas", "matplotlib",
+                 "pyarrow", "pywt", "numba", "llvmlite", "rerun", "allantools", "pyulog")
+
+
+def heavy_modules_loaded() -> list[str]:
+    """The names of ``HEAVY_MODULES`` this process has imported (sorted)."""
+    return sorted(m for m in HEAVY_MODULES if m in sys.modules)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         daemon.close()
     summary = daemon.summary()
+    summary["heavy_modules"] = heavy_modules_loaded()
+    summary["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
     if args.summary_json:
         out(json.dumps(summary))
     else:
