@@ -4,7 +4,9 @@
   predict/update loop with the same Phi, Q, H, R, on the same data and model
   (us per sample per axis, and the ratio);
 * identification (refit) time for 4,096- and 65,536-sample windows;
-* ``--e2e``: the daemon end to end (see :mod:`gyrod.lab.e2e_bench`).
+* ``--e2e``: the daemon end to end (see :mod:`gyrod.lab.e2e_bench`);
+* ``--startup`` (alone): process start -> first HIGHRES_IMU out and resident memory, next to
+  numpy alone and MAVProxy's idle memory when installed (see :mod:`gyrod.lab.startup_bench`).
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--e2e", action="store_true", help="also run the end-to-end pty -> daemon -> UDP benchmark")
     p.add_argument("--rerun", action="store_true", help="also measure the rerun logging cost per sample")
     p.add_argument("--soak", action="store_true", help="also run the 1,000,000-sample soak (memory, throughput)")
+    p.add_argument("--startup", action="store_true",
+                   help="only the start-up figures: process start -> first HIGHRES_IMU out with a saved state, "
+                        "resident memory (idle, streaming, 20 s replay), next to MAVProxy's idle memory when installed")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -89,6 +94,16 @@ def bench_refit() -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {}
+    if args.startup:
+        from gyrod.lab.startup_bench import bench_startup, report_lines  # noqa: PLC0415
+
+        res["startup"] = bench_startup(progress=not args.json)
+        if args.json:
+            out(json.dumps(res))
+        else:
+            for line in report_lines(res["startup"]):
+                out(line)
+        return 0
     if not args.json:
         err("gyrod bench: filter loop (gyrod vs filterpy)...")
     res["filter"] = bench_filter(args.samples, args.filterpy_samples)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import resource
 import sys
 from dataclasses import fields
 
@@ -24,6 +23,20 @@ HEAVY_MODULES = ("scipy", "scipy.linalg", "scipy.signal", "scipy.special", "scip
 def heavy_modules_loaded() -> list[str]:
     """The names of ``HEAVY_MODULES`` this process has imported (sorted)."""
     return sorted(m for m in HEAVY_MODULES if m in sys.modules)
+
+
+def peak_rss_mb() -> float | None:
+    """This process's peak resident memory since it started (``VmHWM`` of /proc/self/status,
+    MB), None where there is no /proc.  Not ``getrusage``'s ``ru_maxrss``: that also counts the
+    memory of the process gyrod was forked from (a large test runner, say) before its exec."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        return None
+    return None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -92,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         daemon.close()
     summary = daemon.summary()
     summary["heavy_modules"] = heavy_modules_loaded()
-    summary["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+    summary["peak_rss_mb"] = peak_rss_mb()
     if args.summary_json:
         out(json.dumps(summary))
     else:
