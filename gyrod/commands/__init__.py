@@ -9,5 +9,6 @@ COMMANDS = {
     "evaluate": "score every method on truth overlays of real gyro noise",
     "emulate": "play a log as a sampler board on a pty, or as a flight controller over MAVLink",
     "bench": "benchmarks: filter step against filterpy, identification, end to end",
+    "kernels": "compile the filter kernels ahead of time (the daemon then runs without numba)",
 }
 COMMAND_HELP = "\n".join(f"  {name:10s}{text}" for name, text in COMMANDS.items())

@@ -37,9 +37,10 @@ from __future__ import annotations
 
 import enum
 
-import numba
 import numpy as np
 import numpy.typing as npt
+
+from gyrod.estimators.jit import njit
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -66,7 +67,7 @@ I_POS, I_COUNT, I_CLAMP_HITS = 0, 1, 2
 F_R, F_SUM_Y, F_SUM_Y2, F_SUM_S = 0, 1, 2, 3
 
 
-@numba.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _tri3(v: float, u: FloatArray, out: FloatArray) -> None:
     """Memberships of v in three triangular sets centred on u[0] < u[1] < u[2],
     shoulders beyond the ends."""
@@ -82,7 +83,7 @@ def _tri3(v: float, u: FloatArray, out: FloatArray) -> None:
         out[0], out[1], out[2] = 0.0, 0.0, 1.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def fuzzy_alpha(m: float, d: float) -> float:
     """Table 2: alpha from the normalised innovation mean m and variance difference d."""
     mu_m = np.empty(3)
@@ -99,7 +100,7 @@ def fuzzy_alpha(m: float, d: float) -> float:
     return num / den if den > 0.0 else 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _predict(x: FloatArray, p: FloatArray, a1: FloatArray, a2: FloatArray, q: FloatArray) -> None:
     nb = a1.shape[0]
     n = 2 * nb
@@ -123,14 +124,14 @@ def _predict(x: FloatArray, p: FloatArray, a1: FloatArray, a2: FloatArray, q: Fl
         p[2 * i, 2 * i] += q[i]
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def predict_n(x: FloatArray, p: FloatArray, a1: FloatArray, a2: FloatArray, q: FloatArray, n: int) -> None:
     """Propagate the state across ``n`` missing samples (no measurement)."""
     for _ in range(n):
         _predict(x, p, a1, a2, q)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def run_block(
     z: FloatArray,
     usable: npt.NDArray[np.bool_],

@@ -1,0 +1,183 @@
+"""Compiled kernels: numba's JIT, or the same kernels compiled ahead of time (no numba at run time).
+
+Loading even a cached numba kernel costs a process ~130 MB of resident memory (LLVM, numba's
+typing and lowering registries, and the scipy.linalg numba binds to) and ~0.4 s; on a 512 MB
+board beside an autopilot that is most of gyrod's footprint.  So a kernel module decorates its
+kernels with :func:`njit` instead of ``numba.njit``:
+
+* when the kernel directory holds a library built ahead of time from **this exact source
+  file** (``gyrod kernels --build``: numba's ``pycc`` compiles the same Python functions to a C
+  extension), ``njit`` returns that library's compiled function behind an argument guard, and
+  numba is never imported.  A kernel with no export of its own (one only called from other
+  kernels, inlined there) is left as the plain Python function;
+* otherwise (no library, an outdated one, ``GYROD_KERNELS=jit``) it is exactly
+  ``numba.njit(**options)(fn)``, with numba's own cache.
+
+A library is keyed by a hash of the module's source bytes, the numba and numpy versions, the
+Python build and the machine; an edited source simply no longer finds its library (the JIT
+is used until the next build).  The guard checks every argument against the signature the
+library was built for (dtype, dimensions, C-contiguous, writeable arrays; float and int
+scalars) and raises TypeError for anything else: a compiled ``pycc`` function does no such
+check and would read the wrong memory.  Libraries are only loaded from a directory and files
+owned by this user and not writable by group or others.
+
+The kernel directory is ``$GYROD_KERNEL_DIR``, else ``$XDG_CACHE_HOME/gyrod/kernels`` or
+``~/.cache/gyrod/kernels``; the systemd unit puts it in the state directory
+(docs/operations.md).  Results are bit-identical to the JIT's (``tests/test_kernels.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.metadata
+import importlib.util
+import inspect
+import json
+import logging
+import os
+import platform
+import stat
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("gyrod.kernels")
+
+KERNEL_DIR_ENV = "GYROD_KERNEL_DIR"
+MODE_ENV = "GYROD_KERNELS"  #: "jit" ignores the libraries built ahead of time
+#: bump when the library format or the guard's contract changes
+BUILD_FORMAT = 1
+#: the modules whose kernels ``gyrod kernels --build`` compiles
+KERNEL_MODULES = ("gyrod.estimators.kalman", "gyrod.estimators.ratekf")
+_DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64), "bool": np.dtype(np.bool_)}
+
+
+def kernel_dir() -> Path:
+    """Where libraries built ahead of time live (see the module docstring)."""
+    env = os.environ.get(KERNEL_DIR_ENV)
+    if env:
+        return Path(env)
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "gyrod" / "kernels"
+
+
+def source_key(source_path: str | Path) -> str:
+    """The library key of a kernel module's source file (16 hex digits)."""
+    h = hashlib.sha256()
+    h.update(f"{BUILD_FORMAT}|{_numba_version()}|{np.__version__}|{sys.version}|{platform.machine()}|".encode())
+    h.update(Path(source_path).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _numba_version() -> str:
+    try:
+        return importlib.metadata.version("numba")
+    except importlib.metadata.PackageNotFoundError:
+        return "none"
+
+
+def library_name(module_name: str, key: str) -> str:
+    """The extension module name of ``module_name``'s library with ``key``."""
+    return f"gyrod_kernels_{module_name.rsplit('.', 1)[-1]}_{key}"
+
+
+def library_paths(module_name: str, source_path: str | Path, directory: Path | None = None) -> tuple[Path, Path]:
+    """(extension file, signature file) of the library that matches this source."""
+    d = kernel_dir() if directory is None else directory
+    name = library_name(module_name, source_key(source_path))
+    return d / (name + importlib.machinery.EXTENSION_SUFFIXES[0]), d / (name + ".json")
+
+
+def _trusted(path: Path) -> bool:
+    """Owned by this user and not writable by group or others (a library is executable code)."""
+    st = path.stat()
+    return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def load_library(module_name: str, source_path: str | Path) -> tuple[ModuleType, dict[str, Any]] | None:
+    """The loaded library of ``module_name`` built from this source and its signatures, or
+    None (none built, outdated, untrusted, or ``GYROD_KERNELS=jit``)."""
+    if os.environ.get(MODE_ENV, "auto") == "jit":
+        return None
+    so, sig = library_paths(module_name, source_path)
+    if not (so.is_file() and sig.is_file()):
+        return None
+    if not (_trusted(so.parent) and _trusted(so) and _trusted(sig)):
+        log.warning("ignoring the compiled kernels in %s: not owned by this user or writable by others", so.parent)
+        return None
+    signatures: dict[str, Any] = json.loads(sig.read_text(encoding="utf-8"))
+    name = library_name(module_name, source_key(source_path))
+    mod = sys.modules.get(name)
+    if mod is None:
+        spec = importlib.util.spec_from_file_location(name, so)
+        if spec is None or spec.loader is None:
+            return None
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        sys.modules[name] = mod
+    return mod, signatures
+
+
+def guarded(name: str, compiled: Callable[..., Any], signature: list[Any]) -> Callable[..., Any]:
+    """``compiled`` behind a check of every argument against ``signature`` (a list of
+    ``[dtype, ndim]`` for C-contiguous writeable arrays, or ``"float64"`` / ``"int64"`` for
+    scalars): TypeError naming the argument for anything else, never a wrong read."""
+    arrays = [(i, _DTYPES[s[0]], int(s[1])) for i, s in enumerate(signature) if isinstance(s, list)]
+    floats = [i for i, s in enumerate(signature) if s == "float64"]
+    ints = [i for i, s in enumerate(signature) if s == "int64"]
+    n = len(signature)
+
+    def call(*args: Any) -> Any:
+        if len(args) != n:
+            raise TypeError(f"{name}: {n} arguments expected, got {len(args)}")
+        for i, dt, nd in arrays:
+            a = args[i]
+            if not (type(a) is np.ndarray and a.dtype == dt and a.ndim == nd and a.flags.c_contiguous
+                    and a.flags.writeable):
+                raise TypeError(f"{name}: argument {i} must be a C-contiguous writeable {nd}-d {dt} array, "
+                                f"got {type(a).__name__} {getattr(a, 'dtype', '')}; rebuild the kernels "
+                                f"(gyrod kernels --build) or set {MODE_ENV}=jit")
+        if not (floats or ints):
+            return compiled(*args)
+        conv = list(args)
+        for i in floats:
+            conv[i] = float(conv[i])
+        for i in ints:
+            if isinstance(conv[i], float | np.floating | bool):
+                raise TypeError(f"{name}: argument {i} must be an integer, got {type(conv[i]).__name__}")
+            conv[i] = int(conv[i])
+        return compiled(*conv)
+
+    call.__name__ = call.__qualname__ = name
+    call.__doc__ = f"{name}, compiled ahead of time (gyrod.estimators.jit)"
+    return call
+
+
+def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """Decorator for a kernel: the function compiled ahead of time when a matching library is
+    built, else ``numba.njit(**options)(fn)`` (see the module docstring)."""
+
+    def decorate(fn: Callable[..., Any]) -> Any:
+        source = inspect.getsourcefile(fn)
+        lib = load_library(fn.__module__, source) if source else None
+        if lib is not None:
+            mod, signatures = lib
+            if fn.__name__ in signatures:
+                return guarded(fn.__name__, getattr(mod, fn.__name__), signatures[fn.__name__])
+            return fn  # only called from the compiled kernels, which hold their own copy
+        import numba  # noqa: PLC0415 (only when no library was built)
+
+        return numba.njit(**options)(fn)
+
+    return decorate
+
+
+def using_library(module: ModuleType) -> bool:
+    """True when ``module``'s kernels come from a library built ahead of time."""
+    source = inspect.getsourcefile(module)
+    return source is not None and load_library(module.__name__, source) is not None

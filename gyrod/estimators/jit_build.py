@@ -1,0 +1,109 @@
+"""Build the kernel libraries of :mod:`gyrod.estimators.jit` ahead of time (``gyrod kernels --build``).
+
+In a process where the kernel modules are imported under numba's JIT (``GYROD_KERNELS=jit``,
+set by :func:`build` before it imports them), every method is prepared
+(:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit), which
+compiles each kernel the daemon calls from Python for the argument types it really passes;
+numba's ``pycc`` then compiles those functions, with the kernels they call, into one C
+extension per module, written beside a JSON file of the signatures the guard checks.  Needs
+a C compiler (``cc``); takes ~10-20 s per module on this machine.
+
+numba marks ``pycc`` as deprecated; it is in numba 0.68 (the pinned range).  When it goes, this
+builder must move (e.g. to numba's successor tool); the run-time side only loads a C extension.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import shutil
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+from gyrod.estimators import jit
+
+
+def _spec(t: Any) -> Any:
+    """The guard's form of a numba type: [dtype, ndim] for a C array, or a scalar's name."""
+    from numba.core import types  # noqa: PLC0415
+
+    if isinstance(t, types.Array):
+        if t.layout != "C" or not t.mutable:
+            raise ValueError(f"kernel argument {t} is not a writeable C-contiguous array")
+        return [str(t.dtype), t.ndim]
+    if t in (types.float64, types.int64):
+        return str(t)
+    raise ValueError(f"kernel argument type {t} is not supported by the ahead-of-time build")
+
+
+def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_MODULES) -> list[Path]:
+    """Compile ``modules``' kernels into ``directory`` (default :func:`jit.kernel_dir`); older
+    libraries of the same modules are removed.  Returns the libraries written."""
+    import json  # noqa: PLC0415
+
+    os.environ[jit.MODE_ENV] = "jit"  # the kernels must be numba dispatchers in this process
+    import numba  # noqa: PLC0415
+
+    from gyrod.estimators.methods import method_names, prepare  # noqa: PLC0415
+
+    for name in method_names():
+        prepare(name)
+    out = jit.kernel_dir() if directory is None else directory
+    out.mkdir(parents=True, exist_ok=True, mode=0o700)
+    written = []
+    for modname in modules:
+        mod = importlib.import_module(modname)
+        source = mod.__file__
+        assert source is not None
+        exports: dict[str, Any] = {}
+        signatures: dict[str, list[Any]] = {}
+        for attr, obj in vars(mod).items():
+            if not isinstance(obj, numba.core.registry.CPUDispatcher) or obj.py_func.__module__ != modname:
+                continue
+            if not obj.signatures:
+                continue  # only called from other kernels: compiled into them
+            if len(obj.signatures) != 1:
+                raise ValueError(f"{modname}.{attr} was compiled for {len(obj.signatures)} signatures; "
+                                 "the ahead-of-time build exports one")
+            exports[attr] = obj
+            signatures[attr] = [_spec(t) for t in obj.signatures[0]]
+        so, sig = jit.library_paths(modname, source, out)
+        libname = jit.library_name(modname, jit.source_key(source))
+        with tempfile.TemporaryDirectory(prefix="gyrod-kernels-") as tmp, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pycc's deprecation notice (module docstring)
+            from numba.pycc import CC  # noqa: PLC0415
+
+            cc = CC(libname)
+            cc.output_dir = tmp
+            cc.verbose = False
+            for attr, disp in exports.items():
+                cc.export(attr, disp.nopython_signatures[0])(disp.py_func)
+            cc.compile()
+            (built,) = Path(tmp).glob(libname + "*")
+            for old in out.glob(f"gyrod_kernels_{modname.rsplit('.', 1)[-1]}_*"):
+                old.unlink()
+            sig.write_text(json.dumps(signatures), encoding="utf-8")
+            shutil.move(str(built), so)
+        os.chmod(so, 0o700)
+        os.chmod(sig, 0o600)
+        written.append(so)
+    return written
+
+
+def status(directory: Path | None = None) -> list[dict[str, Any]]:
+    """Per kernel module: its source key and whether a matching library is in the directory."""
+    import importlib.util  # noqa: PLC0415
+
+    rows = []
+    for modname in jit.KERNEL_MODULES:
+        spec = importlib.util.find_spec(modname)
+        source = spec.origin if spec is not None else None
+        if source is None:
+            continue
+        so, _ = jit.library_paths(modname, source, directory)
+        rows.append({"module": modname, "key": jit.source_key(source), "library": str(so), "built": so.is_file(),
+                     "in_use": modname in sys.modules and jit.using_library(sys.modules[modname])})
+    return rows
