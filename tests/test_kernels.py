@@ -1,0 +1,141 @@
+"""gyrod.estimators.jit: kernels compiled ahead of time, loaded without numba.
+
+* the argument guard turns every argument the compiled code was not built for into a
+  TypeError (a pycc function checks nothing and would read the wrong memory);
+* a library is found only for the exact source it was built from, and only when it and its
+  directory belong to this user and are not writable by others;
+* a real build (``gyrod kernels --build``, numba's pycc and the C compiler) and a real daemon
+  replay with ``ms-fakf`` (whose kernels, in gyrod.estimators.kalman, use jit.njit): with the
+  library the run loads no numba, llvmlite or scipy, and its CSV output is byte-identical to
+  the JIT run's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gyrod.estimators import jit
+
+
+def _echo(*args: object) -> tuple[object, ...]:
+    return args
+
+
+def test_guard_passes_what_the_signature_says() -> None:
+    f = jit.guarded("k", _echo, [["float64", 1], ["bool", 1], "float64", "int64", ["float64", 2]])
+    a, b, p = np.zeros(3), np.ones(3, np.bool_), np.zeros((2, 2))
+    got = f(a, b, np.float64(2), np.int64(3), p)
+    assert got[0] is a and got[1] is b and got[4] is p
+    assert type(got[2]) is float and got[2] == 2.0 and type(got[3]) is int and got[3] == 3
+
+
+@pytest.mark.parametrize("bad", [
+    np.zeros(3, np.float32),  # wrong dtype
+    np.zeros(6)[::2],  # not contiguous
+    np.zeros((3, 1)),  # wrong ndim
+    [0.0, 0.0, 0.0],  # not an array
+])
+def test_guard_rejects_arrays_it_was_not_built_for(bad: object) -> None:
+    f = jit.guarded("k", _echo, [["float64", 1]])
+    with pytest.raises(TypeError, match="argument 0 must be a C-contiguous writeable 1-d float64 array"):
+        f(bad)
+
+
+def test_guard_rejects_readonly_arrays_wrong_counts_and_float_ints() -> None:
+    f = jit.guarded("k", _echo, [["float64", 1], "int64"])
+    ro = np.zeros(3)
+    ro.flags.writeable = False
+    with pytest.raises(TypeError, match="argument 0"):
+        f(ro, 1)
+    with pytest.raises(TypeError, match="2 arguments expected, got 1"):
+        f(np.zeros(3))
+    with pytest.raises(TypeError, match="argument 1 must be an integer"):
+        f(np.zeros(3), 1.5)
+
+
+def test_library_key_follows_the_source(tmp_path: Path) -> None:
+    src = tmp_path / "mod.py"
+    src.write_text("x = 1\n")
+    k1 = jit.source_key(src)
+    src.write_text("x = 2\n")
+    assert jit.source_key(src) != k1
+    assert len(k1) == 16 and int(k1, 16) >= 0
+
+
+def test_no_library_means_numba_jit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(jit.KERNEL_DIR_ENV, str(tmp_path))
+    import numba
+
+    @jit.njit(cache=False)
+    def add(a: float, b: float) -> float:
+        return a + b
+
+    assert isinstance(add, numba.core.registry.CPUDispatcher)
+    assert add(1.0, 2.0) == 3.0
+
+
+def _cc() -> str:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler (cc) on PATH: the ahead-of-time build cannot run here")
+    return cc
+
+
+def _gyrod(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "gyrod", *args], capture_output=True, text=True, timeout=600,
+                          env=env, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    _cc()
+    d = tmp_path_factory.mktemp("kernels")
+    d.chmod(0o700)
+    res = _gyrod(["kernels", "--build", "--dir", str(d), "--json"], dict(os.environ), d)
+    assert res.returncode == 0, res.stderr[-2000:]
+    status = json.loads(res.stdout.strip().splitlines()[-1])
+    assert {m["module"] for m in status["modules"] if m["built"]} == set(jit.KERNEL_MODULES)
+    return d
+
+
+def test_built_library_runs_without_numba_and_matches_the_jit(built: Path, tmp_path: Path) -> None:
+    from gyrod.lab.simulate import simulate_adxrs300
+    from gyrod.replay.csvlog import write_csv_log
+
+    log = tmp_path / "sim.csv"
+    write_csv_log(log, simulate_adxrs300(30.0, 100.0, seed=11))
+    summaries = {}
+    for mode in ("jit", "auto"):
+        env = {**os.environ, jit.KERNEL_DIR_ENV: str(built), jit.MODE_ENV: mode}
+        res = _gyrod(["--replay", str(log), "--speed", "max", "--warmup-s", "10", "--method", "ms-fakf", "--out",
+                      f"csv:{tmp_path / mode}.csv", "--summary-json", "--status", "off"], env, tmp_path)
+        assert res.returncode == 0, res.stderr[-2000:]
+        summaries[mode] = json.loads(res.stdout.strip().splitlines()[-1])
+    assert summaries["auto"]["pipeline"]["samples_out"] == 2000
+    assert {"numba", "llvmlite"} <= set(summaries["jit"]["heavy_modules"])
+    assert not {"numba", "llvmlite", "scipy"} & set(summaries["auto"]["heavy_modules"])
+    assert (tmp_path / "jit.csv").read_bytes() == (tmp_path / "auto.csv").read_bytes()
+
+
+def test_a_library_writable_by_others_is_not_loaded(built: Path, tmp_path: Path) -> None:
+    d = tmp_path / "k"
+    shutil.copytree(built, d)
+    d.chmod(0o700)
+    code = ("import json; from gyrod.estimators import jit, kalman; "
+            "print(json.dumps(jit.using_library(kalman)))")
+    env = {**os.environ, jit.KERNEL_DIR_ENV: str(d)}
+    ok = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert ok.returncode == 0 and json.loads(ok.stdout) is True, ok.stderr
+    for f in d.glob("gyrod_kernels_kalman_*.so"):
+        f.chmod(0o722)
+    bad = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert bad.returncode == 0 and json.loads(bad.stdout) is False, bad.stderr
+    assert "not owned by this user or writable by others" in bad.stderr
