@@ -47,12 +47,14 @@ def run(args: argparse.Namespace) -> int:
                 err(f"gyrod kernels: wrote {path}")
     from gyrod.estimators.jit_build import status  # noqa: PLC0415
 
-    rows = status()
+    rows = status(check_use=not args.build)  # after a build this process holds the JIT kernels
     if args.json:
         out(json.dumps({"kernel_dir": str(jit.kernel_dir()), "modules": rows}))
     else:
         out(f"kernel directory {jit.kernel_dir()}")
         for r in rows:
-            state = "built" if r["built"] else "not built (numba JIT in use)"
+            state = "built" if r["built"] else "not built"
+            if "in_use" in r:
+                state += ", in use" if r["in_use"] else ", not in use (numba JIT)"
             out(f"{r['module']:28s} {state}  {r['library']}")
     return 0

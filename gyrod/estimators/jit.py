@@ -123,39 +123,49 @@ def load_library(module_name: str, source_path: str | Path) -> tuple[ModuleType,
     return mod, signatures
 
 
-def guarded(name: str, compiled: Callable[..., Any], signature: list[Any]) -> Callable[..., Any]:
-    """``compiled`` behind a check of every argument against ``signature`` (a list of
-    ``[dtype, ndim]`` for C-contiguous writeable arrays, or ``"float64"`` / ``"int64"`` for
-    scalars): TypeError naming the argument for anything else, never a wrong read."""
-    arrays = [(i, _DTYPES[s[0]], int(s[1])) for i, s in enumerate(signature) if isinstance(s, list)]
-    floats = [i for i, s in enumerate(signature) if s == "float64"]
-    ints = [i for i, s in enumerate(signature) if s == "int64"]
-    n = len(signature)
+class CompiledKernel:
+    """A kernel from a library built ahead of time, behind a check of every argument against
+    ``signature`` (a list of ``[dtype, ndim]`` for C-contiguous writeable arrays, or
+    ``"float64"`` / ``"int64"`` for scalars): TypeError naming the argument for anything else,
+    never a wrong read."""
 
-    def call(*args: Any) -> Any:
-        if len(args) != n:
-            raise TypeError(f"{name}: {n} arguments expected, got {len(args)}")
-        for i, dt, nd in arrays:
+    __slots__ = ("__name__", "_arrays", "_compiled", "_floats", "_ints", "_n")
+
+    def __init__(self, name: str, compiled: Callable[..., Any], signature: list[Any]) -> None:
+        self.__name__ = name
+        self._compiled = compiled
+        self._arrays = [(i, _DTYPES[s[0]], int(s[1])) for i, s in enumerate(signature) if isinstance(s, list)]
+        self._floats = [i for i, s in enumerate(signature) if s == "float64"]
+        self._ints = [i for i, s in enumerate(signature) if s == "int64"]
+        self._n = len(signature)
+
+    def __call__(self, *args: Any) -> Any:
+        name = self.__name__
+        if len(args) != self._n:
+            raise TypeError(f"{name}: {self._n} arguments expected, got {len(args)}")
+        ndarray = np.ndarray
+        for i, dt, nd in self._arrays:
             a = args[i]
-            if not (type(a) is np.ndarray and a.dtype == dt and a.ndim == nd and a.flags.c_contiguous
-                    and a.flags.writeable):
+            # flags.carray: C-contiguous, aligned and writeable; dtype by identity first (fast path)
+            if not (type(a) is ndarray and (a.dtype is dt or a.dtype == dt) and a.ndim == nd and a.flags.carray):
                 raise TypeError(f"{name}: argument {i} must be a C-contiguous writeable {nd}-d {dt} array, "
                                 f"got {type(a).__name__} {getattr(a, 'dtype', '')}; rebuild the kernels "
                                 f"(gyrod kernels --build) or set {MODE_ENV}=jit")
-        if not (floats or ints):
-            return compiled(*args)
+        if not (self._floats or self._ints):
+            return self._compiled(*args)
         conv = list(args)
-        for i in floats:
+        for i in self._floats:
             conv[i] = float(conv[i])
-        for i in ints:
+        for i in self._ints:
             if isinstance(conv[i], float | np.floating | bool):
                 raise TypeError(f"{name}: argument {i} must be an integer, got {type(conv[i]).__name__}")
             conv[i] = int(conv[i])
-        return compiled(*conv)
+        return self._compiled(*conv)
 
-    call.__name__ = call.__qualname__ = name
-    call.__doc__ = f"{name}, compiled ahead of time (gyrod.estimators.jit)"
-    return call
+
+def guarded(name: str, compiled: Callable[..., Any], signature: list[Any]) -> CompiledKernel:
+    """``compiled`` behind the argument check of :class:`CompiledKernel`."""
+    return CompiledKernel(name, compiled, signature)
 
 
 def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
@@ -178,6 +188,6 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
 
 
 def using_library(module: ModuleType) -> bool:
-    """True when ``module``'s kernels come from a library built ahead of time."""
-    source = inspect.getsourcefile(module)
-    return source is not None and load_library(module.__name__, source) is not None
+    """True when ``module``'s kernels run from a library built ahead of time (it declares them
+    with :func:`njit` and a matching library was loaded when it was imported)."""
+    return any(isinstance(v, CompiledKernel) for v in vars(module).values())

@@ -17,7 +17,6 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
-import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -93,8 +92,10 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
     return written
 
 
-def status(directory: Path | None = None) -> list[dict[str, Any]]:
-    """Per kernel module: its source key and whether a matching library is in the directory."""
+def status(directory: Path | None = None, check_use: bool = False) -> list[dict[str, Any]]:
+    """Per kernel module: its source key, whether a matching library is in the directory and,
+    with ``check_use`` (imports the module), whether its kernels run from that library (a
+    module whose kernels are declared with ``numba.njit`` rather than ``jit.njit`` does not)."""
     import importlib.util  # noqa: PLC0415
 
     rows = []
@@ -104,6 +105,9 @@ def status(directory: Path | None = None) -> list[dict[str, Any]]:
         if source is None:
             continue
         so, _ = jit.library_paths(modname, source, directory)
-        rows.append({"module": modname, "key": jit.source_key(source), "library": str(so), "built": so.is_file(),
-                     "in_use": modname in sys.modules and jit.using_library(sys.modules[modname])})
+        row: dict[str, Any] = {"module": modname, "key": jit.source_key(source), "library": str(so),
+                               "built": so.is_file()}
+        if check_use:
+            row["in_use"] = jit.using_library(importlib.import_module(modname))
+        rows.append(row)
     return rows
