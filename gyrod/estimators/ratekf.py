@@ -56,10 +56,10 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.estimators.jit import njit
 from gyrod.samples import RAD_PER_DEG
 
 #: number of dyadic detector scales: tau_j = 4**j samples, j = 0..N_SCALES-1
@@ -190,7 +190,7 @@ class RateFilterSettings:
 # ---- the compiled core -------------------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _tri(x: float, lo: float, mid: float, hi: float) -> float:
     """Triangular membership with peak at mid; shoulders saturate when lo == mid or mid == hi."""
     if x <= mid:
@@ -206,7 +206,7 @@ def _tri(x: float, lo: float, mid: float, hi: float) -> float:
     return (hi - x) / (hi - mid)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
     """Rule table (eq. 10): inputs |z-score of innovation mean| and log2(variance ratio);
     output d lambda per sample, defuzzified by weighted average (eq. 11)."""
@@ -227,7 +227,7 @@ def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
     return num / den
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _clear_rate_model(st: FloatArray) -> None:
     """Zero the rate model (x, P) and the bout's counters (hold, quiet, pass-through)."""
     st[S_HOLD] = 0.0
@@ -240,7 +240,7 @@ def _clear_rate_model(st: FloatArray) -> None:
         st[S_P + i] = 0.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rest_reset(st: FloatArray) -> None:
     st[S_MODE] = 0.0
     st[S_NREST] = 0.0
@@ -249,7 +249,7 @@ def _rest_reset(st: FloatArray) -> None:
         st[S_E0 + j] = 0.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
     """A short bout ends because the data are quiet again at every scale: rest.  The scales'
     memory is kept but pulled within +-quiet_clamp sigma_j, so a slow turn still building up
@@ -262,7 +262,7 @@ def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
         st[S_E0 + j] = min(max(st[S_E0 + j], -lim), lim)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     """Motion begins (or a rate step): restart the rate model on the measurement y."""
     n = int(par[P_ORDER])
@@ -277,7 +277,7 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     st[S_V] = 1.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _run_block(
     z: FloatArray, usable: BoolArray, st: FloatArray, par: FloatArray,
     out_w: FloatArray, out_b: FloatArray, out_alpha: FloatArray,
