@@ -40,7 +40,8 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
   still window (vibration from power-on) are fitted, removed before R and the sigma_j are
   measured, and tracked from the first sample.
 
-The hot loop is one numba function over a block; all state is in two float64 arrays, so any
+The hot loop is one compiled function over a block (numba's JIT, or the same source built ahead
+of time by ``gyrod kernels --build``: :mod:`gyrod.estimators.jit`); all state is in two float64 arrays, so any
 split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
 Units: rad/s at the interface, internally rad/s too; settings named with their units.
 
