@@ -651,6 +651,8 @@ class Pipeline:
             return self._warmup(b, clean)
         if self.last_t_us is None:  # first sample from a saved state, or after a clock restart
             self.last_t_us = int(b.t_us[0]) - self.period_us
+            # the refit schedule starts here too (a saved state has none; an old clock's is void)
+            self.next_refit_us = int(b.t_us[0]) + int(self.settings.refit_s * 1e6)
         if self.provisional:
             ev = self.guard.scan(b.t_us, clean, allow_short=False)
             if ev is not None:  # a verified still stretch is complete at sample j: refit from it there
@@ -755,6 +757,8 @@ class Pipeline:
             self.counters.refits_skipped_busy += 1
             return
         t, w = self.ring.latest(self.settings.refit_window)
+        if min(int(np.isfinite(w[:, a]).sum()) for a in range(3)) < MIN_WINDOW:
+            return  # too few samples in the ring (refit_s shorter than MIN_WINDOW samples): wait
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):
             self.counters.refits_skipped_motion += 1
             return

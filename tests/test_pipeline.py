@@ -185,7 +185,9 @@ def test_a_refit_started_before_a_clock_restart_never_lands(monkeypatch: pytest.
     import threading
 
     a = static_block(2500, 14, t0_us=10_000_000_000)
-    b = static_block(1500, 15, t0_us=0)  # the source rebooted: its clock starts again
+    # the source rebooted: its clock starts again (b and the block after it end before the new
+    # clock's first refit point, refit_s after its first sample)
+    b = static_block(700, 15, t0_us=0)
     p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048, reset_after=50))
     release = threading.Event()
     try:
@@ -238,3 +240,40 @@ def test_threaded_refit_completes() -> None:
     finally:
         p.close()
     assert p.counters.refits >= 1
+
+
+def test_a_saved_state_start_anchors_the_first_refit_at_its_first_sample() -> None:
+    """From a saved state the first periodic refit is refit_s after the first sample, not at
+    once on the first block (a model fitted on 0.5 s would replace the saved one)."""
+    s = settings(method="ms-rate", warmup_s=60.0, refit_s=20.0, ring_capacity=8192, refit_window=4096,
+                 refit_in_thread=False)
+    first = Pipeline(s)
+    run(first, static_block(6500, 20))
+    saved = first.export_state()
+    first.close()
+    assert saved is not None
+    p = Pipeline(s, saved=saved)
+    t0 = 100_000_000
+    b = static_block(2500, 21, t0_us=t0)
+    run(p, b.slice(0, 1990), chunk=50)  # 19.9 s from the first sample
+    c = p.counters
+    assert (c.refits, c.refits_failed, c.refits_skipped_motion, c.refits_skipped_busy) == (0, 0, 0, 0)
+    assert p.next_refit_us == t0 + 20_000_000
+    run(p, b.slice(1990, 2500), chunk=50)
+    p.close()
+    assert c.refits == 1 and c.models_verified == 0  # the periodic refit; no 60 s stretch verified yet
+
+
+def test_refits_go_on_after_a_clock_restart() -> None:
+    a = static_block(5000, 22, t0_us=10_000_000_000)  # warm-up 10 s, then refits every 20 s
+    b = static_block(5000, 23, t0_us=0)  # the source rebooted: its clock starts again
+    p = Pipeline(settings(refit_s=20.0, ring_capacity=2048, refit_window=2048, refit_in_thread=False,
+                          reset_after=50))
+    run(p, a, chunk=100)
+    before = p.counters.refits
+    assert before >= 1
+    run(p, b, chunk=100)
+    p.close()
+    assert p.counters.time_resets == 1
+    # re-anchored at the first sample on the new clock (0.5 s): refits at about 20.5 s and 40.5 s
+    assert p.counters.refits == before + 2
