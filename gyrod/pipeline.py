@@ -92,6 +92,8 @@ STATE_FORMAT = "gyrod-state"
 STATE_VERSION = 1
 #: a saved state's rate must match the input's within this fraction
 RATE_TOLERANCE = 0.02
+#: longest sample period a saved state may claim (1 h): guards the integer arithmetic on it
+MAX_SAVED_PERIOD_US = 3_600_000_000
 #: intervals of the input the rate check of a saved state looks at
 RATE_CHECK_INTERVALS = 8
 #: a live warm-up that has not completed after this many warmup_s says why
@@ -384,7 +386,11 @@ class Pipeline:
         self._notice(Severity.WARNING, f"saved state ignored: {why}; warming up fresh")
 
     def _load(self, saved: dict[str, Any]) -> None:
+        """Put a saved state in force, or reject it (one notice, fresh warm-up): whatever its
+        content, nothing is raised."""
         s = self.settings
+        if not isinstance(saved, dict):
+            return self._reject_saved("not a JSON object")
         try:
             if saved.get("format") != STATE_FORMAT or saved.get("version") != STATE_VERSION:
                 return self._reject_saved(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
@@ -396,8 +402,13 @@ class Pipeline:
             period_us = int(saved["period_us"])
             ref = np.array(saved["reference_std_rad_s"], np.float64)
             axes = saved["axes"]
-            if not (rate_hz > 0 and period_us > 0 and ref.shape == (3,) and len(axes) == 3):
-                return self._reject_saved("its rate, noise or axes are malformed")
+            if not (bool(np.isfinite(rate_hz)) and 0 < period_us <= MAX_SAVED_PERIOD_US
+                    and abs(rate_hz * period_us / 1e6 - 1.0) <= RATE_TOLERANCE):
+                return self._reject_saved("its rate and sample period are malformed")
+            if not (ref.shape == (3,) and bool(np.isfinite(ref).all()) and bool((ref >= 0).all())):
+                return self._reject_saved("its noise levels are malformed")
+            if not (isinstance(axes, list) and len(axes) == 3 and all(isinstance(x, dict) for x in axes)):
+                return self._reject_saved("its axes are not three objects")
             rng = np.random.default_rng(0)
             methods = []
             for a in range(3):
@@ -407,7 +418,7 @@ class Pipeline:
                 m = make_method(s.method, w, rate_hz, **s.method_settings)
                 m.set_state(axes[a])
                 methods.append(m)
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
         self.methods = methods
         self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref

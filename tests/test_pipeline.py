@@ -3,6 +3,8 @@ name and kept out of the filter, gaps told to the filter, refit swaps without a 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -277,3 +279,83 @@ def test_refits_go_on_after_a_clock_restart() -> None:
     assert p.counters.time_resets == 1
     # re-anchored at the first sample on the new clock (0.5 s): refits at about 20.5 s and 40.5 s
     assert p.counters.refits == before + 2
+
+
+def _saved(method: str) -> dict:
+    p = Pipeline(settings(method=method))
+    run(p, static_block(1500, 24))
+    state = p.export_state()
+    p.close()
+    assert state is not None
+    return json.loads(json.dumps(state))  # what a state file holds
+
+
+BROKEN_STATES = {
+    "axes not objects": lambda s: s.update(axes=[[1], [2], [3]]),
+    "axes a string": lambda s: s.update(axes="abc"),
+    "axes None": lambda s: s.update(axes=[None, None, None]),
+    "axes empty objects": lambda s: s.update(axes=[{}, {}, {}]),
+    "two axes": lambda s: s.update(axes=s["axes"][:2]),
+    "rate None": lambda s: s.update(rate_hz=None),
+    "period infinite": lambda s: s.update(period_us=float("inf")),
+    "period far from the rate": lambda s: s.update(period_us=10**15),
+    "noise a string": lambda s: s.update(reference_std_rad_s="abc"),
+    "noise NaN": lambda s: s.update(reference_std_rad_s=[float("nan")] * 3),
+    "axis state a list": lambda s: s["axes"].__setitem__(1, [1.0, 2.0]),
+}
+
+
+@pytest.mark.parametrize("method", ["ms-rate", "ms-fakf", "none"])
+@pytest.mark.parametrize("what", list(BROKEN_STATES))
+def test_a_malformed_saved_state_is_ignored_never_raised(method: str, what: str) -> None:
+    state = _saved(method)
+    BROKEN_STATES[what](state)
+    p = Pipeline(settings(method=method), saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+    [notice] = p.pop_notices()
+    assert notice.text.startswith("saved state ignored") and notice.text.endswith("warming up fresh")
+
+
+@pytest.mark.parametrize("key, value", [("x", [0.0]), ("p", [[1.0]]), ("win_y", [0.0]), ("ist", [0, 0]),
+                                        ("ist", [500, 0, 0]), ("fst", [1.0]), ("model", "{}"), ("mode", 7),
+                                        ("x", ["a"] * 10)])
+def test_a_paper_method_state_of_the_wrong_shape_is_ignored(key: str, value: object) -> None:
+    """The compiled filter indexes its arrays unchecked: a wrong shape must never load."""
+    state = _saved("ms-fakf")
+    state["axes"][0][key] = value
+    p = Pipeline(settings(method="ms-fakf"), saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+
+
+def _junk(rng: np.random.Generator) -> object:
+    return [None, "x", [], {}, -1, 10**30, float("nan"), 1.5, [[1, 2], [3]], {"a": 1}][int(rng.integers(10))]
+
+
+def _mutate(node: object, rng: np.random.Generator) -> object:
+    """``node`` with one randomly chosen leaf (or branch) replaced by junk."""
+    if isinstance(node, dict) and node and rng.random() < 0.85:
+        k = list(node)[int(rng.integers(len(node)))]
+        return {**node, k: _mutate(node[k], rng)}
+    if isinstance(node, list) and node and rng.random() < 0.85:
+        i = int(rng.integers(len(node)))
+        return [*node[:i], _mutate(node[i], rng), *node[i + 1:]]
+    return _junk(rng)
+
+
+@pytest.mark.parametrize("method", ["ms-rate", "ms-fakf", "none"])
+def test_randomly_damaged_saved_states_load_or_are_ignored(method: str) -> None:
+    state = _saved(method)
+    rng = np.random.default_rng(25)
+    later = static_block(200, 26, t0_us=100_000_000)
+    outcomes = set()
+    for _ in range(60):
+        damaged = _mutate(state, rng)
+        p = Pipeline(settings(method=method), saved=damaged)  # type: ignore[arg-type]
+        loaded = p.counters.saved_state_loaded == 1
+        # None (the whole state replaced by it) is "no saved state"
+        assert loaded != (p.counters.saved_state_rejected == 1) or (damaged is None and not loaded)
+        if loaded and method != "ms-rate":  # ms-rate's own state checks belong to its module
+            run(p, later)  # a state that loads is one the filter can run on
+        outcomes.add(loaded)
+        p.close()
+    assert outcomes == {True, False}

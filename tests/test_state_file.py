@@ -117,3 +117,23 @@ def test_warmup_settings_are_validated_before_anything_opens(tmp_path: Path, cap
     err = capsys.readouterr().err
     assert code == 2 and says in err
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_state_file_of_the_right_kind_but_malformed_axes_does_not_stop_the_daemon(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture) -> None:
+    log = tmp_path / "sim.csv"
+    write_csv_log(log, simulate_adxrs300(40.0, 100.0, seed=4))
+    state = tmp_path / "state.json"
+    args = ["--replay", str(log), "--speed", "max", "--status", "off", "--summary-json", "--warmup-s", "20",
+            "--state-file", str(state), "--out", f"csv:{tmp_path / 'o.csv'}"]
+    assert main(args) == 0
+    good = json.loads(state.read_text())
+    state.write_text(json.dumps({**good, "axes": [[1], [2], [3]]}))  # ms-rate, generic: only the axes are wrong
+    capsys.readouterr()
+    with caplog.at_level(logging.WARNING):
+        code = main(args)
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and summary["warmup"]["source"] == "fresh"
+    assert summary["pipeline"]["saved_state_rejected"] == 1
+    ignored = [r.getMessage() for r in caplog.records if "saved state ignored" in r.getMessage()]
+    assert len(ignored) == 1 and "axes" in ignored[0]

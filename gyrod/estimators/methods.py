@@ -151,16 +151,29 @@ class KalmanMethod:
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        self.name = state["name"]
-        self.mode = AlphaMode(state["mode"])
-        self.r_scale = float(state["r_scale"])
-        self._set_model(MultiscaleModel.from_json(state["model"]))
-        self.x = np.array(state["x"], np.float64)
-        self.p = np.array(state["p"], np.float64)
-        self.win_y = np.array(state["win_y"], np.float64)
-        self.win_s = np.array(state["win_s"], np.float64)
-        self.ist = np.array(state["ist"], np.int64)
-        self.fst = np.array(state["fst"], np.float64)
+        """Restore :meth:`get_state` output.  Every array is checked against the model's
+        shape first (the compiled filter indexes them unchecked): ValueError, KeyError or
+        TypeError for a state that does not fit, and then nothing is changed."""
+        name = str(state["name"])
+        if name not in PAPER_METHODS:
+            raise ValueError(f"state of {name!r} is not one of the paper's methods")
+        mode = AlphaMode(state["mode"])
+        r_scale = float(state["r_scale"])
+        model = MultiscaleModel.from_json(state["model"])
+        nx = 2 * len(model.bands)
+        arrays = {k: np.array(state[k], np.float64) for k in ("x", "p", "win_y", "win_s", "fst")}
+        ist = np.array(state["ist"], np.int64)
+        w = arrays["win_y"].shape[0] if arrays["win_y"].ndim == 1 else 0
+        shapes = {"x": (nx,), "p": (nx, nx), "win_y": (w,), "win_s": (w,), "fst": (4,)}
+        for k, shape in shapes.items():
+            if arrays[k].shape != shape or not np.isfinite(arrays[k]).all():
+                raise ValueError(f"{k} must be {shape} finite values for {len(model.bands)} bands")
+        if nx == 0 or w < 2 or ist.shape != (3,) or not (0 <= ist[0] < w and 0 <= ist[1] <= w):
+            raise ValueError("the innovation window or its position is malformed")
+        self.name, self.mode, self.r_scale = name, mode, r_scale
+        self._set_model(model)
+        self.x, self.p, self.win_y, self.win_s, self.fst = (arrays[k] for k in ("x", "p", "win_y", "win_s", "fst"))
+        self.ist = ist
 
 
 class BiasRemoval:
