@@ -293,6 +293,9 @@ class Pipeline:
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[_Refit] | None = None
+        self._pending_verified = False  # the running refit is from a verified stretch
+        #: a verified stretch's window waiting for the busy worker (submitted by _poll_refit)
+        self._waiting: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
         self._saved_switch_interval = sys.getswitchinterval()
         if saved is not None:
             self._load(saved)
@@ -329,8 +332,8 @@ class Pipeline:
         self.state = PipelineState.WARMUP
         self.methods = []
         self.model_source = ModelSource.NONE
+        self._drop_refits()  # a refit of the old filters must not land in the new ones
         self.provisional = False
-        self._pending = None  # a refit of the old filters must not land in the new ones
         self.ring.clear()
         self.guard.reset()
         self.warmup_start_us = None
@@ -519,7 +522,7 @@ class Pipeline:
         if self.state is PipelineState.WARMUP:
             self.warmup_start_us = None
             return
-        self._pending = None  # its window is on the old clock
+        self._drop_refits()  # their windows are on the old clock
         self._restart_filters()
         self._notice(Severity.NOTICE, "the input's clock restarted: re-anchored, model kept, filters restarted")
 
@@ -764,7 +767,7 @@ class Pipeline:
     def _start_refit(self) -> None:
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
-        if self._pending is not None:
+        if self._pending is not None or self._waiting is not None:
             self.counters.refits_skipped_busy += 1
             return
         t, w = self.ring.latest(self.settings.refit_window)
@@ -777,10 +780,11 @@ class Pipeline:
 
     def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
         if self._pending is not None:
-            if not verified:
+            if verified:  # not lost to a busy worker, and never waited for on the sample path
+                self._waiting = (t, w)
+            else:
                 self.counters.refits_skipped_busy += 1
-                return
-            self._land(self._pending.result)  # a verified stretch must not be lost to a busy worker
+            return
         windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in range(3)]
         methods = list(self.methods)
 
@@ -788,9 +792,10 @@ class Pipeline:
             return _Refit(methods, [m.fit(x) for m, x in zip(methods, windows, strict=True)], (t, w), verified)
 
         if not self.settings.refit_in_thread:
-            self._land(fit)
+            self._land(fit, verified)
             return
         self._pending = self._worker().submit(fit)
+        self._pending_verified = verified
 
     def _worker(self) -> ThreadPoolExecutor:
         if self._executor is None:
@@ -820,18 +825,39 @@ class Pipeline:
             rehearse()
 
     def _poll_refit(self) -> None:
+        """Land a finished refit; then hand a waiting verified window to the free worker."""
         if self._pending is not None and self._pending.done():
-            self._land(self._pending.result)
+            self._land_pending()
+        if self._waiting is not None and self._pending is None:
+            t, w = self._waiting
+            self._waiting = None
+            self._submit_refit(t, w, verified=True)
 
-    def _land(self, result: Callable[[], _Refit]) -> None:
+    def _land_pending(self) -> None:
+        assert self._pending is not None
+        future, verified = self._pending, self._pending_verified
+        self._pending, self._pending_verified = None, False
+        self._land(future.result, verified)
+
+    def _drop_refits(self) -> None:
+        """Forget the running refit and a waiting verified window (their filters or their
+        clock are gone).  A verification lost that way is made again: the model in force
+        stays provisional and the guard keeps watching."""
+        if self._pending_verified or self._waiting is not None:
+            self.provisional = True
+        self._pending, self._pending_verified, self._waiting = None, False, None
+
+    def _land(self, result: Callable[[], _Refit], verified: bool) -> None:
         """Swap in a finished refit, if it was made for the filters now in force.  A refit
-        that raised is counted (``refits_failed``) and logged; the current model stays."""
-        self._pending = None
+        that raised is counted (``refits_failed``) and logged; the current model stays (and,
+        for a verified stretch's, stays provisional: the guard verifies again)."""
         try:
             refit = result()
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
             self.counters.refits_failed += 1
             log.warning("re-identification failed (%s); the current model stays in force", e)
+            if verified:
+                self.provisional = True
             return
         if refit.methods != self.methods:  # the filters were rebuilt meanwhile (re-warm-up)
             return
@@ -851,6 +877,8 @@ class Pipeline:
                          int(t[-1]) if len(t) else None)
 
     def wait_refit(self) -> None:
-        """Block until a pending refit has landed (tests and end of replay)."""
-        if self._pending is not None:
-            self._land(self._pending.result)
+        """Block until the running refit, and a verified window waiting for it, have landed
+        (tests and end of replay)."""
+        while self._pending is not None:
+            self._land_pending()
+            self._poll_refit()

@@ -4,13 +4,14 @@ name and kept out of the filter, gaps told to the filter, refit swaps without a 
 from __future__ import annotations
 
 import json
+import threading
 
 import numpy as np
 import pytest
 
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.methods import make_method
-from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
+from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
 from gyrod.samples import SampleBlock, SampleFlag
 
 RATE_HZ = 100.0
@@ -184,8 +185,6 @@ def test_a_refit_that_raises_is_counted_and_the_model_stays(monkeypatch: pytest.
 
 
 def test_a_refit_started_before_a_clock_restart_never_lands(monkeypatch: pytest.MonkeyPatch) -> None:
-    import threading
-
     a = static_block(2500, 14, t0_us=10_000_000_000)
     # the source rebooted: its clock starts again (b and the block after it end before the new
     # clock's first refit point, refit_s after its first sample)
@@ -359,3 +358,60 @@ def test_randomly_damaged_saved_states_load_or_are_ignored(method: str) -> None:
         outcomes.add(loaded)
         p.close()
     assert outcomes == {True, False}
+
+
+def _blocking_fits(p: Pipeline, release: threading.Event, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every identification of ``p``'s methods waits for ``release`` (a slow worker)."""
+    for m in p.methods:
+        real = m.fit
+        monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
+
+
+def test_a_verified_stretch_waits_for_a_busy_refit_worker_without_stalling_the_samples(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    s = settings(warmup_s=20.0, refit_s=5.0)
+    first = Pipeline(s)
+    run(first, static_block(2500, 27))
+    saved = first.export_state()
+    first.close()
+    p = Pipeline(s, saved=saved)
+    release = threading.Event()
+    watchdog = threading.Timer(10.0, release.set)  # unblocks the worker if process() waits on it
+    try:
+        _blocking_fits(p, release, monkeypatch)
+        watchdog.start()
+        # a periodic refit starts at 5 s and blocks the worker; the guard verifies a 20 s
+        # still stretch at about 21 s, while that refit still runs
+        out = run(p, static_block(3000, 28, t0_us=100_000_000), chunk=100)
+        returned_first = not release.is_set()
+        assert len(out) == 3000 and p.counters.refits == 0
+        release.set()
+        p.wait_refit()
+    finally:
+        watchdog.cancel()
+        release.set()
+        p.close()
+    assert returned_first, "process() waited for the worker"
+    c = p.counters
+    assert c.models_verified == 1 and c.refits == 2 and p.model_source is ModelSource.FRESH
+    assert p.last_window is not None and p.last_window[0].shape[0] >= 1900  # the verified stretch
+
+
+def test_a_verified_refit_lost_to_a_clock_restart_is_verified_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    s = settings(warmup_s=20.0, refit_s=5.0, reset_after=50)
+    first = Pipeline(s)
+    run(first, static_block(2500, 29))
+    saved = first.export_state()
+    first.close()
+    p = Pipeline(s, saved=saved)
+    release = threading.Event()
+    try:
+        _blocking_fits(p, release, monkeypatch)
+        run(p, static_block(2500, 30, t0_us=100_000_000), chunk=100)  # verified at ~21 s, worker busy
+        assert not p.provisional
+        run(p, static_block(200, 31, t0_us=0), chunk=100)  # the clock restarts: both refits are void
+        assert p.counters.time_resets == 1 and p.provisional  # the guard verifies again
+    finally:
+        release.set()
+        p.close()
+    assert p.counters.models_verified == 0 and p.model_source is ModelSource.SAVED
