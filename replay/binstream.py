@@ -12,13 +12,22 @@ End of file is one of two things, kept apart on purpose:
 * it raises :class:`Truncated` when the stream ends *inside* a record (fewer bytes than
   the record's header announced): the file was cut.
 
-What to do about a cut file is one :class:`TruncationPolicy` for every reader.
+What to do about a cut file is one :class:`TruncationPolicy` for every reader.  A record
+that is framed but does not decode (a payload too short for its type, a format that names
+no known type) is :class:`Corrupt`; :func:`scan_file` turns both, and a file of another
+kind, into one :class:`~gyrod.errors.InputError` naming the file and the byte offset.
 """
 
 from __future__ import annotations
 
 import enum
-from typing import Protocol
+from collections.abc import Callable
+from pathlib import Path
+from typing import Protocol, TypeVar
+
+from gyrod.errors import InputError
+
+S = TypeVar("S")
 
 #: bytes per read() on the underlying stream
 CHUNK_BYTES = 1 << 20
@@ -47,6 +56,35 @@ class Truncated(Exception):
     def __init__(self, offset: int, want: int, got: int) -> None:
         self.offset, self.want, self.got = offset, want, got
         super().__init__(f"ends inside a record at byte {offset} ({got} of {want} bytes present)")
+
+
+class Corrupt(Exception):
+    """A framed record whose content does not decode: ``offset`` is where it began,
+    ``what`` says what was wrong."""
+
+    def __init__(self, offset: int, what: str) -> None:
+        self.offset, self.what = offset, what
+        super().__init__(f"the record at byte {offset} does not decode: {what}")
+
+
+def scan_file(path: Path, scan: Callable[[Readable, TruncationPolicy], S], kind: str,
+              policy: TruncationPolicy) -> S:
+    """Run a reader's one-pass ``scan`` over the file at ``path``.  :class:`InputError`
+    naming the file for one that cannot be read, is no ``kind`` (``scan`` raises
+    ValueError), holds a :class:`Corrupt` record or is :class:`Truncated` (policy
+    ``ERROR``; ``scan`` raises it then)."""
+    source = str(path)
+    try:
+        with open(path, "rb") as f:
+            return scan(f, policy)
+    except OSError as e:
+        raise InputError(source, f"cannot read: {e.strerror or e}") from None
+    except Corrupt as c:
+        raise InputError(source, f"corrupt {kind}: {c}") from None
+    except ValueError as e:
+        raise InputError(source, f"not a {kind}: {e}") from None
+    except Truncated as t:
+        raise InputError(source, f"truncated {kind}: {t}: the file was cut short") from None
 
 
 class ChunkReader:

@@ -39,7 +39,7 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock
 
-from .binstream import ChunkReader, Readable, Truncated, TruncationPolicy
+from .binstream import ChunkReader, Corrupt, Readable, Truncated, TruncationPolicy, scan_file
 from .ulog import gap_flags
 
 HEAD = b"\xa3\x95"
@@ -150,10 +150,11 @@ def _str(v: bytes) -> str:
 
 
 def iter_messages(reader: ChunkReader, formats: dict[int, DfFormat],
-                  counters: DfCounters) -> Iterator[tuple[int, bytes]]:
-    """``(type id, payload)`` of every message, learning FMTs into ``formats`` on the way.
-    Skips (and counts) bytes that are no message header; raises :class:`Truncated` when the
-    stream ends inside a message."""
+                  counters: DfCounters) -> Iterator[tuple[int, int, bytes]]:
+    """``(offset, type id, payload)`` of every message, learning FMTs into ``formats`` on the
+    way (a FMT is learnt only when its codes are known, one per column).  Skips (and
+    counts) bytes that are no message header; raises :class:`Truncated` when the stream ends
+    inside a message."""
     while True:
         start = reader.offset
         hdr = reader.peek(3)
@@ -180,23 +181,25 @@ def iter_messages(reader: ChunkReader, formats: dict[int, DfFormat],
         payload = reader.take_more(start, length - 3)
         if mtype == FMT_TYPE:
             f = _parse_fmt(payload)
-            if f.codes and all(c in _CODES for c in f.codes) and f.length >= 3:
+            if (f.codes and all(c in _CODES for c in f.codes) and len(f.codes) == len(f.columns)
+                    and f.length >= 3):
                 formats[f.type_id] = f
         counters.messages += 1
-        yield mtype, payload
+        yield start, mtype, payload
 
 
 def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) -> DfScan:
     """Walk every message once: formats, counts per message and instance, units.  Raises
-    ValueError for a stream that does not start with a FMT message and :class:`Truncated`
-    for a cut one under ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
+    ValueError for a stream that does not start with a FMT message, :class:`Corrupt` for a
+    unit message that does not decode, and :class:`Truncated` for a cut stream under
+    ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
     reader = ChunkReader(stream)
     if reader.peek(3) != HEAD + bytes([FMT_TYPE]):
         raise ValueError("no DataFlash FMT message at the start")
     s = DfScan()
     inst_col: dict[int, int | None] = {}
     try:
-        for mtype, payload in iter_messages(reader, s.formats, s.counters):
+        for start, mtype, payload in iter_messages(reader, s.formats, s.counters):
             fmt = s.formats.get(mtype)
             if fmt is None:
                 continue
@@ -208,7 +211,10 @@ def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) ->
                 per = s.instances.setdefault(fmt.name, {})
                 per[payload[off]] = per.get(payload[off], 0) + 1
             if fmt.name in ("UNIT", "MULT", "FMTU"):
-                _learn_units(s, fmt, payload)
+                try:
+                    _learn_units(s, fmt, payload)
+                except (ValueError, KeyError, IndexError, AttributeError, OverflowError) as e:
+                    raise Corrupt(start, f"a {fmt.name} message ({fmt.codes} {','.join(fmt.columns)}): {e}") from None
     except Truncated as t:
         if policy is TruncationPolicy.ERROR:
             raise
@@ -247,7 +253,7 @@ def collect(stream: Readable, names: set[str]) -> dict[str, list[bytes]]:
     formats: dict[int, DfFormat] = {}
     out: dict[str, list[bytes]] = {n: [] for n in names}
     try:
-        for mtype, payload in iter_messages(reader, formats, DfCounters()):
+        for _, mtype, payload in iter_messages(reader, formats, DfCounters()):
             fmt = formats.get(mtype)
             if fmt is not None and fmt.name in out:
                 out[fmt.name].append(payload)
@@ -286,19 +292,6 @@ class DfGyro:
     accel_m_s2: npt.NDArray[np.float64] | None
     accel_message: str
     scan: DfScan
-
-
-def _scan_file(p: Path, policy: TruncationPolicy) -> DfScan:
-    source = str(p)
-    try:
-        with open(p, "rb") as f:
-            return scan(f, policy)
-    except OSError as e:
-        raise InputError(source, f"cannot read: {e.strerror or e}") from None
-    except ValueError as e:
-        raise InputError(source, f"not a DataFlash log: {e}") from None
-    except Truncated as t:
-        raise InputError(source, f"truncated DataFlash log: {t}: the file was cut short") from None
 
 
 def _variant(s: DfScan, base: str, instance: int) -> tuple[str, int | None] | None:
@@ -349,7 +342,7 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
     source = str(path)
     if not p.is_file():
         raise InputError(source, "no such file")
-    s = _scan_file(p, policy)
+    s = scan_file(p, scan, "DataFlash log", policy)
     name, inst = _pick(s, source, message, instance)
     accel_name = ""
     if with_accel:

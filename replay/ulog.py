@@ -39,7 +39,7 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock, SampleFlag
 
-from .binstream import ChunkReader, Readable, Truncated, TruncationPolicy
+from .binstream import ChunkReader, Corrupt, Readable, Truncated, TruncationPolicy, scan_file
 
 HEADER_BYTES = 16
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -76,6 +76,8 @@ class ULogScan:
 
     version: int
     formats: dict[str, str] = field(default_factory=dict)
+    #: format name -> byte offset of the (last) ``F`` message defining it
+    format_offsets: dict[str, int] = field(default_factory=dict)
     #: msg_id -> (topic, multi_id)
     topics: dict[int, tuple[str, int]] = field(default_factory=dict)
     #: msg_id -> D messages
@@ -171,40 +173,45 @@ def field_layout(formats: dict[str, str], topic: str) -> dict[str, tuple[int, st
 def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) -> ULogScan:
     """Walk every message of a ULog stream once: formats, subscriptions, counts.
 
-    Raises ValueError for a stream with no ULog header and :class:`Truncated` for a cut
-    one under ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
+    Raises ValueError for a stream with no ULog header, :class:`Corrupt` for a message too
+    short for its type or a format that does not parse, and :class:`Truncated` for a cut
+    stream under ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
     reader = ChunkReader(stream)
     head = reader.take(HEADER_BYTES) or b""
     version, _ = parse_header(head)
     s = ULogScan(version)
     c = s.counters
     try:
-        for _, mtype, payload in iter_messages(reader):
+        for off, mtype, payload in iter_messages(reader):
             c.messages += 1
-            if mtype == 0x44:  # 'D'
-                c.data_messages += 1
-                (mid,) = struct.unpack_from("<H", payload)
-                if mid in s.topics:
-                    s.data_counts[mid] = s.data_counts.get(mid, 0) + 1
-                else:
-                    c.unsubscribed_data += 1
-            elif mtype == 0x46:  # 'F'
-                name, _ = parse_format(payload.decode("utf-8", "replace"))
-                s.formats[name] = payload.decode("utf-8", "replace")
-            elif mtype == 0x41:  # 'A'
-                multi, mid = struct.unpack_from("<BH", payload)
-                s.topics[mid] = (payload[3:].decode("utf-8", "replace"), multi)
-            elif mtype == 0x49:  # 'I'
-                klen = payload[0]
-                key = payload[1:1 + klen].decode("utf-8", "replace")
-                kname = key.rpartition(" ")[2]
-                if key.startswith("char[") and kname in ("sys_name", "ver_hw"):
-                    s.info[kname] = payload[1 + klen:].decode("utf-8", "replace").rstrip("\x00")
-            elif mtype == 0x4F:  # 'O'
-                c.dropouts += 1
-                c.dropout_ms += struct.unpack_from("<H", payload)[0] if len(payload) >= 2 else 0
-            elif mtype not in KNOWN_TYPES:
-                c.unknown_types += 1
+            try:
+                if mtype == 0x44:  # 'D'
+                    c.data_messages += 1
+                    (mid,) = struct.unpack_from("<H", payload)
+                    if mid in s.topics:
+                        s.data_counts[mid] = s.data_counts.get(mid, 0) + 1
+                    else:
+                        c.unsubscribed_data += 1
+                elif mtype == 0x46:  # 'F'
+                    name, _ = parse_format(payload.decode("utf-8", "replace"))
+                    s.formats[name] = payload.decode("utf-8", "replace")
+                    s.format_offsets[name] = off
+                elif mtype == 0x41:  # 'A'
+                    multi, mid = struct.unpack_from("<BH", payload)
+                    s.topics[mid] = (payload[3:].decode("utf-8", "replace"), multi)
+                elif mtype == 0x49:  # 'I'
+                    klen = payload[0]
+                    key = payload[1:1 + klen].decode("utf-8", "replace")
+                    kname = key.rpartition(" ")[2]
+                    if key.startswith("char[") and kname in ("sys_name", "ver_hw"):
+                        s.info[kname] = payload[1 + klen:].decode("utf-8", "replace").rstrip("\x00")
+                elif mtype == 0x4F:  # 'O'
+                    c.dropouts += 1
+                    c.dropout_ms += struct.unpack_from("<H", payload)[0] if len(payload) >= 2 else 0
+                elif mtype not in KNOWN_TYPES:
+                    c.unknown_types += 1
+            except (struct.error, IndexError, ValueError) as e:
+                raise Corrupt(off, f"a {len(payload)}-byte {chr(mtype)!r} message: {e}") from None
     except Truncated as t:
         if policy is TruncationPolicy.ERROR:
             raise
@@ -289,19 +296,6 @@ def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArr
     return flags
 
 
-def _scan_file(p: Path, policy: TruncationPolicy) -> ULogScan:
-    source = str(p)
-    try:
-        with open(p, "rb") as f:
-            return scan(f, policy)
-    except OSError as e:
-        raise InputError(source, f"cannot read: {e.strerror or e}") from None
-    except ValueError as e:
-        raise InputError(source, f"not a ULog: {e}") from None
-    except Truncated as t:
-        raise InputError(source, f"truncated ULog: {t}: the file was cut short") from None
-
-
 def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> str:
     counts = s.topic_counts()
     candidates = [topic] if topic else list(GYRO_TOPICS)
@@ -320,6 +314,41 @@ def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> s
                              f"({s.counters.messages} messages)")
 
 
+def _gyro_columns(s: ULogScan, topic: str, payloads: list[bytes]
+                  ) -> tuple[np.ndarray | None, np.ndarray | None, npt.NDArray[np.float64] | None]:
+    """(time, (n, 3) rate, temperature) columns of the gyro topic (None where absent);
+    ValueError when its format does not lay out."""
+    if topic == "sensor_gyro":
+        cols = columns(s.formats, topic, payloads, ["timestamp", "timestamp_sample", "x", "y", "z",
+                                                    "temperature"], s.counters)
+        rate = np.column_stack([cols[k] for k in "xyz"]) if all(k in cols for k in "xyz") else None
+        temp = cols["temperature"].astype(np.float64) if "temperature" in cols else None
+        return cols.get("timestamp_sample", cols.get("timestamp")), rate, temp
+    cols = columns(s.formats, topic, payloads, ["timestamp", "gyro_rad"], s.counters)
+    return cols.get("timestamp"), cols.get("gyro_rad"), None
+
+
+def _accel_columns(s: ULogScan, topic: str, payloads: list[bytes]
+                   ) -> tuple[npt.NDArray[np.int64] | None, npt.NDArray[np.float64] | None]:
+    """(time, (n, 3) m/s^2) of the accelerometer topic, or (None, None) when it lacks them."""
+    if topic == "sensor_accel":
+        ac = columns(s.formats, topic, payloads, ["timestamp", "timestamp_sample", "x", "y", "z"])
+        at = ac.get("timestamp_sample", ac.get("timestamp"))
+        if at is None or not all(k in ac for k in "xyz"):
+            return None, None
+        return np.asarray(at, np.int64), np.column_stack([ac[k] for k in "xyz"]).astype(np.float64)
+    ac = columns(s.formats, topic, payloads, ["timestamp", "accelerometer_timestamp_relative", "accelerometer_m_s2"])
+    if "timestamp" not in ac or "accelerometer_m_s2" not in ac:
+        return None, None
+    rel = ac.get("accelerometer_timestamp_relative")
+    t = np.asarray(ac["timestamp"], np.int64)
+    ok = np.ones(t.shape[0], bool)
+    if rel is not None:
+        ok = rel != RELATIVE_TIMESTAMP_INVALID
+        t = t + rel.astype(np.int64)
+    return t[ok], np.asarray(ac["accelerometer_m_s2"], np.float64)[ok]
+
+
 def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
               policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
               with_accel: bool = False) -> ULogGyro:
@@ -331,7 +360,7 @@ def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
     source = str(path)
     if not p.is_file():
         raise InputError(source, "no such file")
-    s = _scan_file(p, policy)
+    s = scan_file(p, scan, "ULog", policy)
     chosen = _pick_topic(s, source, topic, instance)
     gyro_ids = s.msg_ids(chosen, instance)
     accel_topic = ""
@@ -345,17 +374,11 @@ def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
     with open(p, "rb") as f:
         got = collect(f, set(gyro_ids) | set(accel_ids))
     payloads = [b for mid in gyro_ids for b in got[mid]]
-    if chosen == "sensor_gyro":
-        cols = columns(s.formats, chosen, payloads, ["timestamp", "timestamp_sample", "x", "y", "z",
-                                                     "temperature"], s.counters)
-        t = cols.get("timestamp_sample", cols.get("timestamp"))
-        rate = np.column_stack([cols[k] for k in "xyz"]) if all(k in cols for k in "xyz") else None
-        temp = cols["temperature"].astype(np.float64) if "temperature" in cols else None
-    else:
-        cols = columns(s.formats, chosen, payloads, ["timestamp", "gyro_rad"], s.counters)
-        t = cols.get("timestamp")
-        rate = cols.get("gyro_rad")
-        temp = None
+    try:
+        t, rate, temp = _gyro_columns(s, chosen, payloads)
+    except (ValueError, IndexError) as e:
+        raise InputError(source, f"corrupt ULog: {chosen} does not decode with its format (the F message at "
+                                 f"byte {s.format_offsets.get(chosen)}): {e}") from None
     if t is None or rate is None:
         raise InputError(source, f"ULog topic {chosen} has no time or gyro fields")
     t_us = np.asarray(t, np.int64)
@@ -367,23 +390,10 @@ def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
     acc_t: npt.NDArray[np.int64] | None = None
     acc: npt.NDArray[np.float64] | None = None
     if accel_ids:
-        ap = [b for mid in accel_ids for b in got[mid]]
-        if accel_topic == "sensor_accel":
-            ac = columns(s.formats, accel_topic, ap, ["timestamp", "timestamp_sample", "x", "y", "z"])
-            at = ac.get("timestamp_sample", ac.get("timestamp"))
-            if at is not None and all(k in ac for k in "xyz"):
-                acc_t, acc = np.asarray(at, np.int64), np.column_stack([ac[k] for k in "xyz"]).astype(np.float64)
-        else:
-            ac = columns(s.formats, accel_topic, ap, ["timestamp", "accelerometer_timestamp_relative",
-                                                      "accelerometer_m_s2"])
-            if "timestamp" in ac and "accelerometer_m_s2" in ac:
-                rel = ac.get("accelerometer_timestamp_relative")
-                at = np.asarray(ac["timestamp"], np.int64)
-                ok = np.ones(at.shape[0], bool)
-                if rel is not None:
-                    ok = rel != RELATIVE_TIMESTAMP_INVALID
-                    at = at + rel.astype(np.int64)
-                acc_t, acc = at[ok], np.asarray(ac["accelerometer_m_s2"], np.float64)[ok]
+        try:
+            acc_t, acc = _accel_columns(s, accel_topic, [b for mid in accel_ids for b in got[mid]])
+        except (ValueError, IndexError):
+            acc_t, acc = None, None  # an accelerometer topic that does not decode: none (the gyro is read)
     return ULogGyro(block, chosen, instance, acc_t, acc, accel_topic if acc is not None else "", s)
 
 

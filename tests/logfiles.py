@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
@@ -54,3 +56,73 @@ def df_fmt_of_fmt() -> bytes:
 
 def df_message(type_id: int, codes: str, *values: object) -> bytes:
     return DF_HEAD + bytes([type_id]) + struct.pack(df_struct(codes), *values)
+
+
+def ulog_offsets(raw: bytes) -> list[tuple[int, int, int]]:
+    """(offset, size, type) of every message of a well-formed ULog, walking its framing."""
+    out, i = [], 16
+    while i + 3 <= len(raw):
+        size, kind = struct.unpack_from("<HB", raw, i)
+        out.append((i, size, kind))
+        i += 3 + size
+    return out
+
+
+def df_offsets(raw: bytes) -> list[tuple[int, int, int]]:
+    """(offset, length, type) of every message of a well-formed DataFlash log (lengths from
+    its FMT messages, type 128 being 89 bytes long)."""
+    lengths, out, i = {128: 89}, [], 0
+    while i + 3 <= len(raw) and raw[i:i + 2] == DF_HEAD and raw[i + 2] in lengths:
+        kind = raw[i + 2]
+        if kind == 128:
+            lengths[raw[i + 3]] = raw[i + 4]
+        out.append((i, lengths[kind], kind))
+        i += lengths[kind]
+    return out
+
+
+ULOG_TYPES = b"BFIMPQARDLCSO"
+DF_CODES = b"bBhHiIfdqQnNZcCeELMa"
+
+
+def damage_ulog(raw: bytes, rng: np.random.Generator) -> bytes:
+    """``raw`` (a well-formed ULog) with one message damaged, chosen by type first so that
+    rare types are hit too: shrunk (often to 0-3 bytes; framing kept), retyped, or bit-flipped."""
+    msgs = ulog_offsets(raw)
+    kinds = sorted({m[2] for m in msgs})
+    kind0 = kinds[int(rng.integers(len(kinds)))]
+    pool = [m for m in msgs if m[2] == kind0]
+    off, size, kind = pool[int(rng.integers(len(pool)))]
+    b = bytearray(raw)
+    op = int(rng.integers(3))
+    if op == 0:
+        k = int(rng.integers(0, max(min(size, 4) if rng.random() < 0.5 else size, 1)))
+        b[off:off + 3 + size] = struct.pack("<HB", k, kind) + raw[off + 3:off + 3 + k]
+    elif op == 1:
+        b[off + 2] = ULOG_TYPES[int(rng.integers(len(ULOG_TYPES)))]
+    elif size:
+        for _ in range(int(rng.integers(1, 8))):
+            b[off + 3 + int(rng.integers(size))] ^= 1 << int(rng.integers(8))
+    return bytes(b)
+
+
+def damage_dataflash(raw: bytes, rng: np.random.Generator) -> bytes:
+    """``raw`` (a well-formed DataFlash log) with one message damaged: a FMT's codes or
+    columns, a message's type byte, or payload bits."""
+    msgs = df_offsets(raw)
+    b = bytearray(raw)
+    op = int(rng.integers(3))
+    if op == 0:
+        fmts = [m for m in msgs if m[2] == 128]
+        off = fmts[int(rng.integers(len(fmts)))][0]
+        if rng.random() < 0.5:  # a code replaced, or the codes cut short
+            b[off + 9 + int(rng.integers(16))] = DF_CODES[int(rng.integers(len(DF_CODES)))] if rng.random() < 0.5 else 0
+        else:  # a column name split or cut short
+            b[off + 25 + int(rng.integers(64))] = ord(",") if rng.random() < 0.5 else 0
+    elif op == 1:
+        b[msgs[int(rng.integers(len(msgs)))][0] + 2] = int(rng.integers(256))
+    else:
+        off, length, _ = msgs[int(rng.integers(len(msgs)))]
+        for _ in range(int(rng.integers(1, 8))):
+            b[off + 3 + int(rng.integers(length - 3))] ^= 1 << int(rng.integers(8))
+    return bytes(b)

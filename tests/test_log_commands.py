@@ -1,6 +1,7 @@
 """Every command on every log type in ``../shared/data`` (ULog, tlog, DataFlash .BIN), with the
 sample counts checked against pyulog / pymavlink read independently here; a PNG, an empty
-file and a cut ULog give exit 2 and one line for every command; ``analyze --kalibr``."""
+file, a cut ULog and real logs with a malformed record (crafted, and seeded random damage)
+give exit 2 and one line, or a clean result, for every command; ``analyze --kalibr``."""
 
 from __future__ import annotations
 
@@ -17,10 +18,12 @@ import numpy as np
 import pytest
 from conftest import shared_file
 from e2e_util import free_udp_port
+from logfiles import damage_dataflash, damage_ulog, df_fmt, df_message, df_offsets, ulog_message, ulog_offsets
 
 from gyrod.cli import main
-from gyrod.errors import EXIT_INPUT
+from gyrod.errors import EXIT_INPUT, InputError
 from gyrod.mavlink import dialect as mav
+from gyrod.replay import load_log
 from gyrod.samples import DEG_PER_RAD
 
 G0 = 9.80665
@@ -292,3 +295,112 @@ def test_kalibr_from_a_short_bin_bounds_what_it_cannot_measure(tmp_path: Path,
               if not rep["axes"][a]["fit"]["terms"]["K"]["constrained"]]
     assert bounds  # 24 s constrain no rate random walk
     assert doc["gyroscope_random_walk"] >= max(bounds) / DEG_PER_RAD * (1 - 1e-6)
+
+
+# ---------------------------------------------------------------------------- corrupt records
+
+
+def _in_ulog(raw: bytes, message: bytes, before: str = "flag bits") -> tuple[bytes, int]:
+    """``message`` inserted after the flag-bits message, or before the first subscription."""
+    msgs = ulog_offsets(raw)
+    if before == "flag bits":
+        off, size, _ = msgs[0]
+        at = off + 3 + size
+    else:
+        at = next(off for off, _, kind in msgs if kind == ord("A"))
+    return raw[:at] + message + raw[at:], at
+
+
+@pytest.fixture(scope="module")
+def corrupt_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, str]]:
+    """Real logs with one malformed record each: name -> (file, the start of the one-line
+    error after the path; "" for a file that reads cleanly, the bad record skipped)."""
+    d = tmp_path_factory.mktemp("corrupt")
+    ulg = shared_file("px4_ulog/sample.ulg").read_bytes()
+    out: dict[str, tuple[Path, str]] = {}
+    for name, msg in (("short_d", ulog_message("D", b"\x01")), ("short_a", ulog_message("A", b"\x00\x01")),
+                      ("empty_i", ulog_message("I", b""))):
+        raw, at = _in_ulog(ulg, msg)
+        (d / f"{name}.ulg").write_bytes(raw)
+        out[name] = (d / f"{name}.ulg", f"corrupt ULog: the record at byte {at} does not decode")
+    nested = ulog_message("F", b"sensor_combined:uint64_t timestamp;mystery_t m;float[3] gyro_rad;")
+    raw, at = _in_ulog(ulg, nested, before="subscriptions")
+    (d / "nested.ulg").write_bytes(raw)
+    out["nested"] = (d / "nested.ulg", f"corrupt ULog: sensor_combined does not decode with its format "
+                                       f"(the F message at byte {at}): unknown ULog type 'mystery_t'")
+    bin_raw = shared_file("ardusub/small.BIN").read_bytes()
+    first_fmt = df_offsets(bin_raw)[0][1]
+    bad_fmt = df_fmt(200, "BAD", "Q", "TimeUS,I") + df_message(200, "Q", 5)  # two columns, one code
+    (d / "fmt.BIN").write_bytes(bin_raw[:first_fmt] + bad_fmt + bin_raw[first_fmt:])
+    out["fmt"] = (d / "fmt.BIN", "")
+    return out
+
+
+def _clean_or_one_line(code: int, out: str, err: str, line_start: str | None,
+                       caplog: pytest.LogCaptureFixture) -> None:
+    """A clean result (exit 0) when ``line_start`` is None, else exit 2 and one line on
+    stderr starting with it; never a traceback (printed, or logged by the daemon's
+    supervisor, which carries on after an unexpected error)."""
+    assert "Traceback" not in err
+    logged = [r.getMessage() for r in caplog.records if r.exc_info]
+    caplog.clear()
+    assert not logged, logged
+    if line_start is None:
+        assert code == 0, err
+        return
+    assert code == EXIT_INPUT, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and out == "", err
+    assert lines[0].startswith(line_start), lines[0]
+
+
+@pytest.mark.parametrize("bad", ["short_d", "short_a", "empty_i", "nested", "fmt"])
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_a_corrupt_record_is_exit_2_and_one_line_for_every_command(command: str, bad: str,
+                                                                 corrupt_files: dict[str, tuple[Path, str]],
+                                                                 capsys: pytest.CaptureFixture[str],
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
+    path, what = corrupt_files[bad]
+    if command == "evaluate" and not _load_noise_uses_the_layer():
+        pytest.skip("gyrod.lab.evaluate.load_noise does not read through gyrod.replay.load_noise_dps yet")
+    line_start = f"gyrod: error: {path}: {what}" if what else None
+    if command == "evaluate" and not what:
+        line_start = "gyrod: error: noise: needs"  # read cleanly, but far too short for 900 s trials
+    code, out, err = run(capsys, *COMMANDS[command](str(path)))
+    _clean_or_one_line(code, out, err, line_start, caplog)
+
+
+def test_a_fmt_with_more_columns_than_codes_is_skipped_not_raised(corrupt_files: dict[str, tuple[Path, str]]) -> None:
+    path, _ = corrupt_files["fmt"]
+    log = load_log(path)
+    ref = load_log(shared_file("ardusub/small.BIN"))
+    np.testing.assert_array_equal(log.samples.t_us, ref.samples.t_us)
+    assert any("corrupt bytes skipped" in n for n in log.notes)
+
+
+DAMAGED = {"px4_ulog/sample.ulg": damage_ulog, "ardusub/small.BIN": damage_dataflash}
+
+
+@pytest.mark.parametrize("name", list(DAMAGED))
+def test_seeded_random_damage_to_a_real_log_is_read_or_refused_in_one_line(
+        name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture) -> None:
+    raw = shared_file(name).read_bytes()
+    rng = np.random.default_rng(41)
+    outcomes: dict[str, int] = {"read": 0, "refused": 0}
+    paths = []
+    for i in range(50):
+        p = tmp_path / f"damaged{i}{Path(name).suffix}"
+        p.write_bytes(DAMAGED[name](raw, rng))
+        try:
+            load_log(p)
+            outcomes["read"] += 1
+        except InputError as e:
+            assert str(e).startswith(f"{p}: ")
+            outcomes["refused"] += 1
+        paths.append(p)
+    assert outcomes["read"] > 0
+    # every command path on a few of them: a clean result or exit 2 with one line
+    for p in paths[:4]:
+        for command in ("analyze", "replay", "emulate"):
+            code, out, err = run(capsys, *COMMANDS[command](str(p)))
+            _clean_or_one_line(code, out, err, None if code == 0 else f"gyrod: error: {p}: ", caplog)
