@@ -174,3 +174,23 @@ def test_small_block_encoder_gives_the_same_bytes(monkeypatch: pytest.MonkeyPatc
         monkeypatch.undo()
         assert small[0] == vec[0]
         np.testing.assert_array_equal(small[1], vec[1])
+
+
+@pytest.mark.parametrize("length", [10, 50, 51, 100, 120, 150])
+def test_statustext_chunks_end_with_a_null_as_mavlink_specifies(receiver: Any, length: int) -> None:
+    """MAVLink STATUSTEXT: a text longer than 50 characters goes out as chunks sharing one
+    non-zero id; a receiver takes a chunk holding a null as the last one, so a text of
+    exactly 50 x k characters (k >= 2) needs an empty chunk after the k full ones."""
+    text = "".join(chr(ord("a") + i % 26) for i in range(length))
+    with MavlinkSink(f"udpout:127.0.0.1:{_port(receiver)}") as sink:
+        assert sink.send_statustext(5, text)
+    full, rest = divmod(length, 50)
+    n = 1 if length <= 50 else full + 1
+    got = _recv(receiver, "STATUSTEXT", n)
+    assert len(got) == n and not _recv(receiver, "STATUSTEXT", 1, timeout_s=0.3)
+    assert [m.chunk_seq for m in got] == list(range(n))
+    assert len({m.id for m in got}) == 1 and (got[0].id == 0) == (n == 1)
+    texts = [m.text for m in got]  # up to the first null of the 50-character field
+    if n > 1:  # every chunk but the last is full (no null); the last holds one
+        assert all(len(t) == 50 for t in texts[:-1]) and len(texts[-1]) < 50
+    assert "".join(texts) == text

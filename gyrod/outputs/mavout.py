@@ -286,10 +286,13 @@ class MavlinkSink:
     def send_statustext(self, severity: int, text: str) -> bool:
         """STATUSTEXT: ``severity`` a MAV_SEVERITY value (4 warning, 5 notice, 6 info),
         ``text`` ASCII; longer than 50 characters it goes out as chunks of 50 that share one
-        ``id`` (``chunk_seq`` 0, 1, ...), as MAVLink 2 specifies.  True when every chunk was
-        sent."""
+        non-zero ``id`` (``chunk_seq`` 0, 1, ...), as MAVLink 2 specifies.  A receiver takes a
+        chunk holding a null as the last one, so a text of exactly 50 x k characters (k >= 2)
+        ends with an empty chunk.  True when every chunk was sent."""
         raw = text.encode("ascii", errors="replace")
         chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)] or [b""]
+        if len(chunks) > 1 and len(chunks[-1]) == 50:
+            chunks.append(b"")  # the terminating null
         self._statustext_id = self._statustext_id % 65535 + 1
         msg_id = self._statustext_id if len(chunks) > 1 else 0
         ok = True
