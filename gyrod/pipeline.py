@@ -68,7 +68,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
-from gyrod.estimators.methods import DEFAULT_METHOD, make_method
+from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_state
 from gyrod.ring import RingBuffer
 from gyrod.samples import RAD_PER_DEG, REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
 from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
@@ -412,15 +412,7 @@ class Pipeline:
                 return self._reject_saved("its noise levels are malformed")
             if not (isinstance(axes, list) and len(axes) == 3 and all(isinstance(x, dict) for x in axes)):
                 return self._reject_saved("its axes are not three objects")
-            rng = np.random.default_rng(0)
-            methods = []
-            for a in range(3):
-                # a stand-in still window at the saved noise level; set_state replaces the model
-                n = int(min(max(4096, 20 * rate_hz), 65_536))
-                w = rng.normal(0.0, float(ref[a]) or 1e-3, n)
-                m = make_method(s.method, w, rate_hz, **s.method_settings)
-                m.set_state(axes[a])
-                methods.append(m)
+            methods = [method_from_state(s.method, axes[a]) for a in range(3)]
         except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
         self.methods = methods

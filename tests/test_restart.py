@@ -1,14 +1,19 @@
-"""``AxisMethod.restart``: forget the dynamic state, keep the model and the bias."""
+"""``AxisMethod.restart``: forget the dynamic state, keep the model and the bias; and
+``from_state``: a method rebuilt from a saved state continues bit-exactly."""
 
 from __future__ import annotations
+
+import json
+from typing import Any
 
 import numpy as np
 import pytest
 
-from gyrod.estimators.baselines import make_butterworth, make_pt1
+from gyrod.estimators import methods as methods_module
+from gyrod.estimators.baselines import LowPassMethod, make_bias_removal, make_butterworth, make_pt1
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import stationary_p
-from gyrod.estimators.methods import make_method
+from gyrod.estimators.methods import PAPER_METHODS, make_method, method_from_state, method_names
 
 RATE_HZ = 100.0
 
@@ -80,3 +85,49 @@ def test_axis_output_vib_hz_defaults_to_zeros_and_concatenates() -> None:
     assert a.vib_hz is not None and a.vib_hz.tolist() == [0.0, 0.0, 0.0]
     b = AxisOutput(e, e, e, e, e, np.zeros(3, np.bool_), np.full(3, 12.5))
     assert AxisOutput.concat([a, b]).vib_hz_array.tolist() == [0, 0, 0, 12.5, 12.5, 12.5]
+
+
+def _same(a: AxisOutput, b: AxisOutput) -> None:
+    for f in AxisOutput.__slots__:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+@pytest.mark.parametrize("name", method_names())
+def test_a_method_from_its_saved_state_continues_bit_exactly(name: str) -> None:
+    m = make_method(name, window(11), RATE_HZ)
+    m.process(window(12, 500), np.ones(500, np.bool_))
+    state = json.loads(json.dumps(m.get_state()))  # what a state file holds
+    again = method_from_state(name, state)
+    assert type(again) is type(m) and again.get_state() == state
+    z, ok = window(13, 700), np.ones(700, np.bool_)
+    ok[100:110] = False
+    _same(m.process(z, ok), again.process(z, ok))
+
+
+@pytest.mark.parametrize("factory", [make_bias_removal, make_pt1, make_butterworth])
+def test_a_baseline_from_its_saved_state_continues_bit_exactly(factory: Any) -> None:
+    m = factory(window(14), RATE_HZ)
+    m.process(window(15, 500), np.ones(500, np.bool_))
+    m.swap(0.01)  # a bias slew under way is state too
+    again = LowPassMethod.from_state(json.loads(json.dumps(m.get_state())))
+    z, ok = window(16, 700), np.ones(700, np.bool_)
+    _same(m.process(z, ok), again.process(z, ok))
+
+
+def test_from_state_identifies_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    names = ("none", *PAPER_METHODS)
+    states = {n: make_method(n, window(17), RATE_HZ).get_state() for n in names}
+
+    def refuse(*args: object, **kw: object) -> None:
+        raise AssertionError("identified a model")
+
+    monkeypatch.setattr(methods_module, "identify", refuse)
+    monkeypatch.setattr(methods_module, "identify_single", refuse)
+    for n in names:
+        assert method_from_state(n, states[n]).get_state() == states[n]
+
+
+def test_from_state_refuses_another_methods_state() -> None:
+    state = make_method("ms-skf", window(18), RATE_HZ).get_state()
+    with pytest.raises(ValueError, match="cannot load into 'ms-fakf'"):
+        method_from_state("ms-fakf", state)

@@ -90,7 +90,22 @@ class LowPassMethod:
         w = w[np.isfinite(w)]
         if w.size == 0:
             raise ValueError("the still window holds no finite sample")
-        if rate_hz <= 0:
+        self._design(rate_hz, settings)
+        # bias, slew per sample, slew samples left, last output
+        self._bias = np.array([float(np.mean(w)), 0.0, 0.0, 0.0])
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> LowPassMethod:
+        """Rebuilt from :meth:`get_state` output (a saved state): the filter is designed
+        from the saved rate and settings, nothing is measured."""
+        m = cls.__new__(cls)
+        m._design(float(state["rate_hz"]), LowPassSettings(**state["settings"]))
+        m.set_state(state)
+        return m
+
+    def _design(self, rate_hz: float, settings: LowPassSettings) -> None:
+        """The filter coefficients and an empty filter memory for ``settings`` at ``rate_hz``."""
+        if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
         self.settings = settings
         self.rate_hz = float(rate_hz)
@@ -117,8 +132,6 @@ class LowPassMethod:
         else:
             raise ValueError(f"unknown baseline kind {settings.kind!r}")
         self._zi = np.zeros(self._b.shape[0] - 1)
-        # bias, slew per sample, slew samples left, last output
-        self._bias = np.array([float(np.mean(w)), 0.0, 0.0, 0.0])
         #: the state of a unit step at steady state (``restart`` scales it by the first input)
         self._zi_unit = np.asarray(signal.lfilter_zi(self._b, self._a), np.float64) if self._zi.size else self._zi
         self._restart_pending = False
@@ -189,8 +202,11 @@ class LowPassMethod:
     def set_state(self, state: dict[str, Any]) -> None:
         if state.get("name") != self.name:
             raise ValueError(f"state of {state.get('name')!r} cannot load into {self.name!r}")
-        self._zi = np.array(state["zi"], dtype=np.float64)
-        self._bias = np.array(state["bias"], dtype=np.float64)
+        zi = np.array(state["zi"], dtype=np.float64)
+        bias = np.array(state["bias"], dtype=np.float64)
+        if zi.shape != self._zi.shape or bias.shape != (4,):  # the compiled loop indexes them unchecked
+            raise ValueError("state arrays have the wrong length")
+        self._zi, self._bias = zi, bias
         self._restart_pending = bool(state.get("restart_pending", False))
 
 

@@ -150,6 +150,14 @@ class KalmanMethod:
             "fst": self.fst.tolist(),
         }
 
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> KalmanMethod:
+        """A filter rebuilt from :meth:`get_state` output (a saved state), without
+        identifying anything; errors as :meth:`set_state`."""
+        m = cls.__new__(cls)
+        m.set_state(state)  # sets every attribute __init__ sets
+        return m
+
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`get_state` output.  Every array is checked against the model's
         shape first (the compiled filter indexes them unchecked): ValueError, KeyError or
@@ -185,6 +193,14 @@ class BiasRemoval:
         self.name = "none"
         self.bias = float(np.mean(still_window_rad_s))
 
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> BiasRemoval:
+        """Rebuilt from :meth:`get_state` output (a saved state)."""
+        m = cls.__new__(cls)
+        m.name = "none"
+        m.set_state(state)
+        return m
+
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         z = np.asarray(z_rad_s, np.float64)
         n = z.shape[0]
@@ -212,7 +228,10 @@ class BiasRemoval:
         return {"name": self.name, "bias": self.bias}
 
     def set_state(self, state: dict[str, Any]) -> None:
-        self.bias = float(state["bias"])
+        bias = float(state["bias"])
+        if not np.isfinite(bias):
+            raise ValueError("the bias must be finite")
+        self.bias = bias
 
 
 def make_paper_method(name: str, still_window_rad_s: FloatArray, rate_hz: float,
@@ -235,6 +254,21 @@ def _rate_factory() -> Callable[..., Any]:
     return make_rate_filter
 
 
+def _rate_from_state(state: dict[str, Any]) -> Any:
+    """``ms-rate`` rebuilt from a saved axis state.  RateFilter has no constructor from a
+    state yet (its module is not this one's: ``RateFilter.from_state(state)`` is asked for),
+    so it is built on a stand-in still window, an identification that ``set_state`` then
+    replaces entirely; when ``from_state`` lands, this body becomes that one call."""
+    rate_hz = float(state["rate_hz"])
+    settings = state["settings"]
+    if not isinstance(settings, dict):
+        raise ValueError("the settings must be an object")
+    n = int(min(max(4096, 20 * rate_hz), 65_536))
+    m = _rate_factory()(np.random.default_rng(0).normal(0.0, 1e-3, n), rate_hz, **settings)
+    m.set_state(state)
+    return m
+
+
 def method_names() -> tuple[str, ...]:
     return ("none", *PAPER_METHODS, DEFAULT_METHOD)
 
@@ -253,6 +287,23 @@ def make_method(name: str, still_window_rad_s: FloatArray, rate_hz: float, **set
         return make_paper_method(name, w, rate_hz, KalmanSettings(**settings))
     if name == DEFAULT_METHOD:
         return _rate_factory()(w, rate_hz, **settings)
+    raise ValueError(f"unknown method {name!r}; known: {', '.join(method_names())}")
+
+
+def method_from_state(name: str, state: dict[str, Any]) -> Any:
+    """One axis of method ``name`` rebuilt from its ``get_state()`` output (a saved state),
+    without identifying a model (except ``ms-rate``, see :func:`_rate_from_state`).
+    ValueError, KeyError or TypeError for a state that is not one of ``name``'s."""
+    if not isinstance(state, dict):
+        raise ValueError("an axis state must be an object")
+    if state.get("name") != name:
+        raise ValueError(f"state of {state.get('name')!r} cannot load into {name!r}")
+    if name == "none":
+        return BiasRemoval.from_state(state)
+    if name in PAPER_METHODS:
+        return KalmanMethod.from_state(state)
+    if name == DEFAULT_METHOD:
+        return _rate_from_state(state)
     raise ValueError(f"unknown method {name!r}; known: {', '.join(method_names())}")
 
 
