@@ -290,6 +290,7 @@ class Pipeline:
         self._rate_checked = True  # False from loading a saved state until the input's rate is checked
         self._said_motion = False
         self._said_identify_error = False
+        self._rehearsed = False  # the refit rehearsal ran (once per pipeline)
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[_Refit] | None = None
@@ -418,6 +419,7 @@ class Pipeline:
         self.methods = methods
         self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref
         self._restart_filters()
+        self._rehearse_refit()  # a restart from a saved state refits minutes later like any run
         self.state = PipelineState.ACTIVE
         self.model_source = ModelSource.SAVED
         self.provisional = True
@@ -622,7 +624,7 @@ class Pipeline:
                          "verified still stretch refines the model", stretch.t1_us)
         else:
             log.info("identified on the %.1f s still stretch at %.4g Hz: filtering", stretch.duration_s, rate_hz)
-        if self.counters.rewarmups == 0:
+        if not self._rehearsed:
             self._rehearse_refit()
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
@@ -801,7 +803,9 @@ class Pipeline:
         """Run one full-size identification now (on the worker thread, if refits run there),
         on synthetic data, and discard it: the thread, its allocator arena and the
         temporaries of a ``refit_window``-sample fit exist from the start, so the first real
-        refit, minutes later, neither grows resident memory nor pays for creating the thread."""
+        refit, minutes later, neither grows resident memory nor pays for creating the thread.
+        Once per pipeline (after a warm-up or a saved-state load, whichever comes first)."""
+        self._rehearsed = True
         methods = list(self.methods)
         n = self.settings.refit_window
         sigma = float(np.max(self.reference_std)) or 1e-3

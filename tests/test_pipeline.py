@@ -415,3 +415,29 @@ def test_a_verified_refit_lost_to_a_clock_restart_is_verified_again(monkeypatch:
         release.set()
         p.close()
     assert p.counters.models_verified == 0 and p.model_source is ModelSource.SAVED
+
+
+def test_the_refit_rehearsal_runs_once_also_from_a_saved_state(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gyrod.estimators.methods import KalmanMethod
+
+    s = settings(refit_window=2048, refit_in_thread=False)
+    first = Pipeline(s)
+    run(first, static_block(1500, 32))
+    saved = first.export_state()
+    first.close()
+    full_size: list[int] = []
+    real = KalmanMethod.fit
+
+    def counting(self: KalmanMethod, w: np.ndarray) -> object:
+        if len(w) == 2048:  # the rehearsal's synthetic refit_window-sample window
+            full_size.append(len(w))
+        return real(self, w)
+
+    monkeypatch.setattr(KalmanMethod, "fit", counting)
+    p = Pipeline(s, saved=saved)
+    assert p.state is PipelineState.ACTIVE and len(full_size) == 3  # one per axis, at load
+    t = np.arange(1500, dtype=np.int64) * 20_000  # the input runs at 50 Hz: the state is dropped
+    run(p, SampleBlock.build(t, static_block(1500, 33).rate_rad_s))
+    p.close()
+    assert p.counters.rewarmups == 1 and p.state is PipelineState.ACTIVE
+    assert len(full_size) == 3  # not again after the fresh warm-up
