@@ -267,6 +267,9 @@ class Pipeline:
         self.ring = RingBuffer(settings.ring_capacity)
         self.state = PipelineState.WARMUP
         self.methods: list[Any] = []
+        #: axes whose method has a rest decision / may track a vibration line (cached with the methods)
+        self._rest_axes: tuple[int, ...] = ()
+        self._vib_axes: tuple[int, ...] = ()
         self.rate_hz = 0.0
         self.period_us = 0
         self.reference_std = np.zeros(3)
@@ -331,7 +334,7 @@ class Pipeline:
 
     def _restart_warmup(self) -> None:
         self.state = PipelineState.WARMUP
-        self.methods = []
+        self._set_methods([])
         self.model_source = ModelSource.NONE
         self._drop_refits()  # a refit of the old filters must not land in the new ones
         self.provisional = False
@@ -339,6 +342,12 @@ class Pipeline:
         self.guard.reset()
         self.warmup_start_us = None
         self.counters.rewarmups += 1
+
+    def _set_methods(self, methods: list[Any]) -> None:
+        """Put ``methods`` in force and note what their outputs can flag (read per block)."""
+        self.methods = methods
+        self._rest_axes = tuple(a for a, m in enumerate(methods) if getattr(m, "has_rest_decision", False))
+        self._vib_axes = tuple(a for a, m in enumerate(methods) if getattr(m, "tracks_vibration", True))
 
     def _restart_filters(self) -> None:
         """Keep the model, forget the dynamic state (a long gap, a clock restart, a load)."""
@@ -416,7 +425,7 @@ class Pipeline:
             methods = [method_from_state(s.method, axes[a]) for a in range(3)]
         except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
-        self.methods = methods
+        self._set_methods(methods)
         self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref
         self._restart_filters()
         self._rehearse_refit()  # a restart from a saved state refits minutes later like any run
@@ -610,7 +619,7 @@ class Pipeline:
         self.last_window = (t, w)
         self.last_stretch = stretch
         self.reference_std = np.array([np.std(x) for x in windows])
-        self.methods = methods
+        self._set_methods(methods)
         self.model_version += 1
         self.state = PipelineState.ACTIVE
         self.model_source = ModelSource.FRESH
@@ -714,15 +723,18 @@ class Pipeline:
 
     def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
                       axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
-        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION."""
-        extra = np.zeros(flags.shape[0], np.uint32)
-        for a, (m, ax) in enumerate(zip(self.methods, axes, strict=True)):
-            if getattr(m, "has_rest_decision", False):
-                extra |= np.where(ax.moving, np.uint32(0), _STILL[a])
-            if ax.vib_hz is not None and (ax.vib_hz > 0).any():
-                extra |= np.where(ax.vib_hz > 0, _VIBRATION, np.uint32(0))
-        if self.model_source is ModelSource.SAVED:
-            extra |= _SAVED_MODEL
+        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION (nothing to do, and
+        nothing allocated, for methods with neither a rest decision nor line tracking)."""
+        saved = self.model_source is ModelSource.SAVED
+        if not (self._rest_axes or self._vib_axes or saved):
+            return flags
+        extra = np.full(flags.shape[0], _SAVED_MODEL if saved else np.uint32(0), np.uint32)
+        for a in self._rest_axes:
+            extra |= np.where(axes[a].moving, np.uint32(0), _STILL[a])
+        for a in self._vib_axes:
+            vib = axes[a].vib_hz_array > 0
+            if vib.any():
+                extra[vib] |= _VIBRATION
         if not extra.any():
             return flags
         return (flags if flags is not input_flags else flags.copy()) | extra

@@ -441,3 +441,18 @@ def test_the_refit_rehearsal_runs_once_also_from_a_saved_state(monkeypatch: pyte
     p.close()
     assert p.counters.rewarmups == 1 and p.state is PipelineState.ACTIVE
     assert len(full_size) == 3  # not again after the fresh warm-up
+
+
+def test_what_the_output_is_flagged_for_a_method_without_rest_decision_or_lines() -> None:
+    block = static_block(2000, 34)
+    p = Pipeline(settings())
+    out = run(p, block)
+    what = int(SampleFlag.STILL_X | SampleFlag.STILL_Y | SampleFlag.STILL_Z | SampleFlag.VIBRATION
+               | SampleFlag.SAVED_MODEL)
+    assert len(out) == 1000 and not (out.flags & what).any()
+    saved = p.export_state()
+    p.close()
+    again = Pipeline(settings(), saved=saved)
+    out = run(again, static_block(300, 35, t0_us=int(block.t_us[-1]) + PERIOD_US))
+    again.close()
+    assert ((out.flags & what) == int(SampleFlag.SAVED_MODEL)).all()

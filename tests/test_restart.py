@@ -131,3 +131,11 @@ def test_from_state_refuses_another_methods_state() -> None:
     state = make_method("ms-skf", window(18), RATE_HZ).get_state()
     with pytest.raises(ValueError, match="cannot load into 'ms-fakf'"):
         method_from_state("ms-fakf", state)
+
+
+def test_a_vib_hz_left_out_is_read_only_so_no_reader_can_change_a_shared_array() -> None:
+    e = np.ones(4)
+    a = AxisOutput(e, e, e, e, e, np.zeros(4, np.bool_))
+    with pytest.raises(ValueError, match="read-only"):
+        a.vib_hz_array[0] = 5.0
+    assert AxisOutput(e, e, e, e, e, np.zeros(4, np.bool_)).vib_hz_array.tolist() == [0.0] * 4

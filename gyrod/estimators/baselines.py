@@ -84,6 +84,7 @@ class LowPassMethod:
     """Start-up bias removal, optionally followed by a PT1 or Butterworth low-pass."""
 
     has_rest_decision = False
+    tracks_vibration = False
 
     def __init__(self, still_window_rad_s: FloatArray, rate_hz: float, settings: LowPassSettings) -> None:
         w = np.asarray(still_window_rad_s, dtype=np.float64)

@@ -18,6 +18,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+#: the one zero behind every "no line tracked" ``AxisOutput.vib_hz`` (read-only views of it)
+_NO_LINE = np.zeros(1)
+_NO_LINE.flags.writeable = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,7 +37,9 @@ class AxisOutput:
                          meaningful only where the method's ``has_rest_decision`` is True).
     ``vib_hz``           frequency of the first-found vibration line the method tracks at that
                          sample, Hz (0 where none).  Optional in the constructor: ``None``
-                         (the default) means "no line tracked" and becomes zeros.
+                         (the default) means "no line tracked" and becomes zeros: a
+                         read-only view of one shared zero (no per-block allocation; a
+                         reader that tried to write it gets a ValueError).
     """
 
     rate_rad_s: FloatArray
@@ -47,7 +52,7 @@ class AxisOutput:
 
     def __post_init__(self) -> None:
         if self.vib_hz is None:
-            object.__setattr__(self, "vib_hz", np.zeros(self.rate_rad_s.shape[0]))
+            object.__setattr__(self, "vib_hz", np.broadcast_to(_NO_LINE, self.rate_rad_s.shape[:1]))
 
     @property
     def vib_hz_array(self) -> FloatArray:
@@ -69,6 +74,9 @@ class AxisMethod(Protocol):
     #: exactly 0, or the tracked vibration line, where ``moving`` is False).  Methods
     #: without the attribute have none (read it with ``getattr(m, "has_rest_decision", False)``).
     has_rest_decision: bool
+    # Optional, not part of the protocol's required members: ``tracks_vibration = False``
+    # says ``AxisOutput.vib_hz`` is never non-zero (the method tracks no vibration line);
+    # a method without the attribute may track lines (read ``getattr(m, "tracks_vibration", True)``).
 
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         """Filter a block of consecutive samples.  ``usable[k]`` False (NaN, saturated,

@@ -56,6 +56,7 @@ class KalmanMethod:
     """
 
     has_rest_decision = False
+    tracks_vibration = False
 
     def __init__(self, name: str, model: MultiscaleModel, mode: AlphaMode, window: int,
                  r_scale: float = 1.0) -> None:
@@ -188,6 +189,7 @@ class BiasRemoval:
     """``none``: subtract the still window's mean; nothing else (the daemon's pass-through)."""
 
     has_rest_decision = False
+    tracks_vibration = False
 
     def __init__(self, still_window_rad_s: FloatArray) -> None:
         self.name = "none"
