@@ -34,7 +34,7 @@ from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputE
 from gyrod.estimators.methods import prepare
 from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
 from gyrod.state_file import read_state, write_state
 
 log = logging.getLogger("gyrod")
@@ -366,13 +366,13 @@ class Daemon:
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
         last = self.last_out
         if last is not None and len(last):
-            rest = [getattr(m, "has_rest_decision", False) for m in self.pipeline.methods]
+            flags = int(last.flags[-1])
             for a, axis in enumerate("xyz"):
                 ax = last.axes[a]
                 values[f"bias_{axis}"] = float(ax.bias_rad_s[-1])
                 values[f"alpha_{axis}"] = float(ax.alpha[-1])
                 # 1: the output on that axis is 0 (or the vibration line) because it is judged still
-                values[f"still_{axis}"] = 1.0 if a < len(rest) and rest[a] and not bool(ax.moving[-1]) else 0.0
+                values[f"still_{axis}"] = 1.0 if flags & SampleFlag.still(a) else 0.0
                 values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
         for m in self.mav_sinks:
             for name, v in values.items():
