@@ -29,10 +29,12 @@ import pyarrow.csv as pacsv
 from gyrod.errors import InputError
 from gyrod.samples import RAD_PER_DEG, SampleBlock, median_rate_hz
 
+from .logs import G0_M_S2
+
 #: unit suffix of a gyro column -> factor to rad/s
 RATE_UNITS = {"dps": RAD_PER_DEG, "rad_s": 1.0, "mrad_s": 1e-3}
 #: unit suffix of an accelerometer column -> factor to m/s^2
-ACCEL_UNITS = {"g": 9.80665, "mg": 9.80665e-3, "m_s2": 1.0}
+ACCEL_UNITS = {"g": G0_M_S2, "mg": G0_M_S2 / 1000, "m_s2": 1.0}
 TIME_COLUMNS = {"t_us": 1, "timestamp_us": 1, "time_us": 1, "t_s": 1_000_000}
 #: fewest samples a log needs: a depth-4 wavelet decomposition and an AR(2) fit
 MIN_SAMPLES = 64

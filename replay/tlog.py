@@ -40,8 +40,8 @@ from gyrod.errors import InputError
 from gyrod.mavlink import dialect as mav
 from gyrod.samples import SampleBlock
 
-#: standard gravity, m/s^2 per g (mG -> m/s^2: x 9.80665e-3)
-G0_M_S2 = 9.80665
+from .logs import G0_M_S2
+
 _IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
 _ACC_BITS = (0x1, 0x2, 0x4)
 

@@ -29,13 +29,11 @@ Bias instability B has no key in Kalibr's model and appears only as a comment.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 from gyrod.analysis.allan import NoiseFit
-
-RAD_PER_DEG = math.pi / 180.0
+from gyrod.samples import RAD_PER_DEG
 
 
 @dataclass(frozen=True, slots=True)
