@@ -9,6 +9,7 @@ any block iterator into a real-time stream.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ def open_log(path: str | Path, **opts: Any) -> Iterator[SampleBlock]:
     select: LogSelect = opts.pop("select", None) or LogSelect()
     source = opts.pop("source", None)
     if "instance" in opts:
-        select = LogSelect(**{**_fields(select), "instance": int(opts.pop("instance"))})
+        select = dataclasses.replace(select, instance=int(opts.pop("instance")))
     if opts:
         raise TypeError(f"open_log takes no options {sorted(opts)}")
     if source is not None:
@@ -56,10 +57,6 @@ def open_log(path: str | Path, **opts: Any) -> Iterator[SampleBlock]:
 
         return iter(TlogReader(path, source, block_size=block_size))
     return open_blocks(path, select, block_size)
-
-
-def _fields(sel: LogSelect) -> dict[str, Any]:
-    return {k: getattr(sel, k) for k in LogSelect.__dataclass_fields__}
 
 
 __all__ = [
