@@ -130,6 +130,14 @@ class ImuSource:
             return self.counts_to_rad_s
         return _MRAD
 
+    def selects(self, type_name: str, instance: int, system_id: int, component_id: int) -> bool:
+        """True when a ``type_name`` message with IMU ``instance`` (its ``id``; ignored for
+        SCALED_IMU/2/3, whose instance is the type) from ``system_id`` / ``component_id`` is
+        one this source reads."""
+        return (type_name == self.type_name
+                and (self.message is ImuMessage.SCALED_IMU or instance == self.instance)
+                and self.system_id in (None, system_id) and self.component_id in (None, component_id))
+
 
 def source_matches(msg: Any, source: ImuSource) -> bool:
     """True when ``msg`` came from the selected system and component."""
@@ -138,18 +146,23 @@ def source_matches(msg: Any, source: ImuSource) -> bool:
     return source.component_id is None or msg.get_srcComponent() == source.component_id
 
 
+def message_time_us(msg: Any, source: ImuSource) -> int | None:
+    """The sensor time, integer us, of a message ``source`` selects (:meth:`ImuSource.selects`):
+    ``time_boot_ms`` x 1000 for SCALED_IMU/2/3, ``time_usec`` for RAW_IMU and HIGHRES_IMU;
+    ``None`` for a message it does not select."""
+    if not source.selects(msg.get_type(), int(getattr(msg, "id", 0)), msg.get_srcSystem(), msg.get_srcComponent()):
+        return None
+    if source.message is ImuMessage.SCALED_IMU:
+        return int(msg.time_boot_ms) * 1000
+    return int(msg.time_usec)
+
+
 def imu_message_to_sample(msg: Any, source: ImuSource) -> Sample | None:
     """Decode one pymavlink message into ``(t_us, (x, y, z) rad/s, temp_c)``, or ``None``
     when it is not the selected message type, instance, system or component."""
-    mtype = msg.get_type()
-    if mtype != source.type_name or not source_matches(msg, source):
+    t_us = message_time_us(msg, source)
+    if t_us is None:
         return None
-    if source.message is ImuMessage.SCALED_IMU:
-        t_us = int(msg.time_boot_ms) * 1000
-    else:
-        if int(getattr(msg, "id", 0)) != source.instance:
-            return None
-        t_us = int(msg.time_usec)
     k = source.rate_scale
     x, y, z = float(msg.xgyro) * k, float(msg.ygyro) * k, float(msg.zgyro) * k
     if source.message is ImuMessage.HIGHRES_IMU:
@@ -521,5 +534,6 @@ __all__ = [
     "RawImuUnits",
     "imu_message_to_sample",
     "mark_out_of_order",
+    "message_time_us",
     "source_matches",
 ]

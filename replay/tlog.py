@@ -34,7 +34,7 @@ from gyrod.drivers.mavlink_in import (
     MavlinkCounters,
     MessageSorter,
     RawImuUnits,
-    source_matches,
+    message_time_us,
 )
 from gyrod.errors import InputError
 from gyrod.mavlink import dialect as mav
@@ -64,10 +64,7 @@ class TlogScan:
 
     def count(self, source: ImuSource) -> int:
         """IMU messages that ``source`` selects."""
-        return sum(n for (t, inst, sysid, comp), n in self.imu.items()
-                   if t == source.type_name
-                   and (source.message is ImuMessage.SCALED_IMU or inst == source.instance)
-                   and source.system_id in (None, sysid) and source.component_id in (None, comp))
+        return sum(n for key, n in self.imu.items() if source.selects(*key))
 
 
 def _open(path: Path) -> Any:
@@ -170,16 +167,10 @@ class TlogReader:
         return TlogReader(self.path, replace(self.source, **changes), self.block_size, self.collect_accel)
 
     def _accel(self, msg: Any) -> None:
-        src = self.source
-        if msg.get_type() != src.type_name or not source_matches(msg, src):
+        t_us = message_time_us(msg, self.source)
+        if t_us is None:
             return
-        if src.message is ImuMessage.SCALED_IMU:
-            t_us = int(msg.time_boot_ms) * 1000
-        else:
-            if int(getattr(msg, "id", 0)) != src.instance:
-                return
-            t_us = int(msg.time_usec)
-        a = accel_of(msg, src)
+        a = accel_of(msg, self.source)
         if a is not None:
             self.accel_t_us.append(t_us)
             self.accel_m_s2.append(a)

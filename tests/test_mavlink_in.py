@@ -18,6 +18,7 @@ from gyrod.drivers.mavlink_in import (
     RawImuUnits,
     imu_message_to_sample,
     mark_out_of_order,
+    message_time_us,
 )
 from gyrod.errors import ConfigError
 from gyrod.mavlink import dialect as mav
@@ -239,6 +240,19 @@ def test_pure_decode_and_config_errors() -> None:
         ImuSource(ImuMessage.SCALED_IMU, instance=3)
     with pytest.raises(ConfigError):
         ImuSource(raw_units=RawImuUnits.COUNTS)
+
+
+def test_message_time_is_the_sensor_time_of_selected_messages_only() -> None:
+    enc = mav.common.MAVLink(None, srcSystem=3, srcComponent=4)
+    dec = mav.common.MAVLink(None)
+    raw1 = dec.parse_char(enc.raw_imu_encode(77, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0).pack(enc))  # id 1
+    scaled2 = dec.parse_char(enc.scaled_imu2_encode(1234, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc))
+    assert message_time_us(raw1, ImuSource(instance=1)) == 77
+    assert message_time_us(raw1, ImuSource(instance=0)) is None  # another IMU
+    assert message_time_us(raw1, ImuSource(instance=1, system_id=9)) is None  # another sender
+    assert message_time_us(scaled2, ImuSource(ImuMessage.SCALED_IMU, instance=1)) == 1_234_000
+    assert message_time_us(scaled2, ImuSource(ImuMessage.SCALED_IMU, instance=0)) is None  # SCALED_IMU
+    assert ImuSource(ImuMessage.SCALED_IMU, instance=1).selects("SCALED_IMU2", 0, 3, 4)
 
 
 def test_listening_urls_default_to_loopback_and_wildcards_are_recognised() -> None:
