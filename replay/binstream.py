@@ -1,4 +1,5 @@
-"""Reading binary logs from anything with ``read(n)``: clean end of file told from truncation.
+"""Reading binary logs from anything with ``read(n)``: clean end of file told from truncation;
+and what the ULog and DataFlash readers share at file level.
 
 :class:`ChunkReader` buffers a byte stream (a file, ``io.BytesIO``, a gzip stream) in
 large chunks, so that framing code can take, peek and skip a few bytes at a time without a
@@ -16,18 +17,28 @@ What to do about a cut file is one :class:`TruncationPolicy` for every reader.  
 that is framed but does not decode (a payload too short for its type, a format that names
 no known type) is :class:`Corrupt`; :func:`scan_file` turns both, and a file of another
 kind, into one :class:`~gyrod.errors.InputError` naming the file and the byte offset.
+
+Shared at file level: :func:`scan_file`, :func:`pick_gyro` (which gyro stream, and the
+error that says what the log holds when none fits), :class:`LoadedGyro` (what either
+reader returns) and :func:`truncation_notes`.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
+
+import numpy as np
+import numpy.typing as npt
 
 from gyrod.errors import InputError
+from gyrod.samples import SampleBlock
 
 S = TypeVar("S")
+T = TypeVar("T")
 
 #: bytes per read() on the underlying stream
 CHUNK_BYTES = 1 << 20
@@ -165,3 +176,67 @@ class ChunkReader:
             k = max(1, min(avail, limit) - len(pattern) + 1)
             self.skip(k)
             skipped += k
+
+
+# ---------------------------------------------------------------------------- file level
+
+
+class Inventory(Protocol):
+    """What a reader's one-pass scan says about a log (``ULogScan``, ``DfScan``)."""
+
+    truncated: Truncated | None
+    counters: Any  # has ``messages``
+
+    def describe(self, limit: int = 6) -> str: ...
+
+
+@dataclass(frozen=True)
+class LoadedGyro:
+    """The gyro (and accelerometer) samples of one ULog or DataFlash log, and what was read.
+
+    ``stream``        what was read, e.g. ``sensor_combined[0]``, ``IMU[0]``;
+    ``rate_columns``  each axis's field name in the log;
+    ``accel_*``       the accelerometer (time us, (n, 3) m/s^2, its topic or message; None
+                      and ``""`` when there is none or it was not asked for);
+    ``counters``      the reader's counts; ``notes`` what a user should know (a cut, dropouts,
+                      skipped bytes).
+    """
+
+    samples: SampleBlock
+    stream: str
+    rate_columns: tuple[str, str, str]
+    accel_t_us: npt.NDArray[np.int64] | None
+    accel_m_s2: npt.NDArray[np.float64] | None
+    accel_stream: str
+    counters: dict[str, int]
+    notes: tuple[str, ...]
+
+
+def truncation_notes(scan: Inventory) -> list[str]:
+    """The note for a log read under ``KEEP`` that was cut (none for a complete one)."""
+    t = scan.truncated
+    return [] if t is None else [f"file cut short at byte {t.offset}: read what is before it"]
+
+
+def pick_gyro(source: str, scan: Inventory, what: str, known: Sequence[str], wanted: str | None,
+              instance: int, find: Callable[[str], T | None], have: Iterable[str], noun: str) -> T:
+    """The first of ``wanted`` (None: every ``known`` name, in order of preference) that
+    ``find`` finds for ``instance``.  :class:`InputError` otherwise: for a name that is not
+    ``known`` (``what``, e.g. ``ULog gyro topic``, must be one of them), naming the gyro
+    streams the log does have (``have``, e.g. ``IMU[1]``), or, with none, what it holds
+    (``noun``: what is counted, ``samples`` or ``messages``)."""
+    candidates = [wanted] if wanted else list(known)
+    for name in candidates:
+        if name not in known:
+            raise InputError(source, f"{what} must be one of {', '.join(known)}, not {name!r}")
+        got = find(name)
+        if got is not None:
+            return got
+    streams = sorted(have)
+    want = " or ".join(f"{name}[{instance}]" for name in candidates)
+    if streams:
+        raise InputError(source, f"no gyro data in {want}; the log has {', '.join(streams)} "
+                                 "(choose one of those with --message / --instance)")
+    trunc = " before the cut" if scan.truncated else ""
+    raise InputError(source, f"no gyro data: no {want} {noun}{trunc}; found {scan.describe()} "
+                             f"({scan.counters.messages} messages)")

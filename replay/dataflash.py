@@ -28,6 +28,7 @@ Time is ArduPilot's boot time in integer microseconds.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -39,7 +40,17 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock
 
-from .binstream import ChunkReader, Corrupt, Readable, Truncated, TruncationPolicy, scan_file
+from .binstream import (
+    ChunkReader,
+    Corrupt,
+    LoadedGyro,
+    Readable,
+    Truncated,
+    TruncationPolicy,
+    pick_gyro,
+    scan_file,
+    truncation_notes,
+)
 from .ulog import gap_flags
 
 HEAD = b"\xa3\x95"
@@ -281,19 +292,6 @@ def column(fmt: DfFormat, rec: np.ndarray, name: str) -> npt.NDArray[np.float64]
 # ---------------------------------------------------------------------------- file level
 
 
-@dataclass(frozen=True)
-class DfGyro:
-    """The gyro (and accelerometer) samples of one DataFlash log, and what was chosen."""
-
-    samples: SampleBlock
-    message: str
-    instance: int
-    accel_t_us: npt.NDArray[np.int64] | None
-    accel_m_s2: npt.NDArray[np.float64] | None
-    accel_message: str
-    scan: DfScan
-
-
 def _variant(s: DfScan, base: str, instance: int) -> tuple[str, int | None] | None:
     """(message name, I value or None) holding instance ``instance`` of ``base``."""
     if s.counts.get(base, 0) and base in s.instances:
@@ -307,22 +305,9 @@ def _variant(s: DfScan, base: str, instance: int) -> tuple[str, int | None] | No
 
 
 def _pick(s: DfScan, source: str, message: str | None, instance: int) -> tuple[str, int | None]:
-    candidates = [message] if message else list(GYRO_MESSAGES)
-    for m in candidates:
-        if m not in GYRO_MESSAGES:
-            raise InputError(source, f"DataFlash gyro message must be one of {', '.join(GYRO_MESSAGES)}, "
-                                     f"not {m!r}")
-        got = _variant(s, m, instance)
-        if got is not None:
-            return got
-    have = sorted(f"{m}[{i}]" for m in GYRO_MESSAGES for i, n in s.instances.get(m, {}).items() if n)
-    want = " or ".join(f"{m}[{instance}]" for m in candidates)
-    if have:
-        raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
-                                 "(choose one of those with --message / --instance)")
-    trunc = " before the cut" if s.truncated else ""
-    raise InputError(source, f"no gyro data: no {want} messages{trunc}; found {s.describe()} "
-                             f"({s.counters.messages} messages)")
+    have = (f"{m}[{i}]" for m in GYRO_MESSAGES for i, n in s.instances.get(m, {}).items() if n)
+    return pick_gyro(source, s, "DataFlash gyro message", GYRO_MESSAGES, message, instance,
+                     lambda m: _variant(s, m, instance), have, "messages")
 
 
 def _select(fmt: DfFormat, rec: np.ndarray, inst: int | None) -> np.ndarray:
@@ -333,7 +318,7 @@ def _select(fmt: DfFormat, rec: np.ndarray, inst: int | None) -> np.ndarray:
 
 def load_dataflash(path: str | Path, message: str | None = None, instance: int = 0,
                    policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
-                   with_accel: bool = False) -> DfGyro:
+                   with_accel: bool = False) -> LoadedGyro:
     """The gyro samples of a DataFlash log (see the module docstring) and, with
     ``with_accel``, its accelerometer samples.  ``message``: ``IMU`` / ``GYR`` or None (the
     preferred one present).  Raises :class:`InputError` for a missing, cut (policy
@@ -376,4 +361,8 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
             acc = np.column_stack([column(afmt, arec, c) for c in ("AccX", "AccY", "AccZ")])
         except (ValueError, KeyError):
             acc_t, acc, accel_name = None, None, ""
-    return DfGyro(block, name, instance, acc_t, acc, accel_name, s)
+    notes = truncation_notes(s)
+    if s.counters.bad_bytes:
+        notes.append(f"{s.counters.bad_bytes} corrupt bytes skipped")
+    return LoadedGyro(block, f"{name}[{instance}]", (f"{name}.GyrX", f"{name}.GyrY", f"{name}.GyrZ"), acc_t, acc,
+                      accel_name, dataclasses.asdict(s.counters), tuple(notes))

@@ -46,7 +46,7 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import AXES, DEG_PER_RAD, SampleBlock, SampleFlag, median_rate_hz
 
-from .binstream import TruncationPolicy
+from .binstream import LoadedGyro, TruncationPolicy
 from .sniff import LogKind, sniff
 
 #: fewest samples a log needs for analysis: a depth-4 wavelet decomposition and an AR(2) fit
@@ -195,8 +195,24 @@ def _tlog_reader(path: Path, sel: LogSelect, block_size: int, collect_accel: boo
     return TlogReader(path, src, block_size, collect_accel)
 
 
-def _stream_name(kind: LogKind, reader_info: str, inst: int) -> str:
-    return f"{reader_info}[{inst}]" if kind in (LogKind.ULOG, LogKind.DATAFLASH) else reader_info
+def _load_binary(kind: LogKind, p: Path, sel: LogSelect, with_accel: bool = False) -> LoadedGyro:
+    """A ULog or DataFlash log's gyro stream (and accelerometer), read whole."""
+    if kind is LogKind.ULOG:
+        from .ulog import load_ulog  # noqa: PLC0415
+
+        return load_ulog(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
+    from .dataflash import load_dataflash  # noqa: PLC0415
+
+    return load_dataflash(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
+
+
+def _load_block(kind: LogKind, p: Path, sel: LogSelect) -> SampleBlock:
+    """The gyro samples of a CSV, ULog or DataFlash log as one block, as recorded."""
+    if kind is LogKind.CSV:
+        from .csvlog import load_csv_log  # noqa: PLC0415
+
+        return load_csv_log(p, strict=False).samples
+    return _load_binary(kind, p, sel).samples
 
 
 def _accel_series(t: npt.NDArray[np.int64] | None, a: npt.NDArray[np.float64] | None,
@@ -269,32 +285,11 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
             accel_stream = f"{src.type_name} xacc..zacc"
         if reader.counters.bad_data:
             notes.append(f"{reader.counters.bad_data} corrupt MAVLink frames skipped")
-    elif kind is LogKind.ULOG:
-        from .ulog import load_ulog  # noqa: PLC0415
-
-        u = load_ulog(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
-        block, stream = u.samples, _stream_name(kind, u.topic, u.instance)
-        names = ((f"{u.topic}.x", f"{u.topic}.y", f"{u.topic}.z") if u.topic == "sensor_gyro"
-                 else tuple(f"{u.topic}.gyro_rad[{i}]" for i in range(3)))  # type: ignore[assignment]
-        counters = dataclasses.asdict(u.scan.counters)
-        accel_t, accel, accel_stream = u.accel_t_us, u.accel_m_s2, u.accel_topic
-        if u.scan.truncated is not None:
-            notes.append(f"file cut short at byte {u.scan.truncated.offset}: read what is before it")
-        if u.scan.counters.dropouts:
-            notes.append(f"the logger recorded {u.scan.counters.dropouts} dropouts "
-                         f"({u.scan.counters.dropout_ms} ms)")
-    else:
-        from .dataflash import load_dataflash  # noqa: PLC0415
-
-        d = load_dataflash(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
-        block, stream = d.samples, _stream_name(kind, d.message, d.instance)
-        names = (f"{d.message}.GyrX", f"{d.message}.GyrY", f"{d.message}.GyrZ")
-        counters = dataclasses.asdict(d.scan.counters)
-        accel_t, accel, accel_stream = d.accel_t_us, d.accel_m_s2, d.accel_message
-        if d.scan.truncated is not None:
-            notes.append(f"file cut short at byte {d.scan.truncated.offset}: read what is before it")
-        if d.scan.counters.bad_bytes:
-            notes.append(f"{d.scan.counters.bad_bytes} corrupt bytes skipped")
+    else:  # ULog, DataFlash
+        g = _load_binary(kind, p, sel, with_accel)
+        block, stream, names, counters = g.samples, g.stream, g.rate_columns, g.counters
+        accel_t, accel, accel_stream = g.accel_t_us, g.accel_m_s2, g.accel_stream
+        notes.extend(g.notes)
     block, dropped = _drop_out_of_order(block)
     if dropped:
         notes.append(f"{dropped} samples whose time did not advance removed")
@@ -337,18 +332,7 @@ def open_blocks(path: str | Path, select: LogSelect | None = None,
     step = max(1, int(block_size))
     if kind is LogKind.TLOG:
         return iter(_tlog_reader(p, sel, step, False))
-    if kind is LogKind.CSV:
-        from .csvlog import load_csv_log  # noqa: PLC0415
-
-        block = load_csv_log(p, strict=False).samples
-    elif kind is LogKind.ULOG:
-        from .ulog import load_ulog  # noqa: PLC0415
-
-        block = load_ulog(p, sel.message, sel.instance, sel.truncated).samples
-    else:
-        from .dataflash import load_dataflash  # noqa: PLC0415
-
-        block = load_dataflash(p, sel.message, sel.instance, sel.truncated).samples
+    block = _load_block(kind, p, sel)
     return (block.slice(i, i + step) for i in range(0, len(block), step))
 
 

@@ -28,6 +28,7 @@ Time is PX4's boot time in integer microseconds.  A sample after an interval lon
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -39,7 +40,17 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock, SampleFlag
 
-from .binstream import ChunkReader, Corrupt, Readable, Truncated, TruncationPolicy, scan_file
+from .binstream import (
+    ChunkReader,
+    Corrupt,
+    LoadedGyro,
+    Readable,
+    Truncated,
+    TruncationPolicy,
+    pick_gyro,
+    scan_file,
+    truncation_notes,
+)
 
 HEADER_BYTES = 16
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -271,19 +282,6 @@ def columns(formats: dict[str, str], topic: str, payloads: list[bytes], wanted: 
 # ---------------------------------------------------------------------------- file level
 
 
-@dataclass(frozen=True)
-class ULogGyro:
-    """The gyro (and accelerometer) samples of one ULog, and what was chosen."""
-
-    samples: SampleBlock
-    topic: str
-    instance: int
-    accel_t_us: npt.NDArray[np.int64] | None
-    accel_m_s2: npt.NDArray[np.float64] | None
-    accel_topic: str
-    scan: ULogScan
-
-
 def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArray[np.uint32]:
     """``GAP_BEFORE`` where an interval exceeds ``gap_factor`` times the median interval."""
     flags = np.zeros(t_us.shape[0], np.uint32)
@@ -298,20 +296,12 @@ def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArr
 
 def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> str:
     counts = s.topic_counts()
-    candidates = [topic] if topic else list(GYRO_TOPICS)
-    for t in candidates:
-        if t not in GYRO_TOPICS:
-            raise InputError(source, f"ULog gyro topic must be one of {', '.join(GYRO_TOPICS)}, not {t!r}")
-        if counts.get((t, instance), 0) > 0 and t in s.formats:
-            return t
-    have = sorted({f"{t}[{i}]" for (t, i), n in counts.items() if t in GYRO_TOPICS and n > 0})
-    want = " or ".join(f"{t}[{instance}]" for t in candidates)
-    if have:
-        raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
-                                 "(choose one of those with --message / --instance)")
-    trunc = " before the cut" if s.truncated else ""
-    raise InputError(source, f"no gyro data: no {want} samples{trunc}; found {s.describe()} "
-                             f"({s.counters.messages} messages)")
+
+    def find(t: str) -> str | None:
+        return t if counts.get((t, instance), 0) > 0 and t in s.formats else None
+
+    have = {f"{t}[{i}]" for (t, i), n in counts.items() if t in GYRO_TOPICS and n > 0}
+    return pick_gyro(source, s, "ULog gyro topic", GYRO_TOPICS, topic, instance, find, have, "samples")
 
 
 def _gyro_columns(s: ULogScan, topic: str, payloads: list[bytes]
@@ -351,7 +341,7 @@ def _accel_columns(s: ULogScan, topic: str, payloads: list[bytes]
 
 def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
               policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
-              with_accel: bool = False) -> ULogGyro:
+              with_accel: bool = False) -> LoadedGyro:
     """The gyro samples of a ULog (see the module docstring) and, with ``with_accel``,
     its accelerometer samples.  ``topic``: ``sensor_gyro`` / ``sensor_combined`` or None
     (the preferred one present).  Raises :class:`InputError` for a missing, cut (policy
@@ -394,7 +384,13 @@ def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
             acc_t, acc = _accel_columns(s, accel_topic, [b for mid in accel_ids for b in got[mid]])
         except (ValueError, IndexError):
             acc_t, acc = None, None  # an accelerometer topic that does not decode: none (the gyro is read)
-    return ULogGyro(block, chosen, instance, acc_t, acc, accel_topic if acc is not None else "", s)
+    names = (("x", "y", "z") if chosen == "sensor_gyro" else tuple(f"gyro_rad[{i}]" for i in range(3)))
+    notes = truncation_notes(s)
+    if s.counters.dropouts:
+        notes.append(f"the logger recorded {s.counters.dropouts} dropouts ({s.counters.dropout_ms} ms)")
+    return LoadedGyro(block, f"{chosen}[{instance}]", (f"{chosen}.{names[0]}", f"{chosen}.{names[1]}",
+                      f"{chosen}.{names[2]}"), acc_t, acc, accel_topic if acc is not None else "",
+                      dataclasses.asdict(s.counters), tuple(notes))
 
 
 def load_ulog_gyro(path: str | Path, instance: int = 0, gap_factor: float = 2.0) -> SampleBlock:
