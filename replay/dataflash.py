@@ -316,6 +316,16 @@ def _select(fmt: DfFormat, rec: np.ndarray, inst: int | None) -> np.ndarray:
     return rec[rec["I"] == inst]
 
 
+def _xyz(fmt: DfFormat, payloads: list[bytes], inst: int | None, prefix: str
+         ) -> tuple[np.ndarray, npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """(records, time us, (n, 3) columns ``prefix`` X, Y, Z) of one message's payloads, of
+    instance ``inst`` (None: all); the time is ``SampleUS`` where the message has it, else
+    ``TimeUS``.  ValueError or KeyError for a layout or column the message lacks."""
+    rec = _select(fmt, records(fmt, payloads), inst)
+    t_us = np.asarray(rec["SampleUS" if "SampleUS" in fmt.columns else "TimeUS"], np.int64)
+    return rec, t_us, np.column_stack([column(fmt, rec, prefix + c) for c in "XYZ"])
+
+
 def load_dataflash(path: str | Path, message: str | None = None, instance: int = 0,
                    policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
                    with_accel: bool = False) -> LoadedGyro:
@@ -339,12 +349,9 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
     fmt = s.by_name(name)
     assert fmt is not None
     try:
-        rec = _select(fmt, records(fmt, got[name]), inst)
-        tcol = "SampleUS" if "SampleUS" in fmt.columns else "TimeUS"
-        t_us = np.asarray(rec[tcol], np.int64)
-        factors = [s.field_factor(name, c) for c in ("GyrX", "GyrY", "GyrZ")]
-        rate = np.column_stack([column(fmt, rec, c) * (k if k is not None else 1.0)
-                                for c, k in zip(("GyrX", "GyrY", "GyrZ"), factors, strict=True)])
+        rec, t_us, rate = _xyz(fmt, got[name], inst, "Gyr")
+        factors = [s.field_factor(name, c) for c in ("GyrX", "GyrY", "GyrZ")]  # FMTU: rad/s or deg/s
+        rate = rate * np.array([1.0 if k is None else k for k in factors])
     except (ValueError, KeyError) as e:
         raise InputError(source, f"{name}: {e}") from None
     temp = column(fmt, rec, "T") if "T" in fmt.columns else None
@@ -355,10 +362,7 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
         afmt = s.by_name(accel_name)
         assert afmt is not None
         try:
-            arec = _select(afmt, records(afmt, got[accel_name]), inst)
-            acol = "SampleUS" if "SampleUS" in afmt.columns else "TimeUS"
-            acc_t = np.asarray(arec[acol], np.int64)
-            acc = np.column_stack([column(afmt, arec, c) for c in ("AccX", "AccY", "AccZ")])
+            _, acc_t, acc = _xyz(afmt, got[accel_name], inst, "Acc")
         except (ValueError, KeyError):
             acc_t, acc, accel_name = None, None, ""
     notes = truncation_notes(s)
