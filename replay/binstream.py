@@ -20,7 +20,7 @@ kind, into one :class:`~gyrod.errors.InputError` naming the file and the byte of
 
 Shared at file level: :func:`scan_file`, :func:`pick_gyro` (which gyro stream, and the
 error that says what the log holds when none fits), :class:`LoadedGyro` (what either
-reader returns) and :func:`truncation_notes`.
+reader returns), :func:`gap_flags` and :func:`truncation_notes`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.errors import InputError
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
 
 S = TypeVar("S")
 T = TypeVar("T")
@@ -210,6 +210,18 @@ class LoadedGyro:
     accel_stream: str
     counters: dict[str, int]
     notes: tuple[str, ...]
+
+
+def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArray[np.uint32]:
+    """``GAP_BEFORE`` where an interval exceeds ``gap_factor`` times the median interval."""
+    flags = np.zeros(t_us.shape[0], np.uint32)
+    if t_us.shape[0] >= 2:
+        dt = np.diff(t_us)
+        pos = dt[dt > 0]
+        if pos.size:
+            gap = np.flatnonzero(dt > gap_factor * float(np.median(pos))) + 1
+            flags[gap] |= np.uint32(SampleFlag.GAP_BEFORE)
+    return flags
 
 
 def truncation_notes(scan: Inventory) -> list[str]:

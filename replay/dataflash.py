@@ -47,11 +47,11 @@ from .binstream import (
     Readable,
     Truncated,
     TruncationPolicy,
+    gap_flags,
     pick_gyro,
     scan_file,
     truncation_notes,
 )
-from .ulog import gap_flags
 
 HEAD = b"\xa3\x95"
 FMT_TYPE = 128

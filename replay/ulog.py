@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.errors import InputError
-from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.samples import SampleBlock
 
 from .binstream import (
     ChunkReader,
@@ -47,6 +47,7 @@ from .binstream import (
     Readable,
     Truncated,
     TruncationPolicy,
+    gap_flags,
     pick_gyro,
     scan_file,
     truncation_notes,
@@ -280,18 +281,6 @@ def columns(formats: dict[str, str], topic: str, payloads: list[bytes], wanted: 
 
 
 # ---------------------------------------------------------------------------- file level
-
-
-def gap_flags(t_us: npt.NDArray[np.int64], gap_factor: float = 2.0) -> npt.NDArray[np.uint32]:
-    """``GAP_BEFORE`` where an interval exceeds ``gap_factor`` times the median interval."""
-    flags = np.zeros(t_us.shape[0], np.uint32)
-    if t_us.shape[0] >= 2:
-        dt = np.diff(t_us)
-        pos = dt[dt > 0]
-        if pos.size:
-            gap = np.flatnonzero(dt > gap_factor * float(np.median(pos))) + 1
-            flags[gap] |= np.uint32(SampleFlag.GAP_BEFORE)
-    return flags
 
 
 def _pick_topic(s: ULogScan, source: str, topic: str | None, instance: int) -> str:
