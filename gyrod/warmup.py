@@ -180,11 +180,6 @@ class WarmupGuard:
         self.first_motion_t_us: int | None = None
 
     # -- state ------------------------------------------------------------------------------
-    @property
-    def stretch_t0_us(self) -> int | None:
-        """Start of the current still stretch (None when none has started)."""
-        return self._st_t0
-
     def stretch_s(self) -> float:
         """Length of the current verified stretch, s (up to the open segment's start)."""
         if self._st_t0 is None or self._seg_t0 is None:
@@ -275,13 +270,13 @@ class WarmupGuard:
     def _enough(self) -> bool:
         return bool((self._st_cnt >= self.min_samples).all())
 
-    def interrupt(self, allow_short: bool = True) -> Stretch | None:
-        """A long gap in the input: the open segment is dropped; the verified stretch is
-        returned when it covers ``warmup_min_s`` with enough samples (and ``allow_short``),
-        else discarded.  The guard starts over at the next sample."""
+    def interrupt(self) -> Stretch | None:
+        """A long gap in the input (warm-up): the open segment is dropped; the verified
+        stretch is returned when it covers ``warmup_min_s`` with enough samples, else
+        discarded.  The guard starts over at the next sample."""
         result = None
         if self._st_t0 is not None and self._seg_t0 is not None:
-            if allow_short and self._seg_t0 - self._st_t0 >= self.warmup_min_us and self._enough():
+            if self._seg_t0 - self._st_t0 >= self.warmup_min_us and self._enough():
                 result = self._stretch(self._seg_t0, Verdict.GAP)
             else:
                 self.stretches_discarded += 1
