@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -151,20 +151,14 @@ class TlogReader:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(str(path), "no such file")
-        self.scan: TlogScan | None = None
         if source is None:
-            self.scan = scan_tlog(self.path)
-            source = choose_source(self.scan, str(path))
+            source = choose_source(scan_tlog(self.path), str(path))
         self.source = source
         self.block_size = max(1, int(block_size))
         self.counters = MavlinkCounters()
         self.collect_accel = collect_accel
         self.accel_t_us: list[int] = []
         self.accel_m_s2: list[tuple[float, float, float]] = []
-
-    def with_source(self, **changes: Any) -> TlogReader:
-        """A reader of the same file with ``source`` fields replaced."""
-        return TlogReader(self.path, replace(self.source, **changes), self.block_size, self.collect_accel)
 
     def _accel(self, msg: Any) -> None:
         t_us = message_time_us(msg, self.source)

@@ -380,17 +380,3 @@ def load_ulog(path: str | Path, topic: str | None = None, instance: int = 0,
     return LoadedGyro(block, f"{chosen}[{instance}]", (f"{chosen}.{names[0]}", f"{chosen}.{names[1]}",
                       f"{chosen}.{names[2]}"), acc_t, acc, accel_topic if acc is not None else "",
                       dataclasses.asdict(s.counters), tuple(notes))
-
-
-def load_ulog_gyro(path: str | Path, instance: int = 0, gap_factor: float = 2.0) -> SampleBlock:
-    """All gyro samples of a ULog as one block (see the module docstring)."""
-    return load_ulog(path, instance=instance, gap_factor=gap_factor).samples
-
-
-def read_ulog(path: str | Path, instance: int = 0, block_size: int = 256, topic: str | None = None,
-              policy: TruncationPolicy = TruncationPolicy.ERROR) -> Iterator[SampleBlock]:
-    """The gyro samples of a ULog in blocks of ``block_size`` (the file is checked, and a
-    missing, cut or gyro-less one refused, before the first block)."""
-    block = load_ulog(path, topic, instance, policy).samples
-    step = max(1, block_size)
-    return (block.slice(i, i + step) for i in range(0, len(block), step))

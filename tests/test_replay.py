@@ -13,7 +13,7 @@ from gyrod.errors import InputError
 from gyrod.mavlink import dialect as mav
 from gyrod.replay import open_log, paced, split_by_span
 from gyrod.replay.tlog import TlogReader
-from gyrod.replay.ulog import load_ulog_gyro
+from gyrod.replay.ulog import load_ulog
 from gyrod.samples import SampleBlock, SampleFlag
 
 
@@ -72,7 +72,7 @@ def test_ulog_matches_pyulog() -> None:
     assert dt.max() == 64_793  # the one 65 ms dropout, kept as recorded
     gap_at = int(np.argmax(dt)) + 1
     assert got.flags[gap_at] & SampleFlag.GAP_BEFORE
-    whole = load_ulog_gyro(path)
+    whole = load_ulog(path).samples
     assert len(whole) == len(got)
 
 
