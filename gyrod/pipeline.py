@@ -287,8 +287,9 @@ class Pipeline:
         #: why the warm-up cannot complete (None while it can, or once it has)
         self.warmup_reason: str | None = None
         self.notices: deque[Notice] = deque(maxlen=MAX_NOTICES)
-        warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
-        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, warmup_min_s, MIN_WINDOW)
+        #: the shortest still stretch motion may end and still be identified on, s
+        self.warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
+        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, self.warmup_min_s, MIN_WINDOW)
         self._rate_probe: list[int] = []  # first intervals of the input, while a saved rate is checked
         self._rate_checked = True  # False from loading a saved state until the input's rate is checked
         self._said_motion = False
@@ -381,7 +382,8 @@ class Pipeline:
     def export_state(self) -> dict[str, Any] | None:
         """The model, bias and filter state in force as JSON-able data (None while no
         model is in force).  Start a later pipeline from it with ``Pipeline(settings,
-        saved=state)``."""
+        saved=state)``.  ``model_version``, ``t_us`` and ``model_source`` are diagnostics
+        for a reader of the file: :meth:`_load` does not use them."""
         if self.state is not PipelineState.ACTIVE or not self.methods:
             return None
         return {
@@ -588,7 +590,7 @@ class Pipeline:
             rel = (t - (self.warmup_start_us if self.warmup_start_us is not None else t)) / 1e6
             self._notice(Severity.NOTICE, f"motion during warm-up at {rel:.1f} s: not taken as noise; the model "
                          f"needs a still stretch of {self.settings.warmup_s:g} s, or of "
-                         f"{min(self.settings.warmup_min_s, self.settings.warmup_s):g} s that motion ends", t)
+                         f"{self.warmup_min_s:g} s that motion ends", t)
 
     def _identify(self, stretch: Stretch) -> bool:
         """Build every axis's method from the samples of a verified still stretch; False
@@ -610,7 +612,7 @@ class Pipeline:
         try:
             methods = [make_method(self.settings.method, x, rate_hz, **self.settings.method_settings)
                        for x in windows]
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
             if not self._said_identify_error:
                 self._said_identify_error = True
                 self._notice(Severity.WARNING, f"cannot build {self.settings.method} at {rate_hz:.4g} Hz: {e}")
@@ -861,7 +863,7 @@ class Pipeline:
         for a verified stretch's, stays provisional: the guard verifies again)."""
         try:
             refit = result()
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
             self.counters.refits_failed += 1
             log.warning("re-identification failed (%s); the current model stays in force", e)
             if verified:
