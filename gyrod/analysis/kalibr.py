@@ -62,12 +62,11 @@ def _term(fits: Mapping[str, NoiseFit], symbol: str, to_si: float, key: str, uni
     worst = max(per, key=lambda a: per[a])
     each = ", ".join(f"{a} {v:.4g}{' (bound)' if a in bounded else ''}" for a, v in per.items())
     taus = {f"{f.tau_min_s:.3g}-{f.tau_max_s:.3g} s" for f in fits.values()}
-    name = "N" if symbol == "N" else "K"
     if worst in bounded:
         note = (f"{unit}; UPPER BOUND: the record (fit over tau {', '.join(sorted(taus))}) does not "
-                f"constrain {name}; axes: {each}")
+                f"constrain {symbol}; axes: {each}")
     else:
-        note = f"{unit}; {name} fitted over tau {', '.join(sorted(taus))}, largest axis {worst}; axes: {each}"
+        note = f"{unit}; {symbol} fitted over tau {', '.join(sorted(taus))}, largest axis {worst}; axes: {each}"
     return KalibrValue(key, per[worst], unit, worst in bounded, per, note)
 
 
