@@ -460,16 +460,15 @@ class RerunSink:
         for name, v in values.items():
             self._send(HEALTH.format(name=name), times, np.array([float(v)]))
         self._send_r(pipeline, t_us)
-        state = {"pipeline": getattr(pipeline.state, "value", str(pipeline.state)),
+        state = {"pipeline": pipeline.state.value,
                  "heartbeat": getattr(getattr(daemon, "heartbeat_state", None), "name", None),
                  "input": "lost" if getattr(daemon, "input_down", False) else "up",
                  "rewarmups": c.rewarmups, "time_resets": c.time_resets,
                  "refits_skipped_motion": c.refits_skipped_motion,
                  # the warm-up guard: motion seen, where the model came from, why it cannot complete
-                 "warmup_motion": getattr(c, "warmup_motion", None),
-                 "model_source": getattr(getattr(pipeline, "model_source", None), "value", None),
-                 "warmup": getattr(pipeline, "warmup_reason", None),
-                 "restarts_after_gap": getattr(c, "restarts_after_gap", None)}
+                 "warmup_motion": c.warmup_motion, "model_source": pipeline.model_source.value,
+                 "warmup": pipeline.warmup_reason,  # None (nothing to say) is not logged
+                 "restarts_after_gap": c.restarts_after_gap}
         for k, v in state.items():
             if v is not None and self._events_prev.get(k) != v:
                 if k in self._events_prev:
