@@ -451,8 +451,7 @@ class Daemon:
                 self._guard(component, write, None)
             if self.pipeline.notices:
                 self._guard("statustext", self._send_notices, None)
-            if self.pipeline.model_version != self._saved_version:
-                self._guard("state file", self.save_state, False)
+            self._guard("state file", self.save_state, False)  # writes only when the model changed
             self._guard("timers", partial(self._tick, time.monotonic()), None)
             consecutive = consecutive + 1 if self._failed_this_round else 0
             if consecutive >= MAX_CONSECUTIVE_ERRORS:
