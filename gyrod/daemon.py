@@ -11,7 +11,7 @@ while filtering (with a model from a saved state too), CRITICAL when no sample h
 for over ``STALL_S`` (or the input is being reconnected).
 
 The pipeline's notices (motion in the warm-up, a warm-up that cannot complete, a saved state
-ignored or replaced) go out as STATUSTEXT on every MAVLink output.  With ``state_file`` the
+ignored or replaced) go out as STATUSTEXT on every MAVLink output and into rerun's event log.  With ``state_file`` the
 pipeline's state is read at start (:mod:`gyrod.state_file`) and written after each
 identification or refit and at exit.
 """
@@ -189,7 +189,7 @@ class Daemon:
         self.mav_sinks: list[Any] = []
         self.csv_sinks: list[CsvSink] = []
         self.recorder: Recorder | TlogRecorder | None = None
-        self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, pipeline) (rerun)
+        self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, daemon), tick, log_notices (rerun)
         self.stop_requested = False
         self.started = time.monotonic()
         self.last_sample_wall = self.started
@@ -270,10 +270,14 @@ class Daemon:
         return True
 
     def _send_notices(self) -> None:
-        """The pipeline's notices as STATUSTEXT (they were logged where they arose)."""
-        for n in self.pipeline.pop_notices():
+        """The pipeline's notices (logged where they arose) as STATUSTEXT on every MAVLink
+        output and into every diagnostics sink's event log (rerun's health/events)."""
+        notices = self.pipeline.pop_notices()
+        for n in notices:
             for m in self.mav_sinks:
                 m.send_statustext(int(n.severity), n.text)
+        for d in self.diagnostics:
+            d.log_notices(notices)
 
     # -- state -----------------------------------------------------------------------------
     @property
@@ -450,7 +454,7 @@ class Daemon:
             for component, write in self._outputs(block, out):
                 self._guard(component, write, None)
             if self.pipeline.notices:
-                self._guard("statustext", self._send_notices, None)
+                self._guard("notices", self._send_notices, None)
             self._guard("state file", self.save_state, False)  # writes only when the model changed
             self._guard("timers", partial(self._tick, time.monotonic()), None)
             consecutive = consecutive + 1 if self._failed_this_round else 0
@@ -460,7 +464,7 @@ class Daemon:
         self.pipeline.wait_refit()
         if self.source.finished:
             self.pipeline.finish()  # a warm-up that did not complete says why, once
-        self._guard("statustext", self._send_notices, None)
+        self._guard("notices", self._send_notices, None)
         if self._status_on:
             self._status_line()
             (self._status_stream or sys.stderr).write("\n")

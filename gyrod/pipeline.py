@@ -98,7 +98,7 @@ MAX_SAVED_PERIOD_US = 3_600_000_000
 RATE_CHECK_INTERVALS = 8
 #: a live warm-up that has not completed after this many warmup_s says why
 STALL_WARMUPS = 3.0
-#: notices kept for the daemon to send (STATUSTEXT) and log (rerun); older ones are dropped
+#: notices kept for the daemon to send (STATUSTEXT) and log (rerun's health/events); older ones are dropped
 MAX_NOTICES = 32
 
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
@@ -129,8 +129,9 @@ class Severity(enum.IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class Notice:
-    """A one-line message for the operator (sent as STATUSTEXT, logged by rerun);
-    ``t_us`` the sensor time it refers to."""
+    """A one-line message for the operator (sent as STATUSTEXT, logged in rerun's
+    health/events by :meth:`gyrod.outputs.rerun_sink.RerunSink.log_notices`); ``t_us`` the
+    sensor time it refers to."""
 
     severity: Severity
     text: str

@@ -22,6 +22,7 @@ from gyrod.outputs.rerun_analysis import ALLAN_SHORT_SAMPLES, cheap_allan, envel
 from gyrod.outputs.rerun_layout import HEALTH, HEALTH_NAMES, entity_paths
 from gyrod.outputs.rerun_sink import FILTER_MAX_HZ, GYRO_MAX_HZ, parse_spec
 from gyrod.replay.csvlog import write_csv_log
+from gyrod.samples import SampleBlock
 
 RATE_HZ = 100.0
 DURATION_S = 180.0
@@ -201,3 +202,25 @@ def test_absent_viewer_does_not_slow_the_daemon(long_log: Path, tmp_path: Path,
     assert dead_s < base_s + 5.0
     said = [r for r in caplog.records if r.getMessage().startswith("rerun: no viewer at")]
     assert len(said) == 1, [r.getMessage() for r in caplog.records]
+
+
+def test_the_pipelines_notices_reach_the_event_log(tmp_path: Path) -> None:
+    """Motion inside the warm-up is a notice: STATUSTEXT, and a rerun health event at the
+    sensor time the motion was seen."""
+    rng = np.random.default_rng(31)
+    n = 4000
+    t_s = np.arange(n) / RATE_HZ
+    rate_dps = np.array([0.4, -0.4, -0.3]) + rng.normal(0.0, 0.35, (n, 3))
+    rate_dps[(t_s >= 8) & (t_s < 10), 0] += 15.0  # motion 8 s into the warm-up
+    log = tmp_path / "moving.csv"
+    write_csv_log(log, SampleBlock.build(np.rint(t_s * 1e6).astype(np.int64), np.deg2rad(rate_dps)))
+    rrd = tmp_path / "run.rrd"
+    assert main(["--replay", str(log), "--speed", "max", "--warmup-s", "20", "--rerun", f"save={rrd}",
+                 "--out", f"csv:{tmp_path / 'o.csv'}", "--status", "off"]) == 0
+    events = _read_rrd(rrd)["/" + layout.HEALTH_EVENTS]
+    rows = [(int(tm) // 1000, text, level) for b in events
+            for tm, text, level in zip(b.column("sensor_time").cast(pa.int64()).to_pylist(),
+                                       pa.compute.list_flatten(b.column("TextLog:text")).to_pylist(),
+                                       pa.compute.list_flatten(b.column("TextLog:level")).to_pylist(), strict=True)]
+    motion = [r for r in rows if r[1].startswith("motion during warm-up at 8.0 s")]
+    assert motion == [(8_000_000, motion[0][1], "INFO")], rows

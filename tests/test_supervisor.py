@@ -74,6 +74,9 @@ class FlakySink:
     def tick(self, daemon: Any) -> None:
         pass
 
+    def log_notices(self, notices: list[Any]) -> None:
+        pass
+
     def close(self) -> None:
         pass
 

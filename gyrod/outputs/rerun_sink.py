@@ -79,7 +79,7 @@ from gyrod.outputs.rerun_layout import (
     send_scalars,
     time_columns,
 )
-from gyrod.pipeline import OutputBlock
+from gyrod.pipeline import Notice, OutputBlock, Severity
 from gyrod.ring import RingBuffer
 
 log = logging.getLogger("gyrod.rerun")
@@ -170,8 +170,9 @@ def probe_tcp(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
 class RerunSink:
     """The daemon's rerun output.  ``write(out, daemon)`` for every :class:`OutputBlock`,
     ``tick(daemon)`` from the daemon's timers (optional: health is also logged from ``write``),
-    ``close()`` at exit.  ``daemon`` is duck-typed: ``pipeline`` (required), and where present
-    ``source.counters_dict()``, ``mav_sinks``, ``reconnects``, ``heartbeat_state``, ``input_down``."""
+    ``log_notices(notices)`` for the pipeline's notices, ``close()`` at exit.  ``daemon`` is
+    duck-typed: ``pipeline`` (required), and where present ``source.counters_dict()``,
+    ``mav_sinks``, ``reconnects``, ``heartbeat_state``, ``input_down``."""
 
     def __init__(self, rec: rr.RecordingStream, *, live: bool = True, ring_capacity: int = ALLAN_MAX_SAMPLES,
                  worker: bool = True) -> None:
@@ -477,11 +478,18 @@ class RerunSink:
                     self._event(f"{k}: {v}", t_us)
                 self._events_prev[k] = v
 
-    def _event(self, text: str, t_us: int) -> None:
+    def log_notices(self, notices: list[Notice]) -> None:
+        """The pipeline's notices for the operator (motion in the warm-up, a warm-up that
+        cannot complete, a saved state loaded, ignored or replaced, ...) as events at their
+        sensor time: level WARN for warnings, INFO otherwise."""
+        for n in notices:
+            self._event(n.text, n.t_us, "WARN" if n.severity is Severity.WARNING else "INFO")
+
+    def _event(self, text: str, t_us: int, level: str = "INFO") -> None:
         if not self._live:
             return
         self.rec.send_columns(HEALTH_EVENTS, indexes=self._times(np.array([t_us], np.int64), np.array([time.time()])),
-                              columns=rr.TextLog.columns(text=[text], level=["INFO"]))
+                              columns=rr.TextLog.columns(text=[text], level=[level]))
 
     # -- worker and close -------------------------------------------------------------------------
     def _submit(self, job: Callable[[], None]) -> None:
