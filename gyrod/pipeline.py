@@ -17,13 +17,15 @@ Life cycle (sensor time):
   warm-up that cannot complete (the replay ended, or a live input has not completed after
   ``STALL_WARMUPS`` x ``warmup_s``) says why once (:attr:`Pipeline.warmup_reason`, a log
   line, a :class:`Notice`).
-* **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds the newest
-  ``refit_window`` samples of the ring buffer are tested for stillness
+* **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds (counted from
+  the identification, or from the first sample after a saved-state load or a clock
+  restart) the newest ``refit_window`` samples of the ring buffer are tested for stillness
   (:func:`is_still`); a still window is identified on a worker thread and the new model
   is swapped in at the start of a later block (``swap``: the filter state carries over,
   so the output does not jump).  While the model in force is **provisional** (from a
   saved state, or from a stretch shorter than ``warmup_s``) the guard keeps watching, and
-  the first complete still stretch it verifies replaces the model (a refit from it).
+  the first complete still stretch it verifies replaces the model (a refit from it; while
+  the worker is busy its window waits, the sample path never does).
 
 Saved state (:meth:`Pipeline.export_state`, ``Pipeline(settings, saved=state)``): a
 matching state (method, sensor; the rate is checked on the first samples, within
@@ -45,7 +47,7 @@ Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decisi
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
 ``VIBRATION`` where some axis tracks a vibration line.
 
-Size (~830 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
+Size (~900 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
 refit paths share one state (ring, guard, methods, ``last_t_us``, model source) and hand a
 block to each other at sample-exact split points.  The seam to split along, when it grows
 again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module
