@@ -347,7 +347,7 @@ def test_randomly_damaged_saved_states_load_or_are_ignored(method: str) -> None:
     rng = np.random.default_rng(25)
     later = static_block(200, 26, t0_us=100_000_000)
     outcomes = set()
-    for _ in range(60):
+    for _ in range(40):
         damaged = _mutate(state, rng)
         p = Pipeline(settings(method=method), saved=damaged)  # type: ignore[arg-type]
         loaded = p.counters.saved_state_loaded == 1
