@@ -11,7 +11,7 @@ while filtering (with a model from a saved state too), CRITICAL when no sample h
 for over ``STALL_S`` (or the input is being reconnected).
 
 The pipeline's notices (motion in the warm-up, a warm-up that cannot complete, a saved state
-ignored or replaced) go out as STATUSTEXT on every MAVLink output.  With ``state_file`` the
+ignored or replaced) go out as STATUSTEXT on every MAVLink output and into rerun's event log.  With ``state_file`` the
 pipeline's state is read at start (:mod:`gyrod.state_file`) and written after each
 identification or refit and at exit.
 """
@@ -33,7 +33,7 @@ from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
 from gyrod.state_file import read_state, write_state
 
 if TYPE_CHECKING:  # imported where a file sink is opened: pyarrow only when a CSV is written
@@ -191,7 +191,7 @@ class Daemon:
         self.mav_sinks: list[Any] = []
         self.csv_sinks: list[CsvSink] = []
         self.recorder: Recorder | TlogRecorder | None = None
-        self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, pipeline) (rerun)
+        self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, daemon), tick, log_notices (rerun)
         self.stop_requested = False
         self.started = time.monotonic()
         self.last_sample_wall = self.started
@@ -278,10 +278,14 @@ class Daemon:
         return True
 
     def _send_notices(self) -> None:
-        """The pipeline's notices as STATUSTEXT (they were logged where they arose)."""
-        for n in self.pipeline.pop_notices():
+        """The pipeline's notices (logged where they arose) as STATUSTEXT on every MAVLink
+        output and into every diagnostics sink's event log (rerun's health/events)."""
+        notices = self.pipeline.pop_notices()
+        for n in notices:
             for m in self.mav_sinks:
                 m.send_statustext(int(n.severity), n.text)
+        for d in self.diagnostics:
+            d.log_notices(notices)
 
     # -- state -----------------------------------------------------------------------------
     @property
@@ -374,13 +378,13 @@ class Daemon:
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
         last = self.last_out
         if last is not None and len(last):
-            rest = [getattr(m, "has_rest_decision", False) for m in self.pipeline.methods]
+            flags = int(last.flags[-1])
             for a, axis in enumerate("xyz"):
                 ax = last.axes[a]
                 values[f"bias_{axis}"] = float(ax.bias_rad_s[-1])
                 values[f"alpha_{axis}"] = float(ax.alpha[-1])
                 # 1: the output on that axis is 0 (or the vibration line) because it is judged still
-                values[f"still_{axis}"] = 1.0 if a < len(rest) and rest[a] and not bool(ax.moving[-1]) else 0.0
+                values[f"still_{axis}"] = 1.0 if flags & SampleFlag.still(a) else 0.0
                 values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
         for m in self.mav_sinks:
             for name, v in values.items():
@@ -458,9 +462,8 @@ class Daemon:
             for component, write in self._outputs(block, out):
                 self._guard(component, write, None)
             if self.pipeline.notices:
-                self._guard("statustext", self._send_notices, None)
-            if self.pipeline.model_version != self._saved_version:
-                self._guard("state file", self.save_state, False)
+                self._guard("notices", self._send_notices, None)
+            self._guard("state file", self.save_state, False)  # writes only when the model changed
             self._guard("timers", partial(self._tick, time.monotonic()), None)
             consecutive = consecutive + 1 if self._failed_this_round else 0
             if consecutive >= MAX_CONSECUTIVE_ERRORS:
@@ -469,7 +472,7 @@ class Daemon:
         self.pipeline.wait_refit()
         if self.source.finished:
             self.pipeline.finish()  # a warm-up that did not complete says why, once
-        self._guard("statustext", self._send_notices, None)
+        self._guard("notices", self._send_notices, None)
         if self._status_on:
             self._status_line()
             (self._status_stream or sys.stderr).write("\n")

@@ -17,13 +17,15 @@ Life cycle (sensor time):
   warm-up that cannot complete (the replay ended, or a live input has not completed after
   ``STALL_WARMUPS`` x ``warmup_s``) says why once (:attr:`Pipeline.warmup_reason`, a log
   line, a :class:`Notice`).
-* **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds the newest
-  ``refit_window`` samples of the ring buffer are tested for stillness
+* **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds (counted from
+  the identification, or from the first sample after a saved-state load or a clock
+  restart) the newest ``refit_window`` samples of the ring buffer are tested for stillness
   (:func:`is_still`); a still window is identified on a worker thread and the new model
   is swapped in at the start of a later block (``swap``: the filter state carries over,
   so the output does not jump).  While the model in force is **provisional** (from a
   saved state, or from a stretch shorter than ``warmup_s``) the guard keeps watching, and
-  the first complete still stretch it verifies replaces the model (a refit from it).
+  the first complete still stretch it verifies replaces the model (a refit from it; while
+  the worker is busy its window waits, the sample path never does).
 
 Saved state (:meth:`Pipeline.export_state`, ``Pipeline(settings, saved=state)``): a
 matching state (method, sensor; the rate is checked on the first samples, within
@@ -45,7 +47,7 @@ Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decisi
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
 ``VIBRATION`` where some axis tracks a vibration line.
 
-Size (~830 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
+Size (~900 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
 refit paths share one state (ring, guard, methods, ``last_t_us``, model source) and hand a
 block to each other at sample-exact split points.  The seam to split along, when it grows
 again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module
@@ -68,7 +70,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
-from gyrod.estimators.methods import DEFAULT_METHOD, make_method
+from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_state
 from gyrod.ring import RingBuffer
 from gyrod.samples import RAD_PER_DEG, REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
 from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
@@ -92,11 +94,13 @@ STATE_FORMAT = "gyrod-state"
 STATE_VERSION = 1
 #: a saved state's rate must match the input's within this fraction
 RATE_TOLERANCE = 0.02
+#: longest sample period a saved state may claim (1 h): guards the integer arithmetic on it
+MAX_SAVED_PERIOD_US = 3_600_000_000
 #: intervals of the input the rate check of a saved state looks at
 RATE_CHECK_INTERVALS = 8
 #: a live warm-up that has not completed after this many warmup_s says why
 STALL_WARMUPS = 3.0
-#: notices kept for the daemon to send (STATUSTEXT) and log (rerun); older ones are dropped
+#: notices kept for the daemon to send (STATUSTEXT) and log (rerun's health/events); older ones are dropped
 MAX_NOTICES = 32
 
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
@@ -127,8 +131,9 @@ class Severity(enum.IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class Notice:
-    """A one-line message for the operator (sent as STATUSTEXT, logged by rerun);
-    ``t_us`` the sensor time it refers to."""
+    """A one-line message for the operator (sent as STATUSTEXT, logged in rerun's
+    health/events by :meth:`gyrod.outputs.rerun_sink.RerunSink.log_notices`); ``t_us`` the
+    sensor time it refers to."""
 
     severity: Severity
     text: str
@@ -265,6 +270,9 @@ class Pipeline:
         self.ring = RingBuffer(settings.ring_capacity)
         self.state = PipelineState.WARMUP
         self.methods: list[Any] = []
+        #: axes whose method has a rest decision / may track a vibration line (cached with the methods)
+        self._rest_axes: tuple[int, ...] = ()
+        self._vib_axes: tuple[int, ...] = ()
         self.rate_hz = 0.0
         self.period_us = 0
         self.reference_std = np.zeros(3)
@@ -282,15 +290,20 @@ class Pipeline:
         #: why the warm-up cannot complete (None while it can, or once it has)
         self.warmup_reason: str | None = None
         self.notices: deque[Notice] = deque(maxlen=MAX_NOTICES)
-        warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
-        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, warmup_min_s, MIN_WINDOW)
+        #: the shortest still stretch motion may end and still be identified on, s
+        self.warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
+        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, self.warmup_min_s, MIN_WINDOW)
         self._rate_probe: list[int] = []  # first intervals of the input, while a saved rate is checked
         self._rate_checked = True  # False from loading a saved state until the input's rate is checked
         self._said_motion = False
         self._said_identify_error = False
+        self._rehearsed = False  # the refit rehearsal ran (once per pipeline)
         self._ooo_run = 0
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[_Refit] | None = None
+        self._pending_verified = False  # the running refit is from a verified stretch
+        #: a verified stretch's window waiting for the busy worker (submitted by _poll_refit)
+        self._waiting: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
         self._saved_switch_interval = sys.getswitchinterval()
         if saved is not None:
             self._load(saved)
@@ -325,14 +338,20 @@ class Pipeline:
 
     def _restart_warmup(self) -> None:
         self.state = PipelineState.WARMUP
-        self.methods = []
+        self._set_methods([])
         self.model_source = ModelSource.NONE
+        self._drop_refits()  # a refit of the old filters must not land in the new ones
         self.provisional = False
-        self._pending = None  # a refit of the old filters must not land in the new ones
         self.ring.clear()
         self.guard.reset()
         self.warmup_start_us = None
         self.counters.rewarmups += 1
+
+    def _set_methods(self, methods: list[Any]) -> None:
+        """Put ``methods`` in force and note what their outputs can flag (read per block)."""
+        self.methods = methods
+        self._rest_axes = tuple(a for a, m in enumerate(methods) if getattr(m, "has_rest_decision", False))
+        self._vib_axes = tuple(a for a, m in enumerate(methods) if getattr(m, "tracks_vibration", True))
 
     def _restart_filters(self) -> None:
         """Keep the model, forget the dynamic state (a long gap, a clock restart, a load)."""
@@ -366,7 +385,8 @@ class Pipeline:
     def export_state(self) -> dict[str, Any] | None:
         """The model, bias and filter state in force as JSON-able data (None while no
         model is in force).  Start a later pipeline from it with ``Pipeline(settings,
-        saved=state)``."""
+        saved=state)``.  ``model_version``, ``t_us`` and ``model_source`` are diagnostics
+        for a reader of the file: :meth:`_load` does not use them."""
         if self.state is not PipelineState.ACTIVE or not self.methods:
             return None
         return {
@@ -384,7 +404,11 @@ class Pipeline:
         self._notice(Severity.WARNING, f"saved state ignored: {why}; warming up fresh")
 
     def _load(self, saved: dict[str, Any]) -> None:
+        """Put a saved state in force, or reject it (one notice, fresh warm-up): whatever its
+        content, nothing is raised."""
         s = self.settings
+        if not isinstance(saved, dict):
+            return self._reject_saved("not a JSON object")
         try:
             if saved.get("format") != STATE_FORMAT or saved.get("version") != STATE_VERSION:
                 return self._reject_saved(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
@@ -396,22 +420,20 @@ class Pipeline:
             period_us = int(saved["period_us"])
             ref = np.array(saved["reference_std_rad_s"], np.float64)
             axes = saved["axes"]
-            if not (rate_hz > 0 and period_us > 0 and ref.shape == (3,) and len(axes) == 3):
-                return self._reject_saved("its rate, noise or axes are malformed")
-            rng = np.random.default_rng(0)
-            methods = []
-            for a in range(3):
-                # a stand-in still window at the saved noise level; set_state replaces the model
-                n = int(min(max(4096, 20 * rate_hz), 65_536))
-                w = rng.normal(0.0, float(ref[a]) or 1e-3, n)
-                m = make_method(s.method, w, rate_hz, **s.method_settings)
-                m.set_state(axes[a])
-                methods.append(m)
-        except (KeyError, TypeError, ValueError) as e:
+            if not (bool(np.isfinite(rate_hz)) and 0 < period_us <= MAX_SAVED_PERIOD_US
+                    and abs(rate_hz * period_us / 1e6 - 1.0) <= RATE_TOLERANCE):
+                return self._reject_saved("its rate and sample period are malformed")
+            if not (ref.shape == (3,) and bool(np.isfinite(ref).all()) and bool((ref >= 0).all())):
+                return self._reject_saved("its noise levels are malformed")
+            if not (isinstance(axes, list) and len(axes) == 3 and all(isinstance(x, dict) for x in axes)):
+                return self._reject_saved("its axes are not three objects")
+            methods = [method_from_state(s.method, axes[a]) for a in range(3)]
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
-        self.methods = methods
+        self._set_methods(methods)
         self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref
         self._restart_filters()
+        self._rehearse_refit()  # a restart from a saved state refits minutes later like any run
         self.state = PipelineState.ACTIVE
         self.model_source = ModelSource.SAVED
         self.provisional = True
@@ -508,7 +530,7 @@ class Pipeline:
         if self.state is PipelineState.WARMUP:
             self.warmup_start_us = None
             return
-        self._pending = None  # its window is on the old clock
+        self._drop_refits()  # their windows are on the old clock
         self._restart_filters()
         self._notice(Severity.NOTICE, "the input's clock restarted: re-anchored, model kept, filters restarted")
 
@@ -571,7 +593,7 @@ class Pipeline:
             rel = (t - (self.warmup_start_us if self.warmup_start_us is not None else t)) / 1e6
             self._notice(Severity.NOTICE, f"motion during warm-up at {rel:.1f} s: not taken as noise; the model "
                          f"needs a still stretch of {self.settings.warmup_s:g} s, or of "
-                         f"{min(self.settings.warmup_min_s, self.settings.warmup_s):g} s that motion ends", t)
+                         f"{self.warmup_min_s:g} s that motion ends", t)
 
     def _identify(self, stretch: Stretch) -> bool:
         """Build every axis's method from the samples of a verified still stretch; False
@@ -593,7 +615,7 @@ class Pipeline:
         try:
             methods = [make_method(self.settings.method, x, rate_hz, **self.settings.method_settings)
                        for x in windows]
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
             if not self._said_identify_error:
                 self._said_identify_error = True
                 self._notice(Severity.WARNING, f"cannot build {self.settings.method} at {rate_hz:.4g} Hz: {e}")
@@ -602,7 +624,7 @@ class Pipeline:
         self.last_window = (t, w)
         self.last_stretch = stretch
         self.reference_std = np.array([np.std(x) for x in windows])
-        self.methods = methods
+        self._set_methods(methods)
         self.model_version += 1
         self.state = PipelineState.ACTIVE
         self.model_source = ModelSource.FRESH
@@ -616,7 +638,7 @@ class Pipeline:
                          "verified still stretch refines the model", stretch.t1_us)
         else:
             log.info("identified on the %.1f s still stretch at %.4g Hz: filtering", stretch.duration_s, rate_hz)
-        if self.counters.rewarmups == 0:
+        if not self._rehearsed:
             self._rehearse_refit()
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
@@ -651,6 +673,8 @@ class Pipeline:
             return self._warmup(b, clean)
         if self.last_t_us is None:  # first sample from a saved state, or after a clock restart
             self.last_t_us = int(b.t_us[0]) - self.period_us
+            # the refit schedule starts here too (a saved state has none; an old clock's is void)
+            self.next_refit_us = int(b.t_us[0]) + int(self.settings.refit_s * 1e6)
         if self.provisional:
             ev = self.guard.scan(b.t_us, clean, allow_short=False)
             if ev is not None:  # a verified still stretch is complete at sample j: refit from it there
@@ -704,15 +728,18 @@ class Pipeline:
 
     def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
                       axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
-        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION."""
-        extra = np.zeros(flags.shape[0], np.uint32)
-        for a, (m, ax) in enumerate(zip(self.methods, axes, strict=True)):
-            if getattr(m, "has_rest_decision", False):
-                extra |= np.where(ax.moving, np.uint32(0), _STILL[a])
-            if ax.vib_hz is not None and (ax.vib_hz > 0).any():
-                extra |= np.where(ax.vib_hz > 0, _VIBRATION, np.uint32(0))
-        if self.model_source is ModelSource.SAVED:
-            extra |= _SAVED_MODEL
+        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION (nothing to do, and
+        nothing allocated, for methods with neither a rest decision nor line tracking)."""
+        saved = self.model_source is ModelSource.SAVED
+        if not (self._rest_axes or self._vib_axes or saved):
+            return flags
+        extra = np.full(flags.shape[0], _SAVED_MODEL if saved else np.uint32(0), np.uint32)
+        for a in self._rest_axes:
+            extra |= np.where(axes[a].moving, np.uint32(0), _STILL[a])
+        for a in self._vib_axes:
+            vib = axes[a].vib_hz_array > 0
+            if vib.any():
+                extra[vib] |= _VIBRATION
         if not extra.any():
             return flags
         return (flags if flags is not input_flags else flags.copy()) | extra
@@ -751,10 +778,12 @@ class Pipeline:
     def _start_refit(self) -> None:
         assert self.last_t_us is not None
         self.next_refit_us = self.last_t_us + int(self.settings.refit_s * 1e6)
-        if self._pending is not None:
+        if self._pending is not None or self._waiting is not None:
             self.counters.refits_skipped_busy += 1
             return
         t, w = self.ring.latest(self.settings.refit_window)
+        if min(int(np.isfinite(w[:, a]).sum()) for a in range(3)) < MIN_WINDOW:
+            return  # too few samples in the ring (refit_s shorter than MIN_WINDOW samples): wait
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):
             self.counters.refits_skipped_motion += 1
             return
@@ -762,10 +791,11 @@ class Pipeline:
 
     def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
         if self._pending is not None:
-            if not verified:
+            if verified:  # not lost to a busy worker, and never waited for on the sample path
+                self._waiting = (t, w)
+            else:
                 self.counters.refits_skipped_busy += 1
-                return
-            self._land(self._pending.result)  # a verified stretch must not be lost to a busy worker
+            return
         windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in range(3)]
         methods = list(self.methods)
 
@@ -773,9 +803,10 @@ class Pipeline:
             return _Refit(methods, [m.fit(x) for m, x in zip(methods, windows, strict=True)], (t, w), verified)
 
         if not self.settings.refit_in_thread:
-            self._land(fit)
+            self._land(fit, verified)
             return
         self._pending = self._worker().submit(fit)
+        self._pending_verified = verified
 
     def _worker(self) -> ThreadPoolExecutor:
         if self._executor is None:
@@ -789,7 +820,9 @@ class Pipeline:
         """Run one full-size identification now (on the worker thread, if refits run there),
         on synthetic data, and discard it: the thread, its allocator arena and the
         temporaries of a ``refit_window``-sample fit exist from the start, so the first real
-        refit, minutes later, neither grows resident memory nor pays for creating the thread."""
+        refit, minutes later, neither grows resident memory nor pays for creating the thread.
+        Once per pipeline (after a warm-up or a saved-state load, whichever comes first)."""
+        self._rehearsed = True
         methods = list(self.methods)
         n = self.settings.refit_window
         sigma = float(np.max(self.reference_std)) or 1e-3
@@ -805,18 +838,39 @@ class Pipeline:
             rehearse()
 
     def _poll_refit(self) -> None:
+        """Land a finished refit; then hand a waiting verified window to the free worker."""
         if self._pending is not None and self._pending.done():
-            self._land(self._pending.result)
+            self._land_pending()
+        if self._waiting is not None and self._pending is None:
+            t, w = self._waiting
+            self._waiting = None
+            self._submit_refit(t, w, verified=True)
 
-    def _land(self, result: Callable[[], _Refit]) -> None:
+    def _land_pending(self) -> None:
+        assert self._pending is not None
+        future, verified = self._pending, self._pending_verified
+        self._pending, self._pending_verified = None, False
+        self._land(future.result, verified)
+
+    def _drop_refits(self) -> None:
+        """Forget the running refit and a waiting verified window (their filters or their
+        clock are gone).  A verification lost that way is made again: the model in force
+        stays provisional and the guard keeps watching."""
+        if self._pending_verified or self._waiting is not None:
+            self.provisional = True
+        self._pending, self._pending_verified, self._waiting = None, False, None
+
+    def _land(self, result: Callable[[], _Refit], verified: bool) -> None:
         """Swap in a finished refit, if it was made for the filters now in force.  A refit
-        that raised is counted (``refits_failed``) and logged; the current model stays."""
-        self._pending = None
+        that raised is counted (``refits_failed``) and logged; the current model stays (and,
+        for a verified stretch's, stays provisional: the guard verifies again)."""
         try:
             refit = result()
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
             self.counters.refits_failed += 1
             log.warning("re-identification failed (%s); the current model stays in force", e)
+            if verified:
+                self.provisional = True
             return
         if refit.methods != self.methods:  # the filters were rebuilt meanwhile (re-warm-up)
             return
@@ -836,6 +890,8 @@ class Pipeline:
                          int(t[-1]) if len(t) else None)
 
     def wait_refit(self) -> None:
-        """Block until a pending refit has landed (tests and end of replay)."""
-        if self._pending is not None:
-            self._land(self._pending.result)
+        """Block until the running refit, and a verified window waiting for it, have landed
+        (tests and end of replay)."""
+        while self._pending is not None:
+            self._land_pending()
+            self._poll_refit()

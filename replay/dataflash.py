@@ -28,6 +28,7 @@ Time is ArduPilot's boot time in integer microseconds.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -39,8 +40,18 @@ import numpy.typing as npt
 from gyrod.errors import InputError
 from gyrod.samples import SampleBlock
 
-from .binstream import ChunkReader, Readable, Truncated, TruncationPolicy
-from .ulog import gap_flags
+from .binstream import (
+    ChunkReader,
+    Corrupt,
+    LoadedGyro,
+    Readable,
+    Truncated,
+    TruncationPolicy,
+    gap_flags,
+    pick_gyro,
+    scan_file,
+    truncation_notes,
+)
 
 HEAD = b"\xa3\x95"
 FMT_TYPE = 128
@@ -150,10 +161,11 @@ def _str(v: bytes) -> str:
 
 
 def iter_messages(reader: ChunkReader, formats: dict[int, DfFormat],
-                  counters: DfCounters) -> Iterator[tuple[int, bytes]]:
-    """``(type id, payload)`` of every message, learning FMTs into ``formats`` on the way.
-    Skips (and counts) bytes that are no message header; raises :class:`Truncated` when the
-    stream ends inside a message."""
+                  counters: DfCounters) -> Iterator[tuple[int, int, bytes]]:
+    """``(offset, type id, payload)`` of every message, learning FMTs into ``formats`` on the
+    way (a FMT is learnt only when its codes are known, one per column).  Skips (and
+    counts) bytes that are no message header; raises :class:`Truncated` when the stream ends
+    inside a message."""
     while True:
         start = reader.offset
         hdr = reader.peek(3)
@@ -180,23 +192,25 @@ def iter_messages(reader: ChunkReader, formats: dict[int, DfFormat],
         payload = reader.take_more(start, length - 3)
         if mtype == FMT_TYPE:
             f = _parse_fmt(payload)
-            if f.codes and all(c in _CODES for c in f.codes) and f.length >= 3:
+            if (f.codes and all(c in _CODES for c in f.codes) and len(f.codes) == len(f.columns)
+                    and f.length >= 3):
                 formats[f.type_id] = f
         counters.messages += 1
-        yield mtype, payload
+        yield start, mtype, payload
 
 
 def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) -> DfScan:
     """Walk every message once: formats, counts per message and instance, units.  Raises
-    ValueError for a stream that does not start with a FMT message and :class:`Truncated`
-    for a cut one under ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
+    ValueError for a stream that does not start with a FMT message, :class:`Corrupt` for a
+    unit message that does not decode, and :class:`Truncated` for a cut stream under
+    ``ERROR`` (under ``KEEP`` the cut is recorded in ``truncated``)."""
     reader = ChunkReader(stream)
     if reader.peek(3) != HEAD + bytes([FMT_TYPE]):
         raise ValueError("no DataFlash FMT message at the start")
     s = DfScan()
     inst_col: dict[int, int | None] = {}
     try:
-        for mtype, payload in iter_messages(reader, s.formats, s.counters):
+        for start, mtype, payload in iter_messages(reader, s.formats, s.counters):
             fmt = s.formats.get(mtype)
             if fmt is None:
                 continue
@@ -208,7 +222,10 @@ def scan(stream: Readable, policy: TruncationPolicy = TruncationPolicy.ERROR) ->
                 per = s.instances.setdefault(fmt.name, {})
                 per[payload[off]] = per.get(payload[off], 0) + 1
             if fmt.name in ("UNIT", "MULT", "FMTU"):
-                _learn_units(s, fmt, payload)
+                try:
+                    _learn_units(s, fmt, payload)
+                except (ValueError, KeyError, IndexError, AttributeError, OverflowError) as e:
+                    raise Corrupt(start, f"a {fmt.name} message ({fmt.codes} {','.join(fmt.columns)}): {e}") from None
     except Truncated as t:
         if policy is TruncationPolicy.ERROR:
             raise
@@ -247,7 +264,7 @@ def collect(stream: Readable, names: set[str]) -> dict[str, list[bytes]]:
     formats: dict[int, DfFormat] = {}
     out: dict[str, list[bytes]] = {n: [] for n in names}
     try:
-        for mtype, payload in iter_messages(reader, formats, DfCounters()):
+        for _, mtype, payload in iter_messages(reader, formats, DfCounters()):
             fmt = formats.get(mtype)
             if fmt is not None and fmt.name in out:
                 out[fmt.name].append(payload)
@@ -275,32 +292,6 @@ def column(fmt: DfFormat, rec: np.ndarray, name: str) -> npt.NDArray[np.float64]
 # ---------------------------------------------------------------------------- file level
 
 
-@dataclass(frozen=True)
-class DfGyro:
-    """The gyro (and accelerometer) samples of one DataFlash log, and what was chosen."""
-
-    samples: SampleBlock
-    message: str
-    instance: int
-    accel_t_us: npt.NDArray[np.int64] | None
-    accel_m_s2: npt.NDArray[np.float64] | None
-    accel_message: str
-    scan: DfScan
-
-
-def _scan_file(p: Path, policy: TruncationPolicy) -> DfScan:
-    source = str(p)
-    try:
-        with open(p, "rb") as f:
-            return scan(f, policy)
-    except OSError as e:
-        raise InputError(source, f"cannot read: {e.strerror or e}") from None
-    except ValueError as e:
-        raise InputError(source, f"not a DataFlash log: {e}") from None
-    except Truncated as t:
-        raise InputError(source, f"truncated DataFlash log: {t}: the file was cut short") from None
-
-
 def _variant(s: DfScan, base: str, instance: int) -> tuple[str, int | None] | None:
     """(message name, I value or None) holding instance ``instance`` of ``base``."""
     if s.counts.get(base, 0) and base in s.instances:
@@ -314,22 +305,9 @@ def _variant(s: DfScan, base: str, instance: int) -> tuple[str, int | None] | No
 
 
 def _pick(s: DfScan, source: str, message: str | None, instance: int) -> tuple[str, int | None]:
-    candidates = [message] if message else list(GYRO_MESSAGES)
-    for m in candidates:
-        if m not in GYRO_MESSAGES:
-            raise InputError(source, f"DataFlash gyro message must be one of {', '.join(GYRO_MESSAGES)}, "
-                                     f"not {m!r}")
-        got = _variant(s, m, instance)
-        if got is not None:
-            return got
-    have = sorted(f"{m}[{i}]" for m in GYRO_MESSAGES for i, n in s.instances.get(m, {}).items() if n)
-    want = " or ".join(f"{m}[{instance}]" for m in candidates)
-    if have:
-        raise InputError(source, f"no gyro data in {want}; the log has {', '.join(have)} "
-                                 "(choose one of those with --message / --instance)")
-    trunc = " before the cut" if s.truncated else ""
-    raise InputError(source, f"no gyro data: no {want} messages{trunc}; found {s.describe()} "
-                             f"({s.counters.messages} messages)")
+    have = (f"{m}[{i}]" for m in GYRO_MESSAGES for i, n in s.instances.get(m, {}).items() if n)
+    return pick_gyro(source, s, "DataFlash gyro message", GYRO_MESSAGES, message, instance,
+                     lambda m: _variant(s, m, instance), have, "messages")
 
 
 def _select(fmt: DfFormat, rec: np.ndarray, inst: int | None) -> np.ndarray:
@@ -338,9 +316,19 @@ def _select(fmt: DfFormat, rec: np.ndarray, inst: int | None) -> np.ndarray:
     return rec[rec["I"] == inst]
 
 
+def _xyz(fmt: DfFormat, payloads: list[bytes], inst: int | None, prefix: str
+         ) -> tuple[np.ndarray, npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """(records, time us, (n, 3) columns ``prefix`` X, Y, Z) of one message's payloads, of
+    instance ``inst`` (None: all); the time is ``SampleUS`` where the message has it, else
+    ``TimeUS``.  ValueError or KeyError for a layout or column the message lacks."""
+    rec = _select(fmt, records(fmt, payloads), inst)
+    t_us = np.asarray(rec["SampleUS" if "SampleUS" in fmt.columns else "TimeUS"], np.int64)
+    return rec, t_us, np.column_stack([column(fmt, rec, prefix + c) for c in "XYZ"])
+
+
 def load_dataflash(path: str | Path, message: str | None = None, instance: int = 0,
                    policy: TruncationPolicy = TruncationPolicy.ERROR, gap_factor: float = 2.0,
-                   with_accel: bool = False) -> DfGyro:
+                   with_accel: bool = False) -> LoadedGyro:
     """The gyro samples of a DataFlash log (see the module docstring) and, with
     ``with_accel``, its accelerometer samples.  ``message``: ``IMU`` / ``GYR`` or None (the
     preferred one present).  Raises :class:`InputError` for a missing, cut (policy
@@ -349,7 +337,7 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
     source = str(path)
     if not p.is_file():
         raise InputError(source, "no such file")
-    s = _scan_file(p, policy)
+    s = scan_file(p, scan, "DataFlash log", policy)
     name, inst = _pick(s, source, message, instance)
     accel_name = ""
     if with_accel:
@@ -361,12 +349,9 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
     fmt = s.by_name(name)
     assert fmt is not None
     try:
-        rec = _select(fmt, records(fmt, got[name]), inst)
-        tcol = "SampleUS" if "SampleUS" in fmt.columns else "TimeUS"
-        t_us = np.asarray(rec[tcol], np.int64)
-        factors = [s.field_factor(name, c) for c in ("GyrX", "GyrY", "GyrZ")]
-        rate = np.column_stack([column(fmt, rec, c) * (k if k is not None else 1.0)
-                                for c, k in zip(("GyrX", "GyrY", "GyrZ"), factors, strict=True)])
+        rec, t_us, rate = _xyz(fmt, got[name], inst, "Gyr")
+        factors = [s.field_factor(name, c) for c in ("GyrX", "GyrY", "GyrZ")]  # FMTU: rad/s or deg/s
+        rate = rate * np.array([1.0 if k is None else k for k in factors])
     except (ValueError, KeyError) as e:
         raise InputError(source, f"{name}: {e}") from None
     temp = column(fmt, rec, "T") if "T" in fmt.columns else None
@@ -377,10 +362,11 @@ def load_dataflash(path: str | Path, message: str | None = None, instance: int =
         afmt = s.by_name(accel_name)
         assert afmt is not None
         try:
-            arec = _select(afmt, records(afmt, got[accel_name]), inst)
-            acol = "SampleUS" if "SampleUS" in afmt.columns else "TimeUS"
-            acc_t = np.asarray(arec[acol], np.int64)
-            acc = np.column_stack([column(afmt, arec, c) for c in ("AccX", "AccY", "AccZ")])
+            _, acc_t, acc = _xyz(afmt, got[accel_name], inst, "Acc")
         except (ValueError, KeyError):
             acc_t, acc, accel_name = None, None, ""
-    return DfGyro(block, name, instance, acc_t, acc, accel_name, s)
+    notes = truncation_notes(s)
+    if s.counters.bad_bytes:
+        notes.append(f"{s.counters.bad_bytes} corrupt bytes skipped")
+    return LoadedGyro(block, f"{name}[{instance}]", (f"{name}.GyrX", f"{name}.GyrY", f"{name}.GyrZ"), acc_t, acc,
+                      accel_name, dataclasses.asdict(s.counters), tuple(notes))

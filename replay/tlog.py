@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,14 +34,14 @@ from gyrod.drivers.mavlink_in import (
     MavlinkCounters,
     MessageSorter,
     RawImuUnits,
-    source_matches,
+    message_time_us,
 )
 from gyrod.errors import InputError
 from gyrod.mavlink import dialect as mav
 from gyrod.samples import SampleBlock
 
-#: standard gravity, m/s^2 per g (mG -> m/s^2: x 9.80665e-3)
-G0_M_S2 = 9.80665
+from .logs import G0_M_S2
+
 _IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
 _ACC_BITS = (0x1, 0x2, 0x4)
 
@@ -64,10 +64,7 @@ class TlogScan:
 
     def count(self, source: ImuSource) -> int:
         """IMU messages that ``source`` selects."""
-        return sum(n for (t, inst, sysid, comp), n in self.imu.items()
-                   if t == source.type_name
-                   and (source.message is ImuMessage.SCALED_IMU or inst == source.instance)
-                   and source.system_id in (None, sysid) and source.component_id in (None, comp))
+        return sum(n for key, n in self.imu.items() if source.selects(*key))
 
 
 def _open(path: Path) -> Any:
@@ -154,10 +151,8 @@ class TlogReader:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(str(path), "no such file")
-        self.scan: TlogScan | None = None
         if source is None:
-            self.scan = scan_tlog(self.path)
-            source = choose_source(self.scan, str(path))
+            source = choose_source(scan_tlog(self.path), str(path))
         self.source = source
         self.block_size = max(1, int(block_size))
         self.counters = MavlinkCounters()
@@ -165,21 +160,11 @@ class TlogReader:
         self.accel_t_us: list[int] = []
         self.accel_m_s2: list[tuple[float, float, float]] = []
 
-    def with_source(self, **changes: Any) -> TlogReader:
-        """A reader of the same file with ``source`` fields replaced."""
-        return TlogReader(self.path, replace(self.source, **changes), self.block_size, self.collect_accel)
-
     def _accel(self, msg: Any) -> None:
-        src = self.source
-        if msg.get_type() != src.type_name or not source_matches(msg, src):
+        t_us = message_time_us(msg, self.source)
+        if t_us is None:
             return
-        if src.message is ImuMessage.SCALED_IMU:
-            t_us = int(msg.time_boot_ms) * 1000
-        else:
-            if int(getattr(msg, "id", 0)) != src.instance:
-                return
-            t_us = int(msg.time_usec)
-        a = accel_of(msg, src)
+        a = accel_of(msg, self.source)
         if a is not None:
             self.accel_t_us.append(t_us)
             self.accel_m_s2.append(a)

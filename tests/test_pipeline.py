@@ -3,12 +3,15 @@ name and kept out of the filter, gaps told to the filter, refit swaps without a 
 
 from __future__ import annotations
 
+import json
+import threading
+
 import numpy as np
 import pytest
 
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.methods import make_method
-from gyrod.pipeline import OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
+from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState, is_still
 from gyrod.samples import SampleBlock, SampleFlag
 
 RATE_HZ = 100.0
@@ -182,10 +185,10 @@ def test_a_refit_that_raises_is_counted_and_the_model_stays(monkeypatch: pytest.
 
 
 def test_a_refit_started_before_a_clock_restart_never_lands(monkeypatch: pytest.MonkeyPatch) -> None:
-    import threading
-
     a = static_block(2500, 14, t0_us=10_000_000_000)
-    b = static_block(1500, 15, t0_us=0)  # the source rebooted: its clock starts again
+    # the source rebooted: its clock starts again (b and the block after it end before the new
+    # clock's first refit point, refit_s after its first sample)
+    b = static_block(700, 15, t0_us=0)
     p = Pipeline(settings(refit_s=10.0, ring_capacity=2048, refit_window=2048, reset_after=50))
     release = threading.Event()
     try:
@@ -238,3 +241,218 @@ def test_threaded_refit_completes() -> None:
     finally:
         p.close()
     assert p.counters.refits >= 1
+
+
+def test_a_saved_state_start_anchors_the_first_refit_at_its_first_sample() -> None:
+    """From a saved state the first periodic refit is refit_s after the first sample, not at
+    once on the first block (a model fitted on 0.5 s would replace the saved one)."""
+    s = settings(method="ms-rate", warmup_s=60.0, refit_s=20.0, ring_capacity=8192, refit_window=4096,
+                 refit_in_thread=False)
+    first = Pipeline(s)
+    run(first, static_block(6500, 20))
+    saved = first.export_state()
+    first.close()
+    assert saved is not None
+    p = Pipeline(s, saved=saved)
+    t0 = 100_000_000
+    b = static_block(2500, 21, t0_us=t0)
+    run(p, b.slice(0, 1990), chunk=50)  # 19.9 s from the first sample
+    c = p.counters
+    assert (c.refits, c.refits_failed, c.refits_skipped_motion, c.refits_skipped_busy) == (0, 0, 0, 0)
+    assert p.next_refit_us == t0 + 20_000_000
+    run(p, b.slice(1990, 2500), chunk=50)
+    p.close()
+    assert c.refits == 1 and c.models_verified == 0  # the periodic refit; no 60 s stretch verified yet
+
+
+def test_refits_go_on_after_a_clock_restart() -> None:
+    a = static_block(5000, 22, t0_us=10_000_000_000)  # warm-up 10 s, then refits every 20 s
+    b = static_block(5000, 23, t0_us=0)  # the source rebooted: its clock starts again
+    p = Pipeline(settings(refit_s=20.0, ring_capacity=2048, refit_window=2048, refit_in_thread=False,
+                          reset_after=50))
+    run(p, a, chunk=100)
+    before = p.counters.refits
+    assert before >= 1
+    run(p, b, chunk=100)
+    p.close()
+    assert p.counters.time_resets == 1
+    # re-anchored at the first sample on the new clock (0.5 s): refits at about 20.5 s and 40.5 s
+    assert p.counters.refits == before + 2
+
+
+def _saved(method: str) -> dict:
+    p = Pipeline(settings(method=method))
+    run(p, static_block(1500, 24))
+    state = p.export_state()
+    p.close()
+    assert state is not None
+    return json.loads(json.dumps(state))  # what a state file holds
+
+
+BROKEN_STATES = {
+    "axes not objects": lambda s: s.update(axes=[[1], [2], [3]]),
+    "axes a string": lambda s: s.update(axes="abc"),
+    "axes None": lambda s: s.update(axes=[None, None, None]),
+    "axes empty objects": lambda s: s.update(axes=[{}, {}, {}]),
+    "two axes": lambda s: s.update(axes=s["axes"][:2]),
+    "rate None": lambda s: s.update(rate_hz=None),
+    "period infinite": lambda s: s.update(period_us=float("inf")),
+    "period far from the rate": lambda s: s.update(period_us=10**15),
+    "noise a string": lambda s: s.update(reference_std_rad_s="abc"),
+    "noise NaN": lambda s: s.update(reference_std_rad_s=[float("nan")] * 3),
+    "axis state a list": lambda s: s["axes"].__setitem__(1, [1.0, 2.0]),
+}
+
+
+@pytest.mark.parametrize("method", ["ms-rate", "ms-fakf", "none"])
+@pytest.mark.parametrize("what", list(BROKEN_STATES))
+def test_a_malformed_saved_state_is_ignored_never_raised(method: str, what: str) -> None:
+    state = _saved(method)
+    BROKEN_STATES[what](state)
+    p = Pipeline(settings(method=method), saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+    [notice] = p.pop_notices()
+    assert notice.text.startswith("saved state ignored") and notice.text.endswith("warming up fresh")
+
+
+@pytest.mark.parametrize("key, value", [("x", [0.0]), ("p", [[1.0]]), ("win_y", [0.0]), ("ist", [0, 0]),
+                                        ("ist", [500, 0, 0]), ("fst", [1.0]), ("model", "{}"), ("mode", 7),
+                                        ("x", ["a"] * 10)])
+def test_a_paper_method_state_of_the_wrong_shape_is_ignored(key: str, value: object) -> None:
+    """The compiled filter indexes its arrays unchecked: a wrong shape must never load."""
+    state = _saved("ms-fakf")
+    state["axes"][0][key] = value
+    p = Pipeline(settings(method="ms-fakf"), saved=state)
+    assert p.state is PipelineState.WARMUP and p.counters.saved_state_rejected == 1
+
+
+def _junk(rng: np.random.Generator) -> object:
+    return [None, "x", [], {}, -1, 10**30, float("nan"), 1.5, [[1, 2], [3]], {"a": 1}][int(rng.integers(10))]
+
+
+def _mutate(node: object, rng: np.random.Generator) -> object:
+    """``node`` with one randomly chosen leaf (or branch) replaced by junk."""
+    if isinstance(node, dict) and node and rng.random() < 0.85:
+        k = list(node)[int(rng.integers(len(node)))]
+        return {**node, k: _mutate(node[k], rng)}
+    if isinstance(node, list) and node and rng.random() < 0.85:
+        i = int(rng.integers(len(node)))
+        return [*node[:i], _mutate(node[i], rng), *node[i + 1:]]
+    return _junk(rng)
+
+
+@pytest.mark.parametrize("method", ["ms-rate", "ms-fakf", "none"])
+def test_randomly_damaged_saved_states_load_or_are_ignored(method: str) -> None:
+    state = _saved(method)
+    rng = np.random.default_rng(25)
+    later = static_block(200, 26, t0_us=100_000_000)
+    outcomes = set()
+    for _ in range(40):
+        damaged = _mutate(state, rng)
+        p = Pipeline(settings(method=method), saved=damaged)  # type: ignore[arg-type]
+        loaded = p.counters.saved_state_loaded == 1
+        # None (the whole state replaced by it) is "no saved state"
+        assert loaded != (p.counters.saved_state_rejected == 1) or (damaged is None and not loaded)
+        if loaded and method != "ms-rate":  # ms-rate's own state checks belong to its module
+            run(p, later)  # a state that loads is one the filter can run on
+        outcomes.add(loaded)
+        p.close()
+    assert outcomes == {True, False}
+
+
+def _blocking_fits(p: Pipeline, release: threading.Event, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every identification of ``p``'s methods waits for ``release`` (a slow worker)."""
+    for m in p.methods:
+        real = m.fit
+        monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
+
+
+def test_a_verified_stretch_waits_for_a_busy_refit_worker_without_stalling_the_samples(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    s = settings(warmup_s=20.0, refit_s=5.0)
+    first = Pipeline(s)
+    run(first, static_block(2500, 27))
+    saved = first.export_state()
+    first.close()
+    p = Pipeline(s, saved=saved)
+    release = threading.Event()
+    watchdog = threading.Timer(10.0, release.set)  # unblocks the worker if process() waits on it
+    try:
+        _blocking_fits(p, release, monkeypatch)
+        watchdog.start()
+        # a periodic refit starts at 5 s and blocks the worker; the guard verifies a 20 s
+        # still stretch at about 21 s, while that refit still runs
+        out = run(p, static_block(3000, 28, t0_us=100_000_000), chunk=100)
+        returned_first = not release.is_set()
+        assert len(out) == 3000 and p.counters.refits == 0
+        release.set()
+        p.wait_refit()
+    finally:
+        watchdog.cancel()
+        release.set()
+        p.close()
+    assert returned_first, "process() waited for the worker"
+    c = p.counters
+    assert c.models_verified == 1 and c.refits == 2 and p.model_source is ModelSource.FRESH
+    assert p.last_window is not None and p.last_window[0].shape[0] >= 1900  # the verified stretch
+
+
+def test_a_verified_refit_lost_to_a_clock_restart_is_verified_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    s = settings(warmup_s=20.0, refit_s=5.0, reset_after=50)
+    first = Pipeline(s)
+    run(first, static_block(2500, 29))
+    saved = first.export_state()
+    first.close()
+    p = Pipeline(s, saved=saved)
+    release = threading.Event()
+    try:
+        _blocking_fits(p, release, monkeypatch)
+        run(p, static_block(2500, 30, t0_us=100_000_000), chunk=100)  # verified at ~21 s, worker busy
+        assert not p.provisional
+        run(p, static_block(200, 31, t0_us=0), chunk=100)  # the clock restarts: both refits are void
+        assert p.counters.time_resets == 1 and p.provisional  # the guard verifies again
+    finally:
+        release.set()
+        p.close()
+    assert p.counters.models_verified == 0 and p.model_source is ModelSource.SAVED
+
+
+def test_the_refit_rehearsal_runs_once_also_from_a_saved_state(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gyrod.estimators.methods import KalmanMethod
+
+    s = settings(refit_window=2048, refit_in_thread=False)
+    first = Pipeline(s)
+    run(first, static_block(1500, 32))
+    saved = first.export_state()
+    first.close()
+    full_size: list[int] = []
+    real = KalmanMethod.fit
+
+    def counting(self: KalmanMethod, w: np.ndarray) -> object:
+        if len(w) == 2048:  # the rehearsal's synthetic refit_window-sample window
+            full_size.append(len(w))
+        return real(self, w)
+
+    monkeypatch.setattr(KalmanMethod, "fit", counting)
+    p = Pipeline(s, saved=saved)
+    assert p.state is PipelineState.ACTIVE and len(full_size) == 3  # one per axis, at load
+    t = np.arange(1500, dtype=np.int64) * 20_000  # the input runs at 50 Hz: the state is dropped
+    run(p, SampleBlock.build(t, static_block(1500, 33).rate_rad_s))
+    p.close()
+    assert p.counters.rewarmups == 1 and p.state is PipelineState.ACTIVE
+    assert len(full_size) == 3  # not again after the fresh warm-up
+
+
+def test_what_the_output_is_flagged_for_a_method_without_rest_decision_or_lines() -> None:
+    block = static_block(2000, 34)
+    p = Pipeline(settings())
+    out = run(p, block)
+    what = int(SampleFlag.STILL_X | SampleFlag.STILL_Y | SampleFlag.STILL_Z | SampleFlag.VIBRATION
+               | SampleFlag.SAVED_MODEL)
+    assert len(out) == 1000 and not (out.flags & what).any()
+    saved = p.export_state()
+    p.close()
+    again = Pipeline(settings(), saved=saved)
+    out = run(again, static_block(300, 35, t0_us=int(block.t_us[-1]) + PERIOD_US))
+    again.close()
+    assert ((out.flags & what) == int(SampleFlag.SAVED_MODEL)).all()

@@ -36,10 +36,19 @@ class BiasRemoval:
     """``none``: subtract the still window's mean; nothing else (the daemon's pass-through)."""
 
     has_rest_decision = False
+    tracks_vibration = False
 
     def __init__(self, still_window_rad_s: FloatArray) -> None:
         self.name = "none"
         self.bias = float(np.mean(still_window_rad_s))
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> BiasRemoval:
+        """Rebuilt from :meth:`get_state` output (a saved state)."""
+        m = cls.__new__(cls)
+        m.name = "none"
+        m.set_state(state)
+        return m
 
     def process(self, z_rad_s: FloatArray, usable: BoolArray) -> AxisOutput:
         z = np.asarray(z_rad_s, np.float64)
@@ -68,13 +77,23 @@ class BiasRemoval:
         return {"name": self.name, "bias": self.bias}
 
     def set_state(self, state: dict[str, Any]) -> None:
-        self.bias = float(state["bias"])
+        bias = float(state["bias"])
+        if not np.isfinite(bias):
+            raise ValueError("the bias must be finite")
+        self.bias = bias
 
 
 def _rate_factory() -> Callable[..., Any]:
     from gyrod.estimators.ratekf import make_rate_filter  # noqa: PLC0415 (numba: only for ms-rate)
 
     return make_rate_filter
+
+
+def _rate_from_state(state: dict[str, Any]) -> Any:
+    """``ms-rate`` rebuilt from a saved axis state, without identifying anything."""
+    from gyrod.estimators.ratekf import RateFilter  # noqa: PLC0415 (numba: only for ms-rate)
+
+    return RateFilter.from_state(state)
 
 
 def method_names() -> tuple[str, ...]:
@@ -97,6 +116,25 @@ def make_method(name: str, still_window_rad_s: FloatArray, rate_hz: float, **set
         return make_paper_method(name, w, rate_hz, KalmanSettings(**settings))
     if name == DEFAULT_METHOD:
         return _rate_factory()(w, rate_hz, **settings)
+    raise ValueError(f"unknown method {name!r}; known: {', '.join(method_names())}")
+
+
+def method_from_state(name: str, state: dict[str, Any]) -> Any:
+    """One axis of method ``name`` rebuilt from its ``get_state()`` output (a saved state),
+    without identifying a model (except ``ms-rate``, see :func:`_rate_from_state`).
+    ValueError, KeyError or TypeError for a state that is not one of ``name``'s."""
+    if not isinstance(state, dict):
+        raise ValueError("an axis state must be an object")
+    if state.get("name") != name:
+        raise ValueError(f"state of {state.get('name')!r} cannot load into {name!r}")
+    if name == "none":
+        return BiasRemoval.from_state(state)
+    if name in PAPER_METHODS:
+        from gyrod.estimators.paper import KalmanMethod  # noqa: PLC0415 (numba, pywt)
+
+        return KalmanMethod.from_state(state)
+    if name == DEFAULT_METHOD:
+        return _rate_from_state(state)
     raise ValueError(f"unknown method {name!r}; known: {', '.join(method_names())}")
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.estimators.identify import MultiscaleModel, identify, identify_single, stationary_p
 from gyrod.estimators.kalman import AlphaMode, predict_n, run_block
+from gyrod.estimators.methods import PAPER_METHODS
 
 #: longest gap propagated sample by sample; beyond it the state relaxes to the prior
 MAX_GAP_PREDICT = 10_000
@@ -44,6 +45,7 @@ class KalmanMethod:
     """
 
     has_rest_decision = False
+    tracks_vibration = False
 
     def __init__(self, name: str, model: MultiscaleModel, mode: AlphaMode, window: int,
                  r_scale: float = 1.0) -> None:
@@ -138,18 +140,38 @@ class KalmanMethod:
             "fst": self.fst.tolist(),
         }
 
-    def set_state(self, state: dict[str, Any]) -> None:
-        self.name = state["name"]
-        self.mode = AlphaMode(state["mode"])
-        self.r_scale = float(state["r_scale"])
-        self._set_model(MultiscaleModel.from_json(state["model"]))
-        self.x = np.array(state["x"], np.float64)
-        self.p = np.array(state["p"], np.float64)
-        self.win_y = np.array(state["win_y"], np.float64)
-        self.win_s = np.array(state["win_s"], np.float64)
-        self.ist = np.array(state["ist"], np.int64)
-        self.fst = np.array(state["fst"], np.float64)
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> KalmanMethod:
+        """A filter rebuilt from :meth:`get_state` output (a saved state), without
+        identifying anything; errors as :meth:`set_state`."""
+        m = cls.__new__(cls)
+        m.set_state(state)  # sets every attribute __init__ sets
+        return m
 
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output.  Every array is checked against the model's
+        shape first (the compiled filter indexes them unchecked): ValueError, KeyError or
+        TypeError for a state that does not fit, and then nothing is changed."""
+        name = str(state["name"])
+        if name not in PAPER_METHODS:
+            raise ValueError(f"state of {name!r} is not one of the paper's methods")
+        mode = AlphaMode(state["mode"])
+        r_scale = float(state["r_scale"])
+        model = MultiscaleModel.from_json(state["model"])
+        nx = 2 * len(model.bands)
+        arrays = {k: np.array(state[k], np.float64) for k in ("x", "p", "win_y", "win_s", "fst")}
+        ist = np.array(state["ist"], np.int64)
+        w = arrays["win_y"].shape[0] if arrays["win_y"].ndim == 1 else 0
+        shapes = {"x": (nx,), "p": (nx, nx), "win_y": (w,), "win_s": (w,), "fst": (4,)}
+        for k, shape in shapes.items():
+            if arrays[k].shape != shape or not np.isfinite(arrays[k]).all():
+                raise ValueError(f"{k} must be {shape} finite values for {len(model.bands)} bands")
+        if nx == 0 or w < 2 or ist.shape != (3,) or not (0 <= ist[0] < w and 0 <= ist[1] <= w):
+            raise ValueError("the innovation window or its position is malformed")
+        self.name, self.mode, self.r_scale = name, mode, r_scale
+        self._set_model(model)
+        self.x, self.p, self.win_y, self.win_s, self.fst = (arrays[k] for k in ("x", "p", "win_y", "win_s", "fst"))
+        self.ist = ist
 
 
 def make_paper_method(name: str, still_window_rad_s: FloatArray, rate_hz: float,
