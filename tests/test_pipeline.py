@@ -418,7 +418,7 @@ def test_a_verified_refit_lost_to_a_clock_restart_is_verified_again(monkeypatch:
 
 
 def test_the_refit_rehearsal_runs_once_also_from_a_saved_state(monkeypatch: pytest.MonkeyPatch) -> None:
-    from gyrod.estimators.methods import KalmanMethod
+    from gyrod.estimators.paper import KalmanMethod
 
     s = settings(refit_window=2048, refit_in_thread=False)
     first = Pipeline(s)

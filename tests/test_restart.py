@@ -9,11 +9,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gyrod.estimators import methods as methods_module
+from gyrod.estimators import paper as paper_module
 from gyrod.estimators.baselines import LowPassMethod, make_bias_removal, make_butterworth, make_pt1
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import stationary_p
 from gyrod.estimators.methods import PAPER_METHODS, make_method, method_from_state, method_names
+from gyrod.estimators.ratekf import RateFilter
 
 RATE_HZ = 100.0
 
@@ -121,10 +122,13 @@ def test_from_state_identifies_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*args: object, **kw: object) -> None:
         raise AssertionError("identified a model")
 
-    monkeypatch.setattr(methods_module, "identify", refuse)
-    monkeypatch.setattr(methods_module, "identify_single", refuse)
+    monkeypatch.setattr(paper_module, "identify", refuse)
+    monkeypatch.setattr(paper_module, "identify_single", refuse)
     for n in names:
         assert method_from_state(n, states[n]).get_state() == states[n]
+    rate_state = make_method("ms-rate", window(17), RATE_HZ).get_state()
+    monkeypatch.setattr(RateFilter, "_identify", refuse)
+    assert method_from_state("ms-rate", rate_state).get_state() == rate_state
 
 
 def test_from_state_refuses_another_methods_state() -> None:

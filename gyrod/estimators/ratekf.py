@@ -1034,10 +1034,19 @@ class RateFilter:
     def set_state(self, state: dict[str, Any]) -> None:
         if state.get("name") != self.name:
             raise ValueError(f"state of {state.get('name')!r} cannot load into {self.name!r}")
+        if not isinstance(state.get("settings"), dict):
+            raise TypeError("the settings of an ms-rate state are an object")
         par = np.array(state["par"], dtype=np.float64)
         st = np.array(state["state"], dtype=np.float64)
         if par.shape != (PAR_LEN,) or st.shape != (STATE_LEN,):
             raise ValueError("state arrays have the wrong length")
+        if not (np.isfinite(par).all() and np.isfinite(st).all()):
+            raise ValueError("an ms-rate state holds only finite numbers")
+        if not (1 <= par[P_ORDER] <= NX and 0 <= par[P_NLEV] <= par[P_ORDER]):  # the kernel loops on them
+            raise ValueError("the model order of the ms-rate state is out of range")
+        lines = state.get("lines")
+        if lines is not None and not isinstance(lines, dict):
+            raise TypeError("the line search of an ms-rate state is an object")
         self._par = par
         self._st = st
         self.rate_hz = float(state["rate_hz"])
