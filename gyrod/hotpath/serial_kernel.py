@@ -1,0 +1,560 @@
+"""The ADXRS300 serial decoder as one numba call per read: bytes in, samples out.
+
+:func:`decode_serial` does what :meth:`gyrod.drivers.adxrs300.StreamDecoder.feed` does
+(``docs/serial-protocol.md``), with the same samples, flags and counters for any split of
+any byte stream, binary or ascii:
+
+* framing: the binary byte scanner of :func:`~gyrod.drivers.adxrs300.parse_binary` (sync
+  ``A5 5A``, type and length, CRC-16/CCITT-FALSE; a bad header or CRC resumes one byte after
+  that sync; a lone trailing ``A5`` is held) or the ascii record grammar of
+  :func:`~gyrod.drivers.adxrs300.parse_ascii` (the same regular expression, matched by hand;
+  malformed, checksum, overlong and held-back records alike);
+* the undecided tail is kept in a fixed carry-over buffer (:data:`CARRY_BYTES`), never more
+  than one record;
+* unwrapping of the 16-bit sequence and 32-bit time into int64, ``GAP_BEFORE`` /
+  ``DUPLICATE`` / ``OUT_OF_ORDER``, ``SATURATED_<axis>``, ``TEMP_VALID``, counts to rad/s and
+  deg C with the same floating-point operations in the same order (bit-identical results).
+
+State lives in arrays the caller owns (:class:`SerialState` indexes ``state``; the counters
+array is indexed by :class:`SerialCounter`, the fields of
+:class:`~gyrod.drivers.adxrs300.DecoderCounters` in their order).  Outputs are written into
+preallocated arrays; :func:`required_capacity` says how many rows a call may need.  Nothing
+is allocated in the kernel.
+
+:class:`CompiledStreamDecoder` wraps the kernel in :class:`StreamDecoder`'s interface (it
+copies each call's rows into a :class:`~gyrod.samples.SampleBlock`); the tests run both on the
+same bytes.  Units: ``t_us`` sensor microseconds (unwrapped), ``rate_rad_s`` rad/s,
+``temp_c`` deg C, counts raw ADC codes.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from gyrod.drivers.adxrs300 import (
+    DEFAULT_ADC_MODEL,
+    DEFAULT_TEMP_MODEL,
+    FRAME_LEN,
+    MAX_ASCII_LINE,
+    SEQ_MOD,
+    TIME_MOD,
+    AdcModel,
+    DecoderCounters,
+    TempModel,
+    WireFormat,
+)
+from gyrod.samples import RAD_PER_DEG, SampleBlock, SampleFlag
+
+U8Array = npt.NDArray[np.uint8]
+I64Array = npt.NDArray[np.int64]
+
+
+class SerialFormat(enum.IntEnum):
+    """The wire format argument of :func:`decode_serial`."""
+
+    BINARY = 0
+    ASCII = 1
+
+
+class SerialState(enum.IntEnum):
+    """Indices into the int64 ``state`` array of :func:`decode_serial`."""
+
+    PENDING = 0  #: bytes held in ``carry`` (the start of an incomplete record)
+    IN_SYNC = 1  #: 1 when the byte before the carry ended a good frame
+    HAVE_LAST = 2  #: 1 once a sample has been decoded (unwrapping has a reference)
+    LAST_SEQ = 3  #: unwrapped sequence number of the previous sample
+    MAX_SEQ = 4  #: highest unwrapped sequence number so far
+    LAST_T = 5  #: unwrapped time (us) of the previous sample
+    MAX_T = 6  #: latest time (us) of an accepted (not duplicate) sample
+
+
+N_STATE = len(SerialState)
+
+
+class SerialCounter(enum.IntEnum):
+    """Indices into the int64 counters array: :class:`DecoderCounters`' fields in order."""
+
+    FRAMES = 0
+    CRC_ERRORS = 1
+    CHECKSUM_ERRORS = 2
+    BAD_HEADER = 3
+    MALFORMED = 4
+    OVERLONG_LINES = 5
+    JUNK_BYTES = 6
+    RESYNCS = 7
+    SEQ_GAPS = 8
+    SAMPLES_MISSING = 9
+    DUPLICATES = 10
+    OUT_OF_ORDER = 11
+    SATURATED = 12
+    TRUNCATED_AT_EOF = 13
+
+
+N_COUNTERS = len(SerialCounter)
+#: carry-over buffer size: the longest record held back (an ascii line)
+CARRY_BYTES = MAX_ASCII_LINE
+#: shortest ascii record, ``$GYR,0,0,0,0,0,0*HH\r\n``
+MIN_ASCII_RECORD = 21
+
+# ---------------------------------------------------------------- constants frozen into the kernels
+_FMT_BINARY = int(SerialFormat.BINARY)
+_P = int(SerialState.PENDING)
+_SYNC_I = int(SerialState.IN_SYNC)
+_HAVE = int(SerialState.HAVE_LAST)
+_LSEQ = int(SerialState.LAST_SEQ)
+_MSEQ = int(SerialState.MAX_SEQ)
+_LT = int(SerialState.LAST_T)
+_MT = int(SerialState.MAX_T)
+_C_FRAMES = int(SerialCounter.FRAMES)
+_C_CRC = int(SerialCounter.CRC_ERRORS)
+_C_CHK = int(SerialCounter.CHECKSUM_ERRORS)
+_C_HDR = int(SerialCounter.BAD_HEADER)
+_C_MAL = int(SerialCounter.MALFORMED)
+_C_OVER = int(SerialCounter.OVERLONG_LINES)
+_C_JUNK = int(SerialCounter.JUNK_BYTES)
+_C_RESYNC = int(SerialCounter.RESYNCS)
+_C_GAPS = int(SerialCounter.SEQ_GAPS)
+_C_MISSING = int(SerialCounter.SAMPLES_MISSING)
+_C_DUP = int(SerialCounter.DUPLICATES)
+_C_OOO = int(SerialCounter.OUT_OF_ORDER)
+_C_SAT = int(SerialCounter.SATURATED)
+_C_TRUNC = int(SerialCounter.TRUNCATED_AT_EOF)
+_GAP = int(SampleFlag.GAP_BEFORE)
+_DUPF = int(SampleFlag.DUPLICATE)
+_OOOF = int(SampleFlag.OUT_OF_ORDER)
+_TEMP_VALID = int(SampleFlag.TEMP_VALID)
+_FRAME_LEN = FRAME_LEN
+_MAX_LINE = MAX_ASCII_LINE
+_SEQ_MOD = SEQ_MOD
+_TIME_MOD = TIME_MOD
+_HALF_S = SEQ_MOD // 2
+_HALF_T = TIME_MOD // 2
+
+
+def _crc_table() -> npt.NDArray[np.int64]:
+    table = np.zeros(256, np.int64)
+    for i in range(256):
+        crc = i << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+        table[i] = crc & 0xFFFF
+    table.flags.writeable = False
+    return table
+
+
+_CRC_TABLE = _crc_table()  # read-only; numba freezes it into the compiled code
+
+
+# ---------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def _at(carry: U8Array, clen: int, data: U8Array, i: int) -> int:
+    """Byte ``i`` of the logical buffer ``carry[:clen] + data``."""
+    if i < clen:
+        return carry[i]
+    return data[i - clen]
+
+
+@njit(cache=True)
+def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_seq: I64Array,
+                  out_t: I64Array, out_counts: npt.NDArray[np.uint16], counters: I64Array
+                  ) -> tuple[int, int, int]:
+    """parse_binary_scan over ``carry[:clen] + data``: frames into the output rows (raw wire
+    seq and time), parse counters added.  Returns (frames, consumed, end of the last frame)."""
+    n = clen + data.shape[0]
+    last_end = 0 if in_sync else -1
+    pos = 0
+    stop = -1
+    m = 0
+    while True:
+        i = pos
+        found = False
+        while i + 1 < n:
+            if _at(carry, clen, data, i) == 0xA5 and _at(carry, clen, data, i + 1) == 0x5A:
+                found = True
+                break
+            i += 1
+        if not found:
+            break
+        if i + 4 > n:
+            stop = i
+            break
+        if _at(carry, clen, data, i + 2) != 0x01 or _at(carry, clen, data, i + 3) != 14:
+            counters[_C_HDR] += 1
+            pos = i + 1
+            continue
+        if i + _FRAME_LEN > n:
+            stop = i
+            break
+        crc = 0xFFFF
+        for k in range(i + 2, i + 18):
+            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ _at(carry, clen, data, k)) & 0xFF]
+        if crc != _at(carry, clen, data, i + 18) | (_at(carry, clen, data, i + 19) << 8):
+            counters[_C_CRC] += 1
+            pos = i + 1
+            continue
+        if i != last_end:
+            counters[_C_RESYNC] += 1
+        out_seq[m] = _at(carry, clen, data, i + 4) | (_at(carry, clen, data, i + 5) << 8)
+        out_t[m] = (_at(carry, clen, data, i + 6) | (_at(carry, clen, data, i + 7) << 8)
+                    | (_at(carry, clen, data, i + 8) << 16) | (_at(carry, clen, data, i + 9) << 24))
+        for a in range(4):
+            out_counts[m, a] = _at(carry, clen, data, i + 10 + 2 * a) | (_at(carry, clen, data, i + 11 + 2 * a) << 8)
+        m += 1
+        pos = last_end = i + _FRAME_LEN
+    if stop >= 0:
+        consumed = stop
+    elif n > 0 and _at(carry, clen, data, n - 1) == 0xA5 and n - 1 >= last_end:
+        consumed = n - 1
+    else:
+        consumed = n
+    counters[_C_FRAMES] += m
+    counters[_C_JUNK] += consumed - _FRAME_LEN * m
+    return m, consumed, last_end
+
+
+@njit(cache=True)
+def _find(carry: U8Array, clen: int, data: U8Array, byte: int, start: int, end: int) -> int:
+    """First index in [start, end) holding ``byte``, or -1 (``bytes.find``)."""
+    for i in range(start, end):
+        if _at(carry, clen, data, i) == byte:
+            return i
+    return -1
+
+
+@njit(cache=True)
+def _digits(carry: U8Array, clen: int, data: U8Array, p: int, n: int, max_digits: int, sep: int,
+            x: int) -> tuple[int, int, int]:
+    """One ``\\d{1,max_digits}`` followed by ``sep`` at ``p``: returns (index after the
+    separator or -1, the value, the XOR so far including the digits)."""
+    v = 0
+    d = 0
+    while d < max_digits and p < n:
+        c = _at(carry, clen, data, p)
+        if c < 48 or c > 57:
+            break
+        v = v * 10 + (c - 48)
+        x ^= c
+        d += 1
+        p += 1
+    if d == 0 or p >= n or _at(carry, clen, data, p) != sep:
+        return -1, v, x
+    return p + 1, v, x
+
+
+@njit(cache=True)
+def _match_ascii(carry: U8Array, clen: int, data: U8Array, i: int, n: int
+                 ) -> tuple[int, int, int, int, int, int, int, int, int]:
+    """The ascii record regular expression of parse_ascii, anchored at ``i`` (a ``$``):
+    ``$GYR,<1-5 digits>,<1-10>,<1-5>,<1-5>,<1-5>,<1-5>*<2 hex>\\r\\n``.  Returns (end, seq,
+    t_us, x, y, z, temp, received checksum, XOR of the body), end the index after the
+    ``\\n``, or -1 when the bytes do not match (the other values are then meaningless)."""
+    p = i + 1
+    if (p + 4 > n or _at(carry, clen, data, p) != 71 or _at(carry, clen, data, p + 1) != 89
+            or _at(carry, clen, data, p + 2) != 82 or _at(carry, clen, data, p + 3) != 44):  # "GYR,"
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x = 71 ^ 89 ^ 82 ^ 44
+    p, seq, x = _digits(carry, clen, data, p + 4, n, 5, 44, x)
+    if p < 0:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x ^= 44
+    p, t_us, x = _digits(carry, clen, data, p, n, 10, 44, x)
+    if p < 0:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x ^= 44
+    p, cx, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    if p < 0:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x ^= 44
+    p, cy, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    if p < 0:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x ^= 44
+    p, cz, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    if p < 0:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    x ^= 44
+    p, ct, x = _digits(carry, clen, data, p, n, 5, 42, x)  # the last number ends at "*"
+    if p < 0 or p + 4 > n:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    hh = 0
+    for k in range(2):
+        c = _at(carry, clen, data, p + k)
+        if 48 <= c <= 57:
+            hh = hh * 16 + (c - 48)
+        elif 65 <= c <= 70:
+            hh = hh * 16 + (c - 55)
+        elif 97 <= c <= 102:
+            hh = hh * 16 + (c - 87)
+        else:
+            return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    if _at(carry, clen, data, p + 2) != 13 or _at(carry, clen, data, p + 3) != 10:
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+    return p + 4, seq, t_us, cx, cy, cz, ct, hh, x
+
+
+@njit(cache=True)
+def _parse_ascii(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_seq: I64Array,
+                 out_t: I64Array, out_counts: npt.NDArray[np.uint16], counters: I64Array
+                 ) -> tuple[int, int, int]:
+    """parse_ascii over ``carry[:clen] + data``; same contract as :func:`_parse_binary`."""
+    n = clen + data.shape[0]
+    pos = 0
+    good = 0
+    last_end = 0 if in_sync else -1
+    consumed = n
+    m = 0
+    while True:
+        i = _find(carry, clen, data, 36, pos, n)  # "$"
+        if i < 0:
+            break
+        end, seq, t_us, cx, cy, cz, ct, hh, x = _match_ascii(carry, clen, data, i, n)
+        if end >= 0:
+            if seq >= _SEQ_MOD or t_us >= _TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF:
+                counters[_C_MAL] += 1
+            elif hh != x:
+                counters[_C_CHK] += 1
+            else:
+                out_seq[m] = seq
+                out_t[m] = t_us
+                out_counts[m, 0] = cx
+                out_counts[m, 1] = cy
+                out_counts[m, 2] = cz
+                out_counts[m, 3] = ct
+                m += 1
+                if i != last_end:
+                    counters[_C_RESYNC] += 1
+                last_end = end
+                good += end - i
+                pos = end
+                continue
+            pos = i + 1
+            continue
+        limit = min(n, i + _MAX_LINE)
+        nl = _find(carry, clen, data, 10, i + 1, limit)
+        nxt = _find(carry, clen, data, 36, i + 1, nl if nl >= 0 else limit)
+        if nxt >= 0 or nl >= 0:
+            counters[_C_MAL] += 1
+        elif n - i >= _MAX_LINE:
+            counters[_C_OVER] += 1
+        else:
+            consumed = i  # an incomplete record: wait for more bytes
+            break
+        pos = i + 1
+    counters[_C_FRAMES] += m
+    counters[_C_JUNK] += consumed - good
+    return m, consumed, last_end
+
+
+@njit(cache=True)
+def decode_serial(data: U8Array, fmt: int, state: I64Array, carry: U8Array, lo_hi: I64Array,
+                  model: npt.NDArray[np.float64], out_t_us: I64Array, out_seq: I64Array,
+                  out_counts: npt.NDArray[np.uint16], out_rate_rad_s: npt.NDArray[np.float64],
+                  out_temp_c: npt.NDArray[np.float64], out_flags: npt.NDArray[np.uint32],
+                  counters: I64Array) -> int:
+    """Decode the bytes that arrived (``data``, any split of the stream) after the held tail.
+
+    ``fmt`` a :class:`SerialFormat`; ``state`` int64[:class:`SerialState`]; ``carry`` uint8
+    of at least :data:`CARRY_BYTES`; ``lo_hi`` int64[6], the rail limits per axis (low x, y,
+    z, then high: a count <= low or >= high is saturated); ``model`` float64[11]: rad/s per
+    count x, y, z, rad/s at count 0 x, y, z, the range in rad/s x, y, z, deg C per TEMP count
+    and deg C at count 0 (:func:`model_arrays`).  Outputs (rows 0..n-1): ``out_t_us`` and
+    ``out_seq`` int64 (unwrapped), ``out_counts`` uint16 (rows, 4: x, y, z, TEMP),
+    ``out_rate_rad_s`` float64 (rows, 3), ``out_temp_c``, ``out_flags`` uint32
+    (:class:`SampleFlag`).  ``counters`` int64[:class:`SerialCounter`] is added to.
+
+    Returns n, the samples written; -1 (nothing done) when the output rows are fewer than
+    :func:`required_capacity` or ``carry`` is smaller than :data:`CARRY_BYTES`.
+    """
+    clen = state[_P]
+    n_total = clen + data.shape[0]
+    binary = fmt == _FMT_BINARY
+    need = n_total // (_FRAME_LEN if binary else 21)
+    cap = min(out_t_us.shape[0], out_seq.shape[0], out_counts.shape[0], out_rate_rad_s.shape[0],
+              out_temp_c.shape[0], out_flags.shape[0])
+    if cap < need or carry.shape[0] < _MAX_LINE:
+        return -1
+    in_sync = state[_SYNC_I] != 0
+    if binary:
+        m, consumed, last_end = _parse_binary(carry, clen, data, in_sync, out_seq, out_t_us, out_counts, counters)
+        max_pending = _FRAME_LEN
+    else:
+        m, consumed, last_end = _parse_ascii(carry, clen, data, in_sync, out_seq, out_t_us, out_counts, counters)
+        max_pending = _MAX_LINE
+    if m > 0:
+        in_sync = last_end == consumed
+    elif consumed > 0:
+        in_sync = False
+    start = consumed
+    rest = n_total - consumed
+    if rest > max_pending:  # defensive, as StreamDecoder: the parsers never leave more
+        counters[_C_JUNK] += rest - max_pending
+        start = n_total - max_pending
+        rest = max_pending
+        in_sync = False
+    for k in range(rest):  # forward copy: the source index is never below the target
+        carry[k] = _at(carry, clen, data, start + k)
+    state[_P] = rest
+    state[_SYNC_I] = 1 if in_sync else 0
+    if m == 0:
+        return 0
+    # unwrap and flag (StreamDecoder._order_small, sample by sample)
+    if state[_HAVE] == 0:
+        state[_HAVE] = 1
+        state[_LSEQ] = out_seq[0]
+        state[_LT] = out_t_us[0]
+        state[_MSEQ] = out_seq[0] - 1
+        state[_MT] = out_t_us[0] - 1
+    last_seq = state[_LSEQ]
+    last_t = state[_LT]
+    max_seq = state[_MSEQ]
+    max_t = state[_MT]
+    for j in range(m):
+        u = last_seq + (out_seq[j] - last_seq + _HALF_S) % _SEQ_MOD - _HALF_S
+        ut = last_t + (out_t_us[j] - last_t + _HALF_T) % _TIME_MOD - _HALF_T
+        f = 0
+        step = u - max_seq
+        if step <= 0:
+            f = _DUPF
+            counters[_C_DUP] += 1
+        else:
+            if step > 1:
+                f = _GAP
+                counters[_C_GAPS] += 1
+                counters[_C_MISSING] += step - 1
+            max_seq = u
+            if ut <= max_t:
+                f |= _OOOF
+                counters[_C_OOO] += 1
+            else:
+                max_t = ut
+        sat = 0
+        for a in range(3):
+            c = out_counts[j, a]
+            r = c * model[a] + model[3 + a]
+            out_rate_rad_s[j, a] = r
+            if c <= lo_hi[a] or c >= lo_hi[3 + a] or abs(r) > model[6 + a]:
+                sat |= 1 << a
+        if sat:
+            counters[_C_SAT] += 1
+        out_temp_c[j] = out_counts[j, 3] * model[9] + model[10]
+        out_flags[j] = f | sat | _TEMP_VALID
+        out_seq[j] = u
+        out_t_us[j] = ut
+        last_seq = u
+        last_t = ut
+    state[_LSEQ] = last_seq
+    state[_LT] = last_t
+    state[_MSEQ] = max_seq
+    state[_MT] = max_t
+    return m
+
+
+@njit(cache=True)
+def finish_serial(state: I64Array, counters: I64Array) -> None:
+    """End of stream (:meth:`StreamDecoder.finish`): a held partial record is counted
+    (``truncated_at_eof``, its bytes as junk) and dropped; the decoder stays usable."""
+    if state[_P] > 0:
+        counters[_C_TRUNC] += 1
+        counters[_C_JUNK] += state[_P]
+        state[_P] = 0
+        state[_SYNC_I] = 0
+
+
+# ---------------------------------------------------------------- host side
+
+
+def required_capacity(fmt: SerialFormat, pending: int, n_bytes: int) -> int:
+    """Output rows :func:`decode_serial` needs for ``n_bytes`` after ``pending`` held ones."""
+    return (pending + n_bytes) // (FRAME_LEN if fmt is SerialFormat.BINARY else MIN_ASCII_RECORD)
+
+
+def new_state() -> I64Array:
+    """A fresh ``state`` array: nothing held, in sync, no sample seen."""
+    st = np.zeros(N_STATE, np.int64)
+    st[SerialState.IN_SYNC] = 1
+    return st
+
+
+def model_arrays(adc_models: AdcModel | Sequence[AdcModel] = DEFAULT_ADC_MODEL,
+                 temp_model: TempModel = DEFAULT_TEMP_MODEL) -> tuple[I64Array, npt.NDArray[np.float64]]:
+    """The ``lo_hi`` and ``model`` arguments of :func:`decode_serial` for these models,
+    computed exactly as :class:`StreamDecoder` computes its own (same floats)."""
+    models = (adc_models,) * 3 if isinstance(adc_models, AdcModel) else tuple(adc_models)
+    if len(models) != 3 or not all(isinstance(m, AdcModel) for m in models):
+        raise ValueError("adc_models must be one AdcModel or three (x, y, z)")
+    lo_hi = np.array([m.rail_margin_counts for m in models] + [m.full_count - m.rail_margin_counts for m in models],
+                     np.int64)
+    tm = temp_model
+    model = np.array(
+        [m.rad_s_per_count for m in models] + [m.rad_s_at_zero_count for m in models]
+        + [m.range_dps * RAD_PER_DEG for m in models]
+        + [tm.vref_v / (1 << tm.bits) / tm.v_per_k, 25.0 - tm.v_at_25c / tm.v_per_k],
+        np.float64,
+    )
+    return lo_hi, model
+
+
+class CompiledStreamDecoder:
+    """:class:`~gyrod.drivers.adxrs300.StreamDecoder`'s interface over :func:`decode_serial`.
+
+    ``capacity_bytes``: the largest read expected; the output arrays are sized for it once
+    and grown (an allocation at the edge) only when a larger read comes.  :meth:`feed`
+    copies the rows into a new :class:`SampleBlock` (blocks are immutable by convention).
+    Never raises on content.
+    """
+
+    def __init__(self, wire_format: WireFormat = WireFormat.BINARY,
+                 adc_models: AdcModel | Sequence[AdcModel] = DEFAULT_ADC_MODEL,
+                 temp_model: TempModel = DEFAULT_TEMP_MODEL, *, capacity_bytes: int = 65536) -> None:
+        self.wire_format = WireFormat(wire_format)
+        self.fmt = SerialFormat.BINARY if self.wire_format is WireFormat.BINARY else SerialFormat.ASCII
+        self.lo_hi, self.model = model_arrays(adc_models, temp_model)
+        self.state = new_state()
+        self.carry = np.zeros(CARRY_BYTES, np.uint8)
+        self.counts = np.zeros(N_COUNTERS, np.int64)
+        self._alloc(required_capacity(self.fmt, CARRY_BYTES, max(1, capacity_bytes)) + 1)
+
+    def _alloc(self, rows: int) -> None:
+        self.out_t_us = np.zeros(rows, np.int64)
+        self.out_seq = np.zeros(rows, np.int64)
+        self.out_counts = np.zeros((rows, 4), np.uint16)
+        self.out_rate_rad_s = np.zeros((rows, 3), np.float64)
+        self.out_temp_c = np.zeros(rows, np.float64)
+        self.out_flags = np.zeros(rows, np.uint32)
+
+    @property
+    def counters(self) -> DecoderCounters:
+        """A copy of the running counts."""
+        return DecoderCounters(*(int(v) for v in self.counts))
+
+    @property
+    def pending_bytes(self) -> int:
+        return int(self.state[SerialState.PENDING])
+
+    def feed(self, data: bytes | bytearray | memoryview) -> SampleBlock:
+        """Decode ``data`` and return the samples it completes (see :func:`decode_serial`)."""
+        arr = np.frombuffer(data, np.uint8) if len(data) else np.zeros(0, np.uint8)
+        need = required_capacity(self.fmt, self.pending_bytes, arr.shape[0])
+        if need > self.out_t_us.shape[0]:
+            self._alloc(2 * need)
+        n = decode_serial(arr, int(self.fmt), self.state, self.carry, self.lo_hi, self.model, self.out_t_us,
+                          self.out_seq, self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags,
+                          self.counts)
+        if n < 0:  # pragma: no cover - the capacity was ensured above
+            raise RuntimeError("decode_serial: output capacity too small")
+        if n == 0:
+            return SampleBlock.empty()
+        return SampleBlock(self.out_t_us[:n].copy(), self.out_rate_rad_s[:n].copy(), self.out_temp_c[:n].copy(),
+                           self.out_seq[:n].copy(), self.out_flags[:n].copy())
+
+    def finish(self) -> DecoderCounters:
+        """End of stream (see :func:`finish_serial`); returns a copy of the counters."""
+        finish_serial(self.state, self.counts)
+        return self.counters
