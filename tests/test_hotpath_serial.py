@@ -186,7 +186,8 @@ def test_kernel_refuses_too_small_outputs_and_leaves_state_alone() -> None:
     lo_hi, model = model_arrays()
     state, carry = new_state(), np.zeros(CARRY_BYTES, np.uint8)
     counters = np.zeros(N_COUNTERS, np.int64)
-    data = np.frombuffer(b"".join(encode_binary(k, 1000 * k, [2048, 2048, 2048], 2100) for k in range(5)), np.uint8)
+    frames = b"".join(encode_binary(k, 1000 * k, [2048, 2048, 2048], 2100) for k in range(5))
+    data = np.frombuffer(frames, np.uint8).copy()
 
     def outs(rows: int) -> tuple[np.ndarray, ...]:
         return (np.zeros(rows, np.int64), np.zeros(rows, np.int64), np.zeros((rows, 4), np.uint16),
@@ -204,3 +205,12 @@ def test_finish_counts_the_held_tail() -> None:
     assert len(hot.feed(rec + rec[:7])) == 1 and hot.pending_bytes == 7
     c = hot.finish()
     assert (c.truncated_at_eof, c.junk_bytes, hot.pending_bytes) == (1, 7, 0)
+
+
+def test_one_compiled_signature_per_kernel() -> None:
+    """CompiledStreamDecoder hands the kernel the same array types every call (writable,
+    C-contiguous), so it compiles once (the tests above add no second signature)."""
+    from gyrod.hotpath import serial_kernel as k
+
+    for fn in (k.decode_serial, k.finish_serial):
+        assert len(fn.signatures) <= 1, (fn, fn.signatures)

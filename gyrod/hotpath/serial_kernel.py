@@ -519,6 +519,7 @@ class CompiledStreamDecoder:
         self.state = new_state()
         self.carry = np.zeros(CARRY_BYTES, np.uint8)
         self.counts = np.zeros(N_COUNTERS, np.int64)
+        self.inbuf = np.zeros(max(1, capacity_bytes), np.uint8)
         self._alloc(required_capacity(self.fmt, CARRY_BYTES, max(1, capacity_bytes)) + 1)
 
     def _alloc(self, rows: int) -> None:
@@ -540,7 +541,11 @@ class CompiledStreamDecoder:
 
     def feed(self, data: bytes | bytearray | memoryview) -> SampleBlock:
         """Decode ``data`` and return the samples it completes (see :func:`decode_serial`)."""
-        arr = np.frombuffer(data, np.uint8) if len(data) else np.zeros(0, np.uint8)
+        if len(data) > self.inbuf.shape[0]:
+            self.inbuf = np.zeros(2 * len(data), np.uint8)
+        arr = self.inbuf[: len(data)]  # a writable buffer, as os.readv / recv_into fill one (one compiled signature)
+        if len(data):
+            arr[:] = np.frombuffer(data, np.uint8)
         need = required_capacity(self.fmt, self.pending_bytes, arr.shape[0])
         if need > self.out_t_us.shape[0]:
             self._alloc(2 * need)

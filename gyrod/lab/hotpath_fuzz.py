@@ -160,23 +160,30 @@ def _raw_imu(mav: Any, rng: np.random.Generator, t_us: int, v1: bool) -> bytes:
 
 
 def mavlink_stream(rng: np.random.Generator, n_frames: int, key: bytes | None = None,
-                   wrong_key: bytes | None = None) -> list[bytes]:
+                   wrong_key: bytes | None = None, sign_ts0: int = 400_000_000_000) -> list[bytes]:
     """``n_frames`` MAVLink items (frames, damaged frames, junk) as a list, one per would-be
-    datagram.  With ``key`` most frames are signed with it (link 0 or 1, timestamps
-    increasing, sometimes replayed), some with ``wrong_key``, some unsigned."""
+    datagram.  With ``key`` most frames are signed with it (three senders, links 0 and 1,
+    timestamps from ``sign_ts0`` (10 us units) increasing, sometimes replayed), some with
+    ``wrong_key``, some by a sender whose timestamps are 120 s behind ``sign_ts0`` (a stale
+    new stream), some unsigned."""
     from gyrod.mavlink import dialect as mavd  # noqa: PLC0415 - pymavlink only where used
 
     senders = [mavd.mavutil.mavlink.MAVLink(None, srcSystem=s, srcComponent=c) for s, c in ((1, 1), (1, 2), (7, 1))]
     bad = mavd.mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    stale = mavd.mavutil.mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
     if key is not None:
         for k, m in enumerate(senders):
             m.signing.secret_key = key
             m.signing.sign_outgoing = True
             m.signing.link_id = k % 2
-            m.signing.timestamp = 400_000_000_000 + k * 1000
+            m.signing.timestamp = sign_ts0 + k * 1000
         bad.signing.secret_key = wrong_key or bytes(32)
         bad.signing.sign_outgoing = True
-        bad.signing.timestamp = 400_000_000_000
+        bad.signing.timestamp = sign_ts0 + 50_000_000  # far ahead: must not lock the stream out
+        stale.signing.secret_key = key
+        stale.signing.sign_outgoing = True
+        stale.signing.link_id = 2
+        stale.signing.timestamp = sign_ts0 - 12_000_000
     t_us = int(rng.integers(0, 1 << 40))
     items: list[bytes] = []
     last: bytes = b""
@@ -187,6 +194,8 @@ def mavlink_stream(rng: np.random.Generator, n_frames: int, key: bytes | None = 
         t_us = max(t_us, 0)
         if key is not None and rng.random() < 0.03:
             mav = bad
+        elif key is not None and rng.random() < 0.01:
+            mav = stale
         old_sign = mav.signing.sign_outgoing
         if key is not None and rng.random() < 0.05:
             mav.signing.sign_outgoing = False  # an unsigned frame on a signed link
