@@ -24,19 +24,16 @@ import pytest
 
 from gyrod.drivers.mavlink_in import ImuSource, MavlinkCounters, MavlinkDriver, MessageSorter, RawImuUnits
 from gyrod.hotpath.crypto import padded_len, sha256_into, x25_crc
+from gyrod.hotpath.mavlink_host import HighresImuEncoder, RawImuParser, dialect_tables, read_tlog_raw_imu
 from gyrod.hotpath.mavlink_kernel import (
     CARRY_BYTES,
     N_MAV_COUNTERS,
     N_PARSE_STATE,
     SCRATCH_BYTES,
-    HighresImuEncoder,
     MavCounter,
     ParseMode,
     ParseState,
-    RawImuParser,
-    dialect_tables,
     parse_mavlink_chunks,
-    read_tlog_raw_imu,
 )
 from gyrod.lab.hotpath_fuzz import mavlink_stream, pieces, random_block, split_points
 from gyrod.mavlink import dialect as mav
@@ -85,14 +82,12 @@ def test_sha256_of_the_fips_example() -> None:
 
 def test_x25_matches_pymavlink() -> None:
     rng = np.random.default_rng(2)
-    empty = np.zeros(0, np.uint8)
     for n in range(0, 300, 7):
         msg = rng.integers(0, 256, n, dtype=np.uint8)
         extra = int(rng.integers(0, 256))
-        # also split across the carry / data boundary
-        k = n // 3
-        assert x25_crc(msg[:k].copy(), k, msg[k:], 0, n, extra) == mav.common.x25crc(msg.tobytes() + bytes([extra])).crc
-        assert x25_crc(msg, n, empty, 0, n, extra) == mav.common.x25crc(msg.tobytes() + bytes([extra])).crc
+        assert x25_crc(msg, 0, n, extra) == mav.common.x25crc(msg.tobytes() + bytes([extra])).crc
+        k = n // 3  # a range inside the buffer
+        assert x25_crc(msg, k, n, extra) == mav.common.x25crc(msg[k:].tobytes() + bytes([extra])).crc
 
 
 # ------------------------------------------------------------------ HIGHRES_IMU encoder
@@ -418,12 +413,13 @@ def test_a_full_stream_table_rejects_and_counts() -> None:
         enc = mav.mavutil.mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         enc.signing.secret_key, enc.signing.sign_outgoing, enc.signing.timestamp = KEY, True, 5000
         frames.append(bytes(enc.raw_imu_encode(sysid, 0, 0, 0, 1, 2, 3, 0, 0, 0, 0, 0).pack(enc)))
-    data = np.frombuffer(b"".join(frames), np.uint8).copy()
+    joined = b"".join(frames)
+    work = np.zeros(CARRY_BYTES + len(joined), np.uint8)
+    work[: len(joined)] = np.frombuffer(joined, np.uint8)
     ends = np.cumsum([len(f) for f in frames]).astype(np.int64)
     rows = 64
-    n = parse_mavlink_chunks(data, ends, int(ParseMode.VERIFY | ParseMode.DATAGRAM), state,
-                             np.zeros(CARRY_BYTES, np.uint8), np.zeros(CARRY_BYTES, np.uint8), crc, src, 1e-3,
-                             np.frombuffer(KEY, np.uint8).copy(), np.zeros((2, 2), np.int64),
+    n = parse_mavlink_chunks(work, len(joined), ends, int(ParseMode.VERIFY | ParseMode.DATAGRAM), state, crc, src,
+                             1e-3, np.frombuffer(KEY, np.uint8).copy(), np.zeros((2, 2), np.int64),
                              np.zeros(SCRATCH_BYTES, np.uint8), np.zeros(64, np.int64), np.zeros(32, np.uint8),
                              np.zeros(rows, np.int64), np.zeros((rows, 3)), np.zeros(rows), np.zeros(rows, np.uint32),
                              counts)
@@ -431,15 +427,20 @@ def test_a_full_stream_table_rejects_and_counts() -> None:
     assert counts[MavCounter.STREAMS_FULL] == 1 and counts[MavCounter.ACCEPTED] == 2
 
 
-def test_the_parser_refuses_too_few_output_rows() -> None:
+def test_the_parser_refuses_too_few_output_rows_or_a_short_work_buffer() -> None:
     hot = RawImuParser(ImuSource())
-    data = np.zeros(100, np.uint8)
-    rows = 100 // 8  # one short
-    n = parse_mavlink_chunks(data, np.array([100], np.int64), 0, hot.state, hot.carry, hot.guard_carry, hot.crc_tab,
-                             hot.src, hot.scale, hot.key, hot.streams, hot.scratch, hot.w, hot.digest,
-                             np.zeros(rows, np.int64), np.zeros((rows, 3)), np.zeros(rows), np.zeros(rows, np.uint32),
-                             hot.counts)
-    assert n == -1 and not hot.counts.any()
+
+    def call(work: np.ndarray, rows: int) -> int:
+        return int(parse_mavlink_chunks(work, 100, np.array([100], np.int64), 0, hot.state, hot.crc_tab, hot.src,
+                                        hot.scale, hot.key, hot.streams, hot.scratch, hot.w, hot.digest,
+                                        np.zeros(rows, np.int64), np.zeros((rows, 3)), np.zeros(rows),
+                                        np.zeros(rows, np.uint32), hot.counts))
+
+    assert call(np.zeros(CARRY_BYTES, np.uint8), 100 // 8) == -1  # one row short
+    assert call(np.zeros(99, np.uint8), 100) == -1  # the bytes do not fit
+    assert not hot.counts.any() and not hot.state[ParseState.HELD]
+    assert call(np.zeros(CARRY_BYTES, np.uint8), 100 // 8 + 1) == 0  # 100 zero bytes: one junk run
+    assert hot.counts[MavCounter.BAD_DATA] == 1 and hot.counts[MavCounter.BYTES_RECEIVED] == 100
 
 
 def test_the_layout_check_against_pymavlink_passes() -> None:

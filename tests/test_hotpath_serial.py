@@ -184,19 +184,22 @@ def test_a_real_pty_in_the_chunks_it_delivers() -> None:
 
 def test_kernel_refuses_too_small_outputs_and_leaves_state_alone() -> None:
     lo_hi, model = model_arrays()
-    state, carry = new_state(), np.zeros(CARRY_BYTES, np.uint8)
+    state = new_state()
     counters = np.zeros(N_COUNTERS, np.int64)
     frames = b"".join(encode_binary(k, 1000 * k, [2048, 2048, 2048], 2100) for k in range(5))
-    data = np.frombuffer(frames, np.uint8).copy()
+    work = np.zeros(CARRY_BYTES + len(frames), np.uint8)
+    work[: len(frames)] = np.frombuffer(frames, np.uint8)
 
     def outs(rows: int) -> tuple[np.ndarray, ...]:
         return (np.zeros(rows, np.int64), np.zeros(rows, np.int64), np.zeros((rows, 4), np.uint16),
                 np.zeros((rows, 3)), np.zeros(rows), np.zeros(rows, np.uint32))
 
-    assert decode_serial(data, int(SerialFormat.BINARY), state, carry, lo_hi, model, *outs(4), counters) == -1
+    fmt = int(SerialFormat.BINARY)
+    assert decode_serial(work, len(frames), fmt, state, lo_hi, model, *outs(4), counters) == -1
+    assert decode_serial(work[:60], len(frames), fmt, state, lo_hi, model, *outs(5), counters) == -1
     assert state.tolist() == new_state().tolist() and not counters.any()
-    assert decode_serial(data, int(SerialFormat.BINARY), state, carry, lo_hi, model, *outs(5), counters) == 5
-    assert state[SerialState.LAST_SEQ] == 4 and counters[0] == 5
+    assert decode_serial(work, len(frames), fmt, state, lo_hi, model, *outs(5), counters) == 5
+    assert state[SerialState.LAST_SEQ] == 4 and counters[0] == 5 and state[SerialState.PENDING] == 0
 
 
 def test_finish_counts_the_held_tail() -> None:

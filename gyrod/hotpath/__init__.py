@@ -9,7 +9,9 @@ bit (the tests compare them on the golden files, the real recordings and seeded 
 * :mod:`~gyrod.hotpath.mavlink_kernel`: the MAVLink 2 HIGHRES_IMU encoder (with signing and a
   numba SHA-256), reference pymavlink as :func:`gyrod.outputs.mavout.encode_highres_imu`
   drives it; and the RAW_IMU frame parser, reference :class:`gyrod.drivers.mavlink_in.MessageSorter`
-  over pymavlink's parser (and :class:`gyrod.mavlink.signing.SignatureGuard` with a key).
+  over pymavlink's parser (and :class:`gyrod.mavlink.signing.SignatureGuard` with a key);
+  :mod:`~gyrod.hotpath.mavlink_host` puts them behind the Python interfaces;
+* :mod:`~gyrod.hotpath.crypto`: SHA-256 and MAVLink's CRC in numba.
 
 Nothing here is wired into the daemon yet.  Importing a kernel module compiles nothing (numba
 compiles on the first call, or loads its cache); it imports numba and the modules named above

@@ -5,8 +5,7 @@
   MAVLink 2 signing needs ``sha256(secret_key + frame up to the timestamp)[:6]``; the tests
   check it against :mod:`hashlib` for every message length from 0 to 400 bytes.
 * :func:`x25_crc`: CRC-16/MCRF4XX as MAVLink computes it (init 0xFFFF, the "accumulate"
-  step of the C library), over a byte range read through :func:`~gyrod.hotpath.serial_kernel`'s
-  logical-buffer convention ``carry[:clen] + data``, then the message's CRC_EXTRA byte.
+  step of the C library, as a table), over a byte range, then the message's CRC_EXTRA byte.
 
 Integers are int64 throughout (32-bit words masked), so numba's mixed-sign promotion never
 turns a word into a float.  Nothing is allocated.
@@ -123,21 +122,26 @@ def sha256_into(buf: U8Array, n: int, w: I64Array, out: U8Array, out_at: int, ou
         out[out_at + i] = (v >> (8 * (3 - i % 4))) & 0xFF
 
 
-@njit(cache=True, inline="always")
-def _byte(carry: U8Array, clen: int, data: U8Array, i: int) -> int:
-    if i < clen:
-        return carry[i]
-    return data[i - clen]
+def _x25_table() -> I64Array:
+    table = np.zeros(256, np.int64)
+    for b in range(256):
+        crc = 0
+        tmp = (b ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        table[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    table.flags.writeable = False
+    return table
+
+
+#: the "accumulate" step as a table: crc' = (crc >> 8) ^ T[(crc ^ byte) & 0xFF] (read-only)
+_X25 = _x25_table()
 
 
 @njit(cache=True)
-def x25_crc(carry: U8Array, clen: int, data: U8Array, start: int, end: int, extra: int) -> int:
-    """MAVLink's CRC (X.25 / CRC-16/MCRF4XX, init 0xFFFF) of bytes ``start..end-1`` of the
-    logical buffer ``carry[:clen] + data``, then the byte ``extra`` (the CRC_EXTRA)."""
+def x25_crc(buf: U8Array, start: int, end: int, extra: int) -> int:
+    """MAVLink's CRC (X.25 / CRC-16/MCRF4XX, init 0xFFFF) of ``buf[start:end]``, then the
+    byte ``extra`` (the message's CRC_EXTRA); table-driven."""
     crc = 0xFFFF
-    for i in range(start, end + 1):
-        b = extra if i == end else _byte(carry, clen, data, i)
-        tmp = (b ^ (crc & 0xFF)) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
+    for i in range(start, end):
+        crc = (crc >> 8) ^ _X25[(crc ^ buf[i]) & 0xFF]
+    return (crc >> 8) ^ _X25[(crc ^ extra) & 0xFF]

@@ -21,41 +21,44 @@ the same as pymavlink's robust parser feeding :class:`~gyrod.drivers.mavlink_in.
   stream read returned): a run of bytes that is no magic is one BAD_DATA; a frame whose
   length is known consumes all of it, as a message (its CRC checked with CRC_EXTRA, or an
   unknown id taken unchecked, as pymavlink does) or a BAD_DATA (CRC, unknown incompat
-  flags); the incomplete tail waits in ``carry``;
+  flags); the incomplete tail stays at the front of the caller's ``work`` buffer, and the
+  next bytes land right after it, so every step reads one contiguous buffer;
 * with a key (``VERIFY``), :class:`gyrod.mavlink.signing.SignatureGuard` first: frame
   checks, ``unsigned``, ``replayed`` (per stream, or a new stream more than 60 s behind),
   ``bad_signature``, timestamps learned only from good signatures; only accepted frames are
   parsed.  Streams live in a fixed table (:data:`STREAM_SLOTS`); a valid stream beyond it is
   rejected and counted (``STREAMS_FULL``) where the guard's dict would grow;
-* :func:`parse_tlog` replays pymavlink's ``mavlogfile`` reading of a ``.tlog`` exactly (an
-  8-byte timestamp before every message, also after a BAD_DATA; reads of ``bytes_needed``;
-  the timestamp scan after corrupt data), so the samples equal ``gyrod.replay.tlog``'s.
+* :func:`parse_tlog` replays pymavlink's reading of a ``.tlog`` exactly (``mavlink_connection``
+  opens one as ``mavmmaplog``: its index pass first reads one message of every type and
+  leaves the parser state behind, :func:`tlog_index_offsets`; then ``mavlogfile.recv_msg``:
+  an 8-byte timestamp before every message, also after a BAD_DATA; reads of
+  ``bytes_needed``; the timestamp scan after corrupt data), so the samples equal
+  ``gyrod.replay.tlog``'s.  pymavlink's quirks come along: one garbage timestamp on a good
+  frame followed by a BAD_DATA makes it scan, and lose, the rest of the file.
 
 A RAW_IMU whose ``time_usec`` is 2**63 or more is dropped and counted (``TIME_OVERFLOW``);
 the Python path raises ``OverflowError`` there (``np.array(..., np.int64)``): the one place
 where the kernel does not copy the reference, because the reference crashes.
 
 Constants of the wire format (ids 27 and 105, CRC_EXTRA 93, payload layouts) are checked
-against pymavlink's definitions when a host object is built (:func:`dialect_tables`);
-pymavlink is imported there, not when this module is imported.
+against pymavlink's definitions when a host object of :mod:`gyrod.hotpath.mavlink_host` is
+built (``dialect_tables``); this module does not import pymavlink.
 
-Size (~600 lines), kept in one module: the encoder and the parser share the frame layout,
-the CRC and the signing code paths, and the host classes are thin.
+Size (~700 lines), kept in one module: the encoder and the parser share the frame layout,
+the constants checked against pymavlink and the CRC and signing code; the host classes
+live in :mod:`gyrod.hotpath.mavlink_host`.
 """
 
 from __future__ import annotations
 
 import enum
-import math
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from numba import njit
 
 from gyrod.hotpath.crypto import SCHEDULE_WORDS, sha256_into, x25_crc
-from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.samples import SampleFlag
 
 U8Array = npt.NDArray[np.uint8]
 I64Array = npt.NDArray[np.int64]
@@ -75,7 +78,8 @@ SIGNATURE_BLOCK = 13
 MAX_HIGHRES_FRAME = 10 + HIGHRES_PAYLOAD + 2 + SIGNATURE_BLOCK
 #: the longest MAVLink frame
 MAX_FRAME = 10 + 255 + 2 + SIGNATURE_BLOCK
-#: carry-over buffers (parser, guard); a held tail is always shorter than one frame
+#: the held tail (pymavlink's buffer, the guard's pending bytes) is shorter than one frame:
+#: ``work`` and the tlog reader's ``carry`` are at least this long
 CARRY_BYTES = 512
 #: SHA-256 scratch: key 32 + the longest frame to its timestamp, padded
 SCRATCH_BYTES = 384
@@ -108,16 +112,16 @@ class ParseMode(enum.IntFlag):
 class ParseState(enum.IntEnum):
     """Indices into the parser's int64 ``state``."""
 
-    CARRY_LEN = 0  #: bytes in pymavlink's buffer (``carry``)
+    HELD = 0  #: bytes held at the front of ``work`` (pymavlink's buffer, or the guard's pending)
     EXPECTED = 1  #: pymavlink's ``expected_length``
-    GUARD_LEN = 2  #: bytes the guard holds (``guard_carry``)
+    CARRY_LEN = 2  #: tlog: bytes in pymavlink's buffer (``carry``)
     GUARD_TS = 3  #: the guard's timestamp (10 us units since 2015)
     N_STREAMS = 4  #: used rows of the stream table
     HAVE_NEWEST = 5  #: 1 once a sample time is known
     NEWEST_T_US = 6  #: the newest sample time (us): not after it is OUT_OF_ORDER
     FILE_POS = 7  #: tlog: bytes of the file read
     LAST_BAD = 8  #: tlog: the last message was a BAD_DATA
-    HAVE_LAST_TS = 9  #: tlog: a good message has been read (``LAST_TS`` valid)
+    HAVE_LAST_TS = 9  #: tlog: a good message has been read (``times[LAST_GOOD]`` valid)
     DONE = 10  #: tlog: the reader returned None (end of file)
 
 
@@ -156,9 +160,9 @@ _BAD = int(EncState.FIRST_BAD)
 _DATAGRAM = int(ParseMode.DATAGRAM)
 _VERIFY = int(ParseMode.VERIFY)
 _ALLOW = int(ParseMode.ALLOW_UNSIGNED)
+_HELD = int(ParseState.HELD)
 _CL = int(ParseState.CARRY_LEN)
 _EL = int(ParseState.EXPECTED)
-_GL = int(ParseState.GUARD_LEN)
 _GTS = int(ParseState.GUARD_TS)
 _NS = int(ParseState.N_STREAMS)
 _HN = int(ParseState.HAVE_NEWEST)
@@ -185,7 +189,8 @@ _C_TOVF = int(MavCounter.TIME_OVERFLOW)
 _C_FULL = int(MavCounter.STREAMS_FULL)
 _F_OOO = int(SampleFlag.OUT_OF_ORDER)
 _F_TEMP = int(SampleFlag.TEMP_VALID)
-_XGYRO, _YGYRO, _ZGYRO, _TEMP_BIT = 0x08, 0x10, 0x20, 0x1000  # HIGHRES_IMU_UPDATED_* (checked in dialect_tables)
+#: HIGHRES_IMU ``fields_updated`` bits (HIGHRES_IMU_UPDATED_*; checked against pymavlink by the host)
+UPDATED_XGYRO, UPDATED_YGYRO, UPDATED_ZGYRO, UPDATED_TEMPERATURE = 0x08, 0x10, 0x20, 0x1000
 
 
 # ================================================================ encoder
@@ -251,11 +256,11 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
         for a in range(3):
             r = rate_rad_s[i, a]
             if np.isfinite(r):
-                fu |= _XGYRO << a
+                fu |= UPDATED_XGYRO << a
                 ok = ok and _put_f32(f, 30 + 4 * a, r)
         tc = temp_c[i]
         if np.isfinite(tc) and (temp_mask == 0 or (flags[i] & temp_mask) != 0):
-            fu |= _TEMP_BIT
+            fu |= UPDATED_TEMPERATURE
             ok = ok and _put_f32(f, 66, tc)
         if not ok:
             state[_BAD] = i
@@ -277,7 +282,7 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
         f[8] = 0
         f[9] = 0
         end = 10 + plen
-        crc = x25_crc(f, end, f[:0], 1, end, HIGHRES_IMU_CRC_EXTRA)
+        crc = x25_crc(f, 1, end, HIGHRES_IMU_CRC_EXTRA)
         f[end] = crc & 0xFF
         f[end + 1] = crc >> 8
         end += 2
@@ -304,73 +309,66 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
 # ================================================================ parser
 
 
-@njit(cache=True, inline="always")
-def _at(carry: U8Array, clen: int, data: U8Array, i: int) -> int:
-    if i < clen:
-        return carry[i]
-    return data[i - clen]
-
-
 @njit(cache=True)
-def _decode_frame(carry: U8Array, clen: int, data: U8Array, p: int, el: int, crc_tab: npt.NDArray[np.int16],
+def _decode_frame(buf: U8Array, p: int, el: int, crc_tab: npt.NDArray[np.int16],
                   src: I64Array, scale: float, state: I64Array, out_t_us: I64Array, out_rate: F64Array,
                   out_temp: F64Array, out_flags: npt.NDArray[np.uint32], counters: I64Array, row: int
                   ) -> tuple[bool, int]:
     """pymavlink's ``decode`` of the ``el``-byte frame at ``p`` and MessageSorter.add of the
     result.  Returns (a message, not BAD_DATA; the new output row count)."""
-    v2 = _at(carry, clen, data, p) == MAGIC_V2
-    inc = _at(carry, clen, data, p + 2) if v2 else 0
+    v2 = buf[p] == MAGIC_V2
+    inc = buf[p + 2] if v2 else 0
     if v2 and (inc & ~1) != 0:
         counters[_C_BAD] += 1
         return False, row
     sig = SIGNATURE_BLOCK if (inc & 1) != 0 else 0
     hl = 10 if v2 else 6
     if v2:
-        msgid = (_at(carry, clen, data, p + 7) | (_at(carry, clen, data, p + 8) << 8)
-                 | (_at(carry, clen, data, p + 9) << 16))
+        msgid = (buf[p + 7] | (buf[p + 8] << 8)
+                 | (buf[p + 9] << 16))
     else:
-        msgid = _at(carry, clen, data, p + 5)
+        msgid = buf[p + 5]
     if msgid >= crc_tab.shape[0] or crc_tab[msgid] < 0:  # MAVLink_unknown: no CRC check
         counters[_C_MSG] += 1
         counters[_C_OTHER] += 1
         return True, row
     crc_at = p + el - 2 - sig
-    crc = _at(carry, clen, data, crc_at) | (_at(carry, clen, data, crc_at + 1) << 8)
-    if x25_crc(carry, clen, data, p + 1, crc_at, crc_tab[msgid]) != crc:
+    crc = buf[crc_at] | (buf[crc_at + 1] << 8)
+    if x25_crc(buf, p + 1, crc_at, crc_tab[msgid]) != crc:
         counters[_C_BAD] += 1
         return False, row
     counters[_C_MSG] += 1
     if msgid != RAW_IMU_ID:
         counters[_C_OTHER] += 1
         return True, row
-    sysid = _at(carry, clen, data, p + 5) if v2 else _at(carry, clen, data, p + 3)
-    compid = _at(carry, clen, data, p + 6) if v2 else _at(carry, clen, data, p + 4)
+    sysid = buf[p + 5] if v2 else buf[p + 3]
+    compid = buf[p + 6] if v2 else buf[p + 4]
     if (src[0] >= 0 and sysid != src[0]) or (src[1] >= 0 and compid != src[1]):
         counters[_C_WRONG] += 1
         return True, row
     pay = p + hl
     plen = crc_at - pay
-    imu_id = _at(carry, clen, data, pay + 26) if plen > 26 else 0
+    imu_id = buf[pay + 26] if plen > 26 else 0
     if imu_id != src[2]:
         counters[_C_WRONG] += 1
         return True, row
     t = np.int64(0)  # the 8 bytes little-endian, wrapping into the sign bit (>= 2**63: negative)
     for k in range(8):
         if k < plen:
-            t |= np.int64(_at(carry, clen, data, pay + k)) << np.int64(8 * k)
+            t |= np.int64(buf[pay + k]) << np.int64(8 * k)
     if t < 0:
         counters[_C_TOVF] += 1
         return True, row
     for a in range(3):
         k = 14 + 2 * a
-        lo = _at(carry, clen, data, pay + k) if k < plen else 0
-        hi = _at(carry, clen, data, pay + k + 1) if k + 1 < plen else 0
+        lo = buf[pay + k] if k < plen else 0
+        hi = buf[pay + k + 1] if k + 1 < plen else 0
         g = lo | (hi << 8)
         if g >= 32768:
             g -= 65536
         out_rate[row, a] = g * scale
-    lo = _at(carry, clen, data, pay + 27) if plen > 27 else 0
-    hi = _at(carry, clen, data, pay + 28) if plen > 28 else 0
+    lo = buf[pay + 27] if plen > 27 else 0
+    hi = buf[pay + 28] if plen > 28 else 0
     raw_t = lo | (hi << 8)
     if raw_t >= 32768:
         raw_t -= 65536
@@ -393,20 +391,20 @@ def _decode_frame(carry: U8Array, clen: int, data: U8Array, p: int, el: int, crc
 
 
 @njit(cache=True)
-def _parse_one(carry: U8Array, clen: int, data: U8Array, p: int, crc_tab: npt.NDArray[np.int16], src: I64Array,
+def _parse_one(buf: U8Array, p: int, n: int, crc_tab: npt.NDArray[np.int16], src: I64Array,
                scale: float, state: I64Array, out_t_us: I64Array, out_rate: F64Array, out_temp: F64Array,
                out_flags: npt.NDArray[np.uint32], counters: I64Array, row: int) -> tuple[int, int, int]:
-    """One ``__parse_char_legacy`` step (robust parsing) at ``p`` of ``carry[:clen] + data``.
-    Returns (0 nothing / 1 BAD_DATA / 2 a message, the new position, the new row count)."""
-    n = clen + data.shape[0]
+    """One ``__parse_char_legacy`` step (robust parsing) at ``p`` of pymavlink's buffer
+    ``buf[p:n]``.  Returns (0 nothing / 1 BAD_DATA / 2 a message, the new position, the new
+    row count)."""
     if p >= n:
         return 0, p, row
-    b = _at(carry, clen, data, p)
+    b = buf[p]
     hl = 10 if b == MAGIC_V2 else 6
     if b != MAGIC_V2 and b != MAGIC_V1:
         q = p + 1
         while q < n:
-            c = _at(carry, clen, data, q)
+            c = buf[q]
             if c == MAGIC_V2 or c == MAGIC_V1:
                 break
             q += 1
@@ -414,37 +412,37 @@ def _parse_one(carry: U8Array, clen: int, data: U8Array, p: int, crc_tab: npt.ND
         state[_EL] = hl + 2
         return 1, q, row
     if n - p >= 3:
-        el = _at(carry, clen, data, p + 1) + hl + 2
-        if b == MAGIC_V2 and (_at(carry, clen, data, p + 2) & 1) != 0:
+        el = buf[p + 1] + hl + 2
+        if b == MAGIC_V2 and (buf[p + 2] & 1) != 0:
             el += SIGNATURE_BLOCK
         state[_EL] = el
     el = state[_EL]
     if el >= hl + 2 and n - p >= el:
         state[_EL] = hl + 2
-        ok, row = _decode_frame(carry, clen, data, p, el, crc_tab, src, scale, state, out_t_us, out_rate,
+        ok, row = _decode_frame(buf, p, el, crc_tab, src, scale, state, out_t_us, out_rate,
                                 out_temp, out_flags, counters, row)
         return 2 if ok else 1, p + el, row
     return 0, p, row
 
 
 @njit(cache=True)
-def _guard_check(buf: U8Array, blen: int, data: U8Array, i: int, end: int, body_len: int, signed: bool,
+def _guard_check(buf: U8Array, i: int, end: int, body_len: int, signed: bool,
                  crc_tab: npt.NDArray[np.int16], mode: int, key: U8Array, streams: I64Array, state: I64Array,
                  scratch: U8Array, w: I64Array, digest: U8Array, counters: I64Array) -> int:
     """SignatureGuard._check of the frame [i, end): 1 accept, 0 reject (counted), -1 not a frame."""
-    v2 = _at(buf, blen, data, i) == MAGIC_V2
+    v2 = buf[i] == MAGIC_V2
     if v2:
-        msgid = _at(buf, blen, data, i + 7) | (_at(buf, blen, data, i + 8) << 8) | (_at(buf, blen, data, i + 9) << 16)
-        sysid = _at(buf, blen, data, i + 5)
-        compid = _at(buf, blen, data, i + 6)
+        msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+        sysid = buf[i + 5]
+        compid = buf[i + 6]
     else:
-        msgid = _at(buf, blen, data, i + 5)
-        sysid = _at(buf, blen, data, i + 3)
-        compid = _at(buf, blen, data, i + 4)
+        msgid = buf[i + 5]
+        sysid = buf[i + 3]
+        compid = buf[i + 4]
     known = msgid < crc_tab.shape[0] and crc_tab[msgid] >= 0
     if known:
-        crc = _at(buf, blen, data, i + body_len) | (_at(buf, blen, data, i + body_len + 1) << 8)
-        if x25_crc(buf, blen, data, i + 1, i + body_len, crc_tab[msgid]) != crc:
+        crc = buf[i + body_len] | (buf[i + body_len + 1] << 8)
+        if x25_crc(buf, i + 1, i + body_len, crc_tab[msgid]) != crc:
             return -1
     elif not signed:
         return -1
@@ -452,10 +450,10 @@ def _guard_check(buf: U8Array, blen: int, data: U8Array, i: int, end: int, body_
         counters[_C_UNS] += 1
         return 1 if (mode & _ALLOW) != 0 else 0
     sig_at = end - SIGNATURE_BLOCK
-    link = _at(buf, blen, data, sig_at)
+    link = buf[sig_at]
     ts = 0
     for k in range(6):
-        ts |= _at(buf, blen, data, sig_at + 1 + k) << (8 * k)
+        ts |= buf[sig_at + 1 + k] << (8 * k)
     skey = (link << 16) | (sysid << 8) | compid
     slot = -1
     for s in range(state[_NS]):
@@ -469,11 +467,11 @@ def _guard_check(buf: U8Array, blen: int, data: U8Array, i: int, end: int, body_
     for k in range(32):
         scratch[k] = key[k]
     for k in range(m):
-        scratch[32 + k] = _at(buf, blen, data, i + k)
+        scratch[32 + k] = buf[i + k]
     sha256_into(scratch, 32 + m, w, digest, 0, 6)
     diff = 0
     for k in range(6):
-        diff |= digest[k] ^ _at(buf, blen, data, sig_at + 7 + k)
+        diff |= digest[k] ^ buf[sig_at + 7 + k]
     if diff != 0:
         if not known:
             return -1
@@ -494,64 +492,71 @@ def _guard_check(buf: U8Array, blen: int, data: U8Array, i: int, end: int, body_
 
 
 @njit(cache=True)
-def parse_mavlink_chunks(data: U8Array, chunk_ends: I64Array, mode: int, state: I64Array, carry: U8Array,
-                         guard_carry: U8Array, crc_tab: npt.NDArray[np.int16], src: I64Array, scale: float,
-                         key: U8Array, streams: I64Array, scratch: U8Array, w: I64Array, digest: U8Array,
-                         out_t_us: I64Array, out_rate: F64Array, out_temp: F64Array,
-                         out_flags: npt.NDArray[np.uint32], counters: I64Array) -> int:
-    """Parse the chunks ``data[chunk_ends[k-1]:chunk_ends[k]]`` in order, each as one
-    ``MavlinkDriver.feed`` (``mode``: :class:`ParseMode`), into RAW_IMU samples.
+def parse_mavlink_chunks(work: U8Array, n_new: int, chunk_ends: I64Array, mode: int, state: I64Array,
+                         crc_tab: npt.NDArray[np.int16], src: I64Array, scale: float, key: U8Array,
+                         streams: I64Array, scratch: U8Array, w: I64Array, digest: U8Array, out_t_us: I64Array,
+                         out_rate: F64Array, out_temp: F64Array, out_flags: npt.NDArray[np.uint32],
+                         counters: I64Array) -> int:
+    """Parse ``n_new`` new bytes in chunks (``chunk_ends``: cumulative ends, relative to the
+    first new byte), in order, each as one ``MavlinkDriver.feed`` (``mode``: :class:`ParseMode`),
+    into RAW_IMU samples.
 
-    ``state`` int64[:class:`ParseState`]; ``carry`` / ``guard_carry`` uint8[:data:`CARRY_BYTES`];
-    ``crc_tab`` int16: CRC_EXTRA by message id, -1 for ids the dialect does not know
-    (:func:`dialect_tables`); ``src`` int64[3]: system id, component id (-1 = any), instance;
-    ``scale`` gyro field to rad/s (1e-3 for mrad/s); ``key`` the 32-byte secret (VERIFY);
-    ``streams`` int64[:data:`STREAM_SLOTS`, 2]; ``scratch`` uint8[:data:`SCRATCH_BYTES`],
-    ``w`` int64[64], ``digest`` uint8[32]: work space.  Outputs: ``out_t_us`` (us),
-    ``out_rate`` (rows, 3) rad/s, ``out_temp`` deg C (NaN: none), ``out_flags`` uint32;
-    ``counters`` int64[:class:`MavCounter`] is added to.
+    ``work`` uint8: the held tail at ``work[:state[HELD]]`` (pymavlink's buffer, or the
+    guard's pending bytes with VERIFY), the new bytes right after it (received there
+    directly, or copied); at least :data:`CARRY_BYTES` long; on return the new held tail is
+    at its front.  ``state`` int64[:class:`ParseState`]; ``crc_tab`` int16: CRC_EXTRA by
+    message id, -1 for ids the dialect does not know (:func:`dialect_tables`); ``src``
+    int64[3]: system id, component id (-1 = any), instance; ``scale`` gyro field to rad/s
+    (1e-3 for mrad/s); ``key`` the 32-byte secret (VERIFY); ``streams`` int64[slots, 2]
+    (:data:`STREAM_SLOTS`); ``scratch`` uint8[:data:`SCRATCH_BYTES`], ``w`` int64[64],
+    ``digest`` uint8[32]: work space.  Outputs: ``out_t_us`` (us), ``out_rate`` (rows, 3)
+    rad/s, ``out_temp`` deg C (NaN: none), ``out_flags`` uint32; ``counters``
+    int64[:class:`MavCounter`] is added to.
 
     Returns the samples written, or -1 (nothing done) when fewer output rows than
-    (held bytes + data bytes) // :data:`MIN_RAW_IMU_FRAME` + 1, or a work array too short.
+    (held + new bytes) // :data:`MIN_RAW_IMU_FRAME` + 1, ``work`` too short, or a work array
+    too short.
     """
-    total = data.shape[0] + state[_CL] + state[_GL]
+    held = state[_HELD]
+    total = held + n_new
     cap = min(out_t_us.shape[0], out_rate.shape[0], out_temp.shape[0], out_flags.shape[0])
-    if (cap < total // MIN_RAW_IMU_FRAME + 1 or carry.shape[0] < CARRY_BYTES or guard_carry.shape[0] < CARRY_BYTES
+    if (cap < total // MIN_RAW_IMU_FRAME + 1 or n_new < 0 or work.shape[0] < max(total, CARRY_BYTES)
             or scratch.shape[0] < SCRATCH_BYTES or w.shape[0] < SCHEDULE_WORDS or digest.shape[0] < 32
+            or (chunk_ends.shape[0] == 0 and n_new != 0)
+            or (chunk_ends.shape[0] > 0 and chunk_ends[chunk_ends.shape[0] - 1] != n_new)
             or ((mode & _VERIFY) != 0 and key.shape[0] != 32)):
         return -1
+    buf = work
     row = 0
-    start = 0
+    p = 0  # start of what pymavlink (or the guard) holds: the held tail runs on into each chunk
+    start = held
     for c in range(chunk_ends.shape[0]):
-        stop = chunk_ends[c]
-        chunk = data[start:stop]
-        start = stop
-        counters[_C_BYTES] += chunk.shape[0]
+        n = held + chunk_ends[c]  # this chunk ends here; buf[p:n] is held bytes + chunk
+        counters[_C_BYTES] += n - start
+        start = n
         if (mode & _VERIFY) == 0:
-            row = _pymavlink_feed(carry, chunk, crc_tab, src, scale, state, out_t_us, out_rate, out_temp,
-                                  out_flags, counters, row)
+            while True:  # parse_buffer: parse steps until one gives nothing
+                kind, p, row = _parse_one(buf, p, n, crc_tab, src, scale, state, out_t_us, out_rate, out_temp,
+                                          out_flags, counters, row)
+                if kind == 0:
+                    break
             continue
-        # SignatureGuard.filter over guard_carry + chunk; accepted frames go to pymavlink whole
-        glen = state[_GL]
-        n = glen + chunk.shape[0]
-        i = 0
+        # SignatureGuard.filter over buf[p:n]; accepted frames go to pymavlink whole
+        i = p
         while i < n:
-            b0 = _at(guard_carry, glen, chunk, i)
+            b0 = buf[i]
             if b0 != MAGIC_V1 and b0 != MAGIC_V2:
                 j = i + 1
-                while j < n:
-                    cj = _at(guard_carry, glen, chunk, j)
-                    if cj == MAGIC_V1 or cj == MAGIC_V2:
-                        break
+                while j < n and buf[j] != MAGIC_V1 and buf[j] != MAGIC_V2:
                     j += 1
                 counters[_C_GJUNK] += j - i
                 i = j
                 continue
             if n - i < 3:
                 break
-            plen = _at(guard_carry, glen, chunk, i + 1)
+            plen = buf[i + 1]
             if b0 == MAGIC_V2:
-                signed = (_at(guard_carry, glen, chunk, i + 2) & 1) != 0
+                signed = (buf[i + 2] & 1) != 0
                 body_end = i + 10 + plen
                 end = body_end + 2 + (SIGNATURE_BLOCK if signed else 0)
             else:
@@ -560,44 +565,24 @@ def parse_mavlink_chunks(data: U8Array, chunk_ends: I64Array, mode: int, state: 
                 end = body_end + 2
             if end > n:
                 break
-            v = _guard_check(guard_carry, glen, chunk, i, end, body_end - i, signed, crc_tab, mode, key, streams,
-                             state, scratch, w, digest, counters)
+            v = _guard_check(buf, i, end, body_end - i, signed, crc_tab, mode, key, streams, state, scratch, w,
+                             digest, counters)
             if v < 0:
                 counters[_C_GJUNK] += 1
                 i += 1
                 continue
             if v == 1:
-                _, row = _decode_frame(guard_carry, glen, chunk, i, end - i, crc_tab, src, scale, state, out_t_us,
-                                       out_rate, out_temp, out_flags, counters, row)
+                _, row = _decode_frame(buf, i, end - i, crc_tab, src, scale, state, out_t_us, out_rate, out_temp,
+                                       out_flags, counters, row)
             i = end
-        rest = n - i
-        if rest > 0 and (mode & _DATAGRAM) != 0:
-            counters[_C_GJUNK] += rest
-            rest = 0
-        for k in range(rest):  # forward copy: the source index is never below the target
-            guard_carry[k] = _at(guard_carry, glen, chunk, i + k)
-        state[_GL] = rest
-    return row
-
-
-@njit(cache=True)
-def _pymavlink_feed(carry: U8Array, chunk: U8Array, crc_tab: npt.NDArray[np.int16], src: I64Array, scale: float,
-                    state: I64Array, out_t_us: I64Array, out_rate: F64Array, out_temp: F64Array,
-                    out_flags: npt.NDArray[np.uint32], counters: I64Array, row: int) -> int:
-    """``parse_buffer(chunk)``: parse steps over pymavlink's buffer (``carry``) + ``chunk``
-    until one returns nothing; the rest stays in ``carry``."""
-    clen = state[_CL]
-    n = clen + chunk.shape[0]
-    p = 0
-    while True:
-        kind, p, row = _parse_one(carry, clen, chunk, p, crc_tab, src, scale, state, out_t_us, out_rate, out_temp,
-                                  out_flags, counters, row)
-        if kind == 0:
-            break
-    rest = n - p
-    for k in range(rest):
-        carry[k] = _at(carry, clen, chunk, p + k)
-    state[_CL] = rest
+        if i < n and (mode & _DATAGRAM) != 0:
+            counters[_C_GJUNK] += n - i
+            i = n
+        p = i
+    rest = total - p
+    for k in range(rest):  # forward copy to the front: the source index is never below the target
+        buf[k] = buf[p + k]
+    state[_HELD] = rest
     return row
 
 
@@ -619,7 +604,6 @@ def parse_tlog(file: U8Array, state: I64Array, times: F64Array, carry: U8Array, 
     cap = min(out_t_us.shape[0], out_rate.shape[0], out_temp.shape[0], out_flags.shape[0])
     if cap < 1 or carry.shape[0] < CARRY_BYTES:
         return -1
-    empty = file[:0]
     size = file.shape[0]
     row = 0
     n_msg = 0
@@ -658,7 +642,7 @@ def parse_tlog(file: U8Array, state: I64Array, times: F64Array, carry: U8Array, 
                 carry[clen + j] = file[pos + j]
             pos += k
             clen += k
-            kind, p, row = _parse_one(carry, clen, empty, 0, crc_tab, src, scale, state, out_t_us, out_rate,
+            kind, p, row = _parse_one(carry, 0, clen, crc_tab, src, scale, state, out_t_us, out_rate,
                                       out_temp, out_flags, counters, row)
             if p > 0:
                 for j in range(clen - p):
@@ -714,217 +698,3 @@ def tlog_index_offsets(file: U8Array, crc_tab: npt.NDArray[np.int16], out: I64Ar
             m += 1
         ofs += mlen
     return m
-
-
-# ================================================================ host side
-
-
-def dialect_tables() -> npt.NDArray[np.int16]:
-    """CRC_EXTRA by message id for the dialect pymavlink's connections parse with (-1: an
-    id it does not know), after checking the layouts this module hard-codes against
-    pymavlink's definitions (RuntimeError when they differ)."""
-    from gyrod.mavlink import dialect as mav  # noqa: PLC0415 - pymavlink only where needed
-
-    mp = mav.mavutil.mavlink.mavlink_map
-    raw = mp[RAW_IMU_ID]
-    hi = mav.common.MAVLink_highres_imu_message
-    checks = (
-        (getattr(raw, "msgname", "RAW_IMU"), "RAW_IMU"),
-        (str(raw.unpacker.format), RAW_IMU_FORMAT),
-        (raw.crc_extra, RAW_IMU_CRC_EXTRA),
-        (mav.common.MAVLINK_MSG_ID_HIGHRES_IMU, HIGHRES_IMU_ID),
-        (str(hi.unpacker.format), HIGHRES_IMU_FORMAT),
-        (hi.crc_extra, HIGHRES_IMU_CRC_EXTRA),
-        (int(mav.HighresImuUpdated.XGYRO), _XGYRO),
-        (int(mav.HighresImuUpdated.YGYRO), _YGYRO),
-        (int(mav.HighresImuUpdated.ZGYRO), _ZGYRO),
-        (int(mav.HighresImuUpdated.TEMPERATURE), _TEMP_BIT),
-    )
-    for got, want in checks:
-        if got != want:
-            raise RuntimeError(f"pymavlink's definitions differ from gyrod.hotpath.mavlink_kernel: {got!r} != {want!r}")
-    tab = np.full(max(mp) + 1, -1, np.int16)
-    for msg_id, cls in mp.items():
-        tab[msg_id] = cls.crc_extra
-    return tab
-
-
-class HighresImuEncoder:
-    """:func:`gyrod.outputs.mavout.encode_highres_imu`'s contract over the kernel, with the
-    encoder state (sequence number, signing timestamp) held here instead of in a pymavlink
-    ``MAVLink`` object.  ``signing_key`` (32 bytes) signs on ``link_id`` from
-    ``timestamp`` (10 us units since 2015-01-01; the caller keeps it ahead of the wall
-    clock, as :func:`gyrod.mavlink.signing.setup_outgoing` does once)."""
-
-    def __init__(self, system_id: int = 1, component_id: int = 200, imu_id: int = 0, *,
-                 signing_key: bytes | None = None, link_id: int = 0, timestamp: int = 0, seq: int = 0) -> None:
-        dialect_tables()  # the layout check
-        if signing_key is not None and len(signing_key) != 32:
-            raise ValueError("signing key must be 32 bytes")
-        self.ids = np.array([system_id, component_id, imu_id], np.int64)
-        self.sign = signing_key is not None
-        self.key = np.frombuffer(signing_key, np.uint8).copy() if signing_key else np.zeros(32, np.uint8)
-        self.link_id = int(link_id)
-        self.state = np.array([seq % 256, timestamp, -1], np.int64)
-        self.scratch = np.zeros(SCRATCH_BYTES, np.uint8)
-        self.w = np.zeros(SCHEDULE_WORDS, np.int64)
-        self._alloc(64)
-
-    def _alloc(self, n: int) -> None:
-        self.out = np.zeros(n * MAX_HIGHRES_FRAME, np.uint8)
-        self.ends = np.zeros(n, np.int64)
-
-    @property
-    def seq(self) -> int:
-        return int(self.state[EncState.SEQ])
-
-    @property
-    def timestamp(self) -> int:
-        return int(self.state[EncState.SIGN_TS])
-
-    def encode(self, t_us: npt.ArrayLike, rate_rad_s: npt.ArrayLike, temp_c: npt.ArrayLike | None = None,
-               temp_valid: npt.ArrayLike | None = None) -> tuple[bytes, npt.NDArray[np.intp]]:
-        """The frames back to back and each frame's end offset (as encode_highres_imu).
-        ValueError for a sample pymavlink refuses (the frames before it are encoded and
-        the state advanced, as pymavlink's exception leaves its encoder)."""
-        t = np.ascontiguousarray(t_us, np.int64)
-        n = t.shape[0]
-        r = np.ascontiguousarray(rate_rad_s, np.float64).reshape(n, 3)
-        tc = np.full(n, np.nan) if temp_c is None else np.ascontiguousarray(temp_c, np.float64)
-        mask = 0
-        flags = np.zeros(n, np.uint32)
-        if temp_valid is not None:
-            mask = int(SampleFlag.TEMP_VALID)
-            flags = np.where(np.asarray(temp_valid, bool), np.uint32(mask), np.uint32(0)).astype(np.uint32)
-        if n > self.ends.shape[0]:
-            self._alloc(2 * n)
-        nbytes = encode_highres_imu_block(t, r, tc, flags, mask, self.ids, self.key, self.sign, self.link_id,
-                                          self.state, self.out, self.ends, self.scratch, self.w)
-        bad = int(self.state[EncState.FIRST_BAD])
-        if bad >= 0:
-            raise ValueError(f"sample {bad}: t_us {int(t[bad])} or a value out of MAVLink's range "
-                             "(time_usec >= 0, float32)")
-        return self.out[:nbytes].tobytes(), self.ends[:n].astype(np.intp)
-
-
-def source_array(source: Any) -> tuple[I64Array, float]:
-    """``src`` and ``scale`` of the parser for a RAW_IMU :class:`gyrod.drivers.mavlink_in.ImuSource`."""
-    from gyrod.drivers.mavlink_in import ImuMessage  # noqa: PLC0415
-
-    if source.message is not ImuMessage.RAW_IMU:
-        raise ValueError(f"the compiled parser reads RAW_IMU, not {source.type_name}")
-    src = np.array([-1 if source.system_id is None else source.system_id,
-                    -1 if source.component_id is None else source.component_id, source.instance], np.int64)
-    return src, float(source.rate_scale)
-
-
-class RawImuParser:
-    """``MavlinkDriver.feed`` + ``MessageSorter`` over :func:`parse_mavlink_chunks`: feed
-    byte chunks, take the samples as a :class:`SampleBlock`; ``counters()`` in
-    MavlinkCounters' names.  ``signing_key``: verify as SignatureGuard does, its clock
-    starting at ``guard_timestamp`` (10 us units since 2015; :func:`gyrod.mavlink.signing.now_timestamp`)."""
-
-    def __init__(self, source: Any, *, signing_key: bytes | None = None, allow_unsigned: bool = False,
-                 guard_timestamp: int = 0) -> None:
-        self.crc_tab = dialect_tables()
-        self.src, self.scale = source_array(source)
-        self.mode = ParseMode.NONE
-        if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("signing key must be 32 bytes")
-            self.mode |= ParseMode.VERIFY | (ParseMode.ALLOW_UNSIGNED if allow_unsigned else ParseMode.NONE)
-        self.key = np.frombuffer(signing_key, np.uint8).copy() if signing_key else np.zeros(0, np.uint8)
-        self.state = np.zeros(N_PARSE_STATE, np.int64)
-        self.state[ParseState.EXPECTED] = 8  # pymavlink's HEADER_LEN_V1 + 2
-        self.state[ParseState.GUARD_TS] = guard_timestamp
-        self.carry = np.zeros(CARRY_BYTES, np.uint8)
-        self.guard_carry = np.zeros(CARRY_BYTES, np.uint8)
-        self.streams = np.zeros((STREAM_SLOTS, 2), np.int64)
-        self.scratch = np.zeros(SCRATCH_BYTES, np.uint8)
-        self.w = np.zeros(SCHEDULE_WORDS, np.int64)
-        self.digest = np.zeros(32, np.uint8)
-        self.counts = np.zeros(N_MAV_COUNTERS, np.int64)
-        self._blocks: list[SampleBlock] = []
-        self.inbuf = np.zeros(65536, np.uint8)
-        self._alloc(1024)
-
-    def _alloc(self, rows: int) -> None:
-        self.out_t_us = np.zeros(rows, np.int64)
-        self.out_rate = np.zeros((rows, 3), np.float64)
-        self.out_temp = np.zeros(rows, np.float64)
-        self.out_flags = np.zeros(rows, np.uint32)
-
-    def feed_chunks(self, chunks: list[bytes], *, datagram: bool = False) -> int:
-        """Parse ``chunks`` in order (each one ``feed`` call); returns the samples they gave."""
-        joined = b"".join(chunks)
-        if len(joined) > self.inbuf.shape[0]:
-            self.inbuf = np.zeros(2 * len(joined), np.uint8)
-        data = self.inbuf[: len(joined)]  # a writable buffer, as recv_into fills one (one compiled signature)
-        data[:] = np.frombuffer(joined, np.uint8)
-        ends = np.cumsum([len(c) for c in chunks], dtype=np.int64)
-        held = int(self.state[ParseState.CARRY_LEN] + self.state[ParseState.GUARD_LEN])
-        need = (data.shape[0] + held) // MIN_RAW_IMU_FRAME + 1
-        if need > self.out_t_us.shape[0]:
-            self._alloc(2 * need)
-        mode = int(self.mode | (ParseMode.DATAGRAM if datagram else ParseMode.NONE))
-        n = parse_mavlink_chunks(data, ends, mode, self.state, self.carry, self.guard_carry, self.crc_tab, self.src,
-                                 self.scale, self.key, self.streams, self.scratch, self.w, self.digest, self.out_t_us,
-                                 self.out_rate, self.out_temp, self.out_flags, self.counts)
-        if n < 0:  # pragma: no cover - the capacity was ensured above
-            raise RuntimeError("parse_mavlink_chunks: work arrays too small")
-        if n:
-            self._blocks.append(SampleBlock(self.out_t_us[:n].copy(), self.out_rate[:n].copy(),
-                                            self.out_temp[:n].copy(), np.full(n, -1, np.int64),
-                                            self.out_flags[:n].copy()))
-        return int(n)
-
-    def feed(self, data: bytes, *, datagram: bool = False) -> int:
-        return self.feed_chunks([data], datagram=datagram)
-
-    def take_block(self) -> SampleBlock:
-        """The samples parsed since the last call."""
-        block = SampleBlock.concat(self._blocks)
-        self._blocks = []
-        return block
-
-    def counters(self) -> dict[str, int]:
-        """Every counter by its :class:`MavCounter` name, lower case."""
-        return {c.name.lower(): int(self.counts[c]) for c in MavCounter}
-
-
-def read_tlog_raw_imu(path: str | Path, source: Any, rows_per_call: int = 4096) -> tuple[SampleBlock, dict[str, int]]:
-    """A tlog's samples of the RAW_IMU ``source`` and the counters, as
-    :class:`gyrod.replay.tlog.TlogReader` reads them: ``mavlink_connection`` opens a tlog
-    as ``mavmmaplog``, whose index pass (:func:`tlog_index_offsets`) reads a message of
-    every type first and leaves pymavlink's parser state behind; then :func:`parse_tlog`
-    from the start."""
-    crc_tab = dialect_tables()
-    src, scale = source_array(source)
-    file = np.fromfile(Path(path), np.uint8)  # writable, like every buffer the kernels get
-    state = np.zeros(N_PARSE_STATE, np.int64)
-    state[ParseState.EXPECTED] = 8
-    times = np.array([math.nan, math.nan])
-    carry = np.zeros(CARRY_BYTES, np.uint8)
-    counts = np.zeros(N_MAV_COUNTERS, np.int64)
-    t = np.zeros(rows_per_call, np.int64)
-    r = np.zeros((rows_per_call, 3))
-    tc = np.zeros(rows_per_call)
-    fl = np.zeros(rows_per_call, np.uint32)
-    if file.shape[0]:
-        offsets = np.zeros(crc_tab.shape[0], np.int64)
-        scratch_counts = np.zeros(N_MAV_COUNTERS, np.int64)
-        for ofs in offsets[: tlog_index_offsets(file, crc_tab, offsets)].tolist():
-            state[ParseState.FILE_POS] = ofs
-            state[ParseState.DONE] = 0
-            parse_tlog(file, state, times, carry, crc_tab, src, scale, t, r, tc, fl, scratch_counts, 1)
-        state[ParseState.FILE_POS] = 0  # _rewind: the file goes back to 0, the parser state stays
-        state[ParseState.DONE] = 0
-        state[ParseState.HAVE_NEWEST] = 0  # the index pass feeds no MessageSorter
-        state[ParseState.NEWEST_T_US] = 0
-    blocks: list[SampleBlock] = []
-    while state[ParseState.DONE] == 0:
-        n = parse_tlog(file, state, times, carry, crc_tab, src, scale, t, r, tc, fl, counts, 0)
-        if n > 0:
-            blocks.append(SampleBlock(t[:n].copy(), r[:n].copy(), tc[:n].copy(), np.full(n, -1, np.int64),
-                                      fl[:n].copy()))
-    return SampleBlock.concat(blocks), {c.name.lower(): int(counts[c]) for c in MavCounter}

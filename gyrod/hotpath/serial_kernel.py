@@ -9,8 +9,9 @@ any byte stream, binary or ascii:
   that sync; a lone trailing ``A5`` is held) or the ascii record grammar of
   :func:`~gyrod.drivers.adxrs300.parse_ascii` (the same regular expression, matched by hand;
   malformed, checksum, overlong and held-back records alike);
-* the undecided tail is kept in a fixed carry-over buffer (:data:`CARRY_BYTES`), never more
-  than one record;
+* the undecided tail (never more than one record, :data:`CARRY_BYTES`) stays at the front
+  of the caller's ``work`` buffer, and the next read lands right after it, so the kernel
+  parses one contiguous buffer;
 * unwrapping of the 16-bit sequence and 32-bit time into int64, ``GAP_BEFORE`` /
   ``DUPLICATE`` / ``OUT_OF_ORDER``, ``SATURATED_<axis>``, ``TEMP_VALID``, counts to rad/s and
   deg C with the same floating-point operations in the same order (bit-identical results).
@@ -25,6 +26,9 @@ is allocated in the kernel.
 copies each call's rows into a :class:`~gyrod.samples.SampleBlock`); the tests run both on the
 same bytes.  Units: ``t_us`` sensor microseconds (unwrapped), ``rate_rad_s`` rad/s,
 ``temp_c`` deg C, counts raw ADC codes.
+
+Size (~560 lines), kept in one module: the two parsers, the kernel and its host class share
+the state and counter layouts (the enums below); the host class is the next split.
 """
 
 from __future__ import annotations
@@ -64,8 +68,8 @@ class SerialFormat(enum.IntEnum):
 class SerialState(enum.IntEnum):
     """Indices into the int64 ``state`` array of :func:`decode_serial`."""
 
-    PENDING = 0  #: bytes held in ``carry`` (the start of an incomplete record)
-    IN_SYNC = 1  #: 1 when the byte before the carry ended a good frame
+    PENDING = 0  #: bytes held at the front of ``work`` (the start of an incomplete record)
+    IN_SYNC = 1  #: 1 when the byte before the held bytes ended a good frame
     HAVE_LAST = 2  #: 1 once a sample has been decoded (unwrapping has a reference)
     LAST_SEQ = 3  #: unwrapped sequence number of the previous sample
     MAX_SEQ = 4  #: highest unwrapped sequence number so far
@@ -96,7 +100,7 @@ class SerialCounter(enum.IntEnum):
 
 
 N_COUNTERS = len(SerialCounter)
-#: carry-over buffer size: the longest record held back (an ascii line)
+#: the longest record held back (an ascii line): ``work`` is at least this long
 CARRY_BYTES = MAX_ASCII_LINE
 #: shortest ascii record, ``$GYR,0,0,0,0,0,0*HH\r\n``
 MIN_ASCII_RECORD = 21
@@ -154,20 +158,10 @@ _CRC_TABLE = _crc_table()  # read-only; numba freezes it into the compiled code
 
 
 @njit(cache=True)
-def _at(carry: U8Array, clen: int, data: U8Array, i: int) -> int:
-    """Byte ``i`` of the logical buffer ``carry[:clen] + data``."""
-    if i < clen:
-        return carry[i]
-    return data[i - clen]
-
-
-@njit(cache=True)
-def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_seq: I64Array,
-                  out_t: I64Array, out_counts: npt.NDArray[np.uint16], counters: I64Array
-                  ) -> tuple[int, int, int]:
-    """parse_binary_scan over ``carry[:clen] + data``: frames into the output rows (raw wire
-    seq and time), parse counters added.  Returns (frames, consumed, end of the last frame)."""
-    n = clen + data.shape[0]
+def _parse_binary(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: I64Array,
+                  out_counts: npt.NDArray[np.uint16], counters: I64Array) -> tuple[int, int, int]:
+    """parse_binary_scan over ``buf[:n]``: frames into the output rows (raw wire seq and
+    time), parse counters added.  Returns (frames, consumed, end of the last frame)."""
     last_end = 0 if in_sync else -1
     pos = 0
     stop = -1
@@ -176,7 +170,7 @@ def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_s
         i = pos
         found = False
         while i + 1 < n:
-            if _at(carry, clen, data, i) == 0xA5 and _at(carry, clen, data, i + 1) == 0x5A:
+            if buf[i] == 0xA5 and buf[i + 1] == 0x5A:
                 found = True
                 break
             i += 1
@@ -185,7 +179,7 @@ def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_s
         if i + 4 > n:
             stop = i
             break
-        if _at(carry, clen, data, i + 2) != 0x01 or _at(carry, clen, data, i + 3) != 14:
+        if buf[i + 2] != 0x01 or buf[i + 3] != 14:
             counters[_C_HDR] += 1
             pos = i + 1
             continue
@@ -194,23 +188,23 @@ def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_s
             break
         crc = 0xFFFF
         for k in range(i + 2, i + 18):
-            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ _at(carry, clen, data, k)) & 0xFF]
-        if crc != _at(carry, clen, data, i + 18) | (_at(carry, clen, data, i + 19) << 8):
+            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ buf[k]) & 0xFF]
+        if crc != buf[i + 18] | (buf[i + 19] << 8):
             counters[_C_CRC] += 1
             pos = i + 1
             continue
         if i != last_end:
             counters[_C_RESYNC] += 1
-        out_seq[m] = _at(carry, clen, data, i + 4) | (_at(carry, clen, data, i + 5) << 8)
-        out_t[m] = (_at(carry, clen, data, i + 6) | (_at(carry, clen, data, i + 7) << 8)
-                    | (_at(carry, clen, data, i + 8) << 16) | (_at(carry, clen, data, i + 9) << 24))
+        out_seq[m] = buf[i + 4] | (buf[i + 5] << 8)
+        out_t[m] = (buf[i + 6] | (buf[i + 7] << 8)
+                    | (buf[i + 8] << 16) | (buf[i + 9] << 24))
         for a in range(4):
-            out_counts[m, a] = _at(carry, clen, data, i + 10 + 2 * a) | (_at(carry, clen, data, i + 11 + 2 * a) << 8)
+            out_counts[m, a] = buf[i + 10 + 2 * a] | (buf[i + 11 + 2 * a] << 8)
         m += 1
         pos = last_end = i + _FRAME_LEN
     if stop >= 0:
         consumed = stop
-    elif n > 0 and _at(carry, clen, data, n - 1) == 0xA5 and n - 1 >= last_end:
+    elif n > 0 and buf[n - 1] == 0xA5 and n - 1 >= last_end:
         consumed = n - 1
     else:
         consumed = n
@@ -220,72 +214,72 @@ def _parse_binary(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_s
 
 
 @njit(cache=True)
-def _find(carry: U8Array, clen: int, data: U8Array, byte: int, start: int, end: int) -> int:
+def _find(buf: U8Array, byte: int, start: int, end: int) -> int:
     """First index in [start, end) holding ``byte``, or -1 (``bytes.find``)."""
     for i in range(start, end):
-        if _at(carry, clen, data, i) == byte:
+        if buf[i] == byte:
             return i
     return -1
 
 
 @njit(cache=True)
-def _digits(carry: U8Array, clen: int, data: U8Array, p: int, n: int, max_digits: int, sep: int,
+def _digits(buf: U8Array, p: int, n: int, max_digits: int, sep: int,
             x: int) -> tuple[int, int, int]:
     """One ``\\d{1,max_digits}`` followed by ``sep`` at ``p``: returns (index after the
     separator or -1, the value, the XOR so far including the digits)."""
     v = 0
     d = 0
     while d < max_digits and p < n:
-        c = _at(carry, clen, data, p)
+        c = buf[p]
         if c < 48 or c > 57:
             break
         v = v * 10 + (c - 48)
         x ^= c
         d += 1
         p += 1
-    if d == 0 or p >= n or _at(carry, clen, data, p) != sep:
+    if d == 0 or p >= n or buf[p] != sep:
         return -1, v, x
     return p + 1, v, x
 
 
 @njit(cache=True)
-def _match_ascii(carry: U8Array, clen: int, data: U8Array, i: int, n: int
+def _match_ascii(buf: U8Array, i: int, n: int
                  ) -> tuple[int, int, int, int, int, int, int, int, int]:
     """The ascii record regular expression of parse_ascii, anchored at ``i`` (a ``$``):
     ``$GYR,<1-5 digits>,<1-10>,<1-5>,<1-5>,<1-5>,<1-5>*<2 hex>\\r\\n``.  Returns (end, seq,
     t_us, x, y, z, temp, received checksum, XOR of the body), end the index after the
     ``\\n``, or -1 when the bytes do not match (the other values are then meaningless)."""
     p = i + 1
-    if (p + 4 > n or _at(carry, clen, data, p) != 71 or _at(carry, clen, data, p + 1) != 89
-            or _at(carry, clen, data, p + 2) != 82 or _at(carry, clen, data, p + 3) != 44):  # "GYR,"
+    if (p + 4 > n or buf[p] != 71 or buf[p + 1] != 89
+            or buf[p + 2] != 82 or buf[p + 3] != 44):  # "GYR,"
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x = 71 ^ 89 ^ 82 ^ 44
-    p, seq, x = _digits(carry, clen, data, p + 4, n, 5, 44, x)
+    p, seq, x = _digits(buf, p + 4, n, 5, 44, x)
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, t_us, x = _digits(carry, clen, data, p, n, 10, 44, x)
+    p, t_us, x = _digits(buf, p, n, 10, 44, x)
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, cx, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    p, cx, x = _digits(buf, p, n, 5, 44, x)
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, cy, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    p, cy, x = _digits(buf, p, n, 5, 44, x)
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, cz, x = _digits(carry, clen, data, p, n, 5, 44, x)
+    p, cz, x = _digits(buf, p, n, 5, 44, x)
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, ct, x = _digits(carry, clen, data, p, n, 5, 42, x)  # the last number ends at "*"
+    p, ct, x = _digits(buf, p, n, 5, 42, x)  # the last number ends at "*"
     if p < 0 or p + 4 > n:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     hh = 0
     for k in range(2):
-        c = _at(carry, clen, data, p + k)
+        c = buf[p + k]
         if 48 <= c <= 57:
             hh = hh * 16 + (c - 48)
         elif 65 <= c <= 70:
@@ -294,27 +288,25 @@ def _match_ascii(carry: U8Array, clen: int, data: U8Array, i: int, n: int
             hh = hh * 16 + (c - 87)
         else:
             return -1, 0, 0, 0, 0, 0, 0, 0, 0
-    if _at(carry, clen, data, p + 2) != 13 or _at(carry, clen, data, p + 3) != 10:
+    if buf[p + 2] != 13 or buf[p + 3] != 10:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0
     return p + 4, seq, t_us, cx, cy, cz, ct, hh, x
 
 
 @njit(cache=True)
-def _parse_ascii(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_seq: I64Array,
-                 out_t: I64Array, out_counts: npt.NDArray[np.uint16], counters: I64Array
-                 ) -> tuple[int, int, int]:
-    """parse_ascii over ``carry[:clen] + data``; same contract as :func:`_parse_binary`."""
-    n = clen + data.shape[0]
+def _parse_ascii(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: I64Array,
+                 out_counts: npt.NDArray[np.uint16], counters: I64Array) -> tuple[int, int, int]:
+    """parse_ascii over ``buf[:n]``; same contract as :func:`_parse_binary`."""
     pos = 0
     good = 0
     last_end = 0 if in_sync else -1
     consumed = n
     m = 0
     while True:
-        i = _find(carry, clen, data, 36, pos, n)  # "$"
+        i = _find(buf, 36, pos, n)  # "$"
         if i < 0:
             break
-        end, seq, t_us, cx, cy, cz, ct, hh, x = _match_ascii(carry, clen, data, i, n)
+        end, seq, t_us, cx, cy, cz, ct, hh, x = _match_ascii(buf, i, n)
         if end >= 0:
             if seq >= _SEQ_MOD or t_us >= _TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF:
                 counters[_C_MAL] += 1
@@ -337,8 +329,8 @@ def _parse_ascii(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_se
             pos = i + 1
             continue
         limit = min(n, i + _MAX_LINE)
-        nl = _find(carry, clen, data, 10, i + 1, limit)
-        nxt = _find(carry, clen, data, 36, i + 1, nl if nl >= 0 else limit)
+        nl = _find(buf, 10, i + 1, limit)
+        nxt = _find(buf, 36, i + 1, nl if nl >= 0 else limit)
         if nxt >= 0 or nl >= 0:
             counters[_C_MAL] += 1
         elif n - i >= _MAX_LINE:
@@ -353,39 +345,44 @@ def _parse_ascii(carry: U8Array, clen: int, data: U8Array, in_sync: bool, out_se
 
 
 @njit(cache=True)
-def decode_serial(data: U8Array, fmt: int, state: I64Array, carry: U8Array, lo_hi: I64Array,
+def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I64Array,
                   model: npt.NDArray[np.float64], out_t_us: I64Array, out_seq: I64Array,
                   out_counts: npt.NDArray[np.uint16], out_rate_rad_s: npt.NDArray[np.float64],
                   out_temp_c: npt.NDArray[np.float64], out_flags: npt.NDArray[np.uint32],
                   counters: I64Array) -> int:
-    """Decode the bytes that arrived (``data``, any split of the stream) after the held tail.
+    """Decode the ``n_new`` bytes that arrived (any split of the stream) after the held tail.
 
-    ``fmt`` a :class:`SerialFormat`; ``state`` int64[:class:`SerialState`]; ``carry`` uint8
-    of at least :data:`CARRY_BYTES`; ``lo_hi`` int64[6], the rail limits per axis (low x, y,
-    z, then high: a count <= low or >= high is saturated); ``model`` float64[11]: rad/s per
-    count x, y, z, rad/s at count 0 x, y, z, the range in rad/s x, y, z, deg C per TEMP count
-    and deg C at count 0 (:func:`model_arrays`).  Outputs (rows 0..n-1): ``out_t_us`` and
-    ``out_seq`` int64 (unwrapped), ``out_counts`` uint16 (rows, 4: x, y, z, TEMP),
-    ``out_rate_rad_s`` float64 (rows, 3), ``out_temp_c``, ``out_flags`` uint32
-    (:class:`SampleFlag`).  ``counters`` int64[:class:`SerialCounter`] is added to.
+    ``work`` uint8: the held tail at ``work[:state[PENDING]]``, the new bytes right after it
+    (read them there directly, ``readinto(work[pending:])``, or copy them); at least
+    :data:`CARRY_BYTES` long.  On return the new held tail is at ``work[:state[PENDING]]``.
+    ``fmt`` a :class:`SerialFormat`; ``state`` int64[:class:`SerialState`]; ``lo_hi``
+    int64[6], the rail limits per axis (low x, y, z, then high: a count <= low or >= high is
+    saturated); ``model`` float64[11]: rad/s per count x, y, z, rad/s at count 0 x, y, z, the
+    range in rad/s x, y, z, deg C per TEMP count and deg C at count 0 (:func:`model_arrays`).
+    Outputs (rows 0..n-1): ``out_t_us`` and ``out_seq`` int64 (unwrapped), ``out_counts``
+    uint16 (rows, 4: x, y, z, TEMP), ``out_rate_rad_s`` float64 (rows, 3), ``out_temp_c``,
+    ``out_flags`` uint32 (:class:`SampleFlag`).  ``counters`` int64[:class:`SerialCounter`]
+    is added to.
 
     Returns n, the samples written; -1 (nothing done) when the output rows are fewer than
-    :func:`required_capacity` or ``carry`` is smaller than :data:`CARRY_BYTES`.
+    :func:`required_capacity`, or ``work`` is shorter than the held tail + ``n_new`` or
+    than :data:`CARRY_BYTES`.
     """
     clen = state[_P]
-    n_total = clen + data.shape[0]
+    n_total = clen + n_new
     binary = fmt == _FMT_BINARY
     need = n_total // (_FRAME_LEN if binary else 21)
     cap = min(out_t_us.shape[0], out_seq.shape[0], out_counts.shape[0], out_rate_rad_s.shape[0],
               out_temp_c.shape[0], out_flags.shape[0])
-    if cap < need or carry.shape[0] < _MAX_LINE:
+    if cap < need or n_new < 0 or work.shape[0] < max(n_total, _MAX_LINE):
         return -1
+    buf = work
     in_sync = state[_SYNC_I] != 0
     if binary:
-        m, consumed, last_end = _parse_binary(carry, clen, data, in_sync, out_seq, out_t_us, out_counts, counters)
+        m, consumed, last_end = _parse_binary(buf, n_total, in_sync, out_seq, out_t_us, out_counts, counters)
         max_pending = _FRAME_LEN
     else:
-        m, consumed, last_end = _parse_ascii(carry, clen, data, in_sync, out_seq, out_t_us, out_counts, counters)
+        m, consumed, last_end = _parse_ascii(buf, n_total, in_sync, out_seq, out_t_us, out_counts, counters)
         max_pending = _MAX_LINE
     if m > 0:
         in_sync = last_end == consumed
@@ -399,7 +396,7 @@ def decode_serial(data: U8Array, fmt: int, state: I64Array, carry: U8Array, lo_h
         rest = max_pending
         in_sync = False
     for k in range(rest):  # forward copy: the source index is never below the target
-        carry[k] = _at(carry, clen, data, start + k)
+        work[k] = buf[start + k]
     state[_P] = rest
     state[_SYNC_I] = 1 if in_sync else 0
     if m == 0:
@@ -517,9 +514,8 @@ class CompiledStreamDecoder:
         self.fmt = SerialFormat.BINARY if self.wire_format is WireFormat.BINARY else SerialFormat.ASCII
         self.lo_hi, self.model = model_arrays(adc_models, temp_model)
         self.state = new_state()
-        self.carry = np.zeros(CARRY_BYTES, np.uint8)
         self.counts = np.zeros(N_COUNTERS, np.int64)
-        self.inbuf = np.zeros(max(1, capacity_bytes), np.uint8)
+        self.work = np.zeros(CARRY_BYTES + max(1, capacity_bytes), np.uint8)
         self._alloc(required_capacity(self.fmt, CARRY_BYTES, max(1, capacity_bytes)) + 1)
 
     def _alloc(self, rows: int) -> None:
@@ -541,15 +537,17 @@ class CompiledStreamDecoder:
 
     def feed(self, data: bytes | bytearray | memoryview) -> SampleBlock:
         """Decode ``data`` and return the samples it completes (see :func:`decode_serial`)."""
-        if len(data) > self.inbuf.shape[0]:
-            self.inbuf = np.zeros(2 * len(data), np.uint8)
-        arr = self.inbuf[: len(data)]  # a writable buffer, as os.readv / recv_into fill one (one compiled signature)
+        held = self.pending_bytes
+        if held + len(data) > self.work.shape[0]:
+            work = np.zeros(2 * (held + len(data)), np.uint8)
+            work[:held] = self.work[:held]
+            self.work = work
         if len(data):
-            arr[:] = np.frombuffer(data, np.uint8)
-        need = required_capacity(self.fmt, self.pending_bytes, arr.shape[0])
+            self.work[held : held + len(data)] = np.frombuffer(data, np.uint8)
+        need = required_capacity(self.fmt, held, len(data))
         if need > self.out_t_us.shape[0]:
             self._alloc(2 * need)
-        n = decode_serial(arr, int(self.fmt), self.state, self.carry, self.lo_hi, self.model, self.out_t_us,
+        n = decode_serial(self.work, len(data), int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us,
                           self.out_seq, self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags,
                           self.counts)
         if n < 0:  # pragma: no cover - the capacity was ensured above
