@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--startup", action="store_true",
                    help="only the start-up figures: process start -> first HIGHRES_IMU out with a saved state, "
                         "resident memory (idle, streaming, 20 s replay), next to MAVProxy's idle memory when installed")
+    p.add_argument("--hotpath", action="store_true",
+                   help="also time the compiled hot-path kernels (serial decoder, HIGHRES_IMU encoder, RAW_IMU "
+                        "parser) against the Python path, per frame")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -123,6 +126,10 @@ def run(args: argparse.Namespace) -> int:
         from gyrod.lab.e2e_bench import bench_e2e  # noqa: PLC0415
 
         res["e2e"] = bench_e2e(progress=not args.json)
+    if args.hotpath:
+        from gyrod.lab.hotpath_bench import bench_hotpath  # noqa: PLC0415
+
+        res["hotpath"] = bench_hotpath(None if args.json else out)
     if args.json:
         out(json.dumps(res))
         return 0
