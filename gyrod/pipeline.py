@@ -41,6 +41,14 @@ restarted (``AxisMethod.restart``) and the sample after the gap is output, flagg
 ``GAP_BEFORE``.  A source whose time restarted (``reset_after`` consecutive samples behind
 the last good time) is re-anchored the same way (in warm-up: the warm-up starts over).
 
+Axes: the pipeline filters the axes the input measures (``PipelineSettings.axes``, or
+:meth:`Pipeline.set_axes` once before the first block when the source learns them from its
+data, e.g. a sampler board's fitted channels).  A method, an identification window, a stillness
+test and the warm-up statistics exist for each present axis only; the sample records keep three
+columns (an absent axis NaN throughout, its :class:`OutputBlock` diagnostics ``None``), and an
+absent axis is never counted as a defect.  A saved state records its axes and loads only
+into a pipeline with the same ones.
+
 Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decision judged
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
 ``VIBRATION`` where some axis tracks a vibration line.
@@ -70,7 +78,16 @@ from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.estimators.methods import DEFAULT_METHOD, make_method
 from gyrod.ring import RingBuffer
-from gyrod.samples import RAD_PER_DEG, REJECT_MASK, SATURATED_ANY, SampleBlock, SampleFlag
+from gyrod.samples import (
+    ALL_AXES,
+    RAD_PER_DEG,
+    REJECT_MASK,
+    SATURATED_ANY,
+    SampleBlock,
+    SampleFlag,
+    axes_name,
+    check_axes,
+)
 from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
 
 log = logging.getLogger("gyrod.pipeline")
@@ -151,6 +168,9 @@ class PipelineSettings:
     refit_in_thread: bool = True
     sensor: str = DEFAULT_SENSOR
     warmup_min_s: float = 15.0  # at most warmup_s (clamped)
+    #: the axes the input measures (ascending indices, (0,) = x only); None: the source tells
+    #: them later, through :meth:`Pipeline.set_axes` before the first block
+    axes: tuple[int, ...] | None = ALL_AXES
 
 
 @dataclass(slots=True)
@@ -199,9 +219,10 @@ class _Refit:
 class OutputBlock:
     """Filtered samples (ACTIVE only), column-wise, length n.
 
-    ``raw_rad_s`` / ``rate_rad_s`` (n, 3): input and compensated rates; ``flags`` the
-    input flags plus ``DROPPED`` where any axis did not enter its filter; ``axes`` the
-    per-axis method diagnostics (:class:`~gyrod.estimators.filtering.AxisOutput`)."""
+    ``raw_rad_s`` / ``rate_rad_s`` (n, 3): input and compensated rates (NaN throughout for an
+    axis the input does not measure); ``flags`` the input flags plus ``DROPPED`` where any
+    present axis did not enter its filter; ``axes`` the per-axis method diagnostics
+    (:class:`~gyrod.estimators.filtering.AxisOutput`), x, y, z, ``None`` for an absent axis."""
 
     t_us: npt.NDArray[np.int64]
     seq: npt.NDArray[np.int64]
@@ -209,10 +230,15 @@ class OutputBlock:
     rate_rad_s: npt.NDArray[np.float64]
     temp_c: npt.NDArray[np.float64]
     flags: npt.NDArray[np.uint32]
-    axes: tuple[AxisOutput, AxisOutput, AxisOutput]
+    axes: tuple[AxisOutput | None, AxisOutput | None, AxisOutput | None]
 
     def __len__(self) -> int:
         return int(self.t_us.shape[0])
+
+    @property
+    def present(self) -> tuple[int, ...]:
+        """The axes this block carries (indices 0..2 whose ``axes`` entry is not None)."""
+        return tuple(a for a in ALL_AXES if self.axes[a] is not None)
 
     @staticmethod
     def concat(parts: list[OutputBlock]) -> OutputBlock:
@@ -221,7 +247,10 @@ class OutputBlock:
         def cat(name: str) -> Any:
             return np.concatenate([getattr(p, name) for p in parts])
 
-        axes = [AxisOutput.concat([p.axes[a] for p in parts]) for a in range(3)]
+        axes: list[AxisOutput | None] = []
+        for a in range(3):
+            got = [x for p in parts if (x := p.axes[a]) is not None]
+            axes.append(AxisOutput.concat(got) if got else None)
         return OutputBlock(cat("t_us"), cat("seq"), cat("raw_rad_s"), cat("rate_rad_s"), cat("temp_c"), cat("flags"),
                            (axes[0], axes[1], axes[2]))
 
@@ -261,6 +290,8 @@ class Pipeline:
 
     def __init__(self, settings: PipelineSettings, saved: dict[str, Any] | None = None) -> None:
         self.settings = settings
+        #: the axes the input measures (None until :meth:`set_axes`)
+        self.axes: tuple[int, ...] | None = None if settings.axes is None else check_axes(settings.axes)
         self.counters = PipelineCounters()
         self.ring = RingBuffer(settings.ring_capacity)
         self.state = PipelineState.WARMUP
@@ -283,7 +314,8 @@ class Pipeline:
         self.warmup_reason: str | None = None
         self.notices: deque[Notice] = deque(maxlen=MAX_NOTICES)
         warmup_min_s = min(settings.warmup_min_s, settings.warmup_s)
-        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, warmup_min_s, MIN_WINDOW)
+        self.guard = WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, warmup_min_s, MIN_WINDOW,
+                                 self.axes or ALL_AXES)
         self._rate_probe: list[int] = []  # first intervals of the input, while a saved rate is checked
         self._rate_checked = True  # False from loading a saved state until the input's rate is checked
         self._said_motion = False
@@ -292,8 +324,42 @@ class Pipeline:
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[_Refit] | None = None
         self._saved_switch_interval = sys.getswitchinterval()
+        self._saved_pending: dict[str, Any] | None = None
+        if saved is not None and self.axes is None:
+            self._saved_pending = saved  # loaded by set_axes
+        elif saved is not None:
+            self._load(saved)
+
+    def set_axes(self, axes: tuple[int, ...]) -> None:
+        """The axes the input measures, once, before the first block (settings with
+        ``axes=None``): the warm-up watches those, the methods are built for those, and a
+        saved state given to the constructor is loaded now.  ValueError for invalid axes or
+        when they differ from the axes already set."""
+        axes = check_axes(axes)
+        if self.axes is not None:
+            if axes != self.axes:
+                raise ValueError(f"the pipeline filters axes {axes_name(self.axes)}; "
+                                 f"cannot change to {axes_name(axes)}")
+            return
+        self.axes = axes
+        s = self.settings
+        self.guard = WarmupGuard(sensor_profile(s.sensor), s.warmup_s, min(s.warmup_min_s, s.warmup_s), MIN_WINDOW,
+                                 axes)
+        saved, self._saved_pending = self._saved_pending, None
         if saved is not None:
             self._load(saved)
+
+    @property
+    def _axes(self) -> tuple[int, ...]:
+        """The present axes (:attr:`axes`, which must be set by now)."""
+        if self.axes is None:
+            raise ValueError("Pipeline.set_axes must be called before the first block")
+        return self.axes
+
+    def _all_usable(self, usable: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        """Per sample: every present axis usable."""
+        cols = usable if self.axes == ALL_AXES else usable[:, list(self._axes)]
+        return np.asarray(cols.all(axis=1))
 
     # -- life cycle -------------------------------------------------------------------
     def close(self) -> None:
@@ -372,6 +438,7 @@ class Pipeline:
         return {
             "format": STATE_FORMAT, "version": STATE_VERSION,
             "method": self.settings.method, "sensor": self.settings.sensor,
+            "gyro_axes": axes_name(self._axes),
             "rate_hz": self.rate_hz, "period_us": self.period_us,
             "model_version": self.model_version, "t_us": self.last_t_us,
             "model_source": self.model_source.value,
@@ -392,20 +459,25 @@ class Pipeline:
                 return self._reject_saved(f"it is for method {saved.get('method')!r}, this run uses {s.method!r}")
             if saved.get("sensor") != s.sensor:
                 return self._reject_saved(f"it is for sensor {saved.get('sensor')!r}, this run uses {s.sensor!r}")
+            present = self._axes
+            saved_axes = saved.get("gyro_axes", "xyz")  # states written before the axes key: three axes
+            if saved_axes != axes_name(present):
+                return self._reject_saved(f"it is for gyro axes {saved_axes}, this input measures "
+                                          f"{axes_name(present)}")
             rate_hz = float(saved["rate_hz"])
             period_us = int(saved["period_us"])
             ref = np.array(saved["reference_std_rad_s"], np.float64)
             axes = saved["axes"]
-            if not (rate_hz > 0 and period_us > 0 and ref.shape == (3,) and len(axes) == 3):
+            if not (rate_hz > 0 and period_us > 0 and ref.shape == (3,) and len(axes) == len(present)):
                 return self._reject_saved("its rate, noise or axes are malformed")
             rng = np.random.default_rng(0)
             methods = []
-            for a in range(3):
+            for k, a in enumerate(present):
                 # a stand-in still window at the saved noise level; set_state replaces the model
                 n = int(min(max(4096, 20 * rate_hz), 65_536))
                 w = rng.normal(0.0, float(ref[a]) or 1e-3, n)
                 m = make_method(s.method, w, rate_hz, **s.method_settings)
-                m.set_state(axes[a])
+                m.set_state(axes[k])
                 methods.append(m)
         except (KeyError, TypeError, ValueError) as e:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
@@ -472,6 +544,8 @@ class Pipeline:
         n = len(block)
         if n == 0:
             return None
+        if self.axes is None:
+            raise ValueError("Pipeline.set_axes must be called before the first block")
         flags = self._reject(block)
         self._count_input(flags)
         rejected = (flags & _REJECT) != 0
@@ -584,12 +658,13 @@ class Pipeline:
                         "is identified from the last %.1f s (raise ring_capacity)", stretch.duration_s,
                         self.ring.capacity, (t[-1] - t[0]) / 1e6)
         t, w = t[sel], w[sel]
-        if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in range(3)) < MIN_WINDOW:
+        present = self._axes
+        if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in present) < MIN_WINDOW:
             return False
         dt = np.diff(t)
         period_us = int(np.median(dt[dt > 0]))
         rate_hz = 1e6 / period_us
-        windows = [w[np.isfinite(w[:, a]), a] for a in range(3)]
+        windows = [w[np.isfinite(w[:, a]), a] for a in present]
         try:
             methods = [make_method(self.settings.method, x, rate_hz, **self.settings.method_settings)
                        for x in windows]
@@ -601,7 +676,8 @@ class Pipeline:
         self.period_us, self.rate_hz = period_us, rate_hz
         self.last_window = (t, w)
         self.last_stretch = stretch
-        self.reference_std = np.array([np.std(x) for x in windows])
+        self.reference_std = np.zeros(3)  # 0 for an absent axis
+        self.reference_std[list(present)] = [np.std(x) for x in windows]
         self.methods = methods
         self.model_version += 1
         self.state = PipelineState.ACTIVE
@@ -664,14 +740,15 @@ class Pipeline:
         self._poll_refit()
         missing = self._gaps(b.t_us)
         flags = b.flags
-        all_ok = bool(usable.all())
+        present = self._axes
+        all_ok = bool(usable.all()) if present == ALL_AXES else bool(self._all_usable(usable).all())
         if not all_ok:
             flags = flags.copy()
-            flags[~usable.all(axis=1)] |= _DROPPED
-        per_axis: list[list[AxisOutput]] = [[], [], []]
+            flags[~self._all_usable(usable)] |= _DROPPED
+        per_axis: list[list[AxisOutput]] = [[] for _ in present]
         if missing is None:
-            for a, m in enumerate(self.methods):
-                per_axis[a].append(m.process(b.rate_rad_s[:, a], usable[:, a]))
+            for k, (a, m) in enumerate(zip(present, self.methods, strict=True)):
+                per_axis[k].append(m.process(b.rate_rad_s[:, a], usable[:, a]))
         else:
             long_gap = np.flatnonzero(missing * self.period_us > self.settings.long_gap_s * 1e6)
             if long_gap.size:
@@ -686,27 +763,30 @@ class Pipeline:
             for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
                 if s1 <= s0:
                     continue
-                for a, m in enumerate(self.methods):
+                for k, (a, m) in enumerate(zip(present, self.methods, strict=True)):
                     if missing[s0]:
                         m.skip(int(missing[s0]))
-                    per_axis[a].append(m.process(b.rate_rad_s[s0:s1, a], usable[s0:s1, a]))
-        axes = tuple(p[0] if len(p) == 1 else AxisOutput.concat(p) for p in per_axis)
+                    per_axis[k].append(m.process(b.rate_rad_s[s0:s1, a], usable[s0:s1, a]))
+        axes = tuple(p[0] if len(p) == 1 else AxisOutput.concat(p) for p in per_axis)  # present axes only
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
         self.counters.samples_out += len(b)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
-        rate = np.empty((len(b), 3))
-        for a, ax in enumerate(axes):
+        rate = np.empty((len(b), 3)) if present == ALL_AXES else np.full((len(b), 3), np.nan)
+        by_axis: list[AxisOutput | None] = [None, None, None]
+        for a, ax in zip(present, axes, strict=True):
             rate[:, a] = ax.rate_rad_s
+            by_axis[a] = ax
         flags = self._output_flags(flags, b.flags, axes)
-        return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (axes[0], axes[1], axes[2]))
+        return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (by_axis[0], by_axis[1], by_axis[2]))
 
     def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
                       axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
-        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION."""
+        """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION (``axes``: the present
+        axes' outputs, in the order of :attr:`axes`)."""
         extra = np.zeros(flags.shape[0], np.uint32)
-        for a, (m, ax) in enumerate(zip(self.methods, axes, strict=True)):
+        for a, m, ax in zip(self._axes, self.methods, axes, strict=True):
             if getattr(m, "has_rest_decision", False):
                 extra |= np.where(ax.moving, np.uint32(0), _STILL[a])
             if ax.vib_hz is not None and (ax.vib_hz > 0).any():
@@ -743,7 +823,7 @@ class Pipeline:
         stretch (on the worker thread when refits run there; at once otherwise)."""
         t, w = self.ring.latest()
         sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
-        if min(int(np.isfinite(w[sel, a]).sum()) for a in range(3)) < MIN_WINDOW:
+        if min(int(np.isfinite(w[sel, a]).sum()) for a in self._axes) < MIN_WINDOW:
             return
         self._submit_refit(t[sel], w[sel], verified=True)
 
@@ -755,7 +835,7 @@ class Pipeline:
             self.counters.refits_skipped_busy += 1
             return
         t, w = self.ring.latest(self.settings.refit_window)
-        if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in range(3)):
+        if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in self._axes):
             self.counters.refits_skipped_motion += 1
             return
         self._submit_refit(t, w)
@@ -766,7 +846,7 @@ class Pipeline:
                 self.counters.refits_skipped_busy += 1
                 return
             self._land(self._pending.result)  # a verified stretch must not be lost to a busy worker
-        windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in range(3)]
+        windows = [np.ascontiguousarray(w[np.isfinite(w[:, a]), a]) for a in self._axes]
         methods = list(self.methods)
 
         def fit() -> _Refit:

@@ -34,6 +34,9 @@ A stretch is **complete** at the first sample at which it covers ``warmup_s`` of
 time and holds at least ``min_samples`` usable samples on every axis: a ~1 Hz log
 completes after ~64 samples, not never.
 
+Axes: "every axis" means every axis the input measures (``axes``, as the pipeline has it); the
+statistics are kept for those axes only, and an absent axis (NaN throughout) takes no part.
+
 Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md).
 """
 
@@ -46,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gyrod.samples import RAD_PER_DEG
+from gyrod.samples import ALL_AXES, RAD_PER_DEG, check_axes
 
 SEGMENT_S = 1.0
 SEGMENT_MIN_SAMPLES = 8
@@ -138,7 +141,7 @@ class Stretch:
 
     t0_us: int
     t1_us: int
-    n_usable: tuple[int, int, int]
+    n_usable: tuple[int, int, int]  #: usable samples per axis x, y, z (0 for an absent axis)
     verdict: Verdict
 
     @property
@@ -148,11 +151,16 @@ class Stretch:
 
 class WarmupGuard:
     """Segments, the current still stretch, and what became of earlier ones (see the module
-    docstring).  All state is scalars and fixed-size arrays."""
+    docstring).  All state is scalars and fixed-size arrays (one entry per axis in ``axes``,
+    the axes the input measures, ascending indices 0..2)."""
 
-    def __init__(self, profile: SensorProfile, warmup_s: float, warmup_min_s: float, min_samples: int) -> None:
+    def __init__(self, profile: SensorProfile, warmup_s: float, warmup_min_s: float, min_samples: int,
+                 axes: tuple[int, ...] = ALL_AXES) -> None:
         if not 0 < warmup_min_s <= warmup_s:
             raise ValueError(f"warmup_min_s must be in (0, warmup_s = {warmup_s:g}] s, got {warmup_min_s:g}")
+        self.axes = check_axes(axes)
+        self._cols = None if self.axes == ALL_AXES else list(self.axes)  # columns of `clean` to keep
+        k = len(self.axes)
         self.profile = profile
         self.warmup_us = int(round(warmup_s * 1e6))
         self.warmup_min_us = int(round(warmup_min_s * 1e6))
@@ -161,14 +169,14 @@ class WarmupGuard:
         # the open segment: start time, samples, per-axis usable count, sum, sum of squares
         self._seg_t0: int | None = None
         self._seg_n = 0
-        self._seg_cnt = np.zeros(3)
-        self._seg_sum = np.zeros(3)
-        self._seg_sq = np.zeros(3)
+        self._seg_cnt = np.zeros(k)
+        self._seg_sum = np.zeros(k)
+        self._seg_sq = np.zeros(k)
         # the current stretch
         self._st_t0: int | None = None
-        self._st_cnt = np.zeros(3)
-        self._st_sum = np.zeros(3)
-        self._stds = np.full((TYPICAL_KEEP, 3), np.nan)
+        self._st_cnt = np.zeros(k)
+        self._st_sum = np.zeros(k)
+        self._stds = np.full((TYPICAL_KEEP, k), np.nan)
         self._n_segs = 0
         # history (for the "cannot complete" message and the diagnostics)
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
@@ -207,6 +215,8 @@ class WarmupGuard:
 
     # -- segments ---------------------------------------------------------------------------
     def _add(self, clean: npt.NDArray[np.float64]) -> None:
+        if self._cols is not None:
+            clean = clean[:, self._cols]
         ok = np.isfinite(clean)
         x = np.where(ok, clean, 0.0)
         self._seg_n += clean.shape[0]
@@ -216,7 +226,7 @@ class WarmupGuard:
 
     def _typical(self) -> npt.NDArray[np.float64]:
         k = min(self._n_segs, TYPICAL_KEEP)
-        return np.asarray(np.nanmedian(self._stds[:k], axis=0)) if k else np.full(3, np.nan)
+        return np.asarray(np.nanmedian(self._stds[:k], axis=0)) if k else np.full(len(self.axes), np.nan)
 
     def _close_segment(self, t_close_us: int) -> bool:
         """Judge the open segment against the stretch; True when it was moving.  The rate
@@ -238,7 +248,7 @@ class WarmupGuard:
         if not moving and self._st_t0 is not None and self._n_segs:
             typ = self._typical()
             center = self._st_sum / np.maximum(self._st_cnt, 1)
-            for a in range(3):
+            for a in range(len(self.axes)):
                 if not has[a] or not np.isfinite(typ[a]) or self._st_cnt[a] < 2:
                     continue
                 # the ratio limits widen by two standard errors of a sample standard
@@ -269,8 +279,10 @@ class WarmupGuard:
 
     def _stretch(self, t1_us: int, verdict: Verdict) -> Stretch:
         assert self._st_t0 is not None
-        n = self._st_cnt.astype(int)
-        return Stretch(self._st_t0, t1_us, (int(n[0]), int(n[1]), int(n[2])), verdict)
+        n = [0, 0, 0]
+        for a, c in zip(self.axes, self._st_cnt.tolist(), strict=True):
+            n[a] = int(c)
+        return Stretch(self._st_t0, t1_us, (n[0], n[1], n[2]), verdict)
 
     def _enough(self) -> bool:
         return bool((self._st_cnt >= self.min_samples).all())
@@ -291,7 +303,8 @@ class WarmupGuard:
     # -- main entry -------------------------------------------------------------------------
     def scan(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64],
              allow_short: bool = True) -> tuple[int, Stretch] | None:
-        """Feed consecutive samples (``clean``: (n, 3) rad/s, NaN = unusable) until a stretch
+        """Feed consecutive samples (``clean``: (n, 3) rad/s, NaN = unusable; only the columns
+        of ``axes`` are read) until a stretch
         is ready.  Returns ``(j, stretch)``: the stretch is ready at sample j of this call
         (samples 0..j-1 consumed; sample j, the first after the stretch, is not), or None
         when every sample was consumed.  ``allow_short``: offer a stretch of
