@@ -51,7 +51,7 @@ import numpy.typing as npt
 from gyrod.errors import ConfigError, GyrodError
 from gyrod.mavlink import dialect as mav
 from gyrod.mavlink.signing import SignatureGuard, setup_outgoing
-from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.samples import ALL_AXES, SampleBlock, SampleFlag, check_axes
 
 log = logging.getLogger("gyrod.mavlink_in")
 
@@ -90,7 +90,10 @@ class RawImuUnits(enum.Enum):
 @dataclass(frozen=True, slots=True)
 class ImuSource:
     """Which messages are ours: message kind, IMU instance (0-based), sender ids
-    (``None`` = any) and, for RAW_IMU, the unit of its gyro fields."""
+    (``None`` = any), for RAW_IMU the unit of its gyro fields, and ``axes``, the gyro axes to
+    use (ascending indices; the other fields are ignored: those columns are NaN, never a
+    defect).  A HIGHRES_IMU whose ``fields_updated`` bit is clear for a used axis gives NaN
+    there: a defect of that sample."""
 
     message: ImuMessage = ImuMessage.RAW_IMU
     instance: int = 0
@@ -98,8 +101,13 @@ class ImuSource:
     component_id: int | None = None
     raw_units: RawImuUnits = RawImuUnits.MRAD_S
     counts_to_rad_s: float | None = None
+    axes: tuple[int, ...] = ALL_AXES
 
     def __post_init__(self) -> None:
+        try:
+            check_axes(self.axes)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
         if self.message is ImuMessage.SCALED_IMU and not 0 <= self.instance <= 2:
             raise ConfigError(f"SCALED_IMU instance must be 0, 1 or 2, got {self.instance}")
         if not 0 <= self.instance <= 255:
@@ -231,7 +239,7 @@ class MessageSorter:
             return SampleBlock.empty()
         t = np.array(self.t, np.int64)
         flags, self._last_t = mark_out_of_order(t, self._last_t)
-        block = SampleBlock.build(t, np.array(self.rate, np.float64), self.temp, flags=flags)
+        block = SampleBlock.build(t, np.array(self.rate, np.float64), self.temp, flags=flags, axes=self.source.axes)
         self.counters.imu_samples += len(block)
         self.counters.out_of_order += int(np.count_nonzero(flags))
         self.t, self.rate, self.temp = [], [], []
@@ -289,6 +297,11 @@ class MavlinkDriver:
         if signing_key:
             setup_outgoing(self._tx, signing_key, link_id)
         self._warned_wildcard = False
+
+    @property
+    def axes(self) -> tuple[int, ...]:
+        """The gyro axes delivered (``source.axes``)."""
+        return self.source.axes
 
     # -- lifecycle ---------------------------------------------------------------------
     def open(self) -> None:

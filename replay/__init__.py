@@ -9,11 +9,8 @@ any block iterator into a real-time stream.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
-from gyrod.samples import SampleBlock
 
 from .binstream import TruncationPolicy
 from .logs import (
@@ -21,6 +18,7 @@ from .logs import (
     MESSAGES,
     AccelSeries,
     GyroLog,
+    LogBlocks,
     LogSelect,
     RawUnits,
     load_log,
@@ -31,15 +29,16 @@ from .pacing import paced, split_by_span
 from .sniff import LogKind, sniff
 
 
-def open_log(path: str | Path, **opts: Any) -> Iterator[SampleBlock]:
+def open_log(path: str | Path, **opts: Any) -> LogBlocks:
     """Samples of a recorded log as blocks (see :func:`gyrod.replay.logs.open_blocks`); the
     type is recognised from the content: CSV (plain or gzip), tlog, ULog, DataFlash ``.BIN``.
 
     Options: ``block_size``; ``select`` a :class:`LogSelect`; or, as before, ``instance``
     (ULog, DataFlash, tlog) and ``source`` (tlog: an :class:`~gyrod.drivers.mavlink_in.ImuSource`,
-    used as given).  Raises :class:`~gyrod.errors.InputError` at once for a missing file, one
-    that is no log, is cut short or holds no gyro data, and :class:`TypeError` for an
-    option the log type does not take.
+    used as given).  The result iterates the blocks and says their gyro axes (``.axes``).
+    Raises :class:`~gyrod.errors.InputError` at once for a missing file, one that is no log, is
+    cut short, holds no gyro data or lacks an axis ``select`` names, and :class:`TypeError` for
+    an option the log type does not take.
     """
     block_size = int(opts.pop("block_size", DEFAULT_BLOCK_SIZE))
     select: LogSelect = opts.pop("select", None) or LogSelect()
@@ -54,7 +53,7 @@ def open_log(path: str | Path, **opts: Any) -> Iterator[SampleBlock]:
             raise TypeError(f"the source option is for tlogs, not {kind.value} logs")
         from .tlog import TlogReader  # noqa: PLC0415
 
-        return iter(TlogReader(path, source, block_size=block_size))
+        return LogBlocks(iter(TlogReader(path, source, block_size=block_size)), source.axes)
     return open_blocks(path, select, block_size)
 
 
@@ -63,7 +62,7 @@ def _fields(sel: LogSelect) -> dict[str, Any]:
 
 
 __all__ = [
-    "DEFAULT_BLOCK_SIZE", "MESSAGES", "AccelSeries", "GyroLog", "LogKind", "LogSelect", "RawUnits",
+    "DEFAULT_BLOCK_SIZE", "MESSAGES", "AccelSeries", "GyroLog", "LogBlocks", "LogKind", "LogSelect", "RawUnits",
     "TruncationPolicy", "load_log", "load_noise_dps", "open_blocks", "open_log", "paced", "sniff",
     "split_by_span",
 ]

@@ -4,14 +4,18 @@ Format: a header line, then one row per sample, comma separated.  Optional ``.gz
 
 * a time column: ``t_us`` / ``timestamp_us`` (integer microseconds) or ``t_s`` (seconds);
 * gyro columns whose names carry their unit: ``gx_dps gy_dps gz_dps`` (deg/s) or
-  ``gx_rad_s gy_rad_s gz_rad_s`` (rad/s).  Units are converted, never guessed: a column
-  named ``gx`` with no unit is an error;
+  ``gx_rad_s gy_rad_s gz_rad_s`` (rad/s), for **any non-empty subset of the axes** (a
+  single-axis gyro logs ``t_s,gz_dps``).  Units are converted, never guessed: a column
+  named ``gx`` with no unit is an error.  An axis is present when its column is there and
+  holds at least one number: a column that is empty (or ``nan``) throughout, as the
+  recorder writes for an axis the input did not measure, is an absent axis;
 * optional ``temp_c``, ``seq``, ``flags``;
 * optional accelerometer columns, also named with their unit: ``ax_g ay_g az_g`` (standard
   gravity, 9.80665 m/s^2), ``ax_mg``, or ``ax_m_s2`` (all three or none);
 * any other column is ignored.
 
-Rates are returned in rad/s, acceleration in m/s^2, time in integer microseconds.
+Rates are returned in rad/s, acceleration in m/s^2, time in integer microseconds; an absent
+axis is NaN throughout (:attr:`CsvLog.axes` names the present ones).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from gyrod.errors import InputError
-from gyrod.samples import RAD_PER_DEG, SampleBlock, median_rate_hz
+from gyrod.samples import ALL_AXES, AXES, RAD_PER_DEG, SampleBlock, median_rate_hz
 
 #: unit suffix of a gyro column -> factor to rad/s
 RATE_UNITS = {"dps": RAD_PER_DEG, "rad_s": 1.0, "mrad_s": 1e-3}
@@ -40,7 +44,9 @@ MIN_SAMPLES = 64
 
 @dataclass(frozen=True, slots=True)
 class CsvLog:
-    """A loaded log: the samples, the measured sample rate and where they came from."""
+    """A loaded log: the samples, the measured sample rate and where they came from.
+    ``rate_columns``: each axis's column name, ``""`` for an absent axis; ``axes``: the
+    present axes (indices, ascending)."""
 
     source: str
     samples: SampleBlock
@@ -48,6 +54,7 @@ class CsvLog:
     rate_columns: tuple[str, str, str]
     #: (n, 3) acceleration in m/s^2 at the same times, when the log has accelerometer columns
     accel_m_s2: np.ndarray | None = None
+    axes: tuple[int, ...] = ALL_AXES
 
 
 def _open_text(path: Path) -> io.TextIOBase:
@@ -57,6 +64,8 @@ def _open_text(path: Path) -> io.TextIOBase:
 
 
 def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], float, dict[str, int]]:
+    """Column indexes: time, its scale, the gyro columns x, y, z (-1 for an axis with none),
+    the rate factor to rad/s and the optional columns."""
     names = [h.strip().lower() for h in header]
     time_idx, time_scale = -1, 0
     for name, scale in TIME_COLUMNS.items():
@@ -74,17 +83,19 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
         ]
         if not found:
             unitless = [n for n in names if n in (f"g{axis}", f"gyro_{axis}", f"{axis}gyro")]
-            why = (
-                f"gyro column '{unitless[0]}' names no unit (rename it g{axis}_dps or g{axis}_rad_s)"
-                if unitless
-                else f"no gyro column for axis {axis} (want g{axis}_dps or g{axis}_rad_s)"
-            )
-            raise InputError(source, why, 1)
+            if unitless:
+                raise InputError(source, f"gyro column '{unitless[0]}' names no unit "
+                                         f"(rename it g{axis}_dps or g{axis}_rad_s)", 1)
+            rate_idx.append(-1)  # no gyro on this axis
+            continue
         idx, f = found[0]
         if factor and f != factor:
             raise InputError(source, "gyro columns mix units", 1)
         rate_idx.append(idx)
         factor = f
+    if all(i < 0 for i in rate_idx):
+        raise InputError(source, "no gyro column (want one or more of gx_dps, gy_dps, gz_dps, "
+                                 "or gx_rad_s, gy_rad_s, gz_rad_s)", 1)
     extra: dict[str, int] = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
     for unit in ACCEL_UNITS:
         cols = [f"a{axis}_{unit}" for axis in "xyz"]
@@ -163,9 +174,12 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     if not first.strip():
         raise InputError(source, "empty file")
     header = first.rstrip("\r\n").split(",")
-    time_idx, time_scale, rate_idx, factor, extra = _map_columns(source, header)
+    time_idx, time_scale, rate_map, factor, extra = _map_columns(source, header)
     accel_unit = next((k[len("accel_unit_"):] for k in extra if k.startswith("accel_unit_")), None)
     extra = {k: v for k, v in extra.items() if not k.startswith("accel_unit_")}
+    have = [a for a in ALL_AXES if rate_map[a] >= 0]  # axes with a gyro column
+    rate_idx = [rate_map[a] for a in have]
+    k_rate = len(rate_idx)
     usecols = [time_idx, *rate_idx, *extra.values()]
     data = _read_fast(p, [header[i] for i in usecols])
     if data is None:
@@ -178,17 +192,23 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
         bad = int(np.flatnonzero(~np.isfinite(t_raw))[0])
         raise InputError(source, "time is not a finite number", bad + 2)
     t_us = np.rint(t_raw * time_scale).astype(np.int64)
-    rate = data[:, 1:4] * factor
-    finite = np.isfinite(rate).all(axis=1)
+    rate = np.full((data.shape[0], 3), np.nan)
+    rate[:, have] = data[:, 1:1 + k_rate] * factor
+    # a column with no number in it is an axis that is not there (the recorder writes one empty)
+    axes = tuple(a for a in have if np.isfinite(rate[:, a]).any())
+    if not axes:
+        raise InputError(source, f"no gyro data: {', '.join(header[i].strip() for i in rate_idx)} "
+                                 "hold no numbers")
+    finite = np.isfinite(rate[:, list(axes)]).all(axis=1)
     if strict and not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
-        col = header[rate_idx[int(np.flatnonzero(~np.isfinite(rate[bad]))[0])]].strip()
+        col = header[rate_map[axes[int(np.flatnonzero(~np.isfinite(rate[bad, list(axes)]))[0])]]].strip()
         raise InputError(source, f"{col} is not finite (NaN or inf)", bad + 2)
-    cols = {name: data[:, 4 + k] for k, name in enumerate(extra)}
+    cols = {name: data[:, 1 + k_rate + k] for k, name in enumerate(extra)}
     temp = cols.get("temp_c")
     seq = cols["seq"].astype(np.int64) if "seq" in cols else None
     flags = cols["flags"].astype(np.uint32) if "flags" in cols else None
-    block = SampleBlock.build(t_us, rate, temp, seq, flags)
+    block = SampleBlock.build(t_us, rate, temp, seq, flags, axes=axes)
     accel = None
     if accel_unit is not None:
         accel = np.column_stack([cols[f"accel_{a}"] for a in "xyz"]) * ACCEL_UNITS[accel_unit]
@@ -198,18 +218,24 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
         raise InputError(source, str(e)) from None
     if not math.isfinite(rate_hz):
         raise InputError(source, "cannot measure the sample rate from the time column")
-    names = tuple(header[i].strip() for i in rate_idx)
-    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]), accel)
+    names = tuple(header[rate_map[a]].strip() if a in axes else "" for a in ALL_AXES)
+    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]), accel, axes)
 
 
-def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps") -> None:
-    """Write samples as a CSV log (``t_us``, three gyro columns in ``unit``, ``temp_c``)."""
+def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps",
+                  axes: tuple[int, ...] | None = None) -> None:
+    """Write samples as a CSV log (``t_us``, a gyro column in ``unit`` per axis, ``temp_c``).
+    ``axes``: the axes to write (default: those holding any finite rate); the others get
+    no column."""
     if unit not in RATE_UNITS:
         raise ValueError(f"unit must be one of {sorted(RATE_UNITS)}")
-    rate = samples.rate_rad_s / RATE_UNITS[unit]
-    header = f"t_us,gx_{unit},gy_{unit},gz_{unit},temp_c"
+    if axes is None:
+        axes = tuple(a for a in ALL_AXES if np.isfinite(samples.rate_rad_s[:, a]).any()) or ALL_AXES
+    cols_axes = list(axes)
+    rate = samples.rate_rad_s[:, cols_axes] / RATE_UNITS[unit]
+    header = ",".join(["t_us", *(f"g{AXES[a]}_{unit}" for a in cols_axes), "temp_c"])
     cols = np.column_stack([samples.t_us.astype(np.float64), rate, samples.temp_c])
     opener = gzip.open if str(path).endswith(".gz") else open
     with opener(path, "wt", encoding="utf-8", newline="") as f:
         np.savetxt(f, cols, delimiter=",", header=header, comments="",
-                   fmt=["%d", "%.9g", "%.9g", "%.9g", "%.4f"])
+                   fmt=["%d", *(["%.9g"] * len(cols_axes)), "%.4f"])

@@ -26,9 +26,14 @@ DataFlash ``.BIN`` :mod:`gyrod.replay.dataflash`: ``IMU`` (preferred) or ``GYR``
                    temperature (IMU); accelerometer ``IMU`` / ``ACC``
 =================  ==========================================================================
 
-Axes: every reader today delivers three axes; :attr:`GyroLog.axes` says which of them hold
-data (an axis NaN throughout is absent), so that a later axis subset (one or two gyros)
-fits without changing the record.
+Axes: a log may hold any non-empty subset of x, y, z (a CSV with ``gz_dps`` only; a board
+with one or two gyros).  The record keeps three columns, an absent axis NaN throughout; which
+axes are present is said explicitly: :attr:`GyroLog.axes` (names), :attr:`LogBlocks.axes`
+(indices, what the daemon hands the pipeline).  An axis is present when the log has it and it
+holds at least one finite rate (a CSV column empty throughout is absent; tlog blocks are
+streamed, so a tlog's axes are those selected).  :attr:`LogSelect.axes` (``--axes x``,
+``--axes xz``) uses only the axes named, for logs whose messages always carry three (tlog,
+ULog, DataFlash) as for CSV; naming an axis the log does not have is an :class:`InputError`.
 """
 
 from __future__ import annotations
@@ -44,7 +49,16 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.errors import InputError
-from gyrod.samples import AXES, DEG_PER_RAD, SampleBlock, SampleFlag, median_rate_hz
+from gyrod.samples import (
+    ALL_AXES,
+    AXES,
+    DEG_PER_RAD,
+    SampleBlock,
+    SampleFlag,
+    axes_name,
+    check_axes,
+    median_rate_hz,
+)
 
 from .binstream import TruncationPolicy
 from .sniff import LogKind, sniff
@@ -81,6 +95,8 @@ class LogSelect:
     ``system_id``, ``component_id``  tlog only: the sender (None = any).
     ``raw_units``, ``counts_to_rad_s``  tlog RAW_IMU only (ArduPilot sends mrad/s).
     ``truncated`` what to do with a ULog or DataFlash log cut inside a record.
+    ``axes``      the gyro axes to use (ascending indices, e.g. (0,) = x); None: every axis
+                  the log has.  Naming an axis the log lacks is an InputError.
     """
 
     message: str | None = None
@@ -90,9 +106,15 @@ class LogSelect:
     raw_units: RawUnits = RawUnits.MRAD_S
     counts_to_rad_s: float | None = None
     truncated: TruncationPolicy = TruncationPolicy.ERROR
+    axes: tuple[int, ...] | None = None
 
     def check(self, kind: LogKind, source: str) -> None:
         """InputError for a choice that does not apply to a log of ``kind``."""
+        if self.axes is not None:
+            try:
+                check_axes(self.axes)
+            except ValueError as e:
+                raise InputError(source, str(e)) from None
         if kind is LogKind.CSV:
             if self.message is not None or self.instance != 0:
                 raise InputError(source, "a CSV log holds one gyro stream: no message or instance to choose")
@@ -124,8 +146,10 @@ class GyroLog:
                        ``RAW_IMU id 0 (mrad/s)``, ``gx_dps,gy_dps,gz_dps``.
     ``samples``        the samples in file order (out-of-order ones removed, see ``notes``).
     ``rate_hz``        median sample rate.
-    ``axes``           the axes holding any finite rate (a subset of ``x y z``).
-    ``rate_columns``   each axis's name in the log, for messages.
+    ``axes``           the axes present (names, a non-empty subset of ``x y z``): selected
+                       (:attr:`LogSelect.axes`) and holding any finite rate; the others are
+                       NaN throughout.
+    ``rate_columns``   each axis's name in the log, for messages (``""`` for an absent axis).
     ``accel``          the accelerometer, when the log has one and it was asked for.
     ``accel_note``     where the accelerometer came from, or why there is none.
     ``counters``       the reader's counts (messages, corrupt frames, dropouts...).
@@ -151,8 +175,16 @@ class GyroLog:
             return "", index + 2
         return f" at sample {index}", None
 
+    @property
+    def axis_indices(self) -> tuple[int, ...]:
+        """:attr:`axes` as indices (0 = x)."""
+        return tuple(AXES.index(a) for a in self.axes)
+
     def axis_rad_s(self, axis: int) -> npt.NDArray[np.float64]:
-        """One axis's rate in rad/s; :class:`InputError` at its first NaN or inf."""
+        """One axis's rate in rad/s; :class:`InputError` for an axis the log does not have,
+        or at its first NaN or inf."""
+        if AXES[axis] not in self.axes:
+            raise InputError(self.source, f"no {AXES[axis]} gyro (the log's gyro axes: {', '.join(self.axes)})")
         col = self.samples.rate_rad_s[:, axis]
         finite = np.isfinite(col)
         if not finite.all():
@@ -176,6 +208,21 @@ def _tlog_source(sel: LogSelect) -> dict[str, Any]:
             "raw_units": RawImuUnits(sel.raw_units.value), "counts_to_rad_s": sel.counts_to_rad_s}
 
 
+def _select_axes(block: SampleBlock, sel: LogSelect, source: str, stream: str) -> tuple[SampleBlock, tuple[int, ...]]:
+    """The block with only the present axes (selected, and holding a finite rate) and those
+    axes; InputError for a selected axis with no data, or for no gyro data at all."""
+    have = tuple(a for a in ALL_AXES if np.isfinite(block.rate_rad_s[:, a]).any())
+    if sel.axes is not None:
+        missing = [AXES[a] for a in sel.axes if a not in have]
+        if missing:
+            has = f"it has {axes_name(have)}" if have else "it has no finite gyro rate"
+            raise InputError(source, f"no {' or '.join(missing)} gyro data in {stream} ({has})")
+        have = check_axes(sel.axes)
+    if not have:
+        raise InputError(source, f"no gyro data in {stream}: every rate is NaN or inf")
+    return block.with_axes(have), have
+
+
 def _tlog_reader(path: Path, sel: LogSelect, block_size: int, collect_accel: bool) -> Any:
     from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415 (pymavlink only for tlogs)
     from gyrod.errors import ConfigError  # noqa: PLC0415
@@ -189,7 +236,7 @@ def _tlog_reader(path: Path, sel: LogSelect, block_size: int, collect_accel: boo
         src = choose_source(scan_tlog(path), str(path), message, **_tlog_source(sel))
     except ConfigError as e:
         raise InputError(str(path), str(e)) from None
-    return TlogReader(path, src, block_size, collect_accel)
+    return TlogReader(path, dataclasses.replace(src, axes=sel.axes or ALL_AXES), block_size, collect_accel)
 
 
 def _stream_name(kind: LogKind, reader_info: str, inst: int) -> str:
@@ -246,7 +293,7 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
         from .csvlog import load_csv_log  # noqa: PLC0415
 
         c = load_csv_log(p, strict=False)
-        block, stream, names = c.samples, ",".join(c.rate_columns), c.rate_columns
+        block, stream, names = c.samples, ",".join(n for n in c.rate_columns if n), c.rate_columns
         counters = {"rows": len(block)}
         if c.accel_m_s2 is not None:
             accel_t, accel, accel_stream = c.samples.t_us, c.accel_m_s2, "accelerometer columns"
@@ -304,7 +351,9 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
     gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
     if gaps:
         notes.append(f"{gaps} gap{'s' if gaps > 1 else ''} in the sample times (analysed as if contiguous)")
-    axes = tuple(a for i, a in enumerate(AXES) if np.isfinite(block.rate_rad_s[:, i]).any())
+    block, present = _select_axes(block, sel, source, stream)
+    axes = tuple(AXES[a] for a in present)
+    names = tuple(n if a in present else "" for a, n in enumerate(names))  # type: ignore[assignment]
     acc = None
     accel_note = ""
     if with_accel:
@@ -317,14 +366,30 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
                    acc, accel_note, counters, tuple(notes))
 
 
+class LogBlocks(Iterator[SampleBlock]):
+    """The blocks of a log (an iterator) and ``axes``, the gyro axes they carry (ascending
+    indices; the other columns NaN throughout): what a replay hands the pipeline."""
+
+    def __init__(self, blocks: Iterator[SampleBlock], axes: tuple[int, ...]) -> None:
+        self._blocks = blocks
+        self.axes = axes
+
+    def __iter__(self) -> LogBlocks:
+        return self
+
+    def __next__(self) -> SampleBlock:
+        return next(self._blocks)
+
+
 def open_blocks(path: str | Path, select: LogSelect | None = None,
-                block_size: int = DEFAULT_BLOCK_SIZE) -> Iterator[SampleBlock]:
+                block_size: int = DEFAULT_BLOCK_SIZE) -> LogBlocks:
     """The gyro samples of a log as blocks of at most ``block_size``, in file order, as a
     replay delivers them (out-of-order and non-finite samples kept, flagged, for the
-    daemon to count and drop).
+    daemon to count and drop), with the axes they carry (:class:`LogBlocks`).
 
     The file is checked when this is called: :class:`InputError` for a missing file, one
-    that is no log, is cut short (policy ``ERROR``) or holds no gyro data, before any block.
+    that is no log, is cut short (policy ``ERROR``), holds no gyro data or lacks an axis
+    ``select`` names, before any block.
     """
     sel = select or LogSelect()
     source = str(path)
@@ -333,7 +398,7 @@ def open_blocks(path: str | Path, select: LogSelect | None = None,
     sel.check(kind, source)
     step = max(1, int(block_size))
     if kind is LogKind.TLOG:
-        return iter(_tlog_reader(p, sel, step, False))
+        return LogBlocks(iter(_tlog_reader(p, sel, step, False)), sel.axes or ALL_AXES)
     if kind is LogKind.CSV:
         from .csvlog import load_csv_log  # noqa: PLC0415
 
@@ -346,13 +411,18 @@ def open_blocks(path: str | Path, select: LogSelect | None = None,
         from .dataflash import load_dataflash  # noqa: PLC0415
 
         block = load_dataflash(p, sel.message, sel.instance, sel.truncated).samples
-    return (block.slice(i, i + step) for i in range(0, len(block), step))
+    block, axes = _select_axes(block, sel, source, "the log")
+    return LogBlocks((block.slice(i, i + step) for i in range(0, len(block), step)), axes)
 
 
 def load_noise_dps(path: str | Path, select: LogSelect | None = None) -> tuple[npt.NDArray[np.float64], float, str]:
     """What ``gyrod evaluate --noise`` needs: the (n, 3) gyro record in deg/s, its sample
-    rate in Hz and the source name.  Every axis must be finite throughout
-    (:class:`InputError` naming the first bad sample otherwise)."""
+    rate in Hz and the source name.  An axis the log does not have (or ``select.axes`` leaves
+    out) is NaN throughout; every present axis must be finite throughout (:class:`InputError`
+    naming the first bad sample otherwise).  Which axes are present: the columns that are
+    finite (``np.isfinite(rate).all(axis=0)``), or :func:`load_log`'s ``axes``."""
     log = load_log(path, select)
-    rate = np.column_stack([log.axis_dps(i) for i in range(3)])
+    rate = np.full((len(log.samples), 3), np.nan)
+    for a in log.axis_indices:
+        rate[:, a] = log.axis_dps(a)
     return rate, log.rate_hz, log.source
