@@ -18,11 +18,19 @@ the old maximum, possibly hours later.  After ``CLOCK_RESTART_RUN`` consecutive 
 whose sequence advanced but whose time did not, the driver starts a fresh decoder
 (``clock_restarts``; a partial frame held at that moment is counted as truncated), and
 the pipeline re-anchors its time (``time_resets``).
+
+Axes: the board's first frame says which gyros it carries (the decoder's ``axes``); with
+``axes=`` the driver uses only those of them (a requested channel the board has not fitted is
+logged once and left out; none left is a :class:`~gyrod.errors.DeviceError`).  :attr:`axes` is
+known from the first samples on and stays for the life of the driver: the blocks carry only
+those axes, and should a later board (after a replug) lack one of them, that axis is NaN and
+flagged ``NOT_FINITE`` (a counted defect, logged once).
 """
 
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import select
 from collections.abc import Sequence
@@ -44,7 +52,9 @@ from gyrod.drivers.adxrs300 import (
     WireFormat,
 )
 from gyrod.errors import DeviceError
-from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.samples import SampleBlock, SampleFlag, axes_name, check_axes
+
+log = logging.getLogger("gyrod.serial")
 
 #: consecutive time-not-advancing samples (sequence advancing) taken as a clock restart;
 #: the pipeline's ``reset_after`` default is the same
@@ -98,9 +108,12 @@ class SerialDriver:
         *,
         temp_model: TempModel = DEFAULT_TEMP_MODEL,
         source: ByteSource | None = None,
+        axes: tuple[int, ...] | None = None,
     ) -> None:
         if baud <= 0:
             raise ValueError(f"baud must be > 0, got {baud}")
+        self.want_axes = None if axes is None else check_axes(axes)
+        self._axes: tuple[int, ...] | None = None  # learnt from the first frames
         self.port_path = port_path
         self.wire_format = WireFormat(wire_format)
         self.baud = baud
@@ -117,10 +130,38 @@ class SerialDriver:
         self._ooo_run = 0
         self._injected = source
         self._port: serial.Serial | None = None
+        self._said_fitted = False
 
     @property
     def is_open(self) -> bool:
         return self._injected is not None or self._port is not None
+
+    @property
+    def axes(self) -> tuple[int, ...] | None:
+        """The gyro axes delivered: the board's fitted channels (of the first frame), those of
+        ``axes=`` only when given; None before the first frame."""
+        return self._axes
+
+    def _learn_axes(self) -> None:
+        """Take the axes from the decoder's first frame (once per driver); a later decoder
+        (a replug) that reports others is logged once."""
+        fitted = self._decoder.axes
+        if fitted is None:
+            return
+        if self._axes is None:
+            use = fitted if self.want_axes is None else tuple(a for a in self.want_axes if a in fitted)
+            if not use:
+                raise DeviceError(f"{self.port_path}: the board has no gyro for axes "
+                                  f"{axes_name(self.want_axes or ())} (its fitted channels: {axes_name(fitted)})")
+            if self.want_axes is not None and use != self.want_axes:
+                log.warning("%s: the board has no gyro for %s (fitted: %s): using %s", self.port_path,
+                            axes_name(tuple(a for a in self.want_axes if a not in fitted)), axes_name(fitted),
+                            axes_name(use))
+            self._axes = use
+        elif any(a not in fitted for a in self._axes) and not self._said_fitted:
+            self._said_fitted = True
+            log.warning("%s: the board now fits %s, the stream has %s: the missing axes are counted as not "
+                        "finite", self.port_path, axes_name(fitted), axes_name(self._axes))
 
     @property
     def counters(self) -> DecoderCounters:
@@ -181,9 +222,16 @@ class SerialDriver:
         return data
 
     def _continue(self, block: SampleBlock) -> SampleBlock:
-        """Shift a fresh decoder's numbering (after a reopen) to continue the stream's."""
+        """Shift a fresh decoder's numbering (after a reopen) to continue the stream's; keep
+        only the driver's axes."""
         if not len(block):
             return block
+        decoded = self._decoder.axes
+        if decoded != self._axes:  # the first frames, a requested subset, or another board
+            self._learn_axes()
+            assert self._axes is not None
+            if decoded != self._axes:
+                block = block.with_axes(self._axes)
         if self._reanchor:
             self._reanchor = False
             assert self._last_seq is not None and self._last_t is not None

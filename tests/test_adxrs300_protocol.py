@@ -295,7 +295,8 @@ GOLDEN_CASES = sorted(p.stem for p in GOLDEN.glob("*.json"))
 
 
 def test_golden_set_is_complete() -> None:
-    cases = {"good", "bad_crc", "torn", "junk_prefix", "eof_mid_frame", "seq_gap", "time_wrap"}
+    cases = {"good", "bad_crc", "torn", "junk_prefix", "eof_mid_frame", "seq_gap", "time_wrap",
+             "one_gyro", "two_gyro", "fitted_mismatch"}
     assert set(GOLDEN_CASES) == {f"{f}_{c}" for f in ("binary", "ascii") for c in cases}
 
 
@@ -308,18 +309,24 @@ def test_golden(stem: str, chunk: int) -> None:
     d = StreamDecoder(WireFormat(exp["format"]))
     step = chunk or len(data)
     block = SampleBlock.concat([d.feed(data[k : k + step]) for k in range(0, len(data), step)])
-    assert d.finish().as_dict() == exp["counters"]
+    # the three-gyro files predate the axes_mismatch counter (and must not change): 0 there
+    assert d.finish().as_dict() == {"axes_mismatch": 0, **exp["counters"]}
+    assert d.axes == tuple(exp.get("axes", (0, 1, 2)))
     s = exp["samples"]
     assert block.seq.tolist() == s["seq"]
     assert block.t_us.tolist() == s["t_us"]
     assert block.flags.tolist() == s["flags"]
-    np.testing.assert_allclose(block.rate_rad_s, np.array(s["rate_rad_s"]).reshape(-1, 3), atol=1e-12, rtol=0)
+    # null = a channel that is not fitted (NaN, never a number)
+    want = np.array(s["rate_rad_s"], dtype=np.float64).reshape(-1, 3)
+    assert (np.isnan(block.rate_rad_s) == np.isnan(want)).all()
+    np.testing.assert_allclose(block.rate_rad_s, want, atol=1e-12, rtol=0)
     np.testing.assert_allclose(block.temp_c, s["temp_c"], atol=1e-9, rtol=0)
     # and the counts on the wire are the ones the JSON names
     parse = parse_binary if exp["format"] == "binary" else parse_ascii
     frames = parse(data)[0]
     assert frames["counts"].tolist() == s["counts"]
     assert frames["temp"].tolist() == s["temp_count"]
+    assert frames["absent"].tolist() == s.get("absent", [0] * len(s["seq"]))
 
 
 # ----------------------------------------------------------------------------- properties
@@ -492,7 +499,8 @@ def test_long_random_run_never_raises_and_counts_exactly() -> None:
         k = np.searchsorted(good, cand, side="right") - 1
         inside = (k >= 0) & (cand > good[np.maximum(k, 0)]) & (cand < good[np.maximum(k, 0)] + 20)
         examined = cand[~inside & ~np.isin(cand, good)]
-        header_ok = (a[examined + 2] == 1) & (a[examined + 3] == 14)
+        # rate-sample types: 0x01 with a not-fitted channel mask 0..6 in bits 4-6
+        header_ok = np.isin(a[examined + 2], [0x01 | (m << 4) for m in range(7)]) & (a[examined + 3] == 14)
         assert c.bad_header == int((~header_ok).sum())
         assert c.crc_errors == int(header_ok.sum())
         # the previous batch's zero tail is junk before this batch's first frame
@@ -506,7 +514,8 @@ def test_long_random_run_never_raises_and_counts_exactly() -> None:
 
 def test_long_random_ascii_run_never_raises() -> None:
     rng = np.random.default_rng(77)
-    rx = re.compile(rb"\$(GYR,\d{1,5},\d{1,10},\d{1,5},\d{1,5},\d{1,5},\d{1,5})\*([0-9A-Fa-f]{2})\r\n")
+    # a gyro field may be empty (a channel that is not fitted)
+    rx = re.compile(rb"\$(GYR,\d{1,5},\d{1,10},\d{0,5},\d{0,5},\d{0,5},\d{1,5})\*([0-9A-Fa-f]{2})\r\n")
     parts: list[bytes] = []
     expect: list[int] = []
     s = 0

@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from gyrod.drivers.adxrs300.adc import DEFAULT_ADC_MODEL, DEFAULT_TEMP_MODEL, AdcModel, TempModel
 from gyrod.drivers.adxrs300.parsers import DecoderCounters, parse_ascii, parse_binary
-from gyrod.drivers.adxrs300.protocol import FRAME_LEN, MAX_ASCII_LINE, SEQ_MOD, TIME_MOD
+from gyrod.drivers.adxrs300.protocol import FRAME_LEN, MAX_ASCII_LINE, SEQ_MOD, TIME_MOD, fitted_axes
 from gyrod.samples import RAD_PER_DEG, SampleBlock, SampleFlag
 
 # ----------------------------------------------------------------------------- stream decoder
@@ -42,6 +42,8 @@ _GAP = int(SampleFlag.GAP_BEFORE)
 _DUP = int(SampleFlag.DUPLICATE)
 _OOO = int(SampleFlag.OUT_OF_ORDER)
 _TEMP_VALID = np.uint32(SampleFlag.TEMP_VALID)
+_NOT_FINITE = np.uint32(SampleFlag.NOT_FINITE)
+_CHANNEL_BITS = np.array([1, 2, 4], np.uint8)  # not-fitted mask bit of x, y, z
 _SAT_BITS = np.array([int(SampleFlag.saturated(axis)) for axis in range(3)], np.uint32)
 _INT64_MIN = np.iinfo(np.int64).min
 #: Blocks of at most this many frames are unwrapped and flagged in plain Python.
@@ -63,6 +65,11 @@ class StreamDecoder:
     * ``SATURATED_<axis>`` per :meth:`AdcModel.saturated` (the rate is still converted).
 
     Rates are rad/s, temperatures deg C (``TEMP_VALID`` set).  Never raises on content.
+
+    Fitted channels: the first frame says which gyros the board carries (:attr:`axes`); a
+    channel that is not fitted is NaN in every sample and never flagged (no defect).  A later
+    frame that says otherwise is counted (``axes_mismatch``): a channel of the board it lacks
+    is NaN and flagged ``NOT_FINITE``, a channel the board does not have is ignored (NaN).
     """
 
     def __init__(
@@ -91,6 +98,13 @@ class StreamDecoder:
         self._max_seq = 0  # highest unwrapped seq so far
         self._last_t: int | None = None  # unwrapped time of the previous frame
         self._max_t = 0  # latest time of an accepted (not rejected) sample
+        self._board_absent: int | None = None  # not-fitted mask of the first frame (the board's)
+        self._axes: tuple[int, ...] | None = None
+
+    @property
+    def axes(self) -> tuple[int, ...] | None:
+        """The board's fitted channels (indices 0..2), from the first frame; None before it."""
+        return self._axes
 
     @property
     def counters(self) -> DecoderCounters:
@@ -149,6 +163,12 @@ class StreamDecoder:
         counts = frames["counts"]
         rate = counts * self._scale + self._offset
         sat = (counts <= self._lo) | (counts >= self._hi) | (np.abs(rate) > self._max_rad_s)
+        absent = frames["absent"]
+        if self._board_absent is None:
+            self._board_absent = int(absent[0])
+            self._axes = fitted_axes(self._board_absent)
+        if self._board_absent or absent.any():  # a board with fewer gyros, or a frame unlike the board
+            self._unfitted(absent, rate, sat, flags)
         sat_bits = (sat * _SAT_BITS).sum(axis=1, dtype=np.uint32)
         flags |= sat_bits
         self._counters.saturated += int(np.count_nonzero(sat_bits))
@@ -157,6 +177,20 @@ class StreamDecoder:
         # (SampleBlock.build would scan for NaN); every sample carries a measured temperature
         flags |= _TEMP_VALID
         return SampleBlock(np.asarray(t_us, np.int64), rate, temp_c, np.asarray(seq, np.int64), flags)
+
+    def _unfitted(self, absent: npt.NDArray[np.uint8], rate: npt.NDArray[np.float64], sat: npt.NDArray[np.bool_],
+                  flags: npt.NDArray[np.uint32]) -> None:
+        """In place: NaN (and no saturation) where a channel is not fitted or the board has no
+        such channel; ``NOT_FINITE`` and ``axes_mismatch`` for frames unlike the board."""
+        board = self._board_absent or 0
+        off = ((absent | board)[:, None] & _CHANNEL_BITS) != 0  # not in this frame, or not on the board
+        rate[off] = np.nan
+        sat[off] = False
+        unlike = absent != board
+        if unlike.any():
+            self._counters.axes_mismatch += int(np.count_nonzero(unlike))
+            lost = ((absent & ~np.uint8(board))[:, None] & _CHANNEL_BITS) != 0  # a board channel missing
+            flags[lost.any(axis=1)] |= _NOT_FINITE
 
     def _order_small(self, raw_seq: list[int], raw_t: list[int]) -> tuple[list[int], list[int], npt.NDArray[np.uint32]]:
         """Unwrap and flag sample by sample (cheaper than numpy for a few frames)."""

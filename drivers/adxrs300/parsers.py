@@ -19,10 +19,11 @@ from gyrod.drivers.adxrs300.protocol import (
     CRC_INIT,
     FRAME_DTYPE,
     FRAME_LEN,
-    FRAME_TYPE_SAMPLE,
     MAX_ASCII_LINE,
+    NOT_FITTED_SHIFT,
     PAYLOAD_LEN,
     RAW_FRAME_DTYPE,
+    SAMPLE_TYPES,
     SEQ_MOD,
     SYNC,
     TIME_MOD,
@@ -32,7 +33,11 @@ from gyrod.drivers.adxrs300.protocol import (
 
 #: Buffers longer than this are parsed by :func:`parse_binary_vectorized`.
 _VECTOR_MIN_BYTES = 4096
-_ASCII_RE = re.compile(rb"\$(GYR,(\d{1,5}),(\d{1,10}),(\d{1,5}),(\d{1,5}),(\d{1,5}),(\d{1,5}))\*([0-9A-Fa-f]{2})\r\n")
+#: an empty x, y or z field is a channel that is not fitted
+_ASCII_RE = re.compile(rb"\$(GYR,(\d{1,5}),(\d{1,10}),(\d{0,5}),(\d{0,5}),(\d{0,5}),(\d{1,5}))\*([0-9A-Fa-f]{2})\r\n")
+#: type byte -> valid rate-sample type (a lookup table for the vectorised parser)
+_TYPE_OK = np.zeros(256, bool)
+_TYPE_OK[list(SAMPLE_TYPES)] = True
 
 
 # ----------------------------------------------------------------------------- counters
@@ -57,6 +62,9 @@ class DecoderCounters:
     out_of_order      samples whose sequence advanced but time did not (flag OUT_OF_ORDER)
     saturated         samples with at least one SATURATED_<axis> flag
     truncated_at_eof  a partial frame left over when finish() was called (0 or 1 per finish)
+    axes_mismatch     frames whose fitted channels differ from the first frame's (the
+                      board's): a channel the board has and the frame lacks is NaN, flagged
+                      NOT_FINITE; a channel the board does not have is ignored
     """
 
     frames: int = 0
@@ -73,6 +81,7 @@ class DecoderCounters:
     out_of_order: int = 0
     saturated: int = 0
     truncated_at_eof: int = 0
+    axes_mismatch: int = 0
 
     def add(self, other: DecoderCounters) -> None:
         """Add every count of ``other`` into this one."""
@@ -101,11 +110,13 @@ def parse_binary(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.v
     and parses it again with what follows.  ``in_sync`` says whether the byte just before
     ``buf`` ended a good frame (False: junk preceded, so the first frame is a resync).
 
-    Semantics are those of a byte scanner: find ``A5 5A``; a wrong type/length byte is a
-    ``bad_header`` and a wrong CRC a ``crc_error``, and both resume the search one byte after
-    that sync; a good frame is taken whole, and syncs inside it are never looked at.
-    Decisions use only bytes already present, so parsing a stream whole or in pieces gives
-    the same frames and counts.  Never raises on content.
+    Semantics are those of a byte scanner: find ``A5 5A``; a type byte that is no rate sample
+    (:data:`~gyrod.drivers.adxrs300.protocol.SAMPLE_TYPES`: 0x01 with a not-fitted mask in
+    bits 4-6, at least one channel fitted) or a wrong length byte is a ``bad_header`` and a
+    wrong CRC a ``crc_error``, and both resume the search one byte after that sync; a good
+    frame is taken whole, and syncs inside it are never looked at.  Decisions use only bytes
+    already present, so parsing a stream whole or in pieces gives the same frames and counts.
+    Never raises on content.
     """
     if len(buf) > _VECTOR_MIN_BYTES:
         return parse_binary_vectorized(buf, in_sync=in_sync)
@@ -131,7 +142,7 @@ def parse_binary_scan(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray
         if i + 4 > n:
             stop = i
             break
-        if data[i + 2] != FRAME_TYPE_SAMPLE or data[i + 3] != PAYLOAD_LEN:
+        if data[i + 2] not in SAMPLE_TYPES or data[i + 3] != PAYLOAD_LEN:
             bad_header += 1
             pos = i + 1
             continue
@@ -182,6 +193,7 @@ def _fill_frames(frames: npt.NDArray[np.void], offsets: npt.NDArray[np.int64], r
     frames["t_us"] = raw["t_us"]
     frames["counts"] = raw["counts"]
     frames["temp"] = raw["temp"]
+    frames["absent"] = raw["type"] >> NOT_FITTED_SHIFT
 
 
 def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.void], int, DecoderCounters]:
@@ -199,7 +211,7 @@ def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.N
     complete = cand + FRAME_LEN <= n
     head_ok = np.zeros(cand.shape[0], bool)
     hv = cand[head_vis]
-    head_ok[head_vis] = (a[hv + 2] == FRAME_TYPE_SAMPLE) & (a[hv + 3] == PAYLOAD_LEN)
+    head_ok[head_vis] = _TYPE_OK[a[hv + 2]] & (a[hv + 3] == PAYLOAD_LEN)
     check = np.flatnonzero(head_ok & complete)
     valid = np.zeros(cand.shape[0], bool)
     if check.size:
@@ -262,12 +274,14 @@ def parse_ascii(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.vo
     is not a valid record, is ``malformed``; a valid record with a wrong checksum is a
     ``checksum_error``; a ``$`` with neither within :data:`MAX_ASCII_LINE` bytes is an
     ``overlong_line``.  All three resume the search one byte after that ``$``.  Numbers out
-    of range (seq > 65535, t_us >= 2**32, counts > 65535) make a record malformed.
+    of range (seq > 65535, t_us >= 2**32, counts > 65535) make a record malformed.  An empty
+    x, y or z field is a channel that is not fitted (count 0, its ``absent`` bit set); all
+    three empty is malformed.
     """
     data = bytes(buf)
     counters = DecoderCounters()
     n = len(data)
-    rows: list[tuple[int, int, int, int, int, int, int, int]] = []
+    rows: list[tuple[int, int, int, int, int, int, int, int, int]] = []
     pos = 0
     good_bytes = 0
     last_end = 0 if in_sync else -1
@@ -282,14 +296,15 @@ def parse_ascii(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.vo
         if m is not None:
             body, s, t, x, y, z, tc, hh = m.groups()
             seq, t_us = int(s), int(t)
-            cx, cy, cz, ct = int(x), int(y), int(z), int(tc)
-            if seq >= SEQ_MOD or t_us >= TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF:
+            absent = (not x) | ((not y) << 1) | ((not z) << 2)
+            cx, cy, cz, ct = int(x or 0), int(y or 0), int(z or 0), int(tc)
+            if seq >= SEQ_MOD or t_us >= TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF or absent == 7:
                 counters.malformed += 1
             elif int(hh, 16) != nmea_checksum(body):
                 counters.checksum_errors += 1
             else:
                 end = m.end()
-                rows.append((i, end, seq, t_us, cx, cy, cz, ct))
+                rows.append((i, end, seq, t_us, cx, cy, cz, ct, absent))
                 if i != last_end:
                     counters.resyncs += 1
                 last_end = end
@@ -318,6 +333,7 @@ def parse_ascii(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.vo
         frames["t_us"] = arr[:, 3]
         frames["counts"] = arr[:, 4:7]
         frames["temp"] = arr[:, 7]
+        frames["absent"] = arr[:, 8]
     counters.frames = len(rows)
     counters.junk_bytes = consumed - good_bytes
     return frames, consumed, counters

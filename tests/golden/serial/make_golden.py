@@ -8,6 +8,12 @@ expected values are written out here from what each case was built to contain, a
 rates and temperatures from the documented ADC equations (docs/serial-protocol.md) -- not
 by running the decoder -- so a change in the decoder's numbers or counts shows as a failing
 test, and a deliberate change means editing this script and regenerating.
+
+Boards with fewer gyros (``one_gyro``, ``two_gyro``, ``fitted_mismatch``): a channel that is not
+fitted is ``null`` in ``rate_rad_s`` and its count 0 on the wire; ``absent`` lists each frame's
+not-fitted mask (bit 0 x, 1 y, 2 z), ``axes`` the board's fitted channels.  The three-gyro cases
+are written exactly as before this key existed (no ``absent``, no ``axes``, no
+``axes_mismatch`` counter), so their files do not change.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ HERE = Path(__file__).resolve().parent
 # Datasheet model, written out (docs/serial-protocol.md, "ADC model").
 BITS, VREF_V, NULL_V, SENS_V_PER_DPS, RANGE_DPS = 12, 5.0, 2.5, 0.005, 300.0
 TEMP_V_25C, TEMP_V_PER_K = 2.50, 0.0084
-TEMP_VALID, GAP_BEFORE = 1 << 7, 1 << 4
+TEMP_VALID, GAP_BEFORE, NOT_FINITE = 1 << 7, 1 << 4, 1 << 3
 
 
 def rate_rad_s(count: int) -> float:
@@ -39,8 +45,12 @@ def temp_c(count: int) -> float:
 class Frame:
     seq: int  # unwrapped
     t_us: int  # unwrapped
-    counts: tuple[int, int, int]
+    counts: tuple[int | None, int | None, int | None]  # None: channel not fitted
     temp: int
+
+    @property
+    def absent(self) -> int:
+        return sum(1 << a for a, c in enumerate(self.counts) if c is None)
 
     def encode(self, fmt: str) -> bytes:
         enc = encode_binary if fmt == "binary" else encode_ascii
@@ -55,6 +65,7 @@ class Case:
     good: list[Frame]  # frames gyrod must decode, in order
     counters: dict[str, int]
     gap_before: set[int] = field(default_factory=set)  # indexes into good
+    board: tuple[int, ...] = (0, 1, 2)  # the board's fitted channels (the first frame's)
 
 
 def frames(seqs: list[int], times: list[int]) -> list[Frame]:
@@ -167,26 +178,58 @@ def cases(fmt: str) -> list[Case]:
             zero_counters(frames=6),
         )
     )
+
+    def fitted(fs: list[Frame], axes: tuple[int, ...]) -> list[Frame]:
+        out = []
+        for f in fs:
+            x, y, z = (c if a in axes else None for a, c in enumerate(f.counts))
+            out.append(Frame(f.seq, f.t_us, (x, y, z), f.temp))
+        return out
+
+    one = fitted(base, (0,))
+    out.append(Case("one_gyro", "eight frames of a board with one gyro (x): y and z not fitted",
+                    b"".join(f.encode(fmt) for f in one), one, zero_counters(frames=8, axes_mismatch=0), board=(0,)))
+    two = fitted(base, (0, 2))
+    out.append(Case("two_gyro", "eight frames of a board with two gyros (x, z): y not fitted",
+                    b"".join(f.encode(fmt) for f in two), two, zero_counters(frames=8, axes_mismatch=0), board=(0, 2)))
+    mix = two[:3] + fitted(base[3:4], (0,)) + two[4:6] + base[6:7] + two[7:]
+    out.append(Case("fitted_mismatch", "an x, z board whose frame 4 says z is not fitted (z lost: NaN, "
+                    "NOT_FINITE) and whose frame 7 says y is (y ignored: the board has none)",
+                    b"".join(f.encode(fmt) for f in mix), mix, zero_counters(frames=8, axes_mismatch=2),
+                    board=(0, 2)))
     return out
 
 
 def expected(case: Case, fmt: str) -> dict[str, object]:
-    return {
+    def rate(f: Frame, a: int) -> float | None:
+        c = f.counts[a]
+        return None if c is None or a not in case.board else rate_rad_s(c)
+
+    def flags(k: int, f: Frame) -> int:
+        lost = any(f.counts[a] is None for a in case.board)  # a channel of the board missing
+        return TEMP_VALID | (GAP_BEFORE if k in case.gap_before else 0) | (NOT_FINITE if lost else 0)
+
+    samples: dict[str, object] = {
+        "seq": [f.seq for f in case.good],
+        "t_us": [f.t_us for f in case.good],
+        "counts": [[0 if c is None else c for c in f.counts] for f in case.good],
+        "temp_count": [f.temp for f in case.good],
+        "rate_rad_s": [[rate(f, a) for a in range(3)] for f in case.good],
+        "temp_c": [temp_c(f.temp) for f in case.good],
+        "flags": [flags(k, f) for k, f in enumerate(case.good)],
+    }
+    doc: dict[str, object] = {
         "format": fmt,
         "case": case.name,
         "description": case.description,
         "bytes": len(case.data),
         "counters": case.counters,
-        "samples": {
-            "seq": [f.seq for f in case.good],
-            "t_us": [f.t_us for f in case.good],
-            "counts": [list(f.counts) for f in case.good],
-            "temp_count": [f.temp for f in case.good],
-            "rate_rad_s": [[rate_rad_s(c) for c in f.counts] for f in case.good],
-            "temp_c": [temp_c(f.temp) for f in case.good],
-            "flags": [TEMP_VALID | (GAP_BEFORE if k in case.gap_before else 0) for k in range(len(case.good))],
-        },
+        "samples": samples,
     }
+    if case.board != (0, 1, 2) or any(f.absent for f in case.good):
+        samples["absent"] = [f.absent for f in case.good]
+        doc["axes"] = list(case.board)
+    return doc
 
 
 def main() -> None:
