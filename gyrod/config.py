@@ -14,6 +14,7 @@ from typing import Any
 
 from gyrod.errors import ConfigError
 from gyrod.estimators.methods import method_names
+from gyrod.samples import parse_axes
 from gyrod.warmup import SENSOR_PROFILES
 
 RERUN_MODES = ("off", "spawn", "connect", "save", "serve")
@@ -45,6 +46,8 @@ class DaemonConfig:
     source_system: int = _f("input", "only read IMU messages from this system id (0 = any)", 0)
     source_component: int = _f("input", "only read IMU messages from this component id (0 = any)", 0)
     request_hz: float = _f("input", "ask the autopilot for the IMU message at this rate (0 = don't ask)", 0.0)
+    axes: str = _f("input", "gyro axes to use, e.g. x or xz (default: every axis the input measures: a log's "
+                   "gyro columns, the sampler board's fitted channels; xyz for MAVLink)", "")
     speed: str = _f("input", "replay speed: a factor (1 = recorded pace) or max", "1")
     loop: bool = _f("input", "replay the log again and again", False)
     # filter
@@ -186,6 +189,11 @@ def validate(cfg: DaemonConfig) -> None:
     if len(inputs) != 1:
         raise ConfigError("give exactly one input: port, mavlink or replay "
                           f"(got {', '.join(inputs) if inputs else 'none'}); try gyrod --replay LOG")
+    if cfg.axes:
+        try:
+            parse_axes(cfg.axes)
+        except ValueError as e:
+            raise ConfigError(f"axes: {e}") from None
     if cfg.format not in ("binary", "ascii"):
         raise ConfigError(f"format must be binary or ascii, got {cfg.format!r}")
     if cfg.message not in ("RAW_IMU", "SCALED_IMU", "HIGHRES_IMU"):

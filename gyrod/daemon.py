@@ -10,6 +10,12 @@ Heartbeat ``system_status``: BOOT during warm-up (also one that cannot complete)
 while filtering (with a model from a saved state too), CRITICAL when no sample has arrived
 for over ``STALL_S`` (or the input is being reconnected).
 
+Axes: the pipeline filters the gyro axes the input measures (``axes`` restricts them: a log's
+columns, the sampler board's fitted channels, xyz for MAVLink).  Each source says which
+(``Source.axes``: a log and MAVLink when opened, the board with its first frame); the loop hands
+them to the pipeline once, before the first block, and to the recorder; the status line and the
+summary name them.
+
 The pipeline's notices (motion in the warm-up, a warm-up that cannot complete, a saved state
 ignored or replaced) go out as STATUSTEXT on every MAVLink output.  With ``state_file`` the
 pipeline's state is read at start (:mod:`gyrod.state_file`) and written after each
@@ -34,7 +40,7 @@ from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputE
 from gyrod.estimators.methods import prepare
 from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
-from gyrod.samples import SampleBlock
+from gyrod.samples import ALL_AXES, SampleBlock, axes_name, parse_axes
 from gyrod.state_file import read_state, write_state
 
 log = logging.getLogger("gyrod")
@@ -51,9 +57,14 @@ MAX_CONSECUTIVE_ERRORS = 20
 
 class Source(Protocol):
     """An input: ``read_block`` returns what arrived (maybe empty); raises the driver's
-    ``DeviceLost`` when the device goes away; ``finished`` is True at the end of a replay."""
+    ``DeviceLost`` when the device goes away; ``finished`` is True at the end of a replay.
+    ``axes``: the gyro axes it measures (ascending indices), None until it knows (a sampler
+    board tells with its first frame); known whenever ``read_block`` returns samples."""
 
     finished: bool
+
+    @property
+    def axes(self) -> tuple[int, ...] | None: ...
 
     def check(self) -> None: ...
     def open(self) -> None: ...
@@ -63,24 +74,46 @@ class Source(Protocol):
 
 
 class ReplaySource:
-    """A recorded log through the pacing wrapper (``gyrod.replay``)."""
+    """A recorded log through the pacing wrapper (``gyrod.replay``); ``want_axes`` the axes to
+    use (None: every axis the log has)."""
 
-    def __init__(self, path: str, speed: float | None, loop: bool) -> None:
+    def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None) -> None:
         self.path, self.speed, self.loop = path, speed, loop
+        self.want_axes = want_axes
         self.finished = False
         self._it: Iterator[SampleBlock] | None = None
+        self._first: Iterator[SampleBlock] | None = None
+        self.axes: tuple[int, ...] | None = None
         self.blocks = 0
 
+    @property
+    def _block_size(self) -> int:
+        return 4096 if self.speed is None else 256
+
+    def _open_log(self) -> Any:
+        from gyrod.replay import LogSelect, open_log  # noqa: PLC0415
+
+        return open_log(self.path, block_size=self._block_size, select=LogSelect(axes=self.want_axes))
+
     def check(self) -> None:
-        """InputError for a log that is missing or not a file, before anything is opened."""
+        """InputError for a log that is missing, no log, or lacks an axis asked for, before
+        anything else is opened (the log is opened here; :meth:`open` plays it)."""
         if not Path(self.path).is_file():
             raise InputError(self.path, "no such file")
+        blocks = self._open_log()
+        self._first, self.axes = blocks, tuple(blocks.axes)
 
     def open(self) -> None:
-        from gyrod.replay import open_log, paced  # noqa: PLC0415
+        from gyrod.replay import paced  # noqa: PLC0415
 
-        block_size = 4096 if self.speed is None else 256
-        self._it = iter(paced(lambda: open_log(self.path, block_size=block_size), self.speed, loop=self.loop))
+        if self._first is None:
+            self.check()
+
+        def blocks() -> Iterator[SampleBlock]:
+            first, self._first = self._first, None
+            return first if first is not None else self._open_log()
+
+        self._it = iter(paced(blocks, self.speed, loop=self.loop))
 
     def read_block(self, timeout_s: float) -> SampleBlock:
         assert self._it is not None
@@ -109,6 +142,13 @@ class DriverSource:
         self.device = device
         self.request_hz = request_hz
         self.finished = False
+
+    @property
+    def axes(self) -> tuple[int, ...] | None:
+        """The driver's ``axes`` (the board's fitted channels once a frame came; MAVLink: the
+        configured ones)."""
+        axes: tuple[int, ...] | None = self.driver.axes
+        return axes
 
     def check(self) -> None:
         if self.device is not None and not Path(self.device).exists():
@@ -142,15 +182,16 @@ def signing_key(cfg: DaemonConfig) -> bytes | None:
 
 def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
+    want = parse_axes(cfg.axes) if cfg.axes else None
     if cfg.replay:
-        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop), DeviceError
+        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want), DeviceError
     if cfg.port:
         from gyrod.drivers.adxrs300 import AdcModel  # noqa: PLC0415
         from gyrod.drivers.serial_port import DeviceLost, SerialDriver  # noqa: PLC0415
 
         adc = AdcModel(bits=cfg.adc_bits, vref_v=cfg.adc_vref_v, null_v=cfg.null_v,
                        sensitivity_v_per_dps=cfg.sensitivity_v_per_dps)
-        return DriverSource(SerialDriver(cfg.port, cfg.format, adc, cfg.baud), device=cfg.port), DeviceLost
+        return DriverSource(SerialDriver(cfg.port, cfg.format, adc, cfg.baud, axes=want), device=cfg.port), DeviceLost
     from gyrod.drivers.mavlink_in import DeviceLost as MavLost  # noqa: PLC0415
     from gyrod.drivers.mavlink_in import ImuMessage, ImuSource, MavlinkDriver, RawImuUnits  # noqa: PLC0415
 
@@ -159,6 +200,7 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
         system_id=cfg.source_system or None, component_id=cfg.source_component or None,
         raw_units=RawImuUnits(cfg.raw_imu_units),
         counts_to_rad_s=cfg.raw_imu_counts_to_rad_s or None,
+        axes=want or ALL_AXES,
     )
     drv = MavlinkDriver(cfg.mavlink or "", src, system_id=cfg.system_id, component_id=cfg.component_id,
                         signing_key=signing_key(cfg), allow_unsigned=cfg.allow_unsigned)
@@ -181,7 +223,7 @@ class Daemon:
         self.pipeline = Pipeline(PipelineSettings(
             method=cfg.method, method_settings=cfg.method_settings, warmup_s=cfg.warmup_s, refit_s=cfg.refit_s,
             ring_capacity=cfg.ring_capacity, refit_window=cfg.ring_capacity, long_gap_s=cfg.long_gap_s,
-            sensor=cfg.sensor, warmup_min_s=cfg.warmup_min_s), saved=saved)
+            sensor=cfg.sensor, warmup_min_s=cfg.warmup_min_s, axes=None), saved=saved)
         self._saved_version = self.pipeline.model_version  # the model version last written to state_file
         self.state_writes = 0
         self.state_write_errors = 0
@@ -304,6 +346,19 @@ class Daemon:
             self.last_sample_wall = time.monotonic()
         return block
 
+    def _learn_axes(self) -> None:
+        """Hand the source's axes to the pipeline (and the recorder) once it knows them:
+        before the first block is processed.  A saved state the pipeline loads then is the
+        one on disk: nothing to write back."""
+        axes = self.source.axes
+        if axes is None:
+            return
+        self.pipeline.set_axes(axes)
+        self._saved_version = self.pipeline.model_version
+        if isinstance(self.recorder, Recorder):
+            self.recorder.axes = axes
+        log.info("gyro axes: %s", axes_name(axes))
+
     def _reconnect(self) -> None:
         delay = 0.05
         while not self.stop_requested:
@@ -366,13 +421,16 @@ class Daemon:
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
         last = self.last_out
         if last is not None and len(last):
-            rest = [getattr(m, "has_rest_decision", False) for m in self.pipeline.methods]
+            rest = {a: getattr(m, "has_rest_decision", False)
+                    for a, m in zip(self.pipeline.axes or (), self.pipeline.methods, strict=False)}
             for a, axis in enumerate("xyz"):
                 ax = last.axes[a]
+                if ax is None:  # an axis the input does not measure: nothing to report
+                    continue
                 values[f"bias_{axis}"] = float(ax.bias_rad_s[-1])
                 values[f"alpha_{axis}"] = float(ax.alpha[-1])
                 # 1: the output on that axis is 0 (or the vibration line) because it is judged still
-                values[f"still_{axis}"] = 1.0 if a < len(rest) and rest[a] and not bool(ax.moving[-1]) else 0.0
+                values[f"still_{axis}"] = 1.0 if rest.get(a, False) and not bool(ax.moving[-1]) else 0.0
                 values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
         for m in self.mav_sinks:
             for name, v in values.items():
@@ -392,7 +450,9 @@ class Daemon:
             state = "INPUT LOST"
         src = self.source.counters_dict()
         crc = src.get("crc_errors", 0) + src.get("checksum_errors", 0)
-        line = (f"\rgyrod {state:12s} in {c.samples_in / elapsed:7.1f}/s out {c.samples_out / elapsed:7.1f}/s "
+        axes = axes_name(self.pipeline.axes) if self.pipeline.axes is not None else "?"
+        line = (f"\rgyrod {state:12s} axes {axes:3s} in {c.samples_in / elapsed:7.1f}/s "
+                f"out {c.samples_out / elapsed:7.1f}/s "
                 f"dropped {c.not_finite + c.saturated + c.out_of_order + c.duplicates} gaps {c.gaps} "
                 f"crc {crc} reconnects {self.reconnects}")
         if self.pipeline.warmup_reason:
@@ -405,6 +465,7 @@ class Daemon:
         p = self.pipeline
         stretch = p.last_stretch
         return {
+            "axes": None if p.axes is None else axes_name(p.axes),
             "pipeline": p.counters.as_dict(),
             "warmup": {
                 "state": p.state.value, "source": p.model_source.value, "reason": p.warmup_reason,
@@ -446,6 +507,8 @@ class Daemon:
         while not self.stop_requested and not self.source.finished:
             self._failed_this_round = False
             block = self._guard("input", self._read, empty)
+            if self.pipeline.axes is None:
+                self._guard("axes", self._learn_axes, None)
             out = self._guard("pipeline", partial(self.pipeline.process, block), None)
             for component, write in self._outputs(block, out):
                 self._guard(component, write, None)

@@ -51,16 +51,19 @@ def test_analyze_json_all_axes(sim_log: Path) -> None:
     assert r.stderr == ""  # no progress bar when --json (and not a TTY)
 
 
-def test_analyze_single_axis_simulation(tmp_path: Path) -> None:
+@pytest.mark.parametrize("axes", ["1", "z"])  # 1: the older spelling of z
+def test_analyze_single_axis_simulation(tmp_path: Path, axes: str) -> None:
     path = tmp_path / "z.csv"
-    assert gyrod("simulate", "--duration", "600", "--axes", "1", "-o", str(path)).returncode == 0
+    assert gyrod("simulate", "--duration", "600", "--axes", axes, "-o", str(path)).returncode == 0
+    assert path.read_text().splitlines()[0] == "t_us,gz_dps,temp_c"  # only the gyro it has
     r = gyrod("analyze", str(path), "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert set(doc["axes"]) == {"z"} and doc["skipped_axes"] == ["x", "y"]
+    assert "has no x gyro (it has z): skipped" in r.stderr
     r = gyrod("analyze", str(path), "--axis", "x")
     assert r.returncode == EXIT_INPUT
-    assert "gx_dps is not finite" in r.stderr
+    assert "no x gyro (the log's gyro axes: z)" in r.stderr
 
 
 def test_analyze_table_and_plot(sim_log: Path, tmp_path: Path) -> None:

@@ -426,9 +426,16 @@ def test_axes_present_and_nan_refused_per_axis(tmp_path: Path) -> None:
     path = tmp_path / "z.csv"
     path.write_text("t_us,gx_dps,gy_dps,gz_dps\n" + rows + "\n")
     log = load_log(path)
-    assert log.axes == ("z",)
+    assert log.axes == ("z",)  # a column NaN throughout is an axis that is not there
     np.testing.assert_allclose(log.axis_dps(2), 0.01 * np.arange(n), atol=1e-12)
-    with pytest.raises(InputError, match=r"z\.csv:2: gx_dps is not finite"):
+    with pytest.raises(InputError, match=r"z\.csv: no x gyro \(the log's gyro axes: z\)"):
+        log.axis_dps(0)
+    # a NaN on an axis that is there is refused, naming its line
+    rows = "\n".join(f"{k * 10_000},{'nan' if k == 7 else 0.1},nan,{0.01 * k}" for k in range(n))
+    path.write_text("t_us,gx_dps,gy_dps,gz_dps\n" + rows + "\n")
+    log = load_log(path)
+    assert log.axes == ("x", "z")
+    with pytest.raises(InputError, match=r"z\.csv:9: gx_dps is not finite"):
         log.axis_dps(0)
 
 

@@ -12,7 +12,7 @@ import pytest
 from gyrod.analysis.allan import allan_deviation, fit_noise_terms
 from gyrod.lab.simulate import Adxrs300Params, simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
-from gyrod.samples import DEG_PER_RAD
+from gyrod.samples import DEG_PER_RAD, SampleFlag
 
 
 def test_deterministic_per_seed() -> None:
@@ -38,16 +38,33 @@ def test_adc_quantisation_lsb() -> None:
 
 
 def test_single_axis_leaves_x_y_empty() -> None:
-    block = simulate_adxrs300(10.0, 10.0, seed=1, axes=1)
+    block = simulate_adxrs300(10.0, 10.0, seed=1, axes="z")
     assert np.isnan(block.rate_rad_s[:, :2]).all()
     assert np.isfinite(block.rate_rad_s[:, 2]).all()
+    assert not (block.flags & np.uint32(SampleFlag.NOT_FINITE)).any()  # absent is no defect
+
+
+@pytest.mark.parametrize("axes", ["x", "z", "xz", "yz"])
+def test_an_axis_subset_is_those_columns_of_the_three_axis_log(axes: str) -> None:
+    full = simulate_adxrs300(30.0, 10.0, seed=3)
+    part = simulate_adxrs300(30.0, 10.0, seed=3, axes=axes)
+    for a, name in enumerate("xyz"):
+        if name in axes:
+            np.testing.assert_array_equal(part.rate_rad_s[:, a], full.rate_rad_s[:, a])
+        else:
+            assert np.isnan(part.rate_rad_s[:, a]).all()
+    np.testing.assert_array_equal(part.temp_c, full.temp_c)
 
 
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError):
         simulate_adxrs300(0.0, 10.0, seed=1)
+    with pytest.raises(ValueError, match="not an axis"):
+        simulate_adxrs300(10.0, 10.0, seed=1, axes="xw")
+    with pytest.raises(ValueError, match="no axes"):
+        simulate_adxrs300(10.0, 10.0, seed=1, axes="")
     with pytest.raises(ValueError):
-        simulate_adxrs300(10.0, 10.0, seed=1, axes=2)
+        simulate_adxrs300(10.0, 10.0, seed=1, axes=(0, 3))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

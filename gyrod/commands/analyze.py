@@ -10,9 +10,9 @@ density from N, random walk from K or its upper bound, the accelerometer too whe
 has one).
 
 Input is any log :func:`gyrod.replay.load_log` reads (CSV, tlog, ULog, DataFlash; the
-``log selection`` options pick the stream); NaN/inf rates are refused for every analysed
-axis (an axis that is NaN throughout, as ``gyrod simulate --axes 1`` writes for x and y, is
-skipped with a note under ``--axis all``).
+``log selection`` options pick the stream, ``--axes`` its axes); NaN/inf rates are refused
+for every analysed axis; an axis the log does not have (a one-gyro CSV ``t_s,gz_dps``, or a
+column NaN throughout) is skipped with a note under ``--axis all`` and an error when asked for.
 """
 
 from __future__ import annotations
@@ -238,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     if not results:
         raise InputError(log.source, "no axis holds any finite rate")
     for name in skipped:
-        err(f"gyrod analyze: axis {name} holds no data (NaN throughout), skipped")
+        err(f"gyrod analyze: {log.source} has no {name} gyro (it has {', '.join(log.axes)}): skipped")
     for note in log.notes:
         err(f"gyrod analyze: {log.source}: {note}")
     if args.plot:

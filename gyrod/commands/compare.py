@@ -34,7 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Without LOG, a 40 min, 10 Hz ADXRS300-like log is simulated (seed 1), like the paper's.",
     )
     p.add_argument("log", nargs="?", help="static gyro log: " + LOG_TYPES_HELP + "; default: simulated")
-    p.add_argument("--axis", choices=[*AXES, "all"], default="x", help="gyro axis (default x)")
+    p.add_argument("--axis", choices=[*AXES, "all"], default=None,
+                   help="gyro axis, all = every axis the log has (default x, or the log's first axis when it "
+                        "has no x gyro)")
     p.add_argument("--decimate", type=int, default=1, metavar="N",
                    help="average blocks of N samples first (e.g. 10 turns 100 Hz into the paper's 10 Hz)")
     p.add_argument("--alpha-mode", choices=["nominal", "cumulative"], default="nominal",
@@ -99,7 +101,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         for note in log.notes:
             err(f"gyrod compare: {log.source}: {note}")
-    axes = list(AXES) if args.axis == "all" else [args.axis]
+    if args.axis == "all":
+        axes = list(log.axes)
+    elif args.axis is None:
+        axes = ["x" if "x" in log.axes else log.axes[0]]
+    else:
+        axes = [args.axis]  # an axis the log lacks: InputError from axis_rad_s
     results = []
     rate_hz = log.rate_hz / args.decimate
     with Progress("compare", len(axes) * len(COMPARED), enabled=not args.json) as bar:

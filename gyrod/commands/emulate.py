@@ -23,8 +23,10 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Hardware in the loop without hardware. --pty creates a pseudo-terminal, prints its path on "
             "the first line of stdout and streams LOG on it in the sampler board's serial format at "
-            "recorded pace; point gyrod --port at it. --mavlink URL plays LOG as a flight controller "
-            "sending RAW_IMU (mrad/s) and HEARTBEAT; point gyrod --mavlink udpin:... at it."
+            "recorded pace; point gyrod --port at it. The board carries the gyros of the log's axes "
+            "(--axes x: a one-gyro board; the others are marked not fitted). --mavlink URL plays LOG as a "
+            "flight controller sending RAW_IMU (mrad/s) and HEARTBEAT; point gyrod --mavlink udpin:... at it "
+            "(an axis the log lacks is sent as 0: give the daemon the same --axes)."
         ),
         epilog="example: gyrod emulate log.csv --pty --link /tmp/gyro0 &  gyrod --port /tmp/gyro0",
     )
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     first = open_log(args.log, select=select)  # opens (and checks) the log before any device is made
     target: PtyBoard | MavlinkFlightController
     if args.pty:
-        target = PtyBoard(WireFormat(args.format), link=args.link)
+        target = PtyBoard(WireFormat(args.format), link=args.link, axes=tuple(first.axes))
         out(args.link or target.path)
     else:
         target = MavlinkFlightController(args.mavlink)

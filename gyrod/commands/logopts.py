@@ -3,22 +3,24 @@
 Not a command itself (it is not in :data:`gyrod.commands.COMMANDS`): it adds one argument
 group to a command's parser and turns the parsed options into a
 :class:`gyrod.replay.LogSelect`.  The daemon has the same choices as configuration keys
-(``message``, ``imu_instance``, ``source_system``, ``source_component``).
+(``message``, ``imu_instance``, ``source_system``, ``source_component``, ``axes``).
 """
 
 from __future__ import annotations
 
 import argparse
 
+from gyrod.errors import InputError
 from gyrod.replay import LogSelect, RawUnits, TruncationPolicy
+from gyrod.samples import parse_axes
 
 LOG_TYPES_HELP = ("CSV (plain or .gz), MAVLink .tlog, PX4 .ulg or ArduPilot DataFlash .BIN; "
                   "the type is recognised from the content")
 
 
 def add_log_options(p: argparse.ArgumentParser) -> None:
-    """Add the ``log selection`` group: message, instance, sender, RAW_IMU units, truncation."""
-    g = p.add_argument_group("log selection (tlog, ULog, DataFlash)")
+    """Add the ``log selection`` group: message, instance, sender, RAW_IMU units, truncation, axes."""
+    g = p.add_argument_group("log selection (tlog, ULog, DataFlash; --axes for every log)")
     g.add_argument("--message", metavar="NAME", default=None,
                    help="gyro message or topic: tlog RAW_IMU|SCALED_IMU|HIGHRES_IMU, ULog "
                         "sensor_gyro|sensor_combined, DataFlash IMU|GYR (default: the first of these "
@@ -37,10 +39,20 @@ def add_log_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--truncated", choices=[t.value for t in TruncationPolicy], default="error",
                    help="a ULog or DataFlash log cut inside a record: error (default) or keep what "
                         "is before the cut")
+    g.add_argument("--axes", metavar="AXES", default=None,
+                   help="gyro axes to use, e.g. x or xz: the others are left out as if not measured "
+                        "(default: every axis the log has; a CSV has those it has columns for)")
 
 
 def log_select(args: argparse.Namespace) -> LogSelect:
-    """The :class:`LogSelect` of the options :func:`add_log_options` added."""
+    """The :class:`LogSelect` of the options :func:`add_log_options` added (InputError for a
+    bad ``--axes``)."""
+    axes = None
+    if args.axes is not None:
+        try:
+            axes = parse_axes(args.axes)
+        except ValueError as e:
+            raise InputError("--axes", str(e)) from None
     return LogSelect(
         message=args.message,
         instance=args.instance,
@@ -49,4 +61,5 @@ def log_select(args: argparse.Namespace) -> LogSelect:
         raw_units=RawUnits(args.raw_imu_units),
         counts_to_rad_s=args.raw_imu_counts_to_rad_s,
         truncated=TruncationPolicy(args.truncated),
+        axes=axes,
     )

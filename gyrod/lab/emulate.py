@@ -3,10 +3,12 @@ or as a flight controller over MAVLink.  The daemon cannot tell them from hardwa
 
 * :class:`PtyBoard`: creates a pty (raw mode), optionally a stable symlink to its slave,
   and writes each paced block as ADXRS300 sampler frames (binary or ascii), counts
-  through the documented ADC model.  Like a real UART, it never blocks on a slow or
+  through the documented ADC model; a board with fewer gyros (``axes``) marks the others
+  not fitted, as docs/serial-protocol.md specifies.  Like a real UART, it never blocks on a slow or
   absent reader: bytes the pty cannot take are dropped and counted.
 * :class:`MavlinkFlightController`: sends RAW_IMU (gyro in mrad/s, as ArduPilot does)
-  and a 1 Hz HEARTBEAT over a pymavlink connection.
+  and a 1 Hz HEARTBEAT over a pymavlink connection (RAW_IMU has no "not measured": an
+  axis the log lacks is sent as 0; run the daemon with ``--axes``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from gyrod.drivers.adxrs300 import (
     encode_ascii,
     encode_binary_many,
 )
-from gyrod.samples import SampleBlock
+from gyrod.samples import ALL_AXES, SampleBlock
 
 
 @dataclass(slots=True)
@@ -49,22 +51,25 @@ def block_to_counts(block: SampleBlock, adc: AdcModel, temp: TempModel) -> tuple
 
 
 def encode_block(block: SampleBlock, seq0: int, fmt: WireFormat, adc: AdcModel,
-                 temp: TempModel = DEFAULT_TEMP_MODEL) -> bytes:
-    """Sampler-board bytes for a block, sequence numbers from ``seq0``."""
+                 temp: TempModel = DEFAULT_TEMP_MODEL, axes: tuple[int, ...] = ALL_AXES) -> bytes:
+    """Sampler-board bytes for a block, sequence numbers from ``seq0``, from a board whose
+    fitted channels are ``axes`` (the others marked not fitted)."""
     counts, tc = block_to_counts(block, adc, temp)
     seq = np.arange(seq0, seq0 + len(block))
     if fmt is WireFormat.BINARY:
-        return encode_binary_many(seq, block.t_us, counts, tc)
-    return b"".join(encode_ascii(int(s), int(t), c.tolist(), int(k))
+        return encode_binary_many(seq, block.t_us, counts, tc, axes)
+    return b"".join(encode_ascii(int(s), int(t), [v if a in axes else None for a, v in enumerate(c.tolist())], int(k))
                     for s, t, c, k in zip(seq, block.t_us, counts, tc, strict=True))
 
 
 class PtyBoard:
-    """A pseudo-terminal that speaks the sampler-board protocol."""
+    """A pseudo-terminal that speaks the sampler-board protocol; ``axes`` the gyros fitted
+    (the other channels are marked not fitted in every frame)."""
 
     def __init__(self, fmt: WireFormat = WireFormat.BINARY, adc: AdcModel | None = None,
-                 link: str | None = None) -> None:
+                 link: str | None = None, axes: tuple[int, ...] = ALL_AXES) -> None:
         self.fmt = fmt
+        self.axes = axes
         self.adc = adc or AdcModel()
         self.counters = EmulatorCounters()
         self.master, self._slave = os.openpty()
@@ -80,7 +85,7 @@ class PtyBoard:
         self._seq = 0
 
     def write_block(self, block: SampleBlock) -> None:
-        data = encode_block(block, self._seq, self.fmt, self.adc)
+        data = encode_block(block, self._seq, self.fmt, self.adc, axes=self.axes)
         self._seq += len(block)
         self.counters.samples += len(block)
         view = memoryview(data)

@@ -1,7 +1,7 @@
 """An ADXRS300-like static gyro log, deterministic per seed.
 
 Signal chain per axis (one ADXRS300 per simulated axis; the part is a single-axis yaw
-gyro, so ``axes=1`` simulates z alone)::
+gyro, so a board may carry one, two or three: ``axes="z"`` simulates z alone)::
 
     rate_dps = bias + gauss_markov(t) + random_walk(t) + temp_coeff * (T(t) - T0) + white
     volts    = null_v + sensitivity_v_per_dps * rate_dps
@@ -49,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
-from gyrod.samples import RAD_PER_DEG, SampleBlock
+from gyrod.samples import ALL_AXES, RAD_PER_DEG, SampleBlock, check_axes, parse_axes
 
 DEFAULT_RATE_HZ = 10.0
 DEFAULT_DURATION_S = 2400.0
@@ -92,21 +92,22 @@ def simulate_adxrs300(
     rate_hz: float = DEFAULT_RATE_HZ,
     seed: int = 0,
     params: Adxrs300Params | None = None,
-    axes: int = 3,
+    axes: str | tuple[int, ...] = "xyz",
 ) -> SampleBlock:
     """A static ADXRS300-like log: ``round(duration_s * rate_hz)`` samples at ``rate_hz``.
 
-    ``axes`` 3 simulates one independent sensor per axis; 1 simulates z only and leaves x
-    and y NaN (no sensor).  The same arguments give the same block (numpy
-    ``default_rng(seed)``).  Time starts at 0 us; ``temp_c`` is the warm-up model.
-    Raises ValueError for a non-positive duration or rate, fewer than 2 samples, or
-    ``axes`` other than 1 or 3.
+    ``axes`` the axes with a sensor (``"xyz"``, ``"z"``, ``"xz"``, or indices): one
+    independent sensor each; the others are NaN (no sensor).  The sensors of a subset are
+    those of the three-axis log of the same seed (every axis is drawn, in x, y, z order, and
+    the absent ones are left out), so ``axes="x"`` is the x column of ``axes="xyz"``.  The same
+    arguments give the same block (numpy ``default_rng(seed)``).  Time starts at 0 us;
+    ``temp_c`` is the warm-up model.  Raises ValueError for a non-positive duration or rate,
+    fewer than 2 samples, or invalid ``axes``.
     """
     p = params or Adxrs300Params()
     if not (duration_s > 0 and rate_hz > 0 and math.isfinite(duration_s * rate_hz)):
         raise ValueError("duration_s and rate_hz must be positive")
-    if axes not in (1, 3):
-        raise ValueError(f"axes must be 1 or 3, got {axes}")
+    present = parse_axes(axes) if isinstance(axes, str) else check_axes(tuple(axes))
     n = int(round(duration_s * rate_hz))
     if n < 2:
         raise ValueError(f"{duration_s} s at {rate_hz} Hz is fewer than 2 samples")
@@ -119,7 +120,7 @@ def simulate_adxrs300(
     phi = math.exp(-dt / p.gm_tau_s)
     gm_drive = p.gm_sigma_dps * math.sqrt(1.0 - phi * phi)
     rate = np.full((n, 3), np.nan)
-    for axis in range(3) if axes == 3 else (2,):
+    for axis in ALL_AXES:
         white = rng.normal(0.0, p.arw_dps_rt_hz * math.sqrt(rate_hz), n)
         walk = np.cumsum(rng.normal(0.0, p.rrw_dps_rt_s * math.sqrt(dt), n))
         drive = gm_drive * rng.normal(0.0, 1.0, n)
@@ -130,8 +131,9 @@ def simulate_adxrs300(
             p.bias_dps[axis] + gm + walk + white
             + p.temp_coeff_dps_per_c * (temp - p.temp_start_c)
         )
-        rate[:, axis] = _adc(true_dps, p)
-    return SampleBlock.build(t_us, rate * RAD_PER_DEG, temp)
+        if axis in present:
+            rate[:, axis] = _adc(true_dps, p)
+    return SampleBlock.build(t_us, rate * RAD_PER_DEG, temp, axes=present)
 
 
 def _adc(rate_dps: npt.NDArray[np.float64], p: Adxrs300Params) -> npt.NDArray[np.float64]:

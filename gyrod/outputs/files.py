@@ -4,6 +4,11 @@ Both write whole blocks through pyarrow's C++ CSV writer (one Python call per bl
 not per row) on a writer thread of their own (pyarrow formats without the GIL, so this
 runs beside the sample path), and flush at least once a second of wall time, so a
 ``kill -9`` loses at most the last second.
+
+An axis the input does not measure is written as empty cells (raw and compensated), not as
+``nan``: ``nan`` in a column is a defective sample of a measured axis.  The recorded CSV thus
+replays with the same axes (:mod:`gyrod.replay.csvlog` takes a column empty throughout as an
+axis that is not there).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import pyarrow.csv as pacsv
 
 from gyrod.errors import ConfigError
 from gyrod.pipeline import OutputBlock
-from gyrod.samples import SampleBlock
+from gyrod.samples import ALL_AXES, SampleBlock
 
 FLUSH_EVERY_S = 1.0
 #: batches (daemon blocks) that may wait for the writer thread before ``write`` blocks
@@ -116,8 +121,17 @@ class _CsvWriter:
         self._raise_pending()
 
 
+def _rate_columns(rate_rad_s: np.ndarray, axes: tuple[int, ...]) -> list[np.ndarray | pa.Array]:
+    """The three rate columns of a block, an axis not in ``axes`` as nulls (empty cells)."""
+    if axes == ALL_AXES:
+        return list(rate_rad_s.T)
+    n = rate_rad_s.shape[0]
+    return [rate_rad_s[:, a] if a in axes else pa.nulls(n, pa.float64()) for a in ALL_AXES]
+
+
 class CsvSink:
-    """``csv:PATH``: one row per filtered sample (``OUTPUT_COLUMNS``; rates rad/s)."""
+    """``csv:PATH``: one row per filtered sample (``OUTPUT_COLUMNS``; rates rad/s; the
+    columns of an axis the input does not measure empty)."""
 
     def __init__(self, path: str) -> None:
         self.path = path
@@ -125,7 +139,9 @@ class CsvSink:
         self._w = _CsvWriter(path, OUTPUT_COLUMNS, [i64, i64, f64, f64, f64, f64, f64, f64, f64, pa.uint32()])
 
     def write(self, out: OutputBlock) -> None:
-        self._w.write([out.t_us, out.seq, *out.raw_rad_s.T, *out.rate_rad_s.T, out.temp_c, out.flags])
+        axes = out.present
+        self._w.write([out.t_us, out.seq, *_rate_columns(out.raw_rad_s, axes), *_rate_columns(out.rate_rad_s, axes),
+                       out.temp_c, out.flags])
 
     def flush_if_due(self) -> None:
         self._w.flush_if_due()
@@ -136,11 +152,13 @@ class CsvSink:
 
 class Recorder:
     """``--record PATH``: every raw input sample as received (``RECORD_COLUMNS``), before
-    any check drops it; a log ``gyrod --replay`` reads back."""
+    any check drops it; a log ``gyrod --replay`` reads back.  ``axes``: the axes the input
+    measures (the daemon sets it when the source knows them); the others are written empty."""
 
     def __init__(self, path: str) -> None:
         f64, i64 = pa.float64(), pa.int64()
         self._w = _CsvWriter(path, RECORD_COLUMNS, [i64, i64, f64, f64, f64, f64, pa.uint32()])
+        self.axes: tuple[int, ...] = ALL_AXES
 
     @property
     def rows(self) -> int:
@@ -148,7 +166,8 @@ class Recorder:
 
     def write(self, block: SampleBlock) -> None:
         if len(block):
-            self._w.write([block.t_us, block.seq, *block.rate_rad_s.T, block.temp_c, block.flags])
+            self._w.write([block.t_us, block.seq, *_rate_columns(block.rate_rad_s, self.axes), block.temp_c,
+                           block.flags])
 
     def flush_if_due(self) -> None:
         self._w.flush_if_due()

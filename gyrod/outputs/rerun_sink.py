@@ -166,6 +166,11 @@ def probe_tcp(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
 
 
 
+def _axes_of(pipeline: Any) -> tuple[int, ...]:
+    """The axes a pipeline filters (its methods are for these, in order)."""
+    return tuple(getattr(pipeline, "axes", None) or (0, 1, 2))
+
+
 # -- the sink ------------------------------------------------------------------------------------
 class RerunSink:
     """The daemon's rerun output.  ``write(out, daemon)`` for every :class:`OutputBlock`,
@@ -338,7 +343,8 @@ class RerunSink:
         k = self._stride(self._rate_hz(out), GYRO_MAX_HZ)
         sl = slice(None, None, k)
         times = self._times(out.t_us[sl], wall[sl])
-        for a, axis in enumerate(AXES):
+        for a in out.present:  # only the axes the input measures
+            axis = AXES[a]
             self._send(GYRO_RAW.format(axis=axis), times, out.raw_rad_s[sl, a] * DEG)
             self._send(GYRO_COMP.format(axis=axis), times, out.rate_rad_s[sl, a] * DEG)
 
@@ -359,6 +365,8 @@ class RerunSink:
         times = self._times(out.t_us[idx], wall[idx])
         for a, axis in enumerate(AXES):
             ax = out.axes[a]
+            if ax is None:  # an axis the input does not measure
+                continue
             sigma3 = 3.0 * np.sqrt(ax.innovation_var[idx]) * DEG
             self._send(FILTER_ALPHA.format(axis=axis), times, ax.alpha[idx])
             self._send(FILTER_INNOV.format(axis=axis), times, ax.innovation_rad_s[idx] * DEG)
@@ -368,7 +376,7 @@ class RerunSink:
             self._send(FILTER_MOVING.format(axis=axis), times, ax.moving[idx].astype(np.float64))
 
     def _send_r(self, pipeline: Any, t_us: int) -> None:
-        for a, m in enumerate(pipeline.methods):
+        for a, m in zip(_axes_of(pipeline), pipeline.methods, strict=False):
             r = getattr(m, "r_current", None)
             if isinstance(r, float) and math.isfinite(r):
                 self._scalar(FILTER_R.format(axis=AXES[a]), t_us, r * DEG * DEG)
@@ -383,7 +391,7 @@ class RerunSink:
         the band reconstructions of the identification window (worker thread)."""
         version = pipeline.model_version
         names = []
-        for a, m in enumerate(pipeline.methods):
+        for a, m in zip(_axes_of(pipeline), pipeline.methods, strict=False):
             axis = AXES[a]
             model = getattr(m, "model", None)
             bands = getattr(model, "bands", None)
