@@ -551,3 +551,105 @@ def test_long_random_ascii_run_never_raises() -> None:
     assert block.seq.tolist() == expect
     assert c.frames == len(expect)
     assert c.seq_gaps == c.duplicates == 0
+
+
+# ----------------------------------------------------------------------------- boards with fewer gyros
+
+
+def _crc_bitwise(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE bit by bit, as the C code in docs/serial-protocol.md (an independent
+    reference for the worked examples)."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+@pytest.mark.parametrize(("counts", "hexes", "crc"), [
+    ((2048, None, None), "a5 5a 61 0e 34 12 ef cd ab 89 00 08 00 00 00 00 66 08 74 c7", 0xC774),
+    ((2048, None, 3072), "a5 5a 21 0e 34 12 ef cd ab 89 00 08 00 00 00 0c 66 08 3d 3e", 0x3E3D),
+])
+def test_fewer_gyros_worked_examples(counts: tuple[int | None, ...], hexes: str, crc: int) -> None:
+    f = encode_binary(0x1234, 0x89ABCDEF, counts, 2150)  # type: ignore[arg-type]
+    assert f.hex(" ") == hexes  # docs/serial-protocol.md, "Boards with fewer gyros"
+    mask = sum(1 << a for a, c in enumerate(counts) if c is None)
+    assert f[2] == 0x01 | mask << 4
+    assert _crc_bitwise(f[2:18]) == crc == f[18] | f[19] << 8
+    block, c = decode(f)
+    want = [np.nan if v is None else (v * 5.0 / 4096 - 2.5) / 0.005 * np.pi / 180 for v in counts]
+    np.testing.assert_allclose(block.rate_rad_s[0], want, atol=1e-12)
+    assert block.flags.tolist() == [TV]  # not fitted is no defect: no NOT_FINITE, no saturation
+    assert c.saturated == c.axes_mismatch == 0 and c.frames == 1
+
+
+def test_fewer_gyros_ascii_examples() -> None:
+    one = encode_ascii(0x1234, 0x89ABCDEF, (2048, None, None), 2150)
+    two = encode_ascii(0x1234, 0x89ABCDEF, (2048, None, 3072), 2150)
+    assert one == b"$GYR,4660,2309737967,2048,,,2150*43\r\n"
+    assert two == b"$GYR,4660,2309737967,2048,,3072,2150*45\r\n"
+    for rec in (one, two):
+        assert int(rec[-4:-2], 16) == functools.reduce(operator.xor, rec[1 : rec.index(b"*")])
+    later = encode_ascii(0x1235, 0x89ABCDEF + 1000, (2048, None, 3072), 2150)  # the next sample, x and z
+    block, c = decode(one + later, WireFormat.ASCII)
+    assert c.frames == 2 and c.axes_mismatch == 1  # the second record disagrees with the first
+    assert np.isnan(block.rate_rad_s[:, 1:]).all() and block.rate_rad_s[0, 0] == pytest.approx(0.0, abs=1e-15)
+    assert block.flags.tolist() == [TV, TV]  # z of the x-only board: ignored, not a defect
+    frames = parse_ascii(one + later)[0]
+    assert frames["absent"].tolist() == [0b110, 0b010]
+    assert frames["counts"].tolist() == [[2048, 0, 0], [2048, 0, 3072]]
+
+
+def test_nothing_fitted_is_refused() -> None:
+    with pytest.raises(ValueError, match="at least one"):
+        encode_binary(0, 0, (None, None, None), 0)
+    with pytest.raises(ValueError, match="at least one"):
+        encode_ascii(0, 0, (None, None, None), 0)
+    good = encode_binary(1, 0, (2048, None, None), 2048)
+    bad = bytearray(good)
+    bad[2] = 0x71  # the mask would say: nothing fitted
+    bad[18:20] = struct.pack("<H", binascii.crc_hqx(bytes(bad[2:18]), 0xFFFF))  # even with a good CRC
+    for parse in (parse_binary_scan, parse_binary_vectorized):
+        frames, _, c = parse(bytes(bad) + good)
+        assert c.bad_header == 1 and frames.shape[0] == 1
+    rec = b"GYR,1,0,,,,2048"
+    _, _, c = parse_ascii(b"$" + rec + b"*%02X\r\n" % functools.reduce(operator.xor, rec))
+    assert c.malformed == 1 and c.frames == 0
+
+
+@pytest.mark.parametrize("axes", [(0,), (1,), (2,), (0, 2), (0, 1), (1, 2), (0, 1, 2)])
+def test_batch_encoder_with_fewer_gyros_matches_the_single_encoder_and_decodes(axes: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(sum(axes) + len(axes))
+    n = 100
+    seq, t = np.arange(n), 1000 * np.arange(n)
+    c = rng.integers(900, 3200, (n, 3))  # inside +-300 deg/s: no saturation on a fitted channel
+    tc = rng.integers(0, 4096, n)
+    one = b"".join(encode_binary(int(s), int(tt), [int(v) if a in axes else None for a, v in enumerate(cc)], int(k))
+                   for s, tt, cc, k in zip(seq, t, c, tc, strict=True))
+    many = encode_binary_many(seq, t, c, tc, axes)
+    assert many == one
+    # both parsers, every split
+    assert (parse_binary_scan(many)[0] == parse_binary_vectorized(many)[0]).all()
+    d = StreamDecoder()
+    block = SampleBlock.concat([d.feed(many[k : k + 37]) for k in range(0, len(many), 37)])
+    assert d.axes == axes and d.counters.axes_mismatch == 0
+    adc = AdcModel()
+    for a in range(3):
+        if a in axes:
+            np.testing.assert_allclose(block.rate_rad_s[:, a], adc.counts_to_rate(c[:, a]), atol=1e-12)
+        else:
+            assert np.isnan(block.rate_rad_s[:, a]).all()
+    assert not (block.flags & np.uint32(SampleFlag.NOT_FINITE | SampleFlag.SATURATED_X | SampleFlag.SATURATED_Y
+                                        | SampleFlag.SATURATED_Z)).any()
+
+
+def test_a_board_channel_missing_from_a_frame_is_a_counted_defect() -> None:
+    xz = [encode_binary(k, 1000 * k, (2048, None, 2048 + k), 2048) for k in range(6)]
+    x_only = encode_binary(6, 6000, (2100, None, None), 2048)
+    block, c = decode(b"".join(xz) + x_only + encode_binary(7, 7000, (2048, 2048, 2048), 2048))
+    assert c.axes_mismatch == 2
+    nf = int(SampleFlag.NOT_FINITE)
+    assert block.flags.tolist() == [TV] * 6 + [TV | nf, TV]  # z lost: defect; y extra: ignored
+    assert np.isnan(block.rate_rad_s[6, 2]) and np.isfinite(block.rate_rad_s[6, 0])
+    assert np.isnan(block.rate_rad_s[:, 1]).all()  # the board has no y: never a value

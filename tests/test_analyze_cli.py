@@ -60,7 +60,7 @@ def test_analyze_single_axis_simulation(tmp_path: Path, axes: str) -> None:
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert set(doc["axes"]) == {"z"} and doc["skipped_axes"] == ["x", "y"]
-    assert "has no x gyro (it has z): skipped" in r.stderr
+    assert "has gyro axes z only: x, y skipped" in r.stderr
     r = gyrod("analyze", str(path), "--axis", "x")
     assert r.returncode == EXIT_INPUT
     assert "no x gyro (the log's gyro axes: z)" in r.stderr

@@ -237,8 +237,8 @@ def run(args: argparse.Namespace) -> int:
             prog.update(0.3 + 0.7 * (i + 1) / len(wanted))
     if not results:
         raise InputError(log.source, "no axis holds any finite rate")
-    for name in skipped:
-        err(f"gyrod analyze: {log.source} has no {name} gyro (it has {', '.join(log.axes)}): skipped")
+    if skipped:
+        err(f"gyrod analyze: {log.source} has gyro axes {', '.join(log.axes)} only: {', '.join(skipped)} skipped")
     for note in log.notes:
         err(f"gyrod analyze: {log.source}: {note}")
     if args.plot:

@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         out(json.dumps(summary))
     else:
         p = summary["pipeline"]
-        err(f"gyrod: {p['samples_in']} samples in, {p['samples_out']} filtered out, "
+        axes = summary["axes"] or "unknown (no sample came)"
+        err(f"gyrod: gyro axes {axes}: {p['samples_in']} samples in, {p['samples_out']} filtered out, "
             f"{p['warmup_samples']} in warm-up; dropped: {p['not_finite']} not finite, "
             f"{p['out_of_order']} out of order, {p['duplicates']} duplicates; {p['saturated']} saturated; "
             f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits "

@@ -1,7 +1,9 @@
 """Field scenarios that need the whole pipeline: a warm-up that is not still, a short still
 start, an outage and a process restart in the middle of motion.
 
-Each trial is real static noise of all three axes plus the same synthetic truth on each axis,
+Each trial is real static noise of every axis the noise log has (one, two or three; an
+absent axis is a NaN column, the pipeline is told the present ones) plus the same synthetic
+truth on each axis,
 fed to :class:`gyrod.pipeline.Pipeline` in blocks (``BLOCK`` samples) with sensor time in
 integer microseconds, exactly as the daemon feeds it; ``restart`` exports the pipeline's state
 and starts a new one from it (what ``--state-file`` does across a process restart).  Methods
@@ -35,7 +37,7 @@ import numpy as np
 
 from gyrod.errors import InputError
 from gyrod.estimators.filtering import FloatArray
-from gyrod.samples import AXES, DEG_PER_RAD, RAD_PER_DEG, SampleBlock
+from gyrod.samples import ALL_AXES, AXES, DEG_PER_RAD, RAD_PER_DEG, SampleBlock
 
 PIPELINE_SCENARIOS = ("warmup-motion", "short-still", "outage", "restart")
 DURATION_S = 420.0
@@ -87,22 +89,30 @@ def make_field_trial(scenario: str, rate_hz: float, seed: int = 0) -> FieldTrial
     raise ValueError(f"unknown scenario {scenario!r} (want one of {', '.join(PIPELINE_SCENARIOS)})")
 
 
-def _blocks(z_rad_s: FloatArray, rate_hz: float, start: int, stop: int) -> list[tuple[int, SampleBlock]]:
+def _blocks(z_rad_s: FloatArray, rate_hz: float, start: int, stop: int,
+            axes: tuple[int, ...] = ALL_AXES) -> list[tuple[int, SampleBlock]]:
     out = []
     for i in range(start, stop, BLOCK):
         j = min(i + BLOCK, stop)
         t_us = np.rint(np.arange(i, j) * (1e6 / rate_hz)).astype(np.int64)
-        out.append((i, SampleBlock.build(t_us, z_rad_s[i:j])))
+        out.append((i, SampleBlock.build(t_us, z_rad_s[i:j], axes=axes)))
     return out
 
 
+def present_axes(z_dps: FloatArray) -> tuple[int, ...]:
+    """The axes of an (n, 3) record that hold data (an absent axis is NaN throughout)."""
+    return tuple(a for a in ALL_AXES if np.isfinite(z_dps[:, a]).any())
+
+
 def run_pipeline(method: str, z_dps: FloatArray, rate_hz: float, trial: FieldTrial) -> FloatArray:
-    """Output (n, 3) deg/s of ``method`` through the pipeline; NaN where nothing was output."""
+    """Output (n, 3) deg/s of ``method`` through the pipeline; NaN where nothing was output
+    (and throughout for an axis ``z_dps`` does not have)."""
     from gyrod.pipeline import Pipeline, PipelineSettings
 
     n = z_dps.shape[0]
     z = z_dps * RAD_PER_DEG
-    settings = PipelineSettings(method=method, refit_in_thread=False)
+    axes = present_axes(z_dps)
+    settings = PipelineSettings(method=method, refit_in_thread=False, axes=axes)
     out = np.full((n, 3), np.nan)
     t_index: dict[int, int] = {}  # sensor time (us) -> sample index, to place outputs
     segments = [(0, n)] if trial.lost is None else [(0, trial.lost.start), (trial.lost.stop, n)]
@@ -113,7 +123,7 @@ def run_pipeline(method: str, z_dps: FloatArray, rate_hz: float, trial: FieldTri
                 state = pipe.export_state()
                 pipe.close()
                 pipe = Pipeline(settings, saved=state)
-            for i, block in _blocks(z, rate_hz, s0, s1):
+            for i, block in _blocks(z, rate_hz, s0, s1, axes):
                 t_index.update(zip(block.t_us.tolist(), range(i, i + len(block)), strict=True))
                 o = pipe.process(block)
                 if o is not None and len(o):
@@ -125,13 +135,14 @@ def run_pipeline(method: str, z_dps: FloatArray, rate_hz: float, trial: FieldTri
 
 
 def run_direct(factory: Callable[..., Any], z_dps: FloatArray, rate_hz: float, trial: FieldTrial) -> FloatArray:
-    """Output (n, 3) deg/s of a method with no warm-up of its own, on the samples that arrive."""
+    """Output (n, 3) deg/s of a method with no warm-up of its own, on the samples that arrive
+    (NaN throughout for an axis ``z_dps`` does not have)."""
     n = z_dps.shape[0]
     out = np.full((n, 3), np.nan)
     keep = np.ones(n, bool)
     if trial.lost is not None:
         keep[trial.lost] = False
-    for a in range(3):
+    for a in present_axes(z_dps):
         m = factory(np.zeros(1), rate_hz)
         z = z_dps[keep, a] * RAD_PER_DEG
         out[keep, a] = m.process(z, np.ones(z.size, np.bool_)).rate_rad_s * DEG_PER_RAD
@@ -166,9 +177,11 @@ def score_field(out_dps: FloatArray, trial: FieldTrial) -> list[dict[str, float]
 
 
 def evaluate_field(noise_dps: FloatArray, rate_hz: float, scenarios: list[str],
-                   progress: Callable[[int], None] | None = None) -> dict[str, dict[str, list[dict[str, float]]]]:
+                   progress: Callable[[int], None] | None = None) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """{scenario: {method: per-axis metrics}} for the pipeline methods, raw and (where
-    installed) Fusion, on the first ``DURATION_S`` of ``noise_dps`` (n, 3)."""
+    installed) Fusion, on the first ``DURATION_S`` of ``noise_dps`` (n, 3; an axis the log does
+    not have NaN throughout): the metrics of each present axis, in x, y, z order, each with
+    its ``axis`` name."""
     from gyrod.estimators import baselines as bl
     from gyrod.lab.evaluate import FusionBias, fusion_available
 
@@ -176,28 +189,39 @@ def evaluate_field(noise_dps: FloatArray, rate_hz: float, scenarios: list[str],
     if noise_dps.shape[0] < n or noise_dps.shape[1] != len(AXES):
         raise InputError("noise", f"field scenarios need {n} samples of 3 axes ({DURATION_S:g} s), "
                          f"have {noise_dps.shape[0]}")
+    present = present_axes(noise_dps[:n])
+    if not present:
+        raise InputError("noise", "no axis of the noise record holds data")
     direct: dict[str, Callable[..., Any]] = {"raw": lambda w, fs: bl.make_bias_removal(np.zeros(1), fs)}
     if fusion_available():
         direct["fusion"] = lambda w, fs: FusionBias(fs)
-    results: dict[str, dict[str, list[dict[str, float]]]] = {}
+    results: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    cols = list(present)
+
+    def scored(out_dps: FloatArray, trial: FieldTrial) -> list[dict[str, Any]]:
+        return [{"axis": AXES[a], **m} for a, m in zip(present, score_field(out_dps[:, cols], trial), strict=True)]
+
     done = 0
     for sc in scenarios:
         trial = make_field_trial(sc, rate_hz)
         z = noise_dps[:n] + trial.truth_dps[:, None]
         results[sc] = {}
         for name, fac in direct.items():
-            results[sc][name] = score_field(run_direct(fac, z, rate_hz, trial), trial)
+            results[sc][name] = scored(run_direct(fac, z, rate_hz, trial), trial)
         for name in PIPELINE_METHODS:
-            results[sc][name] = score_field(run_pipeline(name, z, rate_hz, trial), trial)
+            results[sc][name] = scored(run_pipeline(name, z, rate_hz, trial), trial)
             done += 1
             if progress is not None:
                 progress(done)
     return results
 
 
-def format_field(results: dict[str, dict[str, list[dict[str, float]]]]) -> list[str]:
+def format_field(results: dict[str, dict[str, list[dict[str, Any]]]]) -> list[str]:
     """Text table: per scenario and method, RMS (pooled over axes), missing %, gain per axis."""
-    lines = ["pipeline scenarios: RMS error deg/s (samples with output) | no output % | gain x/y/z in the event window"]
+    first = next((axes for by_m in results.values() for axes in by_m.values()), [])
+    names = "/".join(str(a.get("axis", "?")) for a in first) or "x/y/z"
+    lines = [f"pipeline scenarios: RMS error deg/s (samples with output) | no output % | gain {names} in the event "
+             "window"]
     for sc, by_m in results.items():
         lines.append(f"{sc}")
         for m, axes in by_m.items():
