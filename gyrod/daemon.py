@@ -16,6 +16,10 @@ columns, the sampler board's fitted channels, xyz for MAVLink).  Each source say
 them to the pipeline once, before the first block, and to the recorder; the status line and the
 summary name them.
 
+Size (~530 lines), one module: the two sources (:class:`ReplaySource`, :class:`DriverSource`) are
+the loop's side of each input (opening, axes, reconnect) and share its error policy; the seam to
+split along is those sources into a module of their own.
+
 The pipeline's notices (motion in the warm-up, a warm-up that cannot complete, a saved state
 ignored or replaced) go out as STATUSTEXT on every MAVLink output.  With ``state_file`` the
 pipeline's state is read at start (:mod:`gyrod.state_file`) and written after each

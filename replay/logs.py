@@ -351,7 +351,7 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
     gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
     if gaps:
         notes.append(f"{gaps} gap{'s' if gaps > 1 else ''} in the sample times (analysed as if contiguous)")
-    block, present = _select_axes(block, sel, source, stream)
+    block, present = _select_axes(block, sel, source, "the log" if kind is LogKind.CSV else stream)
     axes = tuple(AXES[a] for a in present)
     names = tuple(n if a in present else "" for a, n in enumerate(names))  # type: ignore[assignment]
     acc = None
