@@ -292,6 +292,8 @@ class Pipeline:
         self.settings = settings
         #: the axes the input measures (None until :meth:`set_axes`)
         self.axes: tuple[int, ...] | None = None if settings.axes is None else check_axes(settings.axes)
+        self._present = self.axes or ALL_AXES  # the per-block paths read these two
+        self._full = self._present == ALL_AXES
         self.counters = PipelineCounters()
         self.ring = RingBuffer(settings.ring_capacity)
         self.state = PipelineState.WARMUP
@@ -341,7 +343,8 @@ class Pipeline:
                 raise ValueError(f"the pipeline filters axes {axes_name(self.axes)}; "
                                  f"cannot change to {axes_name(axes)}")
             return
-        self.axes = axes
+        self.axes = self._present = axes
+        self._full = axes == ALL_AXES
         s = self.settings
         self.guard = WarmupGuard(sensor_profile(s.sensor), s.warmup_s, min(s.warmup_min_s, s.warmup_s), MIN_WINDOW,
                                  axes)
@@ -358,7 +361,7 @@ class Pipeline:
 
     def _all_usable(self, usable: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
         """Per sample: every present axis usable."""
-        cols = usable if self.axes == ALL_AXES else usable[:, list(self._axes)]
+        cols = usable if self._full else usable[:, list(self._present)]
         return np.asarray(cols.all(axis=1))
 
     # -- life cycle -------------------------------------------------------------------
@@ -740,16 +743,17 @@ class Pipeline:
         self._poll_refit()
         missing = self._gaps(b.t_us)
         flags = b.flags
-        present = self._axes
-        all_ok = bool(usable.all()) if present == ALL_AXES else bool(self._all_usable(usable).all())
+        present = self._present
+        all_ok = bool(usable.all()) if self._full else bool(self._all_usable(usable).all())
         if not all_ok:
             flags = flags.copy()
             flags[~self._all_usable(usable)] |= _DROPPED
-        per_axis: list[list[AxisOutput]] = [[] for _ in present]
+        per_axis: list[list[AxisOutput]]
         if missing is None:
-            for k, (a, m) in enumerate(zip(present, self.methods, strict=True)):
-                per_axis[k].append(m.process(b.rate_rad_s[:, a], usable[:, a]))
+            per_axis = [[m.process(b.rate_rad_s[:, a], usable[:, a])]
+                        for a, m in zip(present, self.methods, strict=True)]
         else:
+            per_axis = [[] for _ in present]
             long_gap = np.flatnonzero(missing * self.period_us > self.settings.long_gap_s * 1e6)
             if long_gap.size:
                 return self._long_gap(b, usable, clean, missing, int(long_gap[0]))
@@ -773,20 +777,27 @@ class Pipeline:
         self.counters.samples_out += len(b)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
-        rate = np.empty((len(b), 3)) if present == ALL_AXES else np.full((len(b), 3), np.nan)
-        by_axis: list[AxisOutput | None] = [None, None, None]
-        for a, ax in zip(present, axes, strict=True):
-            rate[:, a] = ax.rate_rad_s
-            by_axis[a] = ax
+        if self._full:
+            rate = np.empty((len(b), 3))
+            for a, ax in enumerate(axes):
+                rate[:, a] = ax.rate_rad_s
+            by_axis: tuple[AxisOutput | None, AxisOutput | None, AxisOutput | None] = (axes[0], axes[1], axes[2])
+        else:  # NaN and no diagnostics for an absent axis
+            rate = np.full((len(b), 3), np.nan)
+            got: list[AxisOutput | None] = [None, None, None]
+            for a, ax in zip(present, axes, strict=True):
+                rate[:, a] = ax.rate_rad_s
+                got[a] = ax
+            by_axis = (got[0], got[1], got[2])
         flags = self._output_flags(flags, b.flags, axes)
-        return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, (by_axis[0], by_axis[1], by_axis[2]))
+        return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, by_axis)
 
     def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
                       axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
         """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION (``axes``: the present
         axes' outputs, in the order of :attr:`axes`)."""
         extra = np.zeros(flags.shape[0], np.uint32)
-        for a, m, ax in zip(self._axes, self.methods, axes, strict=True):
+        for a, m, ax in zip(self._present, self.methods, axes, strict=True):
             if getattr(m, "has_rest_decision", False):
                 extra |= np.where(ax.moving, np.uint32(0), _STILL[a])
             if ax.vib_hz is not None and (ax.vib_hz > 0).any():

@@ -167,7 +167,8 @@ class StreamDecoder:
         if self._board_absent is None:
             self._board_absent = int(absent[0])
             self._axes = fitted_axes(self._board_absent)
-        if self._board_absent or absent.any():  # a board with fewer gyros, or a frame unlike the board
+        # a board with fewer gyros, or a frame unlike the board (a bytes test: cheap per frame)
+        if self._board_absent or absent.tobytes().strip(b"\0"):
             self._unfitted(absent, rate, sat, flags)
         sat_bits = (sat * _SAT_BITS).sum(axis=1, dtype=np.uint32)
         flags |= sat_bits

@@ -171,7 +171,7 @@ def parse_binary_scan(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray
         junk_bytes=consumed - FRAME_LEN * m,
         resyncs=resyncs,
     )
-    frames = np.empty(m, FRAME_DTYPE)
+    frames = np.zeros(m, FRAME_DTYPE)  # zeros: `absent` stays 0 for three-gyro frames
     if m:
         first = offsets[0]
         if offsets[-1] - first == FRAME_LEN * (m - 1):  # contiguous: a zero-copy view
@@ -186,14 +186,16 @@ def parse_binary_scan(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray
 
 
 def _fill_frames(frames: npt.NDArray[np.void], offsets: npt.NDArray[np.int64], raw: npt.NDArray[np.void]) -> None:
-    """Fill :data:`FRAME_DTYPE` rows from good raw frames found at ``offsets``."""
+    """Fill :data:`FRAME_DTYPE` rows (allocated zeroed) from good raw frames found at ``offsets``."""
     frames["offset"] = offsets
     frames["end"] = offsets + FRAME_LEN
     frames["seq"] = raw["seq"]
     frames["t_us"] = raw["t_us"]
     frames["counts"] = raw["counts"]
     frames["temp"] = raw["temp"]
-    frames["absent"] = raw["type"] >> NOT_FITTED_SHIFT
+    types = raw["type"]
+    if types.tobytes().strip(b"\x01"):  # a channel not fitted (a bytes test: cheap at one frame per call)
+        frames["absent"] = types >> NOT_FITTED_SHIFT
 
 
 def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.void], int, DecoderCounters]:
@@ -259,7 +261,7 @@ def parse_binary_vectorized(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.N
         prev_end[0] = 0 if in_sync else -1
         prev_end[1:] = acc[:-1] + FRAME_LEN
         counters.resyncs = int(np.count_nonzero(acc != prev_end))
-    frames = np.empty(acc.size, FRAME_DTYPE)
+    frames = np.zeros(acc.size, FRAME_DTYPE)
     if acc.size:
         raw = a[acc[:, None] + np.arange(FRAME_LEN)].view(RAW_FRAME_DTYPE).reshape(-1)
         _fill_frames(frames, acc, raw)
@@ -324,7 +326,7 @@ def parse_ascii(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.vo
             consumed = i  # an incomplete record: wait for more bytes
             break
         pos = i + 1
-    frames = np.empty(len(rows), FRAME_DTYPE)
+    frames = np.zeros(len(rows), FRAME_DTYPE)
     if rows:
         arr = np.asarray(rows, np.int64)
         frames["offset"] = arr[:, 0]
