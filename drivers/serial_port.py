@@ -131,6 +131,7 @@ class SerialDriver:
         self._injected = source
         self._port: serial.Serial | None = None
         self._said_fitted = False
+        self._decoder_axes_seen: tuple[int, ...] | None = None  # fitted channels of the decoder last seen
 
     @property
     def is_open(self) -> bool:
@@ -158,10 +159,17 @@ class SerialDriver:
                             axes_name(tuple(a for a in self.want_axes if a not in fitted)), axes_name(fitted),
                             axes_name(use))
             self._axes = use
-        elif any(a not in fitted for a in self._axes) and not self._said_fitted:
-            self._said_fitted = True
-            log.warning("%s: the board now fits %s, the stream has %s: the missing axes are counted as not "
-                        "finite", self.port_path, axes_name(fitted), axes_name(self._axes))
+        elif fitted != self._decoder_axes_seen and not self._said_fitted:
+            self._said_fitted = True  # once per driver
+            lost = axes_name(tuple(a for a in self._axes if a not in fitted))
+            extra = axes_name(tuple(a for a in fitted if a not in self._axes and (self.want_axes is None
+                                                                                 or a in self.want_axes)))
+            if lost or extra:
+                log.warning("%s: the board now fits %s, the stream has %s: %s%s%s (until gyrod restarts)",
+                            self.port_path, axes_name(fitted), axes_name(self._axes),
+                            f"{lost} counted as not finite" if lost else "", "; " if lost and extra else "",
+                            f"{extra} ignored" if extra else "")
+        self._decoder_axes_seen = fitted
 
     @property
     def counters(self) -> DecoderCounters:

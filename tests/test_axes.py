@@ -286,7 +286,16 @@ def test_a_replugged_board_lacking_an_axis_is_counted_not_finite(caplog: pytest.
         block = drv.read_block(0.0)
     assert drv.axes == (0, 2)
     assert (block.flags & NF).all() and np.isnan(block.rate_rad_s[:, 2]).all()
-    assert "the board now fits x, the stream has xz" in caplog.text
+    assert "the board now fits x, the stream has xz: z counted as not finite" in caplog.text
+    # and a board with more gyros than the stream: the extra ones are said to be ignored
+    drv2 = SerialDriver("b5", source=Bytes(_board(20, (0,))))
+    drv2.read_block(0.0)
+    drv2._decoder = StreamDecoder(WireFormat.BINARY)
+    drv2._injected = Bytes(_board(20, (0, 1, 2), start=20))
+    with caplog.at_level(logging.WARNING, logger="gyrod.serial"):
+        block = drv2.read_block(0.0)
+    assert drv2.axes == (0,) and np.isnan(block.rate_rad_s[:, 1:]).all() and not (block.flags & NF).any()
+    assert "the board now fits xyz, the stream has x: yz ignored" in caplog.text
 
 
 # ----------------------------------------------------------------------------- MAVLink
