@@ -115,7 +115,11 @@ def _run_one(args: argparse.Namespace, log: str | None) -> dict[str, Any]:
 
     noise, rate_hz, source = ev.load_noise(log)
     noise = ev.split_noise(noise, args.part)
-    axes = list(AXES) if args.axis == "all" else [args.axis]
+    present = [ax for a, ax in enumerate(AXES) if bool(np.isfinite(noise[:, a]).all())]  # absent axes are NaN
+    if args.axis != "all" and args.axis not in present:
+        raise InputError(source, f"has no {args.axis} axis (it has {', '.join(present)}): pass --axis "
+                         f"{present[0] if present else 'x'} or --axis all")
+    axes = present if args.axis == "all" else [args.axis]
     scenarios = args.scenario or list(ev.FIELD_SCENARIOS if args.field else ev.SCENARIOS)
     if args.scored_s <= 0:
         raise InputError("--scored-s", "must be positive")
