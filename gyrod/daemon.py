@@ -371,8 +371,11 @@ class Daemon:
             return
         self.pipeline.set_axes(axes)
         self._saved_version = self.pipeline.model_version
-        if isinstance(self.recorder, Recorder):
-            self.recorder.axes = axes
+        if self.recorder is not None:
+            from gyrod.outputs.files import Recorder  # noqa: PLC0415 (loaded already: a recorder is open)
+
+            if isinstance(self.recorder, Recorder):
+                self.recorder.axes = axes
         log.info("gyro axes: %s", axes_name(axes))
 
     def _reconnect(self) -> None:
