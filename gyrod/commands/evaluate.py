@@ -75,25 +75,40 @@ def _plot(results: list[ev.Result], summary: dict[str, Any], scenarios: list[str
         best = min(base, key=lambda m: summary[m][sc]["rms"]) if base else None
         tr = rs[0].trial
         t = np.arange(tr.truth_dps.size) / tr.rate_hz
-        fig, ax = plt.subplots(figsize=(11, 4.5))
+        zoom = _zoom_window(sc, tr.truth_dps, tr.rate_hz)
+        fig, axs = plt.subplots(2 if zoom else 1, 1, figsize=(11, 7.5 if zoom else 4.5), squeeze=False)
         raw = next((r for r in rs if r.method == "raw"), None)
-        if raw is not None:
-            ax.plot(t, raw.out_dps, lw=0.3, color="0.7", label="raw")
-        for r in rs:
-            if r.method == best:
-                ax.plot(t, r.out_dps, lw=0.6, label=f"best baseline ({best})")
-            if r.method == "ms-rate":
-                ax.plot(t, r.out_dps, lw=0.6, label="gyrod ms-rate")
-        ax.plot(t, tr.truth_dps, lw=1.0, color="k", label="truth")
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("rate (deg/s)")
-        ax.set_title(f"{sc}, axis {tr.axis}")
-        ax.legend(loc="upper right", fontsize=8)
+        for ax, (i0, i1) in zip(axs[:, 0], [(0, t.size), *([zoom] if zoom else [])], strict=True):
+            sl = slice(i0, i1)
+            if raw is not None:
+                ax.plot(t[sl], raw.out_dps[sl], lw=0.3, color="0.7", label="raw")
+            for r in rs:
+                if r.method == best:
+                    ax.plot(t[sl], r.out_dps[sl], lw=0.6, label=f"best baseline ({best})")
+                if r.method == "ms-rate":
+                    ax.plot(t[sl], r.out_dps[sl], lw=0.6, label="gyrod ms-rate")
+            ax.plot(t[sl], tr.truth_dps[sl], lw=1.0, color="k", label="truth")
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel("rate (deg/s)")
+            ax.legend(loc="upper right", fontsize=8)
+        axs[0, 0].set_title(f"{sc}, axis {tr.axis}" + (" (below: a close-up)" if zoom else ""))
         path = folder / f"evaluate_{sc}.png"
         fig.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(fig)
         written.append(str(path))
     return written
+
+
+def _zoom_window(scenario: str, truth_dps: np.ndarray, rate_hz: float) -> tuple[int, int] | None:
+    """A close-up where a full-length plot shows nothing: 6 s around the first knock, 1 s of a
+    vibration 200 s into the scored part."""
+    if scenario == "knock":
+        k = int(np.flatnonzero(truth_dps)[0])
+        return max(0, k - int(rate_hz)), k + int(5 * rate_hz)
+    if scenario.startswith("vib"):
+        k = int((ev.STILL_S + 200.0) * rate_hz)
+        return k, min(truth_dps.size, k + int(rate_hz))
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
