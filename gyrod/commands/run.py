@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 from dataclasses import fields
 
 from gyrod.commands import COMMAND_HELP
@@ -13,6 +14,29 @@ from gyrod.console import err, out
 from gyrod.daemon import Daemon
 
 FLAG_NAMES = {"port": "--port", "mavlink": "--mavlink", "replay": "--replay"}
+#: the large third-party modules a run may or may not load (README, "Sizing a small board"):
+#: the summary's ``heavy_modules`` lists those this run loaded
+HEAVY_MODULES = ("scipy", "scipy.linalg", "scipy.signal", "scipy.special", "scipy.optimize", "pandas", "matplotlib",
+                 "pyarrow", "pywt", "numba", "llvmlite", "rerun", "allantools", "pyulog")
+
+
+def heavy_modules_loaded() -> list[str]:
+    """The names of ``HEAVY_MODULES`` this process has imported (sorted)."""
+    return sorted(m for m in HEAVY_MODULES if m in sys.modules)
+
+
+def peak_rss_mb() -> float | None:
+    """This process's peak resident memory since it started (``VmHWM`` of /proc/self/status,
+    MB), None where there is no /proc.  Not ``getrusage``'s ``ru_maxrss``: that also counts the
+    memory of the process gyrod was forked from (a large test runner, say) before its exec."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        return None
+    return None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         daemon.close()
     summary = daemon.summary()
+    summary["heavy_modules"] = heavy_modules_loaded()
+    summary["peak_rss_mb"] = peak_rss_mb()
     if args.summary_json:
         out(json.dumps(summary))
     else:

@@ -40,7 +40,8 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
   still window (vibration from power-on) are fitted, removed before R and the sigma_j are
   measured, and tracked from the first sample.
 
-The hot loop is one numba function over a block; all state is in two float64 arrays, so any
+The hot loop is one compiled function over a block (numba's JIT, or the same source built ahead
+of time by ``gyrod kernels --build``: :mod:`gyrod.estimators.jit`); all state is in two float64 arrays, so any
 split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
 Units: rad/s at the interface, internally rad/s too; settings named with their units.
 
@@ -56,10 +57,10 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
+from gyrod.estimators.jit import njit
 from gyrod.samples import RAD_PER_DEG
 
 #: number of dyadic detector scales: tau_j = 4**j samples, j = 0..N_SCALES-1
@@ -190,7 +191,7 @@ class RateFilterSettings:
 # ---- the compiled core -------------------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _tri(x: float, lo: float, mid: float, hi: float) -> float:
     """Triangular membership with peak at mid; shoulders saturate when lo == mid or mid == hi."""
     if x <= mid:
@@ -206,7 +207,7 @@ def _tri(x: float, lo: float, mid: float, hi: float) -> float:
     return (hi - x) / (hi - mid)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
     """Rule table (eq. 10): inputs |z-score of innovation mean| and log2(variance ratio);
     output d lambda per sample, defuzzified by weighted average (eq. 11)."""
@@ -227,7 +228,7 @@ def _fuzzy_step(zm: float, lv: float, up: float, down: float) -> float:
     return num / den
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _clear_rate_model(st: FloatArray) -> None:
     """Zero the rate model (x, P) and the bout's counters (hold, quiet, pass-through)."""
     st[S_HOLD] = 0.0
@@ -240,7 +241,7 @@ def _clear_rate_model(st: FloatArray) -> None:
         st[S_P + i] = 0.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rest_reset(st: FloatArray) -> None:
     st[S_MODE] = 0.0
     st[S_NREST] = 0.0
@@ -249,7 +250,7 @@ def _rest_reset(st: FloatArray) -> None:
         st[S_E0 + j] = 0.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
     """A short bout ends because the data are quiet again at every scale: rest.  The scales'
     memory is kept but pulled within +-quiet_clamp sigma_j, so a slow turn still building up
@@ -262,7 +263,7 @@ def _rest_quiet(st: FloatArray, par: FloatArray) -> None:
         st[S_E0 + j] = min(max(st[S_E0 + j], -lim), lim)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     """Motion begins (or a rate step): restart the rate model on the measurement y."""
     n = int(par[P_ORDER])
@@ -277,7 +278,7 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     st[S_V] = 1.0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _run_block(
     z: FloatArray, usable: BoolArray, st: FloatArray, par: FloatArray,
     out_w: FloatArray, out_b: FloatArray, out_alpha: FloatArray,
@@ -502,12 +503,11 @@ def _band_matrices(m: int, band_hz: float, level_hz: float, t: float, level_orde
     the level alone would be tracked with bandwidth ~ level_hz 10^(lambda_l/(2L)) at
     q_l = R 10^lambda_l; Sigma1 is the stationary covariance of x - [c, c', ..., 0...] at
     q = 1 (the start covariance)."""
-    from scipy import linalg as sla
-    from scipy import signal as ssig
+    from gyrod.estimators import numerics as sla  # noqa: PLC0415 (numpy, not scipy)
 
     lo = level_order
     wc = 2.0 * math.pi * band_hz
-    _, a = ssig.butter(m, wc, analog=True)
+    a = sla.butter_analog_den(m, wc)
     a = np.asarray(a, dtype=np.float64) / a[0]  # s^m + a1 s^(m-1) + ... + am
     k = m + lo  # u = [c, ..., c^(L-1), s, s', ..., s^(m-1)]
     ac = np.zeros((k, k))
