@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import gc
 import os
 import time
 from collections.abc import Iterator
@@ -25,7 +26,19 @@ from gyrod.samples import SampleBlock, SampleFlag
 
 
 def _open_fds() -> set[str]:
+    """The process's open descriptors, after collecting garbage that may still hold some."""
+    gc.collect()
     return set(os.listdir("/proc/self/fd"))
+
+
+def _leaked(before: set[str]) -> set[str]:
+    """Descriptors open now that were not open at ``before``.
+
+    A subset test, not equality: objects left by earlier tests in the same process (a
+    finished thread's socket, a collected file) may close their descriptors while this test
+    runs, which is no leak of the driver's.
+    """
+    return _open_fds() - before
 
 
 class Pty:
@@ -157,7 +170,7 @@ def test_unplug_raises_device_lost_and_leaks_no_fd() -> None:
     assert not drv.is_open
     counters = drv.close()  # closing after the loss is harmless
     assert counters.frames == 10 and counters.truncated_at_eof == 1
-    assert _open_fds() == before
+    assert _leaked(before) == set()
 
 
 def test_reopen_of_a_vanished_port_is_device_lost_with_enoent(tmp_path: Path) -> None:
@@ -166,7 +179,7 @@ def test_reopen_of_a_vanished_port_is_device_lost_with_enoent(tmp_path: Path) ->
     with pytest.raises(DeviceLost) as info:
         drv.open()
     assert info.value.errno == errno.ENOENT
-    assert _open_fds() == before
+    assert _leaked(before) == set()
 
 
 def test_read_block_on_a_closed_driver_is_device_lost(pty: Pty) -> None:
