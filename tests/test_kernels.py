@@ -5,9 +5,10 @@
 * a library is found only for the exact source it was built from, and only when it and its
   directory belong to this user and are not writable by others;
 * a real build (``gyrod kernels --build``, numba's pycc and the C compiler) and a real daemon
-  replay with ``ms-fakf`` (whose kernels, in gyrod.estimators.kalman, use jit.njit): with the
-  library the run loads no numba, llvmlite or scipy, and its CSV output is byte-identical to
-  the JIT run's.
+  replay with ``ms-fakf`` (whose kernels, in gyrod.estimators.kalman, use jit.njit) and MAVLink
+  out (the HIGHRES_IMU encoder of gyrod.hotpath.mavlink_kernel): with the library the run loads
+  no numba, llvmlite or scipy, its CSV output is byte-identical to the JIT run's and its
+  HIGHRES_IMU messages are equal.
 """
 
 from __future__ import annotations
@@ -112,14 +113,27 @@ def test_built_library_runs_without_numba_and_matches_the_jit(built: Path, tmp_p
 
     log = tmp_path / "sim.csv"
     write_csv_log(log, simulate_adxrs300(30.0, 100.0, seed=11))
+    from e2e_util import Receiver, free_udp_port
+
     summaries = {}
+    highres = {}
     for mode in ("jit", "auto"):
         env = {**os.environ, jit.KERNEL_DIR_ENV: str(built), jit.MODE_ENV: mode}
-        res = _gyrod(["--replay", str(log), "--speed", "max", "--warmup-s", "10", "--method", "ms-fakf", "--out",
-                      f"csv:{tmp_path / mode}.csv", "--summary-json", "--status", "off"], env, tmp_path)
+        port = free_udp_port()
+        rx = Receiver(port)
+        rx.start()
+        try:
+            res = _gyrod(["--replay", str(log), "--speed", "max", "--warmup-s", "10", "--method", "ms-fakf", "--out",
+                          f"csv:{tmp_path / mode}.csv", "--out", f"udpout:127.0.0.1:{port}", "--summary-json",
+                          "--status", "off"], env, tmp_path)
+            assert rx.wait_for(lambda g: len(g.highres) >= 2000, 20), "HIGHRES_IMU missing"
+        finally:
+            rx.stop()
         assert res.returncode == 0, res.stderr[-2000:]
         summaries[mode] = json.loads(res.stdout.strip().splitlines()[-1])
+        highres[mode] = rx.got.highres
     assert summaries["auto"]["pipeline"]["samples_out"] == 2000
+    assert highres["auto"] == highres["jit"]  # the compiled HIGHRES_IMU encoder too
     assert {"numba", "llvmlite"} <= set(summaries["jit"]["heavy_modules"])
     assert not {"numba", "llvmlite", "scipy"} & set(summaries["auto"]["heavy_modules"])
     assert (tmp_path / "jit.csv").read_bytes() == (tmp_path / "auto.csv").read_bytes()

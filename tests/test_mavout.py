@@ -194,3 +194,79 @@ def test_statustext_chunks_end_with_a_null_as_mavlink_specifies(receiver: Any, l
     if n > 1:  # every chunk but the last is full (no null); the last holds one
         assert all(len(t) == 50 for t in texts[:-1]) and len(texts[-1]) < 50
     assert "".join(texts) == text
+
+
+def _datagrams(sock: socket.socket, timeout_s: float = 0.5) -> list[bytes]:
+    """Every datagram waiting on ``sock``, until none arrives for ``timeout_s``."""
+    got: list[bytes] = []
+    sock.settimeout(timeout_s)
+    while True:
+        try:
+            got.append(sock.recv(65536))
+        except TimeoutError:
+            return got
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_sink_bytes_equal_pymavlink_with_heartbeats_between(signed: bool) -> None:
+    """The sink's compiled HIGHRES_IMU encoder and pymavlink's encoder for the rare messages
+    share one sequence number and signing timestamp: every datagram equals what one
+    pymavlink encoder alone would have packed, in order."""
+    from gyrod.hotpath.mavlink_kernel import EncState
+
+    key = bytes(range(32)) if signed else None
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rng = np.random.default_rng(5)
+    try:
+        sink = MavlinkSink(f"udpout:127.0.0.1:{rx.getsockname()[1]}", 7, 200, 2, frames_per_datagram=3,
+                           signing_key=key, link_id=4, named_float_max_hz=0.0)
+        ref = mav.common.MAVLink(None, srcSystem=7, srcComponent=200)
+        if key is not None:
+            ref.signing.secret_key, ref.signing.sign_outgoing, ref.signing.link_id = key, True, 4
+            ref.signing.timestamp = int(sink._hi.state[EncState.SIGN_TS])
+        want: list[bytes] = []
+        got: list[bytes] = []
+
+        def samples(n: int) -> None:
+            t = 10_000 + 1000 * np.arange(n, dtype=np.int64) + len(want) * 10**6
+            r = rng.normal(0.0, 0.3, (n, 3))
+            temp = rng.normal(30.0, 1.0, n)
+            fl = np.full(n, int(SampleFlag.TEMP_VALID), np.uint32)
+            assert sink.send_samples(t, r, temp, fl) == n
+            frames = []
+            for i in range(n):
+                frames.append(ref.highres_imu_encode(int(t[i]), 0, 0, 0, *map(float, r[i]), 0, 0, 0, 0, 0, 0,
+                                                     float(temp[i]), GYRO | TEMP, 2).pack(ref))
+                ref.seq = (ref.seq + 1) % 256
+            want.extend(b"".join(frames[a : a + 3]) for a in range(0, n, 3))
+
+        for _ in range(120):  # past a sequence wrap
+            samples(int(rng.integers(1, 8)))
+            sink.send_heartbeat(SinkState.ACTIVE)
+            want.append(ref.heartbeat_encode(40, 8, 0, 0, int(SinkState.ACTIVE.value)).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            sink.send_named_float("bias_x", 0.25, 1234)
+            want.append(ref.named_value_float_encode(1234, b"bias_x", 0.25).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            got.extend(_datagrams(rx, 0.02))  # as they come: the receive buffer is not the test
+        got.extend(_datagrams(rx))
+        assert sink.counters.dropped == 0
+        sink.close()
+    finally:
+        rx.close()
+    assert len(got) == len(want)
+    assert got == want
+
+
+def test_unencodable_samples_are_dropped_and_counted_not_raised(receiver: Any) -> None:
+    sink = MavlinkSink(f"udpout:127.0.0.1:{_port(receiver)}")
+    t = np.arange(6, dtype=np.int64) * 1000 + 5000
+    t[1] = -3  # MAVLink's time_usec is unsigned
+    r = np.zeros((6, 3))
+    r[4, 0] = 1e39  # beyond float32
+    assert sink.send_samples(t, r) == 4
+    assert sink.counters.unencodable == 2 and sink.counters.sent == 4
+    got = _recv(receiver, "HIGHRES_IMU", 4)
+    assert [m.time_usec for m in got] == [5000, 7000, 8000, 10000]
+    sink.close()

@@ -2,7 +2,8 @@
 
 In a process where the kernel modules are imported under numba's JIT (``GYROD_KERNELS=jit``,
 set by :func:`build` before it imports them), every method is prepared
-(:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit), which
+(:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit; the MAVLink
+kernels by :func:`gyrod.hotpath.mavlink_host.prepare`), which
 compiles each kernel the daemon calls from Python for the argument types it really passes;
 numba's ``pycc`` then compiles those functions, with the kernels they call, into one C
 extension per module, written beside a JSON file of the signatures the guard checks.  Needs
@@ -50,6 +51,9 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
 
     for name in method_names():
         prepare(name)
+    from gyrod.hotpath.mavlink_host import prepare as prepare_mavlink  # noqa: PLC0415
+
+    prepare_mavlink()
     out = jit.kernel_dir() if directory is None else directory
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     written = []
@@ -59,8 +63,11 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
         assert source is not None
         exports: dict[str, Any] = {}
         signatures: dict[str, list[Any]] = {}
+        only: tuple[str, ...] | None = getattr(mod, "AOT_EXPORTS", None)  # a module may name its exports
         for attr, obj in vars(mod).items():
             if not isinstance(obj, numba.core.registry.CPUDispatcher) or obj.py_func.__module__ != modname:
+                continue
+            if only is not None and attr not in only:
                 continue
             if not obj.signatures:
                 continue  # only called from other kernels: compiled into them

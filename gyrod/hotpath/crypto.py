@@ -15,7 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
+
+from gyrod.estimators.jit import njit
+
+#: the ahead-of-time build exports none of these: they are compiled into the MAVLink kernels
+#: that call them (called from Python, as the tests do, they run from numba's JIT, or as plain
+#: Python where a library is loaded)
+AOT_EXPORTS: tuple[str, ...] = ()
 
 U8Array = npt.NDArray[np.uint8]
 I64Array = npt.NDArray[np.int64]

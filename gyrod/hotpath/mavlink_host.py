@@ -14,6 +14,7 @@ they call do not.  pymavlink is imported by :func:`dialect_tables`, not at impor
 from __future__ import annotations
 
 import math
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +108,11 @@ class HighresImuEncoder:
         self.out = np.zeros(n * MAX_HIGHRES_FRAME, np.uint8)
         self.ends = np.zeros(n, np.int64)
 
+    def ensure(self, n: int) -> None:
+        """Room for ``n`` frames in :attr:`out` / :attr:`ends` (grown, never shrunk)."""
+        if n > self.ends.shape[0]:
+            self._alloc(2 * n)
+
     @property
     def seq(self) -> int:
         return int(self.state[EncState.SEQ])
@@ -129,9 +135,8 @@ class HighresImuEncoder:
         if temp_valid is not None:
             mask = int(SampleFlag.TEMP_VALID)
             flags = np.where(np.asarray(temp_valid, bool), np.uint32(mask), np.uint32(0)).astype(np.uint32)
-        if n > self.ends.shape[0]:
-            self._alloc(2 * n)
-        nbytes = encode_highres_imu_block(t, r, tc, flags, mask, self.ids, self.key, self.sign, self.link_id,
+        self.ensure(n)
+        nbytes = encode_highres_imu_block(t, r, tc, flags, mask, self.ids, self.key, int(self.sign), self.link_id,
                                           self.state, self.out, self.ends, self.scratch, self.w)
         bad = int(self.state[EncState.FIRST_BAD])
         if bad >= 0:
@@ -261,3 +266,24 @@ def read_tlog_raw_imu(path: str | Path, source: Any, rows_per_call: int = 4096) 
             blocks.append(SampleBlock(t[:n].copy(), r[:n].copy(), tc[:n].copy(), np.full(n, -1, np.int64),
                                       fl[:n].copy()))
     return SampleBlock.concat(blocks), {c.name.lower(): int(counts[c]) for c in MavCounter}
+
+
+def prepare() -> None:
+    """Compile (or load) every MAVLink kernel the daemon and the host classes call from
+    Python, for the argument types they pass: the ahead-of-time build
+    (:mod:`gyrod.estimators.jit_build`) exports exactly what this compiled."""
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+
+    t = np.arange(4, dtype=np.int64)
+    r = np.zeros((4, 3))
+    for key in (None, bytes(range(32))):
+        HighresImuEncoder(signing_key=key).encode(t, r, np.full(4, 20.0), np.ones(4, bool))
+    unsigned = HighresImuEncoder()
+    frames, _ = unsigned.encode(t, r)
+    parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
+    parser.feed(frames, datagram=True)  # HIGHRES_IMU frames: parsed and skipped
+    parser.take_block()
+    with tempfile.TemporaryDirectory(prefix="gyrod-prepare-") as tmp:
+        log = Path(tmp) / "prepare.tlog"
+        log.write_bytes(b"".join(int(k).to_bytes(8, "big") + frames[:40] for k in range(2)))
+        read_tlog_raw_imu(log, ImuSource(ImuMessage.RAW_IMU))

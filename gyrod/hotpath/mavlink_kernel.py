@@ -55,8 +55,8 @@ import enum
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from gyrod.estimators.jit import njit
 from gyrod.hotpath.crypto import SCHEDULE_WORDS, sha256_into, x25_crc
 from gyrod.samples import SampleFlag
 
@@ -211,7 +211,7 @@ def _put_f32(out: U8Array, at: int, x: float) -> bool:
 
 @njit(cache=True)
 def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Array, flags: npt.NDArray[np.uint32],
-                             temp_mask: int, ids: I64Array, key: U8Array, sign: bool, link_id: int,
+                             temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int,
                              state: I64Array, out: U8Array, frame_ends: I64Array, scratch: U8Array,
                              w: I64Array) -> int:
     """HIGHRES_IMU frames for samples 0..n-1 (n = ``t_us.shape[0]``) into ``out``.
@@ -219,7 +219,7 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
     ``t_us`` sensor time (us), ``rate_rad_s`` (n, 3) rad/s, ``temp_c`` deg C (NaN: none),
     ``flags``: with ``temp_mask`` != 0 the temperature is sent only where ``flags &
     temp_mask``; ``ids`` int64[3]: system, component, imu id; ``key`` the 32-byte secret,
-    used when ``sign``, with ``link_id``; ``state`` int64[:class:`EncState`] (sequence and
+    used when ``sign`` != 0, with ``link_id``; ``state`` int64[:class:`EncState`] (sequence and
     signing timestamp advance per frame); ``frame_ends`` int64[n]: end offset of each frame.
     ``scratch`` uint8[:data:`SCRATCH_BYTES`], ``w`` int64[64]: SHA-256 work space.
 
@@ -230,7 +230,7 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
     n = t_us.shape[0]
     if (out.shape[0] < n * MAX_HIGHRES_FRAME or frame_ends.shape[0] < n or rate_rad_s.shape[0] < n
             or temp_c.shape[0] < n or flags.shape[0] < n or scratch.shape[0] < SCRATCH_BYTES
-            or w.shape[0] < SCHEDULE_WORDS or (sign and key.shape[0] != 32)):
+            or w.shape[0] < SCHEDULE_WORDS or (sign != 0 and key.shape[0] != 32)):
         return -1
     state[_BAD] = -1
     pos = 0
@@ -273,7 +273,7 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
             plen -= 1
         f[0] = MAGIC_V2
         f[1] = plen
-        f[2] = 1 if sign else 0
+        f[2] = 1 if sign != 0 else 0
         f[3] = 0
         f[4] = seq
         f[5] = sysid
@@ -286,7 +286,7 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
         f[end] = crc & 0xFF
         f[end + 1] = crc >> 8
         end += 2
-        if sign:
+        if sign != 0:
             f[end] = link_id
             for k in range(6):
                 f[end + 1 + k] = (ts >> (8 * k)) & 0xFF

@@ -1,14 +1,19 @@
 """MAVLink output: compensated gyro samples as HIGHRES_IMU, plus HEARTBEAT and
 NAMED_VALUE_FLOAT diagnostics, over UDP, never blocking the caller.
 
-Speed: the daemon sends 1,000-4,000 HIGHRES_IMU/s.  Encoding uses one long-lived pymavlink
-encoder (~10 us per message, mostly its pure-Python CRC; ``fastcrc``, when installed, makes
-pymavlink's CRC native) and a connected non-blocking socket (~4 us per ``send``).  Several
-frames may share one UDP datagram (``frames_per_datagram``), as ArduPilot and mavlink-router
-do; pymavlink, MAVProxy and QGroundControl parse such datagrams as a byte stream.  A numpy
-encoder of whole blocks (payloads via a structured dtype, the CRC through its linearity) was
-tried and measured slower below ~40 frames per call (150-200 us fixed cost per call), so it
-is not used.
+Speed: the daemon sends 1,000-4,000 HIGHRES_IMU/s.  :class:`MavlinkSink` encodes them with
+the compiled encoder (:class:`gyrod.hotpath.mavlink_host.HighresImuEncoder`, bit-exact
+against pymavlink's ``pack``, signed or not: ``tests/test_hotpath_mavlink.py``; ~1-2 us per
+frame against pymavlink's 6-8), and the rare messages (HEARTBEAT, STATUSTEXT,
+NAMED_VALUE_FLOAT) with one long-lived pymavlink encoder; the two share the sequence number
+and the signing timestamp, handed over at every switch.  :func:`encode_highres_imu` is the
+pymavlink reference of the same bytes.  A connected non-blocking socket sends (~4 us per
+``send`` on a warm cache).  Several frames may share one UDP datagram
+(``frames_per_datagram``), as ArduPilot and mavlink-router do; pymavlink, MAVProxy and
+QGroundControl parse such datagrams as a byte stream.
+
+A sample MAVLink cannot carry (``t_us`` < 0, or a finite rate beyond float32) is dropped and
+counted (``counters.unencodable``, logged once); the samples around it go out.
 
 Never blocking: the socket is non-blocking; a send that fails with ECONNREFUSED, ENOBUFS,
 EAGAIN and the like (peer gone, queue full) drops that datagram, and its messages are
@@ -38,6 +43,8 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.errors import ConfigError, DeviceError
+from gyrod.hotpath.mavlink_host import HighresImuEncoder
+from gyrod.hotpath.mavlink_kernel import EncState, encode_highres_imu_block
 from gyrod.mavlink import dialect as mav
 from gyrod.mavlink.signing import setup_outgoing
 from gyrod.samples import SampleFlag
@@ -48,6 +55,7 @@ _GYRO_BITS = np.array(
 )
 log = logging.getLogger("gyrod.mavout")
 _TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
+_TEMP_VALID = int(SampleFlag.TEMP_VALID)
 _DROP_ERRNOS = frozenset(
     {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
      errno.ENETUNREACH, errno.EHOSTDOWN, errno.ENETDOWN}
@@ -147,6 +155,7 @@ class SinkCounters:
     dropped: int = 0  #: messages dropped because the send failed (peer unreachable / slow)
     datagrams: int = 0  #: datagrams sent
     rate_limited: int = 0  #: NAMED_VALUE_FLOAT calls not sent (over the per-name rate)
+    unencodable: int = 0  #: samples MAVLink cannot carry (t_us < 0, a rate beyond float32): not sent
     bytes_sent: int = 0
 
 
@@ -208,6 +217,9 @@ class MavlinkSink:
         self.signed = signing_key is not None
         if signing_key is not None:
             setup_outgoing(self._enc, signing_key, link_id)
+        self._hi = HighresImuEncoder(system_id, component_id, imu_id, signing_key=signing_key, link_id=link_id,
+                                     timestamp=int(self._enc.signing.timestamp), seq=0)
+        self._said_unencodable = False
         host, port = _parse_udp_url(url)
         try:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -242,8 +254,17 @@ class MavlinkSink:
         return True
 
     def _send_message(self, msg: object) -> bool:
-        data = msg.pack(self._enc)  # type: ignore[attr-defined]
-        self._enc.seq = (self._enc.seq + 1) % 256  # pymavlink's send() does this, pack() not
+        """One rare message through pymavlink's encoder, which takes over the sequence number
+        and signing timestamp from the compiled HIGHRES_IMU encoder and hands them back."""
+        enc, st = self._enc, self._hi.state
+        enc.seq = int(st[EncState.SEQ])
+        if self.signed:
+            enc.signing.timestamp = int(st[EncState.SIGN_TS])
+        data = msg.pack(enc)  # type: ignore[attr-defined]
+        enc.seq = (enc.seq + 1) % 256  # pymavlink's send() does this, pack() not
+        st[EncState.SEQ] = enc.seq
+        if self.signed:
+            st[EncState.SIGN_TS] = int(enc.signing.timestamp)
         return self._send(data, 1)
 
     def send_samples(
@@ -256,22 +277,54 @@ class MavlinkSink:
         """One HIGHRES_IMU per sample: ``time_usec`` = sensor time ``t_us``, x/y/zgyro in
         rad/s.  The temperature bit is set where ``temp_c`` is finite and (when ``flags``
         is given) the sample has ``TEMP_VALID``.  Returns the number of messages sent."""
-        t = np.asarray(t_us, np.int64)
+        t = np.ascontiguousarray(t_us, np.int64)
         n = t.shape[0]
         if n == 0:
             return 0
-        valid = None
-        if flags is not None:
-            valid = (np.asarray(flags, np.uint32) & np.uint32(SampleFlag.TEMP_VALID)) != 0
-        buf, ends = encode_highres_imu(self._enc, t, rate_rad_s, temp_c, valid,
-                                       imu_id=self.imu_id)
-        view = memoryview(buf)
-        k = self.frames_per_datagram
+        r = np.ascontiguousarray(rate_rad_s, np.float64).reshape(n, 3)
+        tc = np.full(n, np.nan) if temp_c is None else np.ascontiguousarray(temp_c, np.float64)
+        if flags is None:
+            fl, mask = np.zeros(n, np.uint32), 0
+        else:
+            fl, mask = np.ascontiguousarray(flags, np.uint32), _TEMP_VALID
+        hi = self._hi
         sent = 0
+        i = 0
+        while i < n:
+            m = n - i
+            hi.ensure(m)
+            nbytes = encode_highres_imu_block(t[i:], r[i:], tc[i:], fl[i:], mask, hi.ids, hi.key, int(hi.sign),
+                                              hi.link_id, hi.state, hi.out, hi.ends, hi.scratch, hi.w)
+            bad = int(hi.state[EncState.FIRST_BAD])
+            good = m if bad < 0 else bad
+            if nbytes < 0:  # pragma: no cover - the capacity was ensured above
+                raise RuntimeError("encode_highres_imu_block: work arrays too small")
+            sent += self._send_frames(hi.out, hi.ends, good)
+            if bad < 0:
+                break
+            self.counters.unencodable += 1
+            if not self._said_unencodable:
+                self._said_unencodable = True
+                log.warning("MAVLink output %s: a sample MAVLink cannot carry (t_us %d; time_usec >= 0, rates "
+                            "within float32): dropped and counted, and so is every later one", self.url,
+                            int(t[i + bad]))
+            i += bad + 1
+        return sent
+
+    def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
+        """Send frames 0..n-1 of ``out`` (frame k ends at ``ends[k]``), ``frames_per_datagram``
+        to a datagram; returns the frames sent."""
+        if n == 0:
+            return 0
+        view = memoryview(out)
+        k = self.frames_per_datagram
+        if n <= k:
+            return n if self._send(view[: int(ends[n - 1])], n) else 0
+        sent = 0
+        e = ends[:n].tolist()
         for a in range(0, n, k):
             b = min(a + k, n)
-            start = int(ends[a - 1]) if a else 0
-            if self._send(view[start : int(ends[b - 1])], b - a):
+            if self._send(view[(e[a - 1] if a else 0) : e[b - 1]], b - a):
                 sent += b - a
         return sent
 
