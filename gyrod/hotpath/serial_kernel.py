@@ -14,7 +14,12 @@ any byte stream, binary or ascii:
   parses one contiguous buffer;
 * unwrapping of the 16-bit sequence and 32-bit time into int64, ``GAP_BEFORE`` /
   ``DUPLICATE`` / ``OUT_OF_ORDER``, ``SATURATED_<axis>``, ``TEMP_VALID``, counts to rad/s and
-  deg C with the same floating-point operations in the same order (bit-identical results).
+  deg C with the same floating-point operations in the same order (bit-identical results);
+* the not-fitted channel mask of boards with one or two gyros (``docs/serial-protocol.md``,
+  "Boards with fewer gyros"): binary type bytes ``0x01 | mask << 4`` (mask 0..6), ascii empty
+  count fields; the first frame sets the board's channels (:attr:`CompiledStreamDecoder.axes`),
+  a channel not fitted is NaN and never flagged, a later frame unlike the board counts
+  ``axes_mismatch`` (and is ``NOT_FINITE`` when it lacks a board channel).
 
 State lives in arrays the caller owns (:class:`SerialState` indexes ``state``; the counters
 array is indexed by :class:`SerialCounter`, the fields of
@@ -27,7 +32,7 @@ copies each call's rows into a :class:`~gyrod.samples.SampleBlock`); the tests r
 same bytes.  Units: ``t_us`` sensor microseconds (unwrapped), ``rate_rad_s`` rad/s,
 ``temp_c`` deg C, counts raw ADC codes.
 
-Size (~560 lines), kept in one module: the two parsers, the kernel and its host class share
+Size (~620 lines), kept in one module: the two parsers, the kernel and its host class share
 the state and counter layouts (the enums below); the host class is the next split.
 """
 
@@ -45,12 +50,14 @@ from gyrod.drivers.adxrs300 import (
     DEFAULT_TEMP_MODEL,
     FRAME_LEN,
     MAX_ASCII_LINE,
+    NOT_FITTED_SHIFT,
     SEQ_MOD,
     TIME_MOD,
     AdcModel,
     DecoderCounters,
     TempModel,
     WireFormat,
+    fitted_axes,
 )
 from gyrod.samples import RAD_PER_DEG, SampleBlock, SampleFlag
 
@@ -75,6 +82,7 @@ class SerialState(enum.IntEnum):
     MAX_SEQ = 4  #: highest unwrapped sequence number so far
     LAST_T = 5  #: unwrapped time (us) of the previous sample
     MAX_T = 6  #: latest time (us) of an accepted (not duplicate) sample
+    BOARD_ABSENT = 7  #: the board's not-fitted channel mask (bit 0 x, 1 y, 2 z), from its first frame; -1 before
 
 
 N_STATE = len(SerialState)
@@ -97,13 +105,14 @@ class SerialCounter(enum.IntEnum):
     OUT_OF_ORDER = 11
     SATURATED = 12
     TRUNCATED_AT_EOF = 13
+    AXES_MISMATCH = 14
 
 
 N_COUNTERS = len(SerialCounter)
 #: the longest record held back (an ascii line): ``work`` is at least this long
 CARRY_BYTES = MAX_ASCII_LINE
-#: shortest ascii record, ``$GYR,0,0,0,0,0,0*HH\r\n``
-MIN_ASCII_RECORD = 21
+#: shortest ascii record, ``$GYR,0,0,0,,,0*HH\r\n`` (a one-gyro board: two count fields empty)
+MIN_ASCII_RECORD = 19
 
 # ---------------------------------------------------------------- constants frozen into the kernels
 _FMT_BINARY = int(SerialFormat.BINARY)
@@ -114,6 +123,7 @@ _LSEQ = int(SerialState.LAST_SEQ)
 _MSEQ = int(SerialState.MAX_SEQ)
 _LT = int(SerialState.LAST_T)
 _MT = int(SerialState.MAX_T)
+_BOARD = int(SerialState.BOARD_ABSENT)
 _C_FRAMES = int(SerialCounter.FRAMES)
 _C_CRC = int(SerialCounter.CRC_ERRORS)
 _C_CHK = int(SerialCounter.CHECKSUM_ERRORS)
@@ -128,10 +138,14 @@ _C_DUP = int(SerialCounter.DUPLICATES)
 _C_OOO = int(SerialCounter.OUT_OF_ORDER)
 _C_SAT = int(SerialCounter.SATURATED)
 _C_TRUNC = int(SerialCounter.TRUNCATED_AT_EOF)
+_C_AXES = int(SerialCounter.AXES_MISMATCH)
 _GAP = int(SampleFlag.GAP_BEFORE)
 _DUPF = int(SampleFlag.DUPLICATE)
 _OOOF = int(SampleFlag.OUT_OF_ORDER)
 _TEMP_VALID = int(SampleFlag.TEMP_VALID)
+_NOT_FINITE = int(SampleFlag.NOT_FINITE)
+_NOT_FITTED_SHIFT = NOT_FITTED_SHIFT
+_MIN_ASCII = MIN_ASCII_RECORD
 _FRAME_LEN = FRAME_LEN
 _MAX_LINE = MAX_ASCII_LINE
 _SEQ_MOD = SEQ_MOD
@@ -159,9 +173,13 @@ _CRC_TABLE = _crc_table()  # read-only; numba freezes it into the compiled code
 
 @njit(cache=True)
 def _parse_binary(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: I64Array,
-                  out_counts: npt.NDArray[np.uint16], counters: I64Array) -> tuple[int, int, int]:
+                  out_counts: npt.NDArray[np.uint16], out_absent: npt.NDArray[np.uint32],
+                  counters: I64Array) -> tuple[int, int, int]:
     """parse_binary_scan over ``buf[:n]``: frames into the output rows (raw wire seq and
-    time), parse counters added.  Returns (frames, consumed, end of the last frame)."""
+    time, the counts as sent, ``out_absent`` the not-fitted mask of the type byte's high
+    nibble), parse counters added.  A type byte is a rate sample when its low nibble is 0x01
+    and its mask 0..6 (0x71, nothing fitted, is a bad header).  Returns (frames, consumed,
+    end of the last frame)."""
     last_end = 0 if in_sync else -1
     pos = 0
     stop = -1
@@ -179,7 +197,8 @@ def _parse_binary(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t:
         if i + 4 > n:
             stop = i
             break
-        if buf[i + 2] != 0x01 or buf[i + 3] != 14:
+        typ = buf[i + 2]
+        if (typ & 0x0F) != 0x01 or (typ >> _NOT_FITTED_SHIFT) > 6 or buf[i + 3] != 14:
             counters[_C_HDR] += 1
             pos = i + 1
             continue
@@ -200,6 +219,7 @@ def _parse_binary(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t:
                     | (buf[i + 8] << 16) | (buf[i + 9] << 24))
         for a in range(4):
             out_counts[m, a] = buf[i + 10 + 2 * a] | (buf[i + 11 + 2 * a] << 8)
+        out_absent[m] = typ >> _NOT_FITTED_SHIFT
         m += 1
         pos = last_end = i + _FRAME_LEN
     if stop >= 0:
@@ -223,10 +243,10 @@ def _find(buf: U8Array, byte: int, start: int, end: int) -> int:
 
 
 @njit(cache=True)
-def _digits(buf: U8Array, p: int, n: int, max_digits: int, sep: int,
+def _digits(buf: U8Array, p: int, n: int, min_digits: int, max_digits: int, sep: int,
             x: int) -> tuple[int, int, int]:
-    """One ``\\d{1,max_digits}`` followed by ``sep`` at ``p``: returns (index after the
-    separator or -1, the value, the XOR so far including the digits)."""
+    """One ``\\d{min_digits,max_digits}`` followed by ``sep`` at ``p``: returns (index after
+    the separator or -1, the value (0 for no digits), the XOR so far including the digits)."""
     v = 0
     d = 0
     while d < max_digits and p < n:
@@ -237,46 +257,58 @@ def _digits(buf: U8Array, p: int, n: int, max_digits: int, sep: int,
         x ^= c
         d += 1
         p += 1
-    if d == 0 or p >= n or buf[p] != sep:
+    if d < min_digits or p >= n or buf[p] != sep:
         return -1, v, x
     return p + 1, v, x
 
 
 @njit(cache=True)
 def _match_ascii(buf: U8Array, i: int, n: int
-                 ) -> tuple[int, int, int, int, int, int, int, int, int]:
+                 ) -> tuple[int, int, int, int, int, int, int, int, int, int]:
     """The ascii record regular expression of parse_ascii, anchored at ``i`` (a ``$``):
-    ``$GYR,<1-5 digits>,<1-10>,<1-5>,<1-5>,<1-5>,<1-5>*<2 hex>\\r\\n``.  Returns (end, seq,
-    t_us, x, y, z, temp, received checksum, XOR of the body), end the index after the
-    ``\\n``, or -1 when the bytes do not match (the other values are then meaningless)."""
+    ``$GYR,<1-5 digits>,<1-10>,<0-5>,<0-5>,<0-5>,<1-5>*<2 hex>\\r\\n``.  Returns (end, seq,
+    t_us, x, y, z, temp, received checksum, XOR of the body, not-fitted mask), end the index
+    after the ``\\n``, or -1 when the bytes do not match (the other values are then
+    meaningless).  An empty x, y or z field counts 0 and sets its bit (1 x, 2 y, 4 z) in the
+    mask; all three empty still matches (the caller calls it malformed, as parse_ascii)."""
     p = i + 1
     if (p + 4 > n or buf[p] != 71 or buf[p + 1] != 89
             or buf[p + 2] != 82 or buf[p + 3] != 44):  # "GYR,"
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     x = 71 ^ 89 ^ 82 ^ 44
-    p, seq, x = _digits(buf, p + 4, n, 5, 44, x)
+    p, seq, x = _digits(buf, p + 4, n, 1, 5, 44, x)
     if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     x ^= 44
-    p, t_us, x = _digits(buf, p, n, 10, 44, x)
+    p, t_us, x = _digits(buf, p, n, 1, 10, 44, x)
     if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    absent = 0
     x ^= 44
-    p, cx, x = _digits(buf, p, n, 5, 44, x)
+    q = p
+    p, cx, x = _digits(buf, p, n, 0, 5, 44, x)
     if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    if p == q + 1:  # only the separator: x not fitted
+        absent |= 1
     x ^= 44
-    p, cy, x = _digits(buf, p, n, 5, 44, x)
+    q = p
+    p, cy, x = _digits(buf, p, n, 0, 5, 44, x)
     if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    if p == q + 1:
+        absent |= 2
     x ^= 44
-    p, cz, x = _digits(buf, p, n, 5, 44, x)
+    q = p
+    p, cz, x = _digits(buf, p, n, 0, 5, 44, x)
     if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    if p == q + 1:
+        absent |= 4
     x ^= 44
-    p, ct, x = _digits(buf, p, n, 5, 42, x)  # the last number ends at "*"
+    p, ct, x = _digits(buf, p, n, 1, 5, 42, x)  # the last number ends at "*"
     if p < 0 or p + 4 > n:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     hh = 0
     for k in range(2):
         c = buf[p + k]
@@ -287,16 +319,18 @@ def _match_ascii(buf: U8Array, i: int, n: int
         elif 97 <= c <= 102:
             hh = hh * 16 + (c - 87)
         else:
-            return -1, 0, 0, 0, 0, 0, 0, 0, 0
+            return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     if buf[p + 2] != 13 or buf[p + 3] != 10:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0
-    return p + 4, seq, t_us, cx, cy, cz, ct, hh, x
+        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    return p + 4, seq, t_us, cx, cy, cz, ct, hh, x, absent
 
 
 @njit(cache=True)
 def _parse_ascii(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: I64Array,
-                 out_counts: npt.NDArray[np.uint16], counters: I64Array) -> tuple[int, int, int]:
-    """parse_ascii over ``buf[:n]``; same contract as :func:`_parse_binary`."""
+                 out_counts: npt.NDArray[np.uint16], out_absent: npt.NDArray[np.uint32],
+                 counters: I64Array) -> tuple[int, int, int]:
+    """parse_ascii over ``buf[:n]``; same contract as :func:`_parse_binary` (``out_absent``
+    the mask of the empty count fields; a record with all three empty is malformed)."""
     pos = 0
     good = 0
     last_end = 0 if in_sync else -1
@@ -306,9 +340,9 @@ def _parse_ascii(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: 
         i = _find(buf, 36, pos, n)  # "$"
         if i < 0:
             break
-        end, seq, t_us, cx, cy, cz, ct, hh, x = _match_ascii(buf, i, n)
+        end, seq, t_us, cx, cy, cz, ct, hh, x, absent = _match_ascii(buf, i, n)
         if end >= 0:
-            if seq >= _SEQ_MOD or t_us >= _TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF:
+            if seq >= _SEQ_MOD or t_us >= _TIME_MOD or max(cx, cy, cz, ct) > 0xFFFF or absent == 7:
                 counters[_C_MAL] += 1
             elif hh != x:
                 counters[_C_CHK] += 1
@@ -319,6 +353,7 @@ def _parse_ascii(buf: U8Array, n: int, in_sync: bool, out_seq: I64Array, out_t: 
                 out_counts[m, 1] = cy
                 out_counts[m, 2] = cz
                 out_counts[m, 3] = ct
+                out_absent[m] = absent
                 m += 1
                 if i != last_end:
                     counters[_C_RESYNC] += 1
@@ -361,8 +396,15 @@ def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I
     range in rad/s x, y, z, deg C per TEMP count and deg C at count 0 (:func:`model_arrays`).
     Outputs (rows 0..n-1): ``out_t_us`` and ``out_seq`` int64 (unwrapped), ``out_counts``
     uint16 (rows, 4: x, y, z, TEMP), ``out_rate_rad_s`` float64 (rows, 3), ``out_temp_c``,
-    ``out_flags`` uint32 (:class:`SampleFlag`).  ``counters`` int64[:class:`SerialCounter`]
-    is added to.
+    ``out_flags`` uint32 (:class:`SampleFlag`; the parsers leave each frame's not-fitted
+    mask there first, so no other scratch is needed).  ``counters``
+    int64[:class:`SerialCounter`] is added to.
+
+    Fitted channels, as StreamDecoder: the first frame ever decoded sets
+    ``state[BOARD_ABSENT]`` (the board's not-fitted mask).  A channel that the frame or the
+    board lacks is NaN (``np.nan``), never saturated; a frame whose mask differs from the
+    board's counts ``axes_mismatch``, and is flagged ``NOT_FINITE`` when it lacks a channel
+    the board has.  The counts of such a channel are left in ``out_counts`` as received.
 
     Returns n, the samples written; -1 (nothing done) when the output rows are fewer than
     :func:`required_capacity`, or ``work`` is shorter than the held tail + ``n_new`` or
@@ -371,7 +413,7 @@ def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I
     clen = state[_P]
     n_total = clen + n_new
     binary = fmt == _FMT_BINARY
-    need = n_total // (_FRAME_LEN if binary else 21)
+    need = n_total // (_FRAME_LEN if binary else _MIN_ASCII)
     cap = min(out_t_us.shape[0], out_seq.shape[0], out_counts.shape[0], out_rate_rad_s.shape[0],
               out_temp_c.shape[0], out_flags.shape[0])
     if cap < need or n_new < 0 or work.shape[0] < max(n_total, _MAX_LINE):
@@ -379,10 +421,12 @@ def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I
     buf = work
     in_sync = state[_SYNC_I] != 0
     if binary:
-        m, consumed, last_end = _parse_binary(buf, n_total, in_sync, out_seq, out_t_us, out_counts, counters)
+        m, consumed, last_end = _parse_binary(buf, n_total, in_sync, out_seq, out_t_us, out_counts, out_flags,
+                                              counters)
         max_pending = _FRAME_LEN
     else:
-        m, consumed, last_end = _parse_ascii(buf, n_total, in_sync, out_seq, out_t_us, out_counts, counters)
+        m, consumed, last_end = _parse_ascii(buf, n_total, in_sync, out_seq, out_t_us, out_counts, out_flags,
+                                             counters)
         max_pending = _MAX_LINE
     if m > 0:
         in_sync = last_end == consumed
@@ -408,6 +452,9 @@ def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I
         state[_LT] = out_t_us[0]
         state[_MSEQ] = out_seq[0] - 1
         state[_MT] = out_t_us[0] - 1
+    if state[_BOARD] < 0:
+        state[_BOARD] = out_flags[0]  # the first frame says which gyros the board carries
+    board = state[_BOARD]
     last_seq = state[_LSEQ]
     last_t = state[_LT]
     max_seq = state[_MSEQ]
@@ -431,8 +478,17 @@ def decode_serial(work: U8Array, n_new: int, fmt: int, state: I64Array, lo_hi: I
                 counters[_C_OOO] += 1
             else:
                 max_t = ut
+        absent = np.int64(out_flags[j])
+        if absent != board:  # a frame unlike the board: lost board channels are NOT_FINITE
+            counters[_C_AXES] += 1
+            if absent & ~board & 7:
+                f |= _NOT_FINITE
+        off = absent | board
         sat = 0
         for a in range(3):
+            if (off >> a) & 1:  # not in this frame, or not on the board: no measurement
+                out_rate_rad_s[j, a] = np.nan
+                continue
             c = out_counts[j, a]
             r = c * model[a] + model[3 + a]
             out_rate_rad_s[j, a] = r
@@ -473,9 +529,11 @@ def required_capacity(fmt: SerialFormat, pending: int, n_bytes: int) -> int:
 
 
 def new_state() -> I64Array:
-    """A fresh ``state`` array: nothing held, in sync, no sample seen."""
+    """A fresh ``state`` array: nothing held, in sync, no sample seen, the board's
+    channels not known."""
     st = np.zeros(N_STATE, np.int64)
     st[SerialState.IN_SYNC] = 1
+    st[SerialState.BOARD_ABSENT] = -1
     return st
 
 
@@ -532,7 +590,14 @@ class CompiledStreamDecoder:
         return DecoderCounters(*(int(v) for v in self.counts))
 
     @property
+    def axes(self) -> tuple[int, ...] | None:
+        """The board's fitted channels (indices 0..2), from the first frame; None before it."""
+        board = int(self.state[SerialState.BOARD_ABSENT])
+        return None if board < 0 else fitted_axes(board)
+
+    @property
     def pending_bytes(self) -> int:
+        """Bytes held back as the start of an incomplete record."""
         return int(self.state[SerialState.PENDING])
 
     def feed(self, data: bytes | bytearray | memoryview) -> SampleBlock:
