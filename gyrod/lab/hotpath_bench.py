@@ -7,7 +7,8 @@ Cases, each at several frames per wake-up (what one read or one block hands over
 * serial decoder: :class:`~gyrod.drivers.adxrs300.StreamDecoder` vs :func:`decode_serial`
   called on preallocated arrays (the hot-path shape) and vs :class:`CompiledStreamDecoder`
   (the same kernel behind StreamDecoder's interface, a SampleBlock copied out per call);
-  binary and ascii, the emulator's bytes of a simulated log;
+  binary and ascii, the emulator's bytes of a simulated log from a three-gyro board and from
+  a one-gyro (x) board (channels not fitted: NaN, the mask path of both decoders);
 * HIGHRES_IMU encoder: :func:`gyrod.outputs.mavout.encode_highres_imu` over pymavlink vs
   :func:`encode_highres_imu_block`, unsigned and signed;
 * RAW_IMU parser: pymavlink's ``parse_buffer`` + MessageSorter per datagram (what
@@ -43,7 +44,7 @@ def _best(fn: Callable[[], object], repeat: int = 5) -> float:
     return best
 
 
-def _serial_case(fmt_name: str, per_read: int, n_frames: int) -> dict[str, float]:
+def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
     from gyrod.drivers.adxrs300 import AdcModel, StreamDecoder, WireFormat
     from gyrod.hotpath.serial_kernel import (
         CARRY_BYTES,
@@ -60,7 +61,7 @@ def _serial_case(fmt_name: str, per_read: int, n_frames: int) -> dict[str, float
 
     fmt = WireFormat(fmt_name)
     block = simulate_adxrs300(duration_s=n_frames / 1000.0, rate_hz=1000.0, seed=1)
-    data = encode_block(block, 0, fmt, AdcModel())
+    data = encode_block(block, 0, fmt, AdcModel(), axes=axes)
     # cut at frame boundaries, per_read frames per piece (one wake-up each)
     rec = len(data) // len(block) if fmt is WireFormat.BINARY else None
     if rec is not None:
@@ -230,12 +231,13 @@ def bench_hotpath(report: Report = None, *, fuzz_pieces: int = 200_000, n_frames
             report(text)
 
     for fmt in ("binary", "ascii"):
-        for k in (1, 4, 64):
-            r = _serial_case(fmt, k, n_frames)
-            res[f"serial_{fmt}_{k}"] = r
-            line(f"serial {fmt:6s} {k:3d} frames/read: StreamDecoder {r['python_us']:6.2f} us/frame, kernel "
-                 f"{r['kernel_us']:5.2f}, kernel behind StreamDecoder's API {r['wrapper_us']:5.2f} "
-                 f"({r['python_us'] / r['kernel_us']:.0f}x)")
+        for board, axes in (("", (0, 1, 2)), ("x", (0,))):
+            for k in (1, 4, 64):
+                r = _serial_case(fmt, k, n_frames, axes)
+                res[f"serial_{fmt}_{board + '_' if board else ''}{k}"] = r
+                line(f"serial {fmt:6s} {board or 'xyz':3s} {k:3d} frames/read: StreamDecoder {r['python_us']:6.2f} "
+                     f"us/frame, kernel {r['kernel_us']:5.2f}, kernel behind StreamDecoder's API "
+                     f"{r['wrapper_us']:5.2f} ({r['python_us'] / r['kernel_us']:.0f}x)")
     for signed in (False, True):
         for k in (1, 4, 64):
             r = _encoder_case(k, n_frames, signed)
