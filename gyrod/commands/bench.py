@@ -4,7 +4,8 @@
   predict/update loop with the same Phi, Q, H, R, on the same data and model
   (us per sample per axis, and the ratio);
 * identification (refit) time for 4,096- and 65,536-sample windows;
-* ``--e2e``: the daemon end to end (see :mod:`gyrod.lab.e2e_bench`);
+* ``--e2e``: the daemon end to end next to a bare forwarder and MAVProxy (when installed),
+  with the machine named (see :mod:`gyrod.lab.e2e_bench`);
 * ``--startup`` (alone): process start -> first HIGHRES_IMU out and resident memory, next to
   numpy alone and MAVProxy's idle memory when installed (see :mod:`gyrod.lab.startup_bench`).
 """
@@ -34,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--samples", type=int, default=200_000, help="samples for the filter loop (default 200000)")
     p.add_argument("--filterpy-samples", type=int, default=20_000, help="samples for filterpy (default 20000)")
-    p.add_argument("--e2e", action="store_true", help="also run the end-to-end pty -> daemon -> UDP benchmark")
+    p.add_argument("--e2e", action="store_true",
+                   help="also run the end-to-end pty -> daemon -> UDP benchmark (next to a bare pymavlink forwarder "
+                        "and MAVProxy when installed; names the machine)")
     p.add_argument("--rerun", action="store_true", help="also measure the rerun logging cost per sample")
     p.add_argument("--soak", action="store_true", help="also run the 1,000,000-sample soak (memory, throughput)")
     p.add_argument("--startup", action="store_true",
@@ -149,9 +152,9 @@ def run(args: argparse.Namespace) -> int:
     if "soak" in res:
         out("soak         " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                      for k, v in res["soak"].items()))
-    for name, e in res.get("e2e", {}).items():
-        out(f"e2e {name:>7s}  latency p50 {e['latency_p50_us'] / 1e3:.2f} ms, p99 {e['latency_p99_us'] / 1e3:.2f} ms "
-            f"(target < 2 ms); gyrod CPU {e['cpu_us_per_sample']:.0f} us per 3-axis sample vs bare pymavlink "
-            f"forwarder {e['forwarder_cpu_us_per_message']:.0f} us per message: ratio {e['cpu_ratio']:.2f} "
-            f"(target <= 1.5); received {e['received']:.0f} of {e['sent']:.0f}")
+    if "e2e" in res:
+        from gyrod.lab.e2e_bench import report_lines  # noqa: PLC0415
+
+        for line in report_lines(res["e2e"]):
+            out(line)
     return 0

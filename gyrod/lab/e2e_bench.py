@@ -9,18 +9,29 @@ receives its HIGHRES_IMU on 127.0.0.1:P.
   ``time_usec`` (the frame's sampler time);
 * CPU per sample: the daemon process's utime + stime (``/proc/PID/stat``) over the measured
   window, divided by the samples received (after warm-up);
-* reference: a bare pymavlink forwarder written here (receive one HIGHRES_IMU with
+* reference 1: a bare pymavlink forwarder written here (receive one HIGHRES_IMU with
   ``recv_msg``, re-send it), driven with HIGHRES_IMU at the same rate: the floor of one
-  wake-up per message on this machine.
+  wake-up per message on this machine;
+* reference 2, when MAVProxy is installed (``pip install 'gyrod[bench]'``): MAVProxy routing
+  the same HIGHRES_IMU stream UDP -> UDP, run as lean as it goes (``mavproxy_router_command``:
+  no modules beyond ``link``, no tlog); skipped with the reason otherwise.
+
+Both references: CPU (utime + stime, whole process) per HIGHRES_IMU received over the same
+``MEASURE_S`` window after 1 s of warm-up.  The result names the machine (``machine``: CPU
+model, cores, Python, load average) and each target's verdict (``judge``); ``report_lines``
+prints it as a table.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import platform
 import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import tty
@@ -36,6 +47,10 @@ MEASURE_S = 5.0
 WARMUP_S = 2.0
 HIGHRES_IMU_ID = 105
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+TARGET_FORWARDER_RATIO = 1.0
+TARGET_MAVPROXY_RATIO = 0.5
+TARGET_P99_US = 2000.0
+CPU_TARGET_RATES_HZ = (250, 1000)
 
 FORWARDER = r"""
 import os, sys
@@ -122,8 +137,10 @@ def _pace(rate_hz: int, seconds: float, emit: Any) -> None:
 
 
 def bench_daemon(rate_hz: int, method: str = "ms-rate",
-                 python: tuple[str, ...] = (sys.executable,)) -> dict[str, float]:
-    """The daemon at ``rate_hz``; ``python`` is the interpreter command (add cProfile to profile it)."""
+                 python: tuple[str, ...] = (sys.executable,), measure_s: float = MEASURE_S) -> dict[str, float]:
+    """The daemon at ``rate_hz`` over a ``measure_s`` window after warm-up: latency p50/p99 (us),
+    CPU us per 3-axis sample received; ``python`` is the interpreter command (add cProfile to
+    profile it)."""
     port = _free_port()
     rx = _Arrivals(port)
     rx.start()
@@ -156,7 +173,7 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
         cpu0 = _cpu_s(proc.pid)
         got0 = len(arrivals)
         written_before = len(written)
-        _pace(rate_hz, MEASURE_S, lambda k, n: emit(k + n_warm, n))
+        _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
         time.sleep(0.5)
         cpu1 = _cpu_s(proc.pid)
     finally:
@@ -172,53 +189,224 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
     n = len(arrivals) - got0
     return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
             "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / max(n, 1),
-            "received": float(n), "sent": float(int(MEASURE_S * rate_hz))}
+            "received": float(n), "sent": float(int(measure_s * rate_hz))}
 
 
-def bench_forwarder(rate_hz: int) -> dict[str, float]:
+def machine() -> dict[str, Any]:
+    """Where the figures were measured: CPU model (``/proc/cpuinfo``'s ``model name``, or the
+    board's ``Model``/``Hardware`` line on ARM), logical cores (``os.cpu_count``), the cores this
+    process may run on (affinity), Python version, kernel, and the 1/5/15-minute load average now.
+
+    ``cpu_model`` is never empty (``platform.processor()`` or ``"unknown"`` as the last resort)."""
+    model = ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            info = f.read()
+    except OSError:
+        info = ""
+    for key in ("model name", "Model", "Hardware", "cpu model", "Processor"):
+        for line in info.splitlines():
+            name, sep, value = line.partition(":")
+            if sep and name.strip() == key and value.strip():
+                model = value.strip()
+                break
+        if model:
+            break
+    load_1, load_5, load_15 = os.getloadavg()
+    return {"cpu_model": model or platform.processor() or "unknown",
+            "logical_cores": int(os.cpu_count() or 1),
+            "usable_cores": len(os.sched_getaffinity(0)),
+            "python": platform.python_version(),
+            "kernel": platform.release(),
+            "load_avg_start": [round(load_1, 2), round(load_5, 2), round(load_15, 2)]}
+
+
+def mavproxy_launcher() -> list[str] | None:
+    """How to start MAVProxy: ``startup_bench.mavproxy_command`` (``mavproxy.py`` on PATH or
+    beside this interpreter), else ``python -m MAVProxy.mavproxy`` when the package is importable
+    (the script is that module); None when MAVProxy is not installed."""
+    from gyrod.lab.startup_bench import mavproxy_command  # noqa: PLC0415
+
+    mp = mavproxy_command()
+    if mp is None and importlib.util.find_spec("MAVProxy") is not None:
+        mp = [sys.executable, "-m", "MAVProxy.mavproxy"]
+    return mp
+
+
+def mavproxy_router_command(p_in: int | str, p_out: int | str, state_dir: str) -> list[str] | None:
+    """MAVProxy as a plain router from UDP ``p_in`` to ``p_out`` (None when not installed).
+
+    Kept minimal, i.e. as cheap as MAVProxy gets: ``--default-modules=`` (only the ``link`` module
+    MAVProxy always loads; no log, param, wp, terrain, ...), ``--no-state`` (no tlog written),
+    ``--daemon --non-interactive`` (no shell), default dialect and select timeout (10 ms)."""
+    mp = mavproxy_launcher()
+    if mp is None:
+        return None
+    return [*mp, f"--master=udpin:127.0.0.1:{p_in}", f"--out=udpout:127.0.0.1:{p_out}", "--daemon",
+            "--non-interactive", "--no-state", "--default-modules=", f"--state-basedir={state_dir}"]
+
+
+MAVPROXY_SKIPPED = "skipped: MAVProxy not installed (pip install 'gyrod[bench]')"
+
+
+def _bench_router(cmd: list[str], p_in: int, p_out: int, rate_hz: int, measure_s: float,
+                  cwd: str | None = None, ready_timeout_s: float = 60.0) -> dict[str, float]:
+    """A MAVLink router child (``cmd``: receives on UDP ``p_in``, sends to ``p_out``) driven
+    with HIGHRES_IMU at ``rate_hz``: its CPU (utime + stime of the whole process, all threads) per HIGHRES_IMU
+    received on the far side, over ``measure_s`` seconds after 1 s of warm-up.
+
+    Ready when a probe message (one every 50 ms) comes through; the probes and the warm-up are
+    outside the window.  ``received`` / ``sent`` say whether the router kept up."""
     from gyrod.mavlink import dialect as mav  # noqa: PLC0415
 
-    p_in, p_out = _free_port(), _free_port()
     rx = _Arrivals(p_out)
     rx.start()
-    proc = subprocess.Popen([sys.executable, "-c", FORWARDER, f"udpin:127.0.0.1:{p_in}", f"udpout:127.0.0.1:{p_out}"],
-                            stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    proc.stdout.readline()
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, cwd=cwd)
     enc = mav.common.MAVLink(None, srcSystem=1, srcComponent=1)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     arrivals = rx.times
+    t0_us = 1_000_000
+
+    def send(t_us: int) -> None:
+        msg = enc.highres_imu_encode(t_us, 0, 0, 0, 0.001, 0.002, 0.003, 0, 0, 0, 0, 0, 0, 25.0, 0x38)
+        tx.sendto(msg.pack(enc), ("127.0.0.1", p_in))
 
     def emit(k: int, n: int) -> None:
         for i in range(k, k + n):
-            msg = enc.highres_imu_encode(1_000_000 + i, 0, 0, 0, 0.001, 0.002, 0.003, 0, 0, 0, 0, 0, 0, 25.0, 0x38)
-            tx.sendto(msg.pack(enc), ("127.0.0.1", p_in))
+            send(t0_us + i)
 
     try:
+        t_start = time.perf_counter()
+        probe = 1
+        while not arrivals:
+            if proc.poll() is not None or time.perf_counter() - t_start > ready_timeout_s:
+                raise RuntimeError(f"{cmd[0]} passed nothing on: {proc.stderr.read()[-500:] if proc.stderr else ''}")
+            send(probe)
+            probe += 1
+            time.sleep(0.05)
         _pace(rate_hz, 1.0, emit)
         cpu0 = _cpu_s(proc.pid)
-        got0 = len(arrivals)
-        _pace(rate_hz, MEASURE_S, lambda k, n: emit(k + rate_hz, n))
+        _pace(rate_hz, measure_s, lambda k, n: emit(k + rate_hz, n))
         time.sleep(0.3)
         cpu1 = _cpu_s(proc.pid)
     finally:
         proc.terminate()
-        proc.communicate(timeout=30)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
         tx.close()
         rx.close()
-    n = len(arrivals) - got0
-    return {"rate_hz": float(rate_hz), "cpu_us_per_message": (cpu1 - cpu0) * 1e6 / max(n, 1), "received": float(n)}
+    n_sent = int(measure_s * rate_hz)
+    first_us = t0_us + rate_hz  # the window's messages, not the warm-up's still in flight
+    n = sum(1 for t in list(arrivals) if first_us <= t < first_us + n_sent)
+    return {"rate_hz": float(rate_hz), "cpu_us_per_message": (cpu1 - cpu0) * 1e6 / max(n, 1),
+            "received": float(n), "sent": float(n_sent)}
 
 
-def bench_e2e(progress: bool = True) -> dict[str, Any]:
-    """Both measurements at each rate; the ratio gyrod CPU per 3-axis sample / forwarder CPU
-    per message (target <= 1.5) and latency p99 (target < 2 ms)."""
-    out: dict[str, Any] = {}
-    for rate in RATES_HZ:
+def bench_forwarder(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float]:
+    """The bare pymavlink forwarder (``FORWARDER``) at ``rate_hz``: CPU us per message received
+    (see ``_bench_router``)."""
+    p_in, p_out = _free_port(), _free_port()
+    return _bench_router([sys.executable, "-c", FORWARDER, f"udpin:127.0.0.1:{p_in}", f"udpout:127.0.0.1:{p_out}"],
+                         p_in, p_out, rate_hz, measure_s)
+
+
+def bench_mavproxy(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float] | None:
+    """MAVProxy routing the same HIGHRES_IMU stream (``mavproxy_router_command``) at ``rate_hz``:
+    CPU us per message received; None when MAVProxy is not installed."""
+    p_in, p_out = _free_port(), _free_port()
+    with tempfile.TemporaryDirectory(prefix="gyrod-e2e-mavproxy-") as tmp:
+        cmd = mavproxy_router_command(p_in, p_out, tmp)
+        if cmd is None:
+            return None
+        return _bench_router(cmd, p_in, p_out, rate_hz, measure_s, cwd=tmp)
+
+
+def _verdict(value: float | None, target: float | None, strict: bool = False) -> str:
+    """"met" when ``value <= target`` (``value < target`` when ``strict``), else "MISSED";
+    "n/a" when there is no target or no value."""
+    if value is None or target is None:
+        return "n/a"
+    return "met" if (value < target if strict else value <= target) else "MISSED"
+
+
+def judge(row: dict[str, Any], rate_hz: int) -> dict[str, Any]:
+    """Add the ratios and the verdicts to one rate's row (keys of ``bench_e2e``).
+
+    Targets (issue 10): gyrod CPU per 3-axis sample <= ``TARGET_FORWARDER_RATIO`` x the
+    forwarder's per message and <= ``TARGET_MAVPROXY_RATIO`` x MAVProxy's, both at the rates in
+    ``CPU_TARGET_RATES_HZ`` (elsewhere the ratio is shown, verdict "n/a"); latency p99 <
+    ``TARGET_P99_US`` at every rate."""
+    cpu_rate = rate_hz in CPU_TARGET_RATES_HZ
+    row["forwarder_ratio"] = row["cpu_us_per_sample"] / row["forwarder_cpu_us_per_message"]
+    mp = row.get("mavproxy_cpu_us_per_message")
+    row["mavproxy_ratio"] = None if mp is None else row["cpu_us_per_sample"] / mp
+    row["forwarder_ratio_verdict"] = _verdict(row["forwarder_ratio"], TARGET_FORWARDER_RATIO if cpu_rate else None)
+    row["mavproxy_ratio_verdict"] = _verdict(row["mavproxy_ratio"], TARGET_MAVPROXY_RATIO if cpu_rate else None)
+    row["p99_verdict"] = _verdict(row["latency_p99_us"], TARGET_P99_US, strict=True)
+    return row
+
+
+def bench_e2e(progress: bool = True, rates_hz: tuple[int, ...] = RATES_HZ,
+              with_mavproxy: bool = True) -> dict[str, Any]:
+    """At each rate: the daemon (``bench_daemon``), the bare forwarder and, when installed,
+    MAVProxy, each over the same ``MEASURE_S`` window; the machine, the ratios and verdicts.
+
+    Returns ``{"machine": machine(), "mavproxy": how it was run or MAVPROXY_SKIPPED,
+    "<rate>hz": row, ...}`` with each row as ``bench_daemon``'s plus
+    ``forwarder_cpu_us_per_message``, ``forwarder_received``, ``mavproxy_cpu_us_per_message``
+    and ``mavproxy_received`` (None when skipped), and ``judge``'s keys."""
+    res: dict[str, Any] = {"machine": machine()}
+    have_mavproxy = with_mavproxy and mavproxy_launcher() is not None
+    res["mavproxy"] = (" ".join(mavproxy_router_command("P", "Q", "TMPDIR") or []) if have_mavproxy
+                       else MAVPROXY_SKIPPED)
+    for rate in rates_hz:
         if progress:
-            err(f"gyrod bench --e2e: {rate} Hz, daemon then bare pymavlink forwarder ({2 * (MEASURE_S + 4):.0f} s)")
-        d = bench_daemon(rate)
+            refs = "bare pymavlink forwarder" + (", MAVProxy" if have_mavproxy else "")
+            err(f"gyrod bench --e2e: {rate} Hz, daemon then {refs} ({MEASURE_S:.0f} s windows)")
+        row: dict[str, Any] = dict(bench_daemon(rate))
         f = bench_forwarder(rate)
-        out[f"{rate}hz"] = {**d, "forwarder_cpu_us_per_message": f["cpu_us_per_message"],
-                            "cpu_ratio": d["cpu_us_per_sample"] / f["cpu_us_per_message"]}
-    return out
+        row["forwarder_cpu_us_per_message"] = f["cpu_us_per_message"]
+        row["forwarder_received"] = f["received"]
+        m = bench_mavproxy(rate) if have_mavproxy else None
+        row["mavproxy_cpu_us_per_message"] = None if m is None else m["cpu_us_per_message"]
+        row["mavproxy_received"] = None if m is None else m["received"]
+        res[f"{rate}hz"] = judge(row, rate)
+    load_1, load_5, load_15 = os.getloadavg()
+    res["machine"]["load_avg_end"] = [round(load_1, 2), round(load_5, 2), round(load_15, 2)]
+    return res
+
+
+def _num(value: float | None, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def report_lines(res: dict[str, Any]) -> list[str]:
+    """``bench_e2e``'s result as the table ``gyrod bench --e2e`` prints: the machine, then one
+    line per rate (CPU in us, latency in ms) with each target's verdict."""
+    m = res["machine"]
+    lines = [f"e2e machine  {m['cpu_model']}, {m['logical_cores']} logical cores ({m['usable_cores']} usable), "
+             f"Python {m['python']}, Linux {m['kernel']}, load average at start "
+             + "/".join(f"{v:.2f}" for v in m["load_avg_start"])
+             + (" (end " + "/".join(f"{v:.2f}" for v in m["load_avg_end"]) + ")" if "load_avg_end" in m else ""),
+             f"e2e MAVProxy {res['mavproxy']}",
+             f"{'rate':>9s} {'gyrod':>9s} {'fwd':>7s} {'ratio':>6s} {'<=1.0':>6s} {'MAVProxy':>8s} {'ratio':>6s} "
+             f"{'<=0.5':>6s} {'p50':>6s} {'p99':>6s} {'<2ms':>6s}  received gyrod/fwd/MAVProxy",
+             f"{'Hz':>9s} {'us/smp':>9s} {'us/msg':>7s} {'':>6s} {'':>6s} {'us/msg':>8s} {'':>6s} {'':>6s} "
+             f"{'ms':>6s} {'ms':>6s}"]
+    for key, r in res.items():
+        if not key.endswith("hz"):
+            continue
+        received = "/".join(_num(v, ".0f") for v in (r["received"], r["forwarder_received"], r["mavproxy_received"]))
+        lines.append(
+            f"{r['rate_hz']:9.0f} {r['cpu_us_per_sample']:9.0f} {r['forwarder_cpu_us_per_message']:7.0f} "
+            f"{r['forwarder_ratio']:6.2f} {r['forwarder_ratio_verdict']:>6s} "
+            f"{_num(r['mavproxy_cpu_us_per_message'], '.0f'):>8s} {_num(r['mavproxy_ratio'], '.2f'):>6s} "
+            f"{r['mavproxy_ratio_verdict']:>6s} {r['latency_p50_us'] / 1e3:6.2f} {r['latency_p99_us'] / 1e3:6.2f} "
+            f"{r['p99_verdict']:>6s}  {received} of {r['sent']:.0f}")
+    lines.append("CPU targets at " + " and ".join(f"{h:,} Hz" for h in CPU_TARGET_RATES_HZ)
+                 + " (issue 10); n/a: no target at that rate or no reference")
+    return lines
