@@ -24,6 +24,26 @@ def test_machine_names_the_cpu_and_its_cores() -> None:
     assert len(m["load_avg_start"]) == 3 and all(v >= 0 for v in m["load_avg_start"])
 
 
+PI_CPUINFO = """processor\t: 0
+model name\t: ARMv7 Processor rev 4 (v7l)
+BogoMIPS\t: 38.40
+
+processor\t: 1
+model name\t: ARMv7 Processor rev 4 (v7l)
+
+Hardware\t: BCM2835
+Model\t\t: Raspberry Pi Zero 2 W Rev 1.0
+"""
+
+
+def test_machine_reads_an_arm_board() -> None:
+    m = e2e_bench.machine(PI_CPUINFO)
+    assert m["cpu_model"] == "ARMv7 Processor rev 4 (v7l)"
+    assert m["board"] == "Raspberry Pi Zero 2 W Rev 1.0"
+    assert m["cpu_mhz"] is None and m["virtual_machine"] is False
+    assert e2e_bench.machine("")["cpu_model"]  # never empty, even with nothing to read
+
+
 def _check_reference(r: dict[str, float]) -> None:
     sent = int(RATE_HZ * WINDOW_S)
     assert r["sent"] == sent

@@ -171,7 +171,6 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
         n_warm = int((WARMUP_S + 1.0) * rate_hz)
         _pace(rate_hz, WARMUP_S + 1.0, emit)
         cpu0 = _cpu_s(proc.pid)
-        got0 = len(arrivals)
         written_before = len(written)
         _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
         time.sleep(0.5)
@@ -186,36 +185,45 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
     if not measured:
         raise RuntimeError(f"no HIGHRES_IMU received from the daemon at {rate_hz} Hz: {stderr[-500:]}")
     lat = np.array([arrivals[t] - written[t] for t in measured]) * 1e6
-    n = len(arrivals) - got0
+    n = len(measured)  # the window's frames only, not the warm-up's still in flight
     return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
             "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / max(n, 1),
             "received": float(n), "sent": float(int(measure_s * rate_hz))}
 
 
-def machine() -> dict[str, Any]:
-    """Where the figures were measured: CPU model (``/proc/cpuinfo``'s ``model name``, or the
-    board's ``Model``/``Hardware`` line on ARM), logical cores (``os.cpu_count``), the cores this
-    process may run on (affinity), Python version, kernel, and the 1/5/15-minute load average now.
+def machine(cpuinfo: str | None = None) -> dict[str, Any]:
+    """Where the figures were measured: CPU model (``/proc/cpuinfo``'s ``model name``, or its
+    ``Hardware``/``cpu model``/``Processor`` line on ARM and MIPS), the board (its ``Model`` line,
+    e.g. a Raspberry Pi's; None where absent), logical cores (``os.cpu_count``), the cores this
+    process may run on (affinity), the first ``cpu MHz`` (None where absent), whether the kernel
+    runs under a hypervisor (the ``hypervisor`` CPU flag), Python version, kernel, and the
+    1/5/15-minute load average now.
 
-    ``cpu_model`` is never empty (``platform.processor()`` or ``"unknown"`` as the last resort)."""
-    model = ""
+    ``cpuinfo``: that file's text (None: read it here).  ``cpu_model`` is never empty
+    (``platform.processor()`` or ``"unknown"`` as the last resort)."""
+    info = cpuinfo
+    if info is None:
+        try:
+            with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+                info = f.read()
+        except OSError:
+            info = ""
+    fields: dict[str, str] = {}
+    for line in info.splitlines():
+        name, sep, value = line.partition(":")
+        if sep and value.strip():
+            fields.setdefault(name.strip(), value.strip())  # the first CPU's
+    model = next((fields[k] for k in ("model name", "Hardware", "cpu model", "Processor") if k in fields), "")
     try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            info = f.read()
-    except OSError:
-        info = ""
-    for key in ("model name", "Model", "Hardware", "cpu model", "Processor"):
-        for line in info.splitlines():
-            name, sep, value = line.partition(":")
-            if sep and name.strip() == key and value.strip():
-                model = value.strip()
-                break
-        if model:
-            break
+        mhz: float | None = round(float(fields["cpu MHz"]), 0)
+    except (KeyError, ValueError):
+        mhz = None
     load_1, load_5, load_15 = os.getloadavg()
     return {"cpu_model": model or platform.processor() or "unknown",
             "logical_cores": int(os.cpu_count() or 1),
             "usable_cores": len(os.sched_getaffinity(0)),
+            "board": fields.get("Model"), "cpu_mhz": mhz,
+            "virtual_machine": "hypervisor" in fields.get("flags", "").split(),
             "python": platform.python_version(),
             "kernel": platform.release(),
             "load_avg_start": [round(load_1, 2), round(load_5, 2), round(load_15, 2)]}
@@ -388,8 +396,11 @@ def report_lines(res: dict[str, Any]) -> list[str]:
     """``bench_e2e``'s result as the table ``gyrod bench --e2e`` prints: the machine, then one
     line per rate (CPU in us, latency in ms) with each target's verdict."""
     m = res["machine"]
-    lines = [f"e2e machine  {m['cpu_model']}, {m['logical_cores']} logical cores ({m['usable_cores']} usable), "
-             f"Python {m['python']}, Linux {m['kernel']}, load average at start "
+    mhz = "" if m["cpu_mhz"] is None else f" {m['cpu_mhz']:.0f} MHz"
+    vm = " (virtual machine)" if m["virtual_machine"] else ""
+    board = "" if m["board"] is None else f"{m['board']}: "
+    lines = [f"e2e machine  {board}{m['cpu_model']}{mhz}{vm}, {m['logical_cores']} logical cores "
+             f"({m['usable_cores']} usable), Python {m['python']}, Linux {m['kernel']}, load average at start "
              + "/".join(f"{v:.2f}" for v in m["load_avg_start"])
              + (" (end " + "/".join(f"{v:.2f}" for v in m["load_avg_end"]) + ")" if "load_avg_end" in m else ""),
              f"e2e MAVProxy {res['mavproxy']}",
