@@ -5,6 +5,7 @@ The daemon's own run (``bench_daemon``) is the benchmark itself, not repeated he
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import pytest
@@ -96,3 +97,4 @@ def test_table_names_the_machine_and_says_why_mavproxy_is_missing() -> None:
     rate_line = next(line for line in lines if line.split()[0] == "250")
     assert rate_line.split()[1:5] == ["120", "100", "1.20", "MISSED"]
     assert "0.80" in rate_line.split() and "met" in rate_line.split()
+    assert json.loads(json.dumps(res)) == res  # --json prints the same object
