@@ -316,7 +316,7 @@ class MavlinkSink:
         to a datagram; returns the frames sent."""
         if n == 0:
             return 0
-        view = memoryview(out)
+        view = out.data  # a memoryview of the frames
         k = self.frames_per_datagram
         if n <= k:
             return n if self._send(view[: int(ends[n - 1])], n) else 0
