@@ -52,6 +52,7 @@ from gyrod.drivers.adxrs300 import (
     WireFormat,
 )
 from gyrod.errors import DeviceError
+from gyrod.hotpath.serial_kernel import CompiledStreamDecoder
 from gyrod.samples import SampleBlock, SampleFlag, axes_name, check_axes
 
 log = logging.getLogger("gyrod.serial")
@@ -96,7 +97,10 @@ class SerialDriver:
     ``SerialDriver(port_path, wire_format, adc_models, baud)`` opens ``port_path`` with
     pyserial at :meth:`open` (8N1, no flow control).  For tests, pass ``source=`` an
     already-open :class:`ByteSource` instead (``port_path`` is then only a label); the
-    driver never closes a source it did not open.
+    driver never closes a source it did not open.  ``compiled`` (default) decodes with the
+    compiled decoder (:class:`gyrod.hotpath.serial_kernel.CompiledStreamDecoder`, one kernel
+    call per read, bit-exact against :class:`StreamDecoder`: ``tests/test_hotpath_serial.py``);
+    False uses the Python reference decoder.
     """
 
     def __init__(
@@ -109,6 +113,7 @@ class SerialDriver:
         temp_model: TempModel = DEFAULT_TEMP_MODEL,
         source: ByteSource | None = None,
         axes: tuple[int, ...] | None = None,
+        compiled: bool = True,
     ) -> None:
         if baud <= 0:
             raise ValueError(f"baud must be > 0, got {baud}")
@@ -118,7 +123,9 @@ class SerialDriver:
         self.wire_format = WireFormat(wire_format)
         self.baud = baud
         self._decoder_args = (self.wire_format, adc_models, temp_model)
-        self._decoder = StreamDecoder(*self._decoder_args)
+        self._decoder_class: type[StreamDecoder] | type[CompiledStreamDecoder] = (
+            CompiledStreamDecoder if compiled else StreamDecoder)
+        self._decoder = self._decoder_class(*self._decoder_args)
         self._totals = DecoderCounters()  # counts of decoders retired at a reopen
         self._last_seq: int | None = None  # newest unwrapped seq / time delivered
         self._last_t: int | None = None
@@ -191,7 +198,7 @@ class SerialDriver:
         self.opens += 1
         if self._last_seq is not None:  # a reopen after samples: fresh decoder, re-anchored
             self._totals.add(self._decoder.finish())
-            self._decoder = StreamDecoder(*self._decoder_args)
+            self._decoder = self._decoder_class(*self._decoder_args)
             self._reanchor = True
 
     def read_block(self, timeout_s: float) -> SampleBlock:
@@ -262,7 +269,7 @@ class SerialDriver:
             self._ooo_run = 0
             self.clock_restarts += 1
             self._totals.add(self._decoder.finish())
-            self._decoder = StreamDecoder(*self._decoder_args)
+            self._decoder = self._decoder_class(*self._decoder_args)
             self._reanchor = True
 
     def close(self) -> DecoderCounters:

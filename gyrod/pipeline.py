@@ -171,6 +171,9 @@ class PipelineSettings:
     long_gap_s: float = 5.0
     reset_after: int = 50
     refit_in_thread: bool = True
+    #: the steady state of ms-rate in one compiled call per block (same output; off: the
+    #: Python path for every block, the reference the tests compare with)
+    compiled_steady_state: bool = True
     sensor: str = DEFAULT_SENSOR
     warmup_min_s: float = 15.0  # at most warmup_s (clamped)
     #: the axes the input measures (ascending indices, (0,) = x only); None: the source tells
@@ -303,6 +306,7 @@ class Pipeline:
         self.ring = RingBuffer(settings.ring_capacity)
         self.state = PipelineState.WARMUP
         self.methods: list[Any] = []
+        self._fast: Any = None  # MsRateFastPath while ms-rate runs every axis (see _set_methods)
         #: axes whose method has a rest decision / may track a vibration line (cached with the methods)
         self._rest_axes: tuple[tuple[int, int], ...] = ()
         self._vib_axes: tuple[int, ...] = ()
@@ -417,9 +421,17 @@ class Pipeline:
         self.counters.rewarmups += 1
 
     def _set_methods(self, methods: list[Any]) -> None:
-        """Put ``methods`` in force and note what their outputs can flag (read per block)."""
+        """Put ``methods`` in force and note what their outputs can flag (read per block);
+        with ``ms-rate`` on every axis, the steady state runs compiled (:meth:`_fast_block`)
+        unless ``settings.compiled_steady_state`` is off."""
         self.methods = methods
         present = self.axes or ALL_AXES
+        self._fast = None
+        if self.settings.compiled_steady_state and methods and all(
+                getattr(m, "name", None) == "ms-rate" for m in methods):
+            from gyrod.hotpath.active_host import MsRateFastPath  # noqa: PLC0415 (ms-rate's kernels are loaded)
+
+            self._fast = MsRateFastPath(tuple(present), int(_COUNTED | _REJECT))
         #: (position in methods, axis) of methods with a rest decision; positions of those that may track lines
         self._rest_axes = tuple((k, a) for k, (a, m) in enumerate(zip(present, methods, strict=False))
                                 if getattr(m, "has_rest_decision", False))
@@ -574,6 +586,11 @@ class Pipeline:
             return None
         if self.axes is None:
             raise ValueError("Pipeline.set_axes must be called before the first block")
+        if (self._fast is not None and self.state is PipelineState.ACTIVE and not self.provisional
+                and self._rate_checked and self.last_t_us is not None):
+            out = self._fast_block(block)
+            if out is not None:
+                return out
         flags = self._reject(block)
         self._count_input(flags)
         rejected = (flags & _REJECT) != 0
@@ -598,6 +615,34 @@ class Pipeline:
         if self.state is PipelineState.WARMUP:
             return self._warmup(b, clean)
         return self._active(b, usable, clean)
+
+    def _fast_block(self, block: SampleBlock) -> OutputBlock | None:
+        """The steady state in one compiled call (:mod:`gyrod.hotpath.active_kernel`): the
+        same output, counters and state as :meth:`_active` for a block that needs none of its
+        decisions; None (nothing changed) for any other block, which then takes the Python
+        path."""
+        assert self._fast is not None and self.last_t_us is not None
+        self._poll_refit()  # where _active polls: a refit lands before the block, as there
+        if self.provisional:  # a verified refit failed while landing: the guard watches again
+            return None
+        res = self._fast.run(block, self.methods, self.ring, self.last_t_us, self.period_us,
+                             self.model_source is ModelSource.SAVED)
+        if res is None:
+            return None
+        rate, flags, outs = res
+        n = len(block)
+        c = self.counters
+        c.samples_in += n
+        c.samples_out += n
+        self._ooo_run = 0
+        self.last_t_us = int(block.t_us[-1])
+        if self.last_t_us >= self.next_refit_us:
+            self._start_refit()
+        got: list[AxisOutput | None] = [None, None, None]
+        for a, ax in zip(self._axes, outs, strict=True):
+            got[a] = ax
+        return OutputBlock(block.t_us, block.seq, block.rate_rad_s, rate, block.temp_c, flags,
+                           (got[0], got[1], got[2]))
 
     def _time_reset(self) -> None:
         """The source's clock restarted: re-anchor on the next sample.  The model stays in

@@ -41,6 +41,18 @@ class RingBuffer:
         self._pos = (self._pos + n) % self.capacity
         self._count = min(self._count + n, self.capacity)
 
+    def position(self) -> tuple[int, int]:
+        """(write position, samples held): the state a compiled writer of :attr:`t_us` and
+        :attr:`rate_rad_s` (:mod:`gyrod.hotpath.active_kernel`) starts from."""
+        return self._pos, self._count
+
+    def set_position(self, pos: int, count: int) -> None:
+        """Take over the state a compiled writer left (see :meth:`position`)."""
+        if not (0 <= pos < self.capacity and 0 <= count <= self.capacity):
+            raise ValueError(f"ring position {pos} / count {count} out of range for capacity {self.capacity}")
+        self._pos = pos
+        self._count = count
+
     def latest(self, n: int | None = None) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
         """Copies of the newest ``n`` samples (all held when None), oldest first."""
         n = self._count if n is None else min(n, self._count)

@@ -71,6 +71,20 @@ def test_library_key_follows_the_source(tmp_path: Path) -> None:
     assert len(k1) == 16 and int(k1, 16) >= 0
 
 
+def test_library_key_follows_every_kernel_source(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A library holds copies of the kernels it calls in other modules: editing one of those
+    retires it too."""
+    src = tmp_path / "mod.py"
+    src.write_text("x = 1\n")
+    other = tmp_path / "other.py"
+    other.write_text("y = 1\n")
+    real = jit._module_path
+    monkeypatch.setattr(jit, "_module_path", lambda name: other if name == jit.KERNEL_MODULES[-1] else real(name))
+    k1 = jit.source_key(src)
+    other.write_text("y = 2\n")
+    assert jit.source_key(src) != k1
+
+
 def test_no_library_means_numba_jit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(jit.KERNEL_DIR_ENV, str(tmp_path))
     import numba

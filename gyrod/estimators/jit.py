@@ -54,7 +54,7 @@ MODE_ENV = "GYROD_KERNELS"  #: "jit" ignores the libraries built ahead of time
 BUILD_FORMAT = 1
 #: the modules whose kernels ``gyrod kernels --build`` compiles
 KERNEL_MODULES = ("gyrod.estimators.kalman", "gyrod.estimators.ratekf", "gyrod.hotpath.crypto",
-                  "gyrod.hotpath.mavlink_kernel")
+                  "gyrod.hotpath.mavlink_kernel", "gyrod.hotpath.serial_kernel", "gyrod.hotpath.active_kernel")
 _DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64), "bool": np.dtype(np.bool_),
            "uint8": np.dtype(np.uint8), "uint16": np.dtype(np.uint16), "uint32": np.dtype(np.uint32),
            "int16": np.dtype(np.int16)}
@@ -69,11 +69,25 @@ def kernel_dir() -> Path:
     return Path(cache) / "gyrod" / "kernels"
 
 
+def _module_path(module_name: str) -> Path:
+    """The source file of a module of this package, found without importing it."""
+    package_root = Path(__file__).resolve().parents[2]  # the folder holding gyrod/
+    return package_root.joinpath(*module_name.split(".")).with_suffix(".py")
+
+
 def source_key(source_path: str | Path) -> str:
-    """The library key of a kernel module's source file (16 hex digits)."""
+    """The library key of a kernel module's source file (16 hex digits).
+
+    A library holds compiled copies of the kernels it calls from other kernel modules (the
+    pipeline's steady state calls ms-rate's filter kernel, the MAVLink encoder the SHA-256),
+    so the key covers the sources of every module in :data:`KERNEL_MODULES` too: editing any
+    kernel retires every library built before the edit, never a stale copy inside another."""
     h = hashlib.sha256()
     h.update(f"{BUILD_FORMAT}|{_numba_version()}|{np.__version__}|{sys.version}|{platform.machine()}|".encode())
     h.update(Path(source_path).read_bytes())
+    for name in KERNEL_MODULES:
+        path = _module_path(name)
+        h.update(path.read_bytes() if path.is_file() else name.encode())
     return h.hexdigest()[:16]
 
 

@@ -2,8 +2,9 @@
 
 In a process where the kernel modules are imported under numba's JIT (``GYROD_KERNELS=jit``,
 set by :func:`build` before it imports them), every method is prepared
-(:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit; the MAVLink
-kernels by :func:`gyrod.hotpath.mavlink_host.prepare`), which
+(:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit; the MAVLink,
+serial and steady-state kernels by the ``prepare`` of :mod:`gyrod.hotpath.mavlink_host`,
+:mod:`gyrod.hotpath.serial_kernel` and :mod:`gyrod.hotpath.active_host`), which
 compiles each kernel the daemon calls from Python for the argument types it really passes;
 numba's ``pycc`` then compiles those functions, with the kernels they call, into one C
 extension per module, written beside a JSON file of the signatures the guard checks.  Needs
@@ -51,9 +52,13 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
 
     for name in method_names():
         prepare(name)
+    from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
     from gyrod.hotpath.mavlink_host import prepare as prepare_mavlink  # noqa: PLC0415
+    from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
 
     prepare_mavlink()
+    prepare_serial()
+    prepare_active()
     out = jit.kernel_dir() if directory is None else directory
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     written = []

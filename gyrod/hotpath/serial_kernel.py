@@ -43,7 +43,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
 from gyrod.drivers.adxrs300 import (
     DEFAULT_ADC_MODEL,
@@ -59,6 +58,7 @@ from gyrod.drivers.adxrs300 import (
     WireFormat,
     fitted_axes,
 )
+from gyrod.estimators.jit import njit
 from gyrod.samples import RAD_PER_DEG, SampleBlock, SampleFlag
 
 U8Array = npt.NDArray[np.uint8]
@@ -626,3 +626,15 @@ class CompiledStreamDecoder:
         """End of stream (see :func:`finish_serial`); returns a copy of the counters."""
         finish_serial(self.state, self.counts)
         return self.counters
+
+
+def prepare() -> None:
+    """Compile (or load) the decoder kernels for the types :class:`CompiledStreamDecoder`
+    passes (both wire formats), for the ahead-of-time build."""
+    from gyrod.drivers.adxrs300 import encode_ascii, encode_binary  # noqa: PLC0415
+
+    for fmt, enc in ((WireFormat.BINARY, encode_binary), (WireFormat.ASCII, encode_ascii)):
+        data = b"".join(enc(k, 1000 * k, (2048, 2048, 2048), 2048) for k in range(8))
+        dec = CompiledStreamDecoder(fmt, capacity_bytes=256)
+        dec.feed(data[:-3])
+        dec.finish()

@@ -1,0 +1,143 @@
+"""The host side of :mod:`gyrod.hotpath.active_kernel`: its arrays, and the state it shares
+with the Python objects (the filters' state vectors and line searches, the ring buffer).
+
+:class:`MsRateFastPath` is owned by :class:`gyrod.pipeline.Pipeline`, which calls
+:meth:`MsRateFastPath.run` for each block in its steady state and does its own bookkeeping
+(counters, refit schedule) when the call took the block.  The filter states are the
+filters' own arrays, passed by reference: the kernel advances them in place, so the
+Python path and the compiled one can take turns block by block.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gyrod.estimators.filtering import AxisOutput
+from gyrod.hotpath.active_kernel import (
+    AX_ROWS,
+    N_ACTIVE_INTS,
+    N_LINE_INTS,
+    ActiveInt,
+    LineInt,
+    ms_rate_active,
+)
+from gyrod.ring import RingBuffer
+from gyrod.samples import SampleBlock
+
+
+def kernel_arrays(f: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Any]:
+    """A :class:`gyrod.estimators.ratekf.RateFilter`'s state vector, parameter vector and line
+    search (None when it has none): the objects its own ``process`` hands the same kernel.
+    Read at every call: a refit replaces the parameters, a state load all three."""
+    return f._st, f._par, f._lines
+
+
+class MsRateFastPath:
+    """One block of the steady state in one compiled call, for ``ms-rate`` on the present
+    ``axes`` (ascending indices 0..2).  ``bad_mask``: the input flags that send a block to the
+    Python path (out of order, duplicate, not finite, saturated)."""
+
+    def __init__(self, axes: tuple[int, ...], bad_mask: int) -> None:
+        self.axes = np.array(axes, np.int64)
+        self.bad_mask = int(bad_mask)
+        self.ints = np.zeros(N_ACTIVE_INTS, np.int64)
+        self.lines = np.zeros((len(axes), N_LINE_INTS), np.int64)
+        self.vib0 = np.zeros(len(axes))
+        self._none = np.zeros(1)
+        self.z = np.empty(0)
+        self.u = np.empty(0, np.bool_)
+        self.blocks = 0  #: blocks the kernel took
+        self.refused = 0  #: blocks it sent to the Python path
+
+    def run(self, block: SampleBlock, filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int,
+            saved: bool) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32], list[AxisOutput]] | None:
+        """Filter ``block`` with ``filters`` (one :class:`gyrod.estimators.ratekf.RateFilter`
+        per present axis) and append it to ``ring``; returns (rates (n, 3) rad/s, NaN on
+        absent axes; output flags; the present axes' outputs), or None when the block needs
+        the Python path (then nothing was changed)."""
+        n = len(block)
+        if self.z.shape[0] < n:
+            self.z = np.empty(2 * n)
+            self.u = np.empty(2 * n, np.bool_)
+        ints, lines, vib0 = self.ints, self.lines, self.vib0
+        ints[ActiveInt.LAST_T] = last_t_us
+        ints[ActiveInt.PERIOD] = period_us
+        ints[ActiveInt.SAVED] = int(saved)
+        ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
+        st: list[npt.NDArray[np.float64]] = []
+        par: list[npt.NDArray[np.float64]] = []
+        buf: list[npt.NDArray[np.float64]] = []
+        searches = []
+        for k, f in enumerate(filters):
+            s, p, ls = kernel_arrays(f)
+            st.append(s)
+            par.append(p)
+            searches.append(ls)
+            if ls is None:
+                lines[k, LineInt.HAS] = 0
+                vib0[k] = 0.0
+                buf.append(self._none)
+            else:
+                lines[k] = (1, ls.count, ls.hop, ls.n_fft)
+                hz = ls.lines_hz(s)
+                vib0[k] = hz[0] if hz else 0.0
+                buf.append(ls.buf)
+        none = self._none
+        while len(st) < 3:
+            st.append(none)
+            par.append(none)
+            buf.append(none)
+        na = len(filters)
+        ax_out = np.empty((na, AX_ROWS, n))
+        ax_mov = np.empty((na, n), np.bool_)
+        out_rate = np.empty((n, 3))
+        out_flags = np.empty(n, np.uint32)
+        t_us = np.ascontiguousarray(block.t_us, np.int64)
+        rate_in = np.ascontiguousarray(block.rate_rad_s, np.float64)
+        flags_in = np.ascontiguousarray(block.flags, np.uint32)
+        start = 0
+        while start < n:
+            got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, ints, self.axes, st[0], st[1], st[2],
+                                 par[0], par[1], par[2], buf[0], buf[1], buf[2], lines, vib0, ring.t_us,
+                                 ring.rate_rad_s, self.z, self.u, ax_out, ax_mov, out_rate, out_flags)
+            if got <= 0:
+                if got < 0:  # pragma: no cover - every array is sized above
+                    raise RuntimeError("ms_rate_active: an array is too small")
+                self.refused += 1
+                return None
+            start += got
+            for k, ls in enumerate(searches):
+                if ls is None:
+                    continue
+                ls.count = int(lines[k, LineInt.COUNT])
+                if ls.count % ls.hop == 0 and ls.count >= ls.n_fft:  # LineSearch.push said: due
+                    ls.update(st[k])
+                    hz = ls.lines_hz(st[k])
+                    vib0[k] = hz[0] if hz else 0.0
+        self.blocks += 1
+        ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
+        outs = [AxisOutput(ax_out[k, 0], ax_out[k, 1], ax_out[k, 2], ax_out[k, 3], ax_out[k, 4], ax_mov[k],
+                           ax_out[k, 6]) for k in range(na)]
+        return out_rate, out_flags, outs
+
+
+def prepare() -> None:
+    """Compile (or load) the kernel for the types :class:`MsRateFastPath` passes, with and
+    without line searches (for the ahead-of-time build)."""
+    from gyrod.estimators.ratekf import make_rate_filter  # noqa: PLC0415
+    from gyrod.samples import SampleFlag  # noqa: PLC0415
+
+    rng = np.random.default_rng(0)
+    window = rng.normal(0.0, 1e-3, 2048)
+    ring = RingBuffer(64)
+    for axes in ((0, 1, 2), (0,)):
+        filters = [make_rate_filter(window, 100.0) for _ in axes]
+        fast = MsRateFastPath(axes, int(SampleFlag.NOT_FINITE))
+        rate = np.full((2, 3), np.nan)
+        rate[:, list(axes)] = 1e-3
+        block = SampleBlock(np.array([10_000, 20_000], np.int64), rate, np.full(2, 25.0), np.arange(2, dtype=np.int64),
+                            np.zeros(2, np.uint32))
+        fast.run(block, filters, ring, 0, 10_000, False)
