@@ -403,7 +403,11 @@ def _run_block(
                 sv = p[0, 0] + r
                 e2 = nu * nu / sv
                 if e2 > par[P_GATE2]:
+                    # a restart inside the bout keeps the pass-through state (eq. 11b'):
+                    # lambda restarts at lam_entry, at its cap, so "at the cap" goes on
+                    ptc, pt = st[S_PTC], st[S_PT]
                     _motion_start(st, par, y)
+                    st[S_PTC], st[S_PT] = ptc, pt
                     for i in range(n):
                         x[i] = st[S_X + i]
                         for j in range(n):
