@@ -180,3 +180,45 @@ def test_from_state_continues_bit_exactly_without_identifying(noise_dps: np.ndar
     assert np.array_equal(restored.process(z[20000:], u[20000:]).rate_rad_s, m.process(z[20000:], u[20000:]).rate_rad_s)
     with pytest.raises(ValueError):
         RateFilter.from_state({"name": "ms-fakf"})
+
+
+@pytest.fixture(scope="module")
+def run1_dps() -> np.ndarray:
+    """A stretch of ADIS16405 run 1's held-out half (the tuning used the first 30 min)."""
+    import pyarrow.csv as pacsv
+
+    t = pacsv.read_csv(shared_file("adis16405/imu1_gyro_first60min_100hz.csv"))
+    a = np.column_stack([t[c].to_numpy() for c in ("gx_dps", "gy_dps", "gz_dps")])
+    return np.ascontiguousarray(a[200_000 : 200_000 + N])
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_broadband_pass_through_survives_gate_restarts(run1_dps: np.ndarray, axis: int) -> None:
+    """Broadband 10-40 Hz vibration (0.7 deg/s RMS) on run 1: the rate gate restarts the
+    filter inside the bout now and then (a large innovation); pass-through (eq. 11b) must
+    survive those restarts, so from 1 s after the onset the output is z - b at every sample
+    and the error is not above bias removal's.  Before the fix each restart gave 0.1 s of
+    filter output (x: 70 restarts in 600 s, +7 (deg/s)^2 samples of squared error)."""
+    from scipy import signal
+
+    rng = np.random.default_rng(11)
+    sos = signal.butter(4, [10, 40], btype="band", fs=FS, output="sos")
+    truth = signal.sosfilt(sos, rng.standard_normal(N))
+    truth *= 0.7 / np.std(truth)
+    truth[:N0] = 0.0
+    z = run1_dps[:, axis] + truth
+    zr = z * D2R
+    m = make_rate_filter(zr[:N0], FS)
+    o = m.process(zr, np.ones(N, bool))
+    s = slice(N0 + int(FS), None)  # from 1 s after the onset: detection is done
+    gate_k = m.settings.gate_k
+    restarts = o.moving[s] & (o.innovation_rad_s[s] ** 2 > gate_k**2 * o.innovation_var[s])
+    assert restarts.sum() >= 3  # the scenario exercises the restart path
+    assert np.all(o.moving[s])
+    out_dps = o.rate_rad_s / D2R
+    zb_dps = (zr - o.bias_rad_s) / D2R
+    # pass-through at every sample, restarts included (bit-exact: the output is z - b itself)
+    assert np.array_equal(out_dps[s], zb_dps[s])
+    # the same as bias removal but for ms-rate's tracked b against the window mean (measured:
+    # 1e-5 deg/s on x; without the fix +3e-4 / +2e-4 / +7e-5 on x / y / z)
+    assert _rms(out_dps[s] - truth[s]) <= 1.0001 * _bias_removal_rms(z, truth, s)
