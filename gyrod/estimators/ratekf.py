@@ -446,7 +446,11 @@ def _run_block(
             # ---- the data look still again at every scale (the detector's hysteresis)
             quiet_end = False
             if ok and par[P_QUIETN] > 0 and st[S_TRIG] <= par[P_QTRIGMAX]:
-                y = zk - st[S_B]
+                # a sample beyond what the shortest scale calls motion (k_on sigma_0) enters
+                # the scales at that size only (eq. 8b'): a knock's few large samples do not
+                # hold the long scales, and so the bout, out of quiet for seconds
+                c = par[P_KON] * par[P_SIG0]
+                y = min(max(zk - st[S_B], -c), c)
                 quiet = True
                 for j in range(N_SCALES):
                     a = 1.0 / (4.0**j)
