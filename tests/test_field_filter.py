@@ -52,10 +52,11 @@ def _line(f_hz: float, amp_dps: float = 1.0, start: int = N0, phase: float = 0.3
 
 
 def test_knock_recovers_within_3_s(noise_dps: np.ndarray) -> None:
-    """5 samples of a 15 deg/s half-sine every 60 s on a still sensor: from 3 s after each
-    knock the output is back to the still truth: <= 0.02 deg/s RMS pooled over x, y, z.
-    Per axis <= 0.03: on this stretch one z knock lands on a bias excursion and takes 5 s
-    to clear (0.024 deg/s; the README says so)."""
+    """5 samples of a 15 deg/s half-sine every 60 s on a still sensor: every knock's bout is
+    over within 3 s, and from then on the output is back to the still truth: <= 0.01 deg/s
+    RMS on every axis.  On this stretch one z knock lands on a bias excursion (the long scales
+    at ~3 sigma before it); before the quiet test clipped samples beyond k_on sigma_0 (eq. 8b')
+    the knock's area held scale 4 out of quiet for 4.6 s (z: 0.024 deg/s); now 1.4 s, 0.000."""
     truth = np.zeros(N)
     starts = range(N0 + 1000, N - 6000, 6000)
     for k in starts:
@@ -65,10 +66,12 @@ def test_knock_recovers_within_3_s(noise_dps: np.ndarray) -> None:
         after[k + 300 : k + 6000] = True
     per_axis = []
     for axis in range(3):
-        out, _ = _run(noise_dps[:, axis] + truth)
-        per_axis.append(_rms(out[after] - truth[after]))
-    assert max(per_axis) <= 0.03
-    assert float(np.sqrt(np.mean(np.square(per_axis)))) <= 0.02
+        z = (noise_dps[:, axis] + truth) * D2R
+        m = make_rate_filter(z[:N0], FS)
+        o = m.process(z, np.ones(z.size, bool))
+        assert not any(o.moving[k + 300] for k in starts), axis
+        per_axis.append(_rms(o.rate_rad_s[after] / D2R - truth[after]))
+    assert max(per_axis) <= 0.01
 
 
 @pytest.mark.parametrize("f_hz", [5.0, 13.0, 45.0])
