@@ -23,13 +23,16 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
 * motion ends when the filter itself is sure that |omega| < rest_rate (eq. 8), held for
   rest_hold_s, or (eq. 8b) when a short bout (declared at scale <= ``quiet_max_trigger``: a
   knock, not a slow turn) sees every scale j >= 1 quiet again (|EWMA_j| <= quiet_k sigma_j) for
-  ``quiet_hold_s``; the scales' memory is then kept within +-quiet_clamp sigma_j;
+  ``quiet_hold_s``; the scales' memory is then kept within +-quiet_clamp sigma_j.  In motion
+  the quiet test's scales take each sample clipped to +-k_on sigma_0 (eq. 8b'), so a knock's
+  few large samples do not hold the long scales out of quiet;
 * rest is only declared, and kept, where what arrives is noise-sized (eq. 8c): an EWMA of
   |z - b - line| (``loud_tau_s``) above ``loud_on`` x the still window's E|v| starts motion
   and one above ``loud_off`` x forbids rest, so broadband vibration is never zeroed;
 * while lambda sits at its cap for ``passthrough_s`` the motion is beyond the model and the
   output is the bias-compensated measurement itself (pass-through, eq. 11b), never a resonant
-  or shrunk version of it;
+  or shrunk version of it; a gate restart inside the bout keeps the pass-through state (eq. 11b'):
+  it puts lambda back at its cap;
 * **vibration lines** (eq. 12-13): a :class:`LineSearch` FFT (``vib_window_s``, Hann, every half
   window) of z - b finds narrow lines at or above ``vib_min_hz`` that stand ``vib_detect`` x
   above both their +-12-bin neighbourhood and the still window's own noise spectrum (the
