@@ -52,10 +52,11 @@ def _line(f_hz: float, amp_dps: float = 1.0, start: int = N0, phase: float = 0.3
 
 
 def test_knock_recovers_within_3_s(noise_dps: np.ndarray) -> None:
-    """5 samples of a 15 deg/s half-sine every 60 s on a still sensor: from 3 s after each
-    knock the output is back to the still truth: <= 0.02 deg/s RMS pooled over x, y, z.
-    Per axis <= 0.03: on this stretch one z knock lands on a bias excursion and takes 5 s
-    to clear (0.024 deg/s; the README says so)."""
+    """5 samples of a 15 deg/s half-sine every 60 s on a still sensor: every knock's bout is
+    over within 3 s, and from then on the output is back to the still truth: <= 0.01 deg/s
+    RMS on every axis.  On this stretch one z knock lands on a bias excursion (the long scales
+    at ~3 sigma before it); before the quiet test clipped samples beyond k_on sigma_0 (eq. 8b')
+    the knock's area held scale 4 out of quiet for 4.6 s (z: 0.024 deg/s); now 1.4 s, 0.000."""
     truth = np.zeros(N)
     starts = range(N0 + 1000, N - 6000, 6000)
     for k in starts:
@@ -65,10 +66,12 @@ def test_knock_recovers_within_3_s(noise_dps: np.ndarray) -> None:
         after[k + 300 : k + 6000] = True
     per_axis = []
     for axis in range(3):
-        out, _ = _run(noise_dps[:, axis] + truth)
-        per_axis.append(_rms(out[after] - truth[after]))
-    assert max(per_axis) <= 0.03
-    assert float(np.sqrt(np.mean(np.square(per_axis)))) <= 0.02
+        z = (noise_dps[:, axis] + truth) * D2R
+        m = make_rate_filter(z[:N0], FS)
+        o = m.process(z, np.ones(z.size, bool))
+        assert not any(o.moving[k + 300] for k in starts), axis
+        per_axis.append(_rms(o.rate_rad_s[after] / D2R - truth[after]))
+    assert max(per_axis) <= 0.01
 
 
 @pytest.mark.parametrize("f_hz", [5.0, 13.0, 45.0])
@@ -180,3 +183,45 @@ def test_from_state_continues_bit_exactly_without_identifying(noise_dps: np.ndar
     assert np.array_equal(restored.process(z[20000:], u[20000:]).rate_rad_s, m.process(z[20000:], u[20000:]).rate_rad_s)
     with pytest.raises(ValueError):
         RateFilter.from_state({"name": "ms-fakf"})
+
+
+@pytest.fixture(scope="module")
+def run1_dps() -> np.ndarray:
+    """A stretch of ADIS16405 run 1's held-out half (the tuning used the first 30 min)."""
+    import pyarrow.csv as pacsv
+
+    t = pacsv.read_csv(shared_file("adis16405/imu1_gyro_first60min_100hz.csv"))
+    a = np.column_stack([t[c].to_numpy() for c in ("gx_dps", "gy_dps", "gz_dps")])
+    return np.ascontiguousarray(a[200_000 : 200_000 + N])
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_broadband_pass_through_survives_gate_restarts(run1_dps: np.ndarray, axis: int) -> None:
+    """Broadband 10-40 Hz vibration (0.7 deg/s RMS) on run 1: the rate gate restarts the
+    filter inside the bout now and then (a large innovation); pass-through (eq. 11b) must
+    survive those restarts, so from 1 s after the onset the output is z - b at every sample
+    and the error is not above bias removal's.  Before the fix each restart gave 0.1 s of
+    filter output (x: 70 restarts in 600 s, +7 (deg/s)^2 samples of squared error)."""
+    from scipy import signal
+
+    rng = np.random.default_rng(11)
+    sos = signal.butter(4, [10, 40], btype="band", fs=FS, output="sos")
+    truth = signal.sosfilt(sos, rng.standard_normal(N))
+    truth *= 0.7 / np.std(truth)
+    truth[:N0] = 0.0
+    z = run1_dps[:, axis] + truth
+    zr = z * D2R
+    m = make_rate_filter(zr[:N0], FS)
+    o = m.process(zr, np.ones(N, bool))
+    s = slice(N0 + int(FS), None)  # from 1 s after the onset: detection is done
+    gate_k = m.settings.gate_k
+    restarts = o.moving[s] & (o.innovation_rad_s[s] ** 2 > gate_k**2 * o.innovation_var[s])
+    assert restarts.sum() >= 3  # the scenario exercises the restart path
+    assert np.all(o.moving[s])
+    out_dps = o.rate_rad_s / D2R
+    zb_dps = (zr - o.bias_rad_s) / D2R
+    # pass-through at every sample, restarts included (bit-exact: the output is z - b itself)
+    assert np.array_equal(out_dps[s], zb_dps[s])
+    # the same as bias removal but for ms-rate's tracked b against the window mean (measured:
+    # 1e-5 deg/s on x; without the fix +3e-4 / +2e-4 / +7e-5 on x / y / z)
+    assert _rms(out_dps[s] - truth[s]) <= 1.0001 * _bias_removal_rms(z, truth, s)

@@ -23,13 +23,16 @@ Derivation and equation numbers: ``docs/rate-preserving-filter.md``.  In short:
 * motion ends when the filter itself is sure that |omega| < rest_rate (eq. 8), held for
   rest_hold_s, or (eq. 8b) when a short bout (declared at scale <= ``quiet_max_trigger``: a
   knock, not a slow turn) sees every scale j >= 1 quiet again (|EWMA_j| <= quiet_k sigma_j) for
-  ``quiet_hold_s``; the scales' memory is then kept within +-quiet_clamp sigma_j;
+  ``quiet_hold_s``; the scales' memory is then kept within +-quiet_clamp sigma_j.  In motion
+  the quiet test's scales take each sample clipped to +-k_on sigma_0 (eq. 8b'), so a knock's
+  few large samples do not hold the long scales out of quiet;
 * rest is only declared, and kept, where what arrives is noise-sized (eq. 8c): an EWMA of
   |z - b - line| (``loud_tau_s``) above ``loud_on`` x the still window's E|v| starts motion
   and one above ``loud_off`` x forbids rest, so broadband vibration is never zeroed;
 * while lambda sits at its cap for ``passthrough_s`` the motion is beyond the model and the
   output is the bias-compensated measurement itself (pass-through, eq. 11b), never a resonant
-  or shrunk version of it;
+  or shrunk version of it; a gate restart inside the bout keeps the pass-through state (eq. 11b'):
+  it puts lambda back at its cap;
 * **vibration lines** (eq. 12-13): a :class:`LineSearch` FFT (``vib_window_s``, Hann, every half
   window) of z - b finds narrow lines at or above ``vib_min_hz`` that stand ``vib_detect`` x
   above both their +-12-bin neighbourhood and the still window's own noise spectrum (the
@@ -403,7 +406,11 @@ def _run_block(
                 sv = p[0, 0] + r
                 e2 = nu * nu / sv
                 if e2 > par[P_GATE2]:
+                    # a restart inside the bout keeps the pass-through state (eq. 11b'):
+                    # lambda restarts at lam_entry, at its cap, so "at the cap" goes on
+                    ptc, pt = st[S_PTC], st[S_PT]
                     _motion_start(st, par, y)
+                    st[S_PTC], st[S_PT] = ptc, pt
                     for i in range(n):
                         x[i] = st[S_X + i]
                         for j in range(n):
@@ -442,7 +449,11 @@ def _run_block(
             # ---- the data look still again at every scale (the detector's hysteresis)
             quiet_end = False
             if ok and par[P_QUIETN] > 0 and st[S_TRIG] <= par[P_QTRIGMAX]:
-                y = zk - st[S_B]
+                # a sample beyond what the shortest scale calls motion (k_on sigma_0) enters
+                # the scales at that size only (eq. 8b'): a knock's few large samples do not
+                # hold the long scales, and so the bout, out of quiet for seconds
+                c = par[P_KON] * par[P_SIG0]
+                y = min(max(zk - st[S_B], -c), c)
                 quiet = True
                 for j in range(N_SCALES):
                     a = 1.0 / (4.0**j)
