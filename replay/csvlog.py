@@ -135,8 +135,14 @@ def _read_fast(p: Path, names: list[str]) -> np.ndarray | None:
                 include_columns=names, column_types=dict.fromkeys(names, pa.float64())))
     except (pa.ArrowInvalid, pa.ArrowKeyError, OSError, EOFError, gzip.BadGzipFile):
         return None
-    cols = [table.column(i).to_numpy(zero_copy_only=False) for i in range(table.num_columns)]
-    return np.column_stack(cols).astype(np.float64) if cols[0].shape[0] else np.zeros((0, len(names)))
+    out = np.empty((table.num_rows, table.num_columns))  # filled column by column, chunk by chunk
+    for i in range(table.num_columns):
+        pos = 0
+        for chunk in table.column(i).chunks:
+            m = len(chunk)
+            out[pos : pos + m, i] = chunk.to_numpy(zero_copy_only=False)  # nulls (empty cells) as NaN
+            pos += m
+    return out
 
 
 def _read_checked(p: Path, source: str, usecols: list[int]) -> np.ndarray:

@@ -93,9 +93,18 @@ def bench_filter(n: int, n_ref: int) -> dict[str, float]:
 
 
 def bench_refit() -> dict[str, float]:
+    """Identification of one axis from a still window: the paper's (``ms-fakf``) and the
+    default ``ms-rate``'s (``RateFilter.fit``, what a refit runs per axis), ms."""
+    from gyrod.estimators.ratekf import make_rate_filter  # noqa: PLC0415
+
     z = _data(65_536)
     identify(z[:4096], 100.0)
-    return {f"refit_ms_{n}": _best(lambda n=n: identify(z[:n], 100.0)) * 1e3 for n in (4096, 65_536)}
+    res = {f"refit_ms_{n}": _best(lambda n=n: identify(z[:n], 100.0)) * 1e3 for n in (4096, 65_536)}
+    f = make_rate_filter(z[:4096], 100.0)
+    f.fit(z[:4096])
+    for n in (4096, 65_536):
+        res[f"ms_rate_refit_ms_{n}"] = _best(lambda n=n: f.fit(z[:n])) * 1e3
+    return res
 
 
 def run(args: argparse.Namespace) -> int:
@@ -140,8 +149,9 @@ def run(args: argparse.Namespace) -> int:
     out(f"filter step  gyrod ms-fakf {f['gyrod_us_per_sample_axis']:.3f} us/sample/axis "
         f"(target <= {TARGET_US}); filterpy KalmanFilter {f['filterpy_us_per_sample_axis']:.1f} us; "
         f"ratio {f['ratio']:.0f}x (target >= {TARGET_RATIO:.0f}x)")
-    out(f"refit        4,096 samples {r['refit_ms_4096']:.2f} ms; 65,536 samples "
-        f"{r['refit_ms_65536']:.2f} ms (target <= {TARGET_REFIT_MS:.0f} ms)")
+    out(f"refit        ms-fakf 4,096 samples {r['refit_ms_4096']:.2f} ms; 65,536 samples "
+        f"{r['refit_ms_65536']:.2f} ms (target <= {TARGET_REFIT_MS:.0f} ms); ms-rate (the default) "
+        f"{r['ms_rate_refit_ms_4096']:.2f} / {r['ms_rate_refit_ms_65536']:.2f} ms, per axis")
     m = res["ms_rate"]
     out(f"ms-rate      us/sample/axis: rest {m['ms_rate_rest_us']:.2f}, motion {m['ms_rate_motion_us']:.2f}, "
         f"motion + vibration line {m['ms_rate_motion_line_us']:.2f}, broadband pass-through "

@@ -577,6 +577,15 @@ def _band_matrices(m: int, band_hz: float, level_hz: float, t: float, level_orde
 # ---- identification on the still window -------------------------------------------------
 
 
+@njit(cache=True)
+def _ewma_into(x: FloatArray, a: float, out: FloatArray) -> None:
+    """``out[i]`` = the EWMA of ``x[:i + 1]`` with weight ``a``, from 0 (eq. 6's scale filter)."""
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += a * (x[i] - acc)
+        out[i] = acc
+
+
 def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple[float, FloatArray]:
     """R and the per-scale detector sigmas (rad/s) from a still window (eq. 6).
 
@@ -594,12 +603,8 @@ def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple
         tau = 4.0**j
         white = r / (2.0 * tau - 1.0)
         if x.size >= 10 * tau and tau > 1:
-            a = 1.0 / tau
             e = np.empty_like(x)
-            acc = 0.0
-            for i in range(x.size):  # small windows only: scales measured need n >= 10 tau
-                acc += a * (x[i] - acc)
-                e[i] = acc
+            _ewma_into(x, 1.0 / tau, e)
             skip = int(min(3 * tau, x.size // 2))
             v = float(np.mean(e[skip:] ** 2))
             c_last = max(v / white, 1.0)
