@@ -80,9 +80,50 @@ def test_library_key_follows_every_kernel_source(tmp_path: Path, monkeypatch: py
     other.write_text("y = 1\n")
     real = jit._module_path
     monkeypatch.setattr(jit, "_module_path", lambda name: other if name == jit.KERNEL_MODULES[-1] else real(name))
+    jit._kernel_sources_digest.cache_clear()
     k1 = jit.source_key(src)
     other.write_text("y = 2\n")
-    assert jit.source_key(src) != k1
+    jit._kernel_sources_digest.cache_clear()
+    try:
+        assert jit.source_key(src) != k1
+    finally:
+        jit._kernel_sources_digest.cache_clear()  # the real sources again for later tests
+
+
+def test_a_cached_kernel_is_compiled_again_when_another_kernel_source_changes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba's cache follows only a kernel's own file; the stamp makes it follow the others."""
+    import importlib
+    import sys
+
+    monkeypatch.setenv(jit.KERNEL_DIR_ENV, str(tmp_path / "none"))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    mod = tmp_path / "stamped_kernel.py"
+    mod.write_text("from gyrod.estimators.jit import njit\n\n\n@njit(cache=True)\ndef add1(x):\n    return x + 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    other = tmp_path / "other.py"
+    other.write_text("y = 1\n")
+    real = jit._module_path
+    monkeypatch.setattr(jit, "_module_path", lambda name: other if name == jit.KERNEL_MODULES[-1] else real(name))
+
+    def hits_after_a_call() -> int:
+        jit._kernel_sources_digest.cache_clear()
+        sys.modules.pop("stamped_kernel", None)
+        m = importlib.import_module("stamped_kernel")
+        assert m.add1(1) == 2
+        return sum(m.add1.stats.cache_hits.values())
+
+    try:
+        assert hits_after_a_call() == 0  # compiled, saved
+        assert hits_after_a_call() == 1  # same sources: loaded from the cache
+        other.write_text("y = 2\n")  # another kernel source changed
+        assert hits_after_a_call() == 0  # flushed: compiled again
+        assert hits_after_a_call() == 1
+    finally:
+        jit._kernel_sources_digest.cache_clear()
+        sys.modules.pop("stamped_kernel", None)
+    stamps = list((tmp_path / "cache").rglob("*.gyrod-key"))
+    assert stamps, "no stamp written beside numba's cache"
 
 
 def test_no_library_means_numba_jit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

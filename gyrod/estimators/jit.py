@@ -28,6 +28,7 @@ The kernel directory is ``$GYROD_KERNEL_DIR``, else ``$XDG_CACHE_HOME/gyrod/kern
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.machinery
 import importlib.metadata
@@ -85,10 +86,19 @@ def source_key(source_path: str | Path) -> str:
     h = hashlib.sha256()
     h.update(f"{BUILD_FORMAT}|{_numba_version()}|{np.__version__}|{sys.version}|{platform.machine()}|".encode())
     h.update(Path(source_path).read_bytes())
+    h.update(_kernel_sources_digest())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def _kernel_sources_digest() -> bytes:
+    """SHA-256 of the sources of :data:`KERNEL_MODULES` (read once per process: installed
+    sources do not change under a running process)."""
+    h = hashlib.sha256()
     for name in KERNEL_MODULES:
         path = _module_path(name)
         h.update(path.read_bytes() if path.is_file() else name.encode())
-    return h.hexdigest()[:16]
+    return h.digest()
 
 
 def _numba_version() -> str:
@@ -185,6 +195,33 @@ def guarded(name: str, compiled: Callable[..., Any], signature: list[Any]) -> Co
     return CompiledKernel(name, compiled, signature)
 
 
+def _stamp_cache(disp: Any, fn: Callable[..., Any], source: str) -> None:
+    """Make numba's on-disk cache of ``disp`` follow every kernel source, not only its own file.
+
+    numba keys a cached kernel by its own file's time stamp and size: a kernel that calls one
+    from another file (the pipeline's steady state calls ms-rate's filter, the MAVLink encoder
+    the SHA-256) keeps a stale copy of the callee when only the callee's file changes.  So the
+    cache of every kernel carries :func:`source_key` (all kernel sources, numba, numpy, Python)
+    in a stamp file beside numba's index; a kernel whose stamp differs, or has none, has its
+    cache flushed here, before its first call: it is compiled again, then cached again."""
+    cache = getattr(disp, "_cache", None)
+    path = getattr(cache, "cache_path", None)
+    if cache is None or path is None:
+        return
+    key = source_key(source)
+    stamp = Path(path) / f"{fn.__module__}.{fn.__qualname__}.gyrod-key"
+    try:
+        if stamp.read_text(encoding="ascii") == key:
+            return
+    except (OSError, UnicodeDecodeError):
+        pass
+    cache.flush()
+    try:
+        stamp.write_text(key, encoding="ascii")
+    except OSError as e:  # a read-only install: numba caches nothing there either
+        log.debug("cannot stamp the kernel cache of %s: %s", fn.__qualname__, e)
+
+
 def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     """Decorator for a kernel: the function compiled ahead of time when a matching library is
     built, else ``numba.njit(**options)(fn)`` (see the module docstring)."""
@@ -199,7 +236,10 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
             return fn  # only called from the compiled kernels, which hold their own copy
         import numba  # noqa: PLC0415 (only when no library was built)
 
-        return numba.njit(**options)(fn)
+        disp = numba.njit(**options)(fn)
+        if options.get("cache") and source:
+            _stamp_cache(disp, fn, source)
+        return disp
 
     return decorate
 
