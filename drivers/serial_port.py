@@ -222,6 +222,74 @@ class SerialDriver:
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
         return self._continue(self._decoder.feed(data))
 
+    # -- the hot path: rows decoded in place, no block unless the Python path needs one --
+    @property
+    def decoder(self) -> StreamDecoder | CompiledStreamDecoder:
+        """The decoder in use (a fresh one after a reopen or a clock restart)."""
+        return self._decoder
+
+    def rows_ready(self) -> bool:
+        """True when a read may go through :meth:`read_rows`: the compiled decoder, the
+        board's axes learnt and used as they come, no numbering to shift (no reopen or clock
+        restart being bridged).  Otherwise use :meth:`read_block`."""
+        dec = self._decoder
+        return (isinstance(dec, CompiledStreamDecoder) and self._axes is not None and dec.axes == self._axes
+                and not self._reanchor and not self._seq_offset and not self._t_offset)
+
+    def read_rows(self, timeout_s: float) -> int:
+        """:meth:`read_block` without the block: the bytes are read straight into the
+        compiled decoder's work buffer and decoded into its row arrays; returns the rows
+        (``decoder.out_*[:n]``, valid until the next read).  Only when :meth:`rows_ready`.
+        Then exactly one of :meth:`rows_taken` (the caller used them) or :meth:`rows_block`
+        (the caller wants them as a block, e.g. for the pipeline's Python path).  Raises
+        :class:`DeviceLost` as :meth:`read_block` does."""
+        dec = self._decoder
+        assert isinstance(dec, CompiledStreamDecoder)
+        space = dec.free_space()
+        if self._injected is not None:
+            src = self._injected
+            try:
+                data = src.read(min(max(src.in_waiting, 1), len(space)))
+            except OSError as e:
+                raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
+            space[: len(data)] = data
+            return dec.decode_in_place(len(data))
+        port = self._port
+        if port is None:
+            raise DeviceLost(self.port_path, "port is not open")
+        try:
+            got = self._readinto_fd(port.fileno(), space, timeout_s)
+        except OSError as e:
+            self._drop_port()
+            raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
+        return dec.decode_in_place(got) if got else 0
+
+    def rows_taken(self, n: int) -> None:
+        """The caller used rows 0..n-1 of :meth:`read_rows` as they are (no sample out of
+        order in them): the numbering :meth:`read_block` keeps advances to them."""
+        if n:
+            dec = self._decoder
+            assert isinstance(dec, CompiledStreamDecoder)
+            self._last_seq, self._last_t = int(dec.out_seq[n - 1]), int(dec.out_t_us[n - 1])
+            self._ooo_run = 0
+
+    def rows_block(self, n: int) -> SampleBlock:
+        """Rows 0..n-1 of :meth:`read_rows` as the block :meth:`read_block` would have given."""
+        dec = self._decoder
+        assert isinstance(dec, CompiledStreamDecoder)
+        return self._continue(dec.rows_block(n))
+
+    @staticmethod
+    def _readinto_fd(fd: int, space: memoryview, timeout_s: float) -> int:
+        """:meth:`_read_fd` into ``space``; returns the bytes read (0: none waiting)."""
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        if not ready:
+            return 0
+        got = os.readv(fd, [space[:READ_CHUNK]])
+        if not got:
+            raise OSError(errno.EIO, "device reports readiness to read but returned no data")
+        return got
+
     @staticmethod
     def _read_fd(fd: int, timeout_s: float) -> bytes:
         """Everything waiting on the port's file descriptor, waiting up to ``timeout_s`` for

@@ -57,6 +57,7 @@ HEARTBEAT_PERIOD_S = 1.0
 DIAG_PERIOD_S = 0.1
 STATUS_PERIOD_S = 0.25
 RECONNECT_MAX_S = 1.0
+READ_TIMEOUT_S = 0.05  #: longest wait for input per iteration (the timers run between)
 #: consecutive unexpected errors after which the supervisor gives up
 MAX_CONSECUTIVE_ERRORS = 20
 
@@ -246,6 +247,9 @@ class Daemon:
         self.internal_errors = 0
         self._failed_this_round = False
         self.last_out: OutputBlock | None = None
+        self._hot: Any = None  # the serial driver when the rows path is possible (open_endpoints)
+        #: the rows path's last output row: t_us, seq, raw rate (rad/s, 3), temperature (deg C)
+        self._hot_last: tuple[int, int, Any, float] | None = None
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
@@ -257,6 +261,11 @@ class Daemon:
         the loop can take it."""
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
+        mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
+        if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate":
+            from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
+
+            prepare_run(serial=bool(self.cfg.port), mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate")
         for url in self.cfg.out:
             if url.startswith("csv:"):
                 from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
@@ -282,7 +291,17 @@ class Daemon:
             from gyrod.outputs.rerun_sink import RerunSink  # noqa: PLC0415
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
+        self._hot = self._hot_driver()
         self.source.open()
+
+    def _hot_driver(self) -> Any:
+        """The serial driver when this run can take the rows path (:meth:`_hot_iteration`):
+        serial in, MAVLink out only (no CSV sink, recorder or rerun, which read blocks);
+        None otherwise."""
+        if self.csv_sinks or self.recorder is not None or self.diagnostics or not isinstance(self.source, DriverSource):
+            return None
+        drv = self.source.driver
+        return drv if callable(getattr(drv, "read_rows", None)) else None
 
     def close(self) -> None:
         """Write the state file (when a model is in force), then close everything, each on
@@ -351,16 +370,51 @@ class Daemon:
     # -- loop ------------------------------------------------------------------------------
     def _read(self) -> SampleBlock:
         try:
-            block = self.source.read_block(0.05)
+            block = self.source.read_block(READ_TIMEOUT_S)
         except self.lost_error as e:
-            if not self.input_down:
-                log.warning("input lost: %s; reconnecting (backoff up to %.0f s)", e, RECONNECT_MAX_S)
-            self.input_down = True
-            self._reconnect()
+            self._input_lost(e)
             return SampleBlock.empty()
         if len(block):
             self.last_sample_wall = time.monotonic()
         return block
+
+    def _input_lost(self, e: BaseException) -> None:
+        if not self.input_down:
+            log.warning("input lost: %s; reconnecting (backoff up to %.0f s)", e, RECONNECT_MAX_S)
+        self.input_down = True
+        self._reconnect()
+
+    def _hot_iteration(self) -> None:
+        """One iteration of the rows path: the bytes read straight into the compiled
+        decoder, its rows filtered in place by the pipeline's compiled steady state and
+        encoded and sent by each MAVLink sink, without a block or a Python object per sample
+        (docs/hotpath.md).  Rows the steady state cannot take (warm-up, a defect, a gap...)
+        go the block path of :meth:`run` unchanged: the same output either way."""
+        drv = self._hot
+        try:
+            n = drv.read_rows(READ_TIMEOUT_S)
+        except self.lost_error as e:
+            self._input_lost(e)
+            return
+        if n == 0:
+            return
+        self.last_sample_wall = time.monotonic()
+        dec = drv.decoder
+        t_us = dec.out_t_us[:n]
+        if not self.pipeline.process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
+            block = drv.rows_block(n)
+            out = self._guard("pipeline", partial(self.pipeline.process, block), None)
+            for component, write in self._outputs(block, out):
+                self._guard(component, write, None)
+            return
+        drv.rows_taken(n)
+        fast = self.pipeline.fast_path
+        rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
+        for m in self.mav_sinks:
+            self._guard(f"output {m.url}", partial(m.send_samples, t_us, rate, temp, flags), None)
+        i = n - 1
+        self._hot_last = (int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(), float(dec.out_temp_c[i]))
+        self.last_out = None  # the diagnostics ask last_output() for the row above
 
     def _learn_axes(self) -> None:
         """Hand the source's axes to the pipeline (and the recorder) once it knows them:
@@ -403,6 +457,7 @@ class Daemon:
         if out is None or len(out) == 0:
             return steps
         self.last_out = out
+        self._hot_last = None
         for m in self.mav_sinks:
             steps.append((f"output {m.url}", partial(m.send_samples, out.t_us, out.rate_rad_s, out.temp_c, out.flags)))
         for c in self.csv_sinks:
@@ -438,7 +493,7 @@ class Daemon:
         values: dict[str, float] = {"in_errors": float(c.not_finite + c.saturated + c.out_of_order
                                                        + c.duplicates + c.samples_missing)}
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
-        last = self.last_out
+        last = self._last_output()
         if last is not None and len(last):
             flags = int(last.flags[-1])
             for a, axis in enumerate("xyz"):
@@ -453,6 +508,13 @@ class Daemon:
         for m in self.mav_sinks:
             for name, v in values.items():
                 m.send_named_float(name, v, ms)
+
+    def _last_output(self) -> OutputBlock | None:
+        """The newest output: the block path's last block, or the rows path's last row."""
+        if self.last_out is None and self._hot_last is not None and self.pipeline.fast_path is not None:
+            t, seq, raw, temp = self._hot_last
+            return self.pipeline.last_output(t, seq, raw, temp)
+        return self.last_out
 
     def _status_line(self) -> None:
         c = self.pipeline.counters
@@ -524,12 +586,16 @@ class Daemon:
         empty = SampleBlock.empty()
         while not self.stop_requested and not self.source.finished:
             self._failed_this_round = False
-            block = self._guard("input", self._read, empty)
-            if self.pipeline.axes is None:
-                self._guard("axes", self._learn_axes, None)
-            out = self._guard("pipeline", partial(self.pipeline.process, block), None)
-            for component, write in self._outputs(block, out):
-                self._guard(component, write, None)
+            hot = self._hot
+            if hot is not None and self.pipeline.axes is not None and hot.rows_ready():
+                self._guard("input", self._hot_iteration, None)
+            else:
+                block = self._guard("input", self._read, empty)
+                if self.pipeline.axes is None:
+                    self._guard("axes", self._learn_axes, None)
+                out = self._guard("pipeline", partial(self.pipeline.process, block), None)
+                for component, write in self._outputs(block, out):
+                    self._guard(component, write, None)
             if self.pipeline.notices:
                 self._guard("notices", self._send_notices, None)
             self._guard("state file", self.save_state, False)  # writes only when the model changed

@@ -586,8 +586,7 @@ class Pipeline:
             return None
         if self.axes is None:
             raise ValueError("Pipeline.set_axes must be called before the first block")
-        if (self._fast is not None and self.state is PipelineState.ACTIVE and not self.provisional
-                and self._rate_checked and self.last_t_us is not None):
+        if self._fast_ready():
             out = self._fast_block(block)
             if out is not None:
                 return out
@@ -616,6 +615,17 @@ class Pipeline:
             return self._warmup(b, clean)
         return self._active(b, usable, clean)
 
+    @property
+    def fast_path(self) -> Any:
+        """The compiled steady state in use (:class:`gyrod.hotpath.active_host.MsRateFastPath`;
+        its ``out_rate_rad_s`` / ``out_flags`` hold what :meth:`process_rows` filtered), or None."""
+        return self._fast
+
+    def _fast_ready(self) -> bool:
+        """True when the steady state may run compiled (:meth:`_fast_block`, :meth:`process_rows`)."""
+        return (self._fast is not None and self.state is PipelineState.ACTIVE and not self.provisional
+                and self._rate_checked and self.last_t_us is not None)
+
     def _fast_block(self, block: SampleBlock) -> OutputBlock | None:
         """The steady state in one compiled call (:mod:`gyrod.hotpath.active_kernel`): the
         same output, counters and state as :meth:`_active` for a block that needs none of its
@@ -630,19 +640,54 @@ class Pipeline:
         if res is None:
             return None
         rate, flags, outs = res
-        n = len(block)
-        c = self.counters
-        c.samples_in += n
-        c.samples_out += n
-        self._ooo_run = 0
-        self.last_t_us = int(block.t_us[-1])
-        if self.last_t_us >= self.next_refit_us:
-            self._start_refit()
+        self._fast_done(len(block), int(block.t_us[-1]))
         got: list[AxisOutput | None] = [None, None, None]
         for a, ax in zip(self._axes, outs, strict=True):
             got[a] = ax
         return OutputBlock(block.t_us, block.seq, block.rate_rad_s, rate, block.temp_c, flags,
                            (got[0], got[1], got[2]))
+
+    def process_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                     flags: npt.NDArray[np.uint32]) -> bool:
+        """:meth:`process` for rows (C-contiguous arrays of one length, as a decoder leaves
+        them) in the steady state, without building blocks: True when they were filtered
+        (the output is ``self._fast.out_rate_rad_s`` / ``out_flags`` rows 0..n-1, valid until
+        the next call; :meth:`last_output` describes its last row); False when they need
+        :meth:`process` (nothing was changed: hand them over as a block)."""
+        if not self._fast_ready() or t_us.shape[0] == 0:
+            return False
+        assert self._fast is not None and self.last_t_us is not None
+        self._poll_refit()
+        if self.provisional:
+            return False
+        if not self._fast.run_rows(t_us, rate_rad_s, flags, self.methods, self.ring, self.last_t_us,
+                                   self.period_us, self.model_source is ModelSource.SAVED):
+            return False
+        self._fast_done(t_us.shape[0], int(t_us[-1]))
+        return True
+
+    def last_output(self, t_us: int, seq: int, raw_rad_s: npt.NDArray[np.float64], temp_c: float) -> OutputBlock:
+        """The last row of the last :meth:`process_rows` as a one-sample :class:`OutputBlock`
+        (for the diagnostics, at 1 Hz); ``t_us`` ... ``temp_c``: that row's input."""
+        assert self._fast is not None and self._fast.rows > 0
+        fast = self._fast
+        i = fast.rows - 1
+        got: list[AxisOutput | None] = [None, None, None]
+        for a, ax in zip(self._axes, fast.last_axis_outputs(), strict=True):
+            got[a] = ax
+        return OutputBlock(np.array([t_us], np.int64), np.array([seq], np.int64), raw_rad_s.reshape(1, 3).copy(),
+                           fast.out_rate_rad_s[i : i + 1].copy(), np.array([temp_c]), fast.out_flags[i : i + 1].copy(),
+                           (got[0], got[1], got[2]))
+
+    def _fast_done(self, n: int, last_t_us: int) -> None:
+        """The bookkeeping of :meth:`_active` after the compiled call took n samples."""
+        c = self.counters
+        c.samples_in += n
+        c.samples_out += n
+        self._ooo_run = 0
+        self.last_t_us = last_t_us
+        if last_t_us >= self.next_refit_us:
+            self._start_refit()
 
     def _time_reset(self) -> None:
         """The source's clock restarted: re-anchor on the next sample.  The model stays in

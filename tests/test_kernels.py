@@ -97,7 +97,7 @@ def test_a_cached_kernel_is_compiled_again_when_another_kernel_source_changes(
     import sys
 
     monkeypatch.setenv(jit.KERNEL_DIR_ENV, str(tmp_path / "none"))
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)  # numba caches beside the module: in tmp_path
     mod = tmp_path / "stamped_kernel.py"
     mod.write_text("from gyrod.estimators.jit import njit\n\n\n@njit(cache=True)\ndef add1(x):\n    return x + 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -122,7 +122,7 @@ def test_a_cached_kernel_is_compiled_again_when_another_kernel_source_changes(
     finally:
         jit._kernel_sources_digest.cache_clear()
         sys.modules.pop("stamped_kernel", None)
-    stamps = list((tmp_path / "cache").rglob("*.gyrod-key"))
+    stamps = list(tmp_path.rglob("*.gyrod-key"))
     assert stamps, "no stamp written beside numba's cache"
 
 

@@ -49,6 +49,11 @@ class MsRateFastPath:
         self._none = np.zeros(1)
         self.z = np.empty(0)
         self.u = np.empty(0, np.bool_)
+        self.ax_out = np.empty((len(axes), AX_ROWS, 0))  # run_rows' outputs, grown on demand
+        self.ax_mov = np.empty((len(axes), 0), np.bool_)
+        self.out_rate_rad_s = np.empty((0, 3))
+        self.out_flags = np.empty(0, np.uint32)
+        self.rows = 0  #: rows of the last run_rows
         self.blocks = 0  #: blocks the kernel took
         self.refused = 0  #: blocks it sent to the Python path
 
@@ -57,8 +62,56 @@ class MsRateFastPath:
         """Filter ``block`` with ``filters`` (one :class:`gyrod.estimators.ratekf.RateFilter`
         per present axis) and append it to ``ring``; returns (rates (n, 3) rad/s, NaN on
         absent axes; output flags; the present axes' outputs), or None when the block needs
-        the Python path (then nothing was changed)."""
+        the Python path (then nothing was changed).  The outputs are new arrays."""
         n = len(block)
+        na = len(filters)
+        ax_out = np.empty((na, AX_ROWS, n))
+        ax_mov = np.empty((na, n), np.bool_)
+        out_rate = np.empty((n, 3))
+        out_flags = np.empty(n, np.uint32)
+        t_us = np.ascontiguousarray(block.t_us, np.int64)
+        rate = np.ascontiguousarray(block.rate_rad_s, np.float64)
+        flags = np.ascontiguousarray(block.flags, np.uint32)
+        if not self._call(t_us, rate, flags, filters, ring, last_t_us, period_us, saved, ax_out, ax_mov, out_rate,
+                          out_flags):
+            return None
+        outs = [AxisOutput(ax_out[k, 0], ax_out[k, 1], ax_out[k, 2], ax_out[k, 3], ax_out[k, 4], ax_mov[k],
+                           ax_out[k, 6]) for k in range(na)]
+        return out_rate, out_flags, outs
+
+    def run_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                 flags: npt.NDArray[np.uint32], filters: list[Any], ring: RingBuffer, last_t_us: int,
+                 period_us: int, saved: bool) -> bool:
+        """:meth:`run` over rows (C-contiguous, length n) into this object's own output arrays
+        (:attr:`out_rate_rad_s`, :attr:`out_flags`, :attr:`ax_out`, :attr:`ax_mov`, rows
+        0..n-1, valid until the next call): no allocation.  False: the Python path."""
+        n = t_us.shape[0]
+        if self.ax_out.shape[2] < n:
+            na = len(filters)
+            cap = max(2 * n, 64)
+            self.ax_out = np.empty((na, AX_ROWS, cap))
+            self.ax_mov = np.empty((na, cap), np.bool_)
+            self.out_rate_rad_s = np.empty((cap, 3))
+            self.out_flags = np.empty(cap, np.uint32)
+        ok = self._call(t_us, rate_rad_s, flags, filters, ring, last_t_us, period_us, saved, self.ax_out,
+                        self.ax_mov, self.out_rate_rad_s, self.out_flags)
+        if ok:
+            self.rows = n
+        return ok
+
+    def last_axis_outputs(self) -> list[AxisOutput]:
+        """The present axes' outputs at the last row of the last :meth:`run_rows` (copies)."""
+        i = self.rows - 1
+        a, m = self.ax_out, self.ax_mov
+        return [AxisOutput(a[k, 0, i : i + 1].copy(), a[k, 1, i : i + 1].copy(), a[k, 2, i : i + 1].copy(),
+                           a[k, 3, i : i + 1].copy(), a[k, 4, i : i + 1].copy(), m[k, i : i + 1].copy(),
+                           a[k, 6, i : i + 1].copy()) for k in range(a.shape[0])]
+
+    def _call(self, t_us: npt.NDArray[np.int64], rate_in: npt.NDArray[np.float64], flags_in: npt.NDArray[np.uint32],
+              filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int, saved: bool,
+              ax_out: npt.NDArray[np.float64], ax_mov: npt.NDArray[np.bool_], out_rate: npt.NDArray[np.float64],
+              out_flags: npt.NDArray[np.uint32]) -> bool:
+        n = t_us.shape[0]
         if self.z.shape[0] < n:
             self.z = np.empty(2 * n)
             self.u = np.empty(2 * n, np.bool_)
@@ -67,47 +120,34 @@ class MsRateFastPath:
         ints[ActiveInt.PERIOD] = period_us
         ints[ActiveInt.SAVED] = int(saved)
         ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
-        st: list[npt.NDArray[np.float64]] = []
-        par: list[npt.NDArray[np.float64]] = []
-        buf: list[npt.NDArray[np.float64]] = []
+        none = self._none
+        st = [none, none, none]
+        par = [none, none, none]
+        buf = [none, none, none]
         searches = []
         for k, f in enumerate(filters):
             s, p, ls = kernel_arrays(f)
-            st.append(s)
-            par.append(p)
+            st[k] = s
+            par[k] = p
             searches.append(ls)
             if ls is None:
                 lines[k, LineInt.HAS] = 0
                 vib0[k] = 0.0
-                buf.append(self._none)
             else:
                 lines[k] = (1, ls.count, ls.hop, ls.n_fft)
                 hz = ls.lines_hz(s)
                 vib0[k] = hz[0] if hz else 0.0
-                buf.append(ls.buf)
-        none = self._none
-        while len(st) < 3:
-            st.append(none)
-            par.append(none)
-            buf.append(none)
-        na = len(filters)
-        ax_out = np.empty((na, AX_ROWS, n))
-        ax_mov = np.empty((na, n), np.bool_)
-        out_rate = np.empty((n, 3))
-        out_flags = np.empty(n, np.uint32)
-        t_us = np.ascontiguousarray(block.t_us, np.int64)
-        rate_in = np.ascontiguousarray(block.rate_rad_s, np.float64)
-        flags_in = np.ascontiguousarray(block.flags, np.uint32)
+                buf[k] = ls.buf
         start = 0
         while start < n:
             got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, ints, self.axes, st[0], st[1], st[2],
                                  par[0], par[1], par[2], buf[0], buf[1], buf[2], lines, vib0, ring.t_us,
                                  ring.rate_rad_s, self.z, self.u, ax_out, ax_mov, out_rate, out_flags)
             if got <= 0:
-                if got < 0:  # pragma: no cover - every array is sized above
+                if got < 0:  # pragma: no cover - every array is sized by the callers
                     raise RuntimeError("ms_rate_active: an array is too small")
                 self.refused += 1
-                return None
+                return False
             start += got
             for k, ls in enumerate(searches):
                 if ls is None:
@@ -119,9 +159,7 @@ class MsRateFastPath:
                     vib0[k] = hz[0] if hz else 0.0
         self.blocks += 1
         ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
-        outs = [AxisOutput(ax_out[k, 0], ax_out[k, 1], ax_out[k, 2], ax_out[k, 3], ax_out[k, 4], ax_mov[k],
-                           ax_out[k, 6]) for k in range(na)]
-        return out_rate, out_flags, outs
+        return True
 
 
 def prepare() -> None:

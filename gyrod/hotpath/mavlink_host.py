@@ -268,18 +268,22 @@ def read_tlog_raw_imu(path: str | Path, source: Any, rows_per_call: int = 4096) 
     return SampleBlock.concat(blocks), {c.name.lower(): int(counts[c]) for c in MavCounter}
 
 
+def prepare_encoder() -> None:
+    """Compile (or load) the HIGHRES_IMU encoder for the types the sink passes."""
+    t = np.arange(4, dtype=np.int64)
+    r = np.zeros((4, 3))
+    for key in (None, bytes(range(32))):
+        HighresImuEncoder(signing_key=key).encode(t, r, np.full(4, 20.0), np.ones(4, bool))
+
+
 def prepare() -> None:
     """Compile (or load) every MAVLink kernel the daemon and the host classes call from
     Python, for the argument types they pass: the ahead-of-time build
     (:mod:`gyrod.estimators.jit_build`) exports exactly what this compiled."""
     from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
 
-    t = np.arange(4, dtype=np.int64)
-    r = np.zeros((4, 3))
-    for key in (None, bytes(range(32))):
-        HighresImuEncoder(signing_key=key).encode(t, r, np.full(4, 20.0), np.ones(4, bool))
-    unsigned = HighresImuEncoder()
-    frames, _ = unsigned.encode(t, r)
+    prepare_encoder()
+    frames, _ = HighresImuEncoder().encode(np.arange(4, dtype=np.int64), np.zeros((4, 3)))
     parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
     parser.feed(frames, datagram=True)  # HIGHRES_IMU frames: parsed and skipped
     parser.take_block()

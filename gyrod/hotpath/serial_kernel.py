@@ -622,6 +622,33 @@ class CompiledStreamDecoder:
         return SampleBlock(self.out_t_us[:n].copy(), self.out_rate_rad_s[:n].copy(), self.out_temp_c[:n].copy(),
                            self.out_seq[:n].copy(), self.out_flags[:n].copy())
 
+    def free_space(self) -> memoryview:
+        """Where the next read goes: ``work`` after the held tail (read straight into it,
+        then :meth:`decode_in_place` with the byte count); at least ``capacity_bytes`` long."""
+        return self.work.data[self.pending_bytes :]
+
+    def decode_in_place(self, n_new: int) -> int:
+        """Decode ``n_new`` bytes already written at :meth:`free_space` into the row arrays
+        (``out_t_us``, ``out_seq``, ``out_rate_rad_s``, ``out_temp_c``, ``out_flags``,
+        rows 0..n-1, valid until the next decode); returns n.  :meth:`rows_block` copies
+        them into a block."""
+        need = required_capacity(self.fmt, self.pending_bytes, n_new)
+        if need > self.out_t_us.shape[0]:  # pragma: no cover - free_space bounds a read by capacity_bytes
+            raise RuntimeError("decode_in_place: more bytes than the decoder was sized for")
+        n = decode_serial(self.work, n_new, int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us,
+                          self.out_seq, self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags,
+                          self.counts)
+        if n < 0:  # pragma: no cover - the capacity was ensured above
+            raise RuntimeError("decode_serial: output capacity too small")
+        return int(n)
+
+    def rows_block(self, n: int) -> SampleBlock:
+        """Rows 0..n-1 of the last decode as a new :class:`SampleBlock` (copies)."""
+        if n == 0:
+            return SampleBlock.empty()
+        return SampleBlock(self.out_t_us[:n].copy(), self.out_rate_rad_s[:n].copy(), self.out_temp_c[:n].copy(),
+                           self.out_seq[:n].copy(), self.out_flags[:n].copy())
+
     def finish(self) -> DecoderCounters:
         """End of stream (see :func:`finish_serial`); returns a copy of the counters."""
         finish_serial(self.state, self.counts)

@@ -1,0 +1,22 @@
+"""Compile (or load from the cache, or from the library built ahead of time) the hot-path
+kernels a daemon run will call, before its input opens: a kernel compiled on its first call
+would stall the input for seconds (a serial port's buffer overflows meanwhile)."""
+
+from __future__ import annotations
+
+
+def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool) -> None:
+    """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
+    ``ms_rate``: the pipeline's compiled steady state."""
+    if serial:
+        from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
+
+        prepare_serial()
+    if mavlink_out:
+        from gyrod.hotpath.mavlink_host import prepare_encoder  # noqa: PLC0415
+
+        prepare_encoder()
+    if ms_rate:
+        from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
+
+        prepare_active()
