@@ -424,6 +424,7 @@ class Pipeline:
         """Put ``methods`` in force and note what their outputs can flag (read per block);
         with ``ms-rate`` on every axis, the steady state runs compiled (:meth:`_fast_block`)
         unless ``settings.compiled_steady_state`` is off."""
+        self._fast_sync()
         self.methods = methods
         present = self.axes or ALL_AXES
         self._fast = None
@@ -437,8 +438,14 @@ class Pipeline:
                                 if getattr(m, "has_rest_decision", False))
         self._vib_axes = tuple(k for k, m in enumerate(methods) if getattr(m, "tracks_vibration", True))
 
+    def _fast_sync(self) -> None:
+        """Before the filters are read or changed outside the compiled steady state."""
+        if self._fast is not None:
+            self._fast.sync_out()
+
     def _restart_filters(self) -> None:
         """Keep the model, forget the dynamic state (a long gap, a clock restart, a load)."""
+        self._fast_sync()
         for m in self.methods:
             m.restart()
 
@@ -473,6 +480,7 @@ class Pipeline:
         for a reader of the file: :meth:`_load` does not use them."""
         if self.state is not PipelineState.ACTIVE or not self.methods:
             return None
+        self._fast_sync()
         return {
             "format": STATE_FORMAT, "version": STATE_VERSION,
             "method": self.settings.method, "sensor": self.settings.sensor,
@@ -590,6 +598,7 @@ class Pipeline:
             out = self._fast_block(block)
             if out is not None:
                 return out
+        self._fast_sync()  # the Python path from here: the filters' own state first
         flags = self._reject(block)
         self._count_input(flags)
         rejected = (flags & _REJECT) != 0
@@ -1058,6 +1067,7 @@ class Pipeline:
             return
         if refit.methods != self.methods:  # the filters were rebuilt meanwhile (re-warm-up)
             return
+        self._fast_sync()
         for m, model in zip(self.methods, refit.models, strict=True):
             m.swap(model)
         self.last_window = refit.window

@@ -107,9 +107,7 @@ def _assert_same(ref: tuple[Pipeline, list[OutputBlock]], got: tuple[Pipeline, l
     tr, wr = pr.ring.latest()
     tg, wg = pg.ring.latest()
     assert _same_bits(tr, tg) and _same_bits(wr, wg)
-    for mr, mg in zip(pr.methods, pg.methods, strict=True):
-        sr, sg = mr.get_state(), mg.get_state()
-        assert sr == sg
+    assert pr.export_state() == pg.export_state()  # every filter's state, line searches included
 
 
 @pytest.mark.parametrize("axes", [(0, 1, 2), (0,), (1, 2)])
@@ -149,3 +147,21 @@ def test_other_methods_keep_the_python_path() -> None:
     for b in _blocks(block, seed=1):
         p.process(b)
     assert p.methods and p._fast is None
+
+
+def test_the_line_search_ring_holds_the_last_window_in_order() -> None:
+    """LineSearch keeps its FFT window as a ring (no shift per sample); the window it searches
+    is the last n_fft samples pushed, oldest first, exactly."""
+    from gyrod.estimators.ratekf import LineSearch, RateFilterSettings
+
+    rng = np.random.default_rng(4)
+    ls = LineSearch(100.0, RateFilterSettings(), 1e-6)
+    ref = np.zeros(ls.n_fft)
+    for m in rng.choice([1, 2, 3, 17, 511, 512, 1023, 1024, 1500], size=400):
+        v = rng.normal(size=int(m))
+        ls.push(v)
+        ref = np.concatenate([ref, v])[-ls.n_fft :]
+        assert ls.window().tobytes() == ref.tobytes()
+    restored = LineSearch(100.0, RateFilterSettings(), 1e-6)
+    restored.set_state(ls.get_state())
+    assert restored.window().tobytes() == ref.tobytes() and restored.pos == 0

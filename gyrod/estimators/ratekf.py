@@ -725,7 +725,8 @@ class LineSearch:
         self.noise_psd: FloatArray | None = None
         self.n_fft = n
         self.hop = n // 2
-        self.buf = np.zeros(n)
+        self.buf = np.zeros(n)  # a ring: the oldest sample at ``pos`` (see :meth:`window`)
+        self.pos = 0
         self.count = 0
         self.win = np.hanning(n)
         self.kmin = max(3, int(math.ceil(s.vib_min_hz * n / rate_hz)))
@@ -739,17 +740,22 @@ class LineSearch:
     def push(self, v: FloatArray) -> bool:
         """Append samples; True when a search is due (at most one per call: see until_next)."""
         m = v.shape[0]
-        if m >= self.n_fft:
-            self.buf[:] = v[-self.n_fft:]
-        else:
-            self.buf[:-m] = self.buf[m:]
-            self.buf[-m:] = v
+        n = self.n_fft
+        if m >= n:
+            self.buf[:] = v[-n:]
+            self.pos = 0
+        else:  # into the ring (no shift of the whole window per sample: 128 kB at 1 kHz)
+            first = min(m, n - self.pos)
+            self.buf[self.pos : self.pos + first] = v[:first]
+            self.buf[: m - first] = v[first:]
+            self.pos = (self.pos + m) % n
         self.count += m
         return self.count % self.hop == 0 and self.count >= self.n_fft
 
     def _peaks(self, thresh: float) -> list[tuple[float, float]]:
         """(fractional bin, power / local median) of every qualifying peak, strongest first."""
-        pw = np.abs(np.fft.rfft((self.buf - self.buf.mean()) * self.win)) ** 2
+        x = self.window()
+        pw = np.abs(np.fft.rfft((x - x.mean()) * self.win)) ** 2
         found = [(b, q) for b, q, _, _ in _line_peaks(pw, self.kmin, self.n_fft, thresh,
                                                         self.s.vib_min_dps * RAD_PER_DEG, self.noise_psd)]
         found.sort(key=lambda t: -t[1])
@@ -800,8 +806,13 @@ class LineSearch:
         self.bin[li] = bin_
         self.miss[li] = 0
 
+    def window(self) -> FloatArray:
+        """The last ``n_fft`` samples pushed, oldest first (a copy when the ring has wrapped)."""
+        p = self.pos
+        return self.buf if p == 0 else np.concatenate([self.buf[p:], self.buf[:p]])
+
     def get_state(self) -> dict[str, Any]:
-        return {"buf": self.buf.tolist(), "count": self.count, "cand": [list(c) for c in self.cand],
+        return {"buf": self.window().tolist(), "count": self.count, "cand": [list(c) for c in self.cand],
                 "miss": list(self.miss), "bin": list(self.bin),
                 "noise_psd": None if self.noise_psd is None else self.noise_psd.tolist()}
 
@@ -810,6 +821,7 @@ class LineSearch:
         if buf.shape != self.buf.shape:
             raise ValueError("line-search buffer has the wrong length")
         self.buf = buf
+        self.pos = 0
         self.count = int(d["count"])
         self.cand = [(float(b), int(c)) for b, c in d["cand"]]
         self.miss = [int(m) for m in d["miss"]]

@@ -5,11 +5,15 @@ with the Python objects (the filters' state vectors and line searches, the ring 
 :meth:`MsRateFastPath.run` for each block in its steady state and does its own bookkeeping
 (counters, refit schedule) when the call took the block.  The filter states are the
 filters' own arrays, passed by reference: the kernel advances them in place, so the
-Python path and the compiled one can take turns block by block.
+Python path and the compiled one can take turns block by block: between its calls this
+object keeps one thing of theirs, each line search's sample count and ring position, and
+:meth:`MsRateFastPath.sync_out` hands it back before the Python path runs (the ring buffer's
+position is handed back after every call: others read the ring, e.g. rerun's Allan plot).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,6 +58,7 @@ class MsRateFastPath:
         self.out_rate_rad_s = np.empty((0, 3))
         self.out_flags = np.empty(0, np.uint32)
         self.rows = 0  #: rows of the last run_rows
+        self._bound: _Binding | None = None  # the filters' arrays while this object keeps their state
         self.blocks = 0  #: blocks the kernel took
         self.refused = 0  #: blocks it sent to the Python path
 
@@ -107,19 +112,24 @@ class MsRateFastPath:
                            a[k, 3, i : i + 1].copy(), a[k, 4, i : i + 1].copy(), m[k, i : i + 1].copy(),
                            a[k, 6, i : i + 1].copy()) for k in range(a.shape[0])]
 
-    def _call(self, t_us: npt.NDArray[np.int64], rate_in: npt.NDArray[np.float64], flags_in: npt.NDArray[np.uint32],
-              filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int, saved: bool,
-              ax_out: npt.NDArray[np.float64], ax_mov: npt.NDArray[np.bool_], out_rate: npt.NDArray[np.float64],
-              out_flags: npt.NDArray[np.uint32]) -> bool:
-        n = t_us.shape[0]
-        if self.z.shape[0] < n:
-            self.z = np.empty(2 * n)
-            self.u = np.empty(2 * n, np.bool_)
+    def sync_out(self) -> None:
+        """Hand the state this object keeps between calls back to the Python objects (each
+        line search's sample count and ring position) and forget the binding: call
+        before anything else reads or changes the filters or the ring (the pipeline's Python
+        path, a refit landing, a restart, a state export).  The next call binds again."""
+        b = self._bound
+        if b is None:
+            return
+        self._bound = None
+        for k, ls in enumerate(b.searches):
+            if ls is not None:
+                ls.count = int(self.lines[k, LineInt.COUNT])
+                ls.pos = int(self.lines[k, LineInt.POS])
+
+    def _bind(self, filters: list[Any], period_us: int, saved: bool) -> _Binding:
         ints, lines, vib0 = self.ints, self.lines, self.vib0
-        ints[ActiveInt.LAST_T] = last_t_us
         ints[ActiveInt.PERIOD] = period_us
         ints[ActiveInt.SAVED] = int(saved)
-        ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
         none = self._none
         st = [none, none, none]
         par = [none, none, none]
@@ -134,10 +144,29 @@ class MsRateFastPath:
                 lines[k, LineInt.HAS] = 0
                 vib0[k] = 0.0
             else:
-                lines[k] = (1, ls.count, ls.hop, ls.n_fft)
+                lines[k] = (1, ls.count, ls.hop, ls.n_fft, ls.pos)
                 hz = ls.lines_hz(s)
                 vib0[k] = hz[0] if hz else 0.0
                 buf[k] = ls.buf
+        self._bound = _Binding(filters, tuple(st), tuple(par), tuple(buf), tuple(searches))
+        return self._bound
+
+    def _call(self, t_us: npt.NDArray[np.int64], rate_in: npt.NDArray[np.float64], flags_in: npt.NDArray[np.uint32],
+              filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int, saved: bool,
+              ax_out: npt.NDArray[np.float64], ax_mov: npt.NDArray[np.bool_], out_rate: npt.NDArray[np.float64],
+              out_flags: npt.NDArray[np.uint32]) -> bool:
+        n = t_us.shape[0]
+        if self.z.shape[0] < n:
+            self.z = np.empty(2 * n)
+            self.u = np.empty(2 * n, np.bool_)
+        b = self._bound
+        if b is None or b.filters is not filters:
+            self.sync_out()
+            b = self._bind(filters, period_us, saved)
+        ints, lines, vib0 = self.ints, self.lines, self.vib0
+        ints[ActiveInt.LAST_T] = last_t_us
+        ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
+        st, par, buf = b.st, b.par, b.buf
         start = 0
         while start < n:
             got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, ints, self.axes, st[0], st[1], st[2],
@@ -149,17 +178,29 @@ class MsRateFastPath:
                 self.refused += 1
                 return False
             start += got
-            for k, ls in enumerate(searches):
-                if ls is None:
-                    continue
-                ls.count = int(lines[k, LineInt.COUNT])
-                if ls.count % ls.hop == 0 and ls.count >= ls.n_fft:  # LineSearch.push said: due
-                    ls.update(st[k])
-                    hz = ls.lines_hz(st[k])
-                    vib0[k] = hz[0] if hz else 0.0
+            due = int(ints[ActiveInt.DUE])
+            if due:  # a line search (an FFT, a few times a minute): Python, as RateFilter.process
+                for k, ls in enumerate(b.searches):
+                    if ls is not None and due >> k & 1:
+                        ls.count = int(lines[k, LineInt.COUNT])
+                        ls.pos = int(lines[k, LineInt.POS])
+                        ls.update(st[k])
+                        hz = ls.lines_hz(st[k])
+                        vib0[k] = hz[0] if hz else 0.0
         self.blocks += 1
         ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
         return True
+
+
+@dataclass(frozen=True, slots=True)
+class _Binding:
+    """What :meth:`MsRateFastPath._call` reuses while no one else touches the filters."""
+
+    filters: list[Any]
+    st: tuple[npt.NDArray[np.float64], ...]
+    par: tuple[npt.NDArray[np.float64], ...]
+    buf: tuple[npt.NDArray[np.float64], ...]
+    searches: tuple[Any, ...]
 
 
 def prepare() -> None:

@@ -20,7 +20,7 @@ What the call does, for samples 0..n-1 of the block and the present axes:
    finite, saturated) and every present axis finite;
 2. filters each axis (``_run_block`` over the block, as ``RateFilter.process``), writes the
    vibration line frequency (``vib0``: what ``LineSearch.lines_hz`` gives at the block start),
-   and appends z - b to the line search's buffer (``LineSearch.push``);
+   and appends z - b to the line search's ring buffer (``LineSearch.push``);
 3. appends the samples to the ring buffer (``RingBuffer.extend``, non-finite as NaN);
 4. writes the output rates (NaN on absent axes) and flags (``Pipeline._output_flags``:
    ``STILL_<axis>`` where the axis is at rest, ``VIBRATION`` where a line is tracked,
@@ -55,6 +55,7 @@ class ActiveInt(enum.IntEnum):
     SAVED = 2  #: 1 while the model in force came from the state file (SAVED_MODEL on every output)
     RING_POS = 3  #: the ring buffer's write position (advanced)
     RING_COUNT = 4  #: samples the ring buffer holds (advanced)
+    DUE = 5  #: set by the call: bit k when the K-th present axis's line search is due now
 
 
 N_ACTIVE_INTS = len(ActiveInt)
@@ -67,6 +68,7 @@ class LineInt(enum.IntEnum):
     COUNT = 1  #: samples pushed so far (``LineSearch.count``, advanced)
     HOP = 2  #: samples between searches (``LineSearch.hop``)
     N_FFT = 3  #: the search's FFT length, the buffer's length (``LineSearch.n_fft``)
+    POS = 4  #: the buffer's write position, a ring (``LineSearch.pos``, advanced)
 
 
 N_LINE_INTS = len(LineInt)
@@ -79,10 +81,12 @@ _PERIOD = int(ActiveInt.PERIOD)
 _SAVED = int(ActiveInt.SAVED)
 _RING_POS = int(ActiveInt.RING_POS)
 _RING_COUNT = int(ActiveInt.RING_COUNT)
+_DUE = int(ActiveInt.DUE)
 _HAS = int(LineInt.HAS)
 _COUNT = int(LineInt.COUNT)
 _HOP = int(LineInt.HOP)
 _N_FFT = int(LineInt.N_FFT)
+_POS = int(LineInt.POS)
 _STILL_X = int(SampleFlag.STILL_X)
 _VIBRATION = int(SampleFlag.VIBRATION)
 _SAVED_MODEL = int(SampleFlag.SAVED_MODEL)
@@ -105,8 +109,8 @@ def ms_rate_active(t_us: I64Array, rate_rad_s: F64Array, flags_in: U32Array, sta
 
     With ``start`` = 0 the whole block is checked first.  The call stops after the sample that
     makes a line search due (``LineSearch.until_next`` reaches 0 on some axis): the caller runs
-    that search (``LineSearch.update``, Python) and calls again from where it stopped, as
-    ``RateFilter.process`` does between its chunks.  The ring buffer is written by the call
+    that search (``LineSearch.update``, Python; ``ints[DUE]`` says which axes) and calls again
+    from where it stopped, as ``RateFilter.process`` does between its chunks.  The ring buffer is written by the call
     that ends the block, for the whole block.
 
     Returns m >= 1, the samples processed from ``start``; 0 when the block needs the Python
@@ -153,12 +157,20 @@ def ms_rate_active(t_us: I64Array, rate_rad_s: F64Array, flags_in: U32Array, sta
         if lines[k, _HAS] != 0:
             buf = buf0 if k == 0 else (buf1 if k == 1 else buf2)
             nfft = lines[k, _N_FFT]
-            for i in range(nfft - m):  # the oldest m samples fall out (m <= hop < nfft)
-                buf[i] = buf[i + m]
-            for i in range(m):
+            p = lines[k, _POS]
+            for i in range(m):  # into the ring, over the oldest samples (m <= hop < nfft)
                 v = z[i] - ax_out[k, 1, start + i]  # the bias-compensated measurement
-                buf[nfft - m + i] = v if math.isfinite(v) else 0.0
+                buf[p] = v if math.isfinite(v) else 0.0
+                p += 1
+                if p == nfft:
+                    p = 0
+            lines[k, _POS] = p
             lines[k, _COUNT] += m
+    due = 0
+    for k in range(na):
+        if lines[k, _HAS] != 0 and lines[k, _COUNT] % lines[k, _HOP] == 0 and lines[k, _COUNT] >= lines[k, _N_FFT]:
+            due |= 1 << k  # LineSearch.push would say: search now
+    ints[_DUE] = due
     # ---- 3. outputs
     saved = _SAVED_MODEL if ints[_SAVED] != 0 else 0
     for i in range(start, end):
