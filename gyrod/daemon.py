@@ -411,7 +411,7 @@ class Daemon:
         fast = self.pipeline.fast_path
         rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
         for m in self.mav_sinks:
-            self._guard(f"output {m.url}", partial(m.send_samples, t_us, rate, temp, flags), None)
+            self._guard(f"output {m.url}", partial(m.send_rows, t_us, rate, temp, flags), None)
         i = n - 1
         self._hot_last = (int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(), float(dec.out_temp_c[i]))
         self.last_out = None  # the diagnostics ask last_output() for the row above

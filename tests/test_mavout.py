@@ -259,13 +259,17 @@ def test_sink_bytes_equal_pymavlink_with_heartbeats_between(signed: bool) -> Non
     assert got == want
 
 
-def test_unencodable_samples_are_dropped_and_counted_not_raised(receiver: Any) -> None:
+@pytest.mark.parametrize("rows", [False, True])
+def test_unencodable_samples_are_dropped_and_counted_not_raised(receiver: Any, rows: bool) -> None:
     sink = MavlinkSink(f"udpout:127.0.0.1:{_port(receiver)}")
     t = np.arange(6, dtype=np.int64) * 1000 + 5000
     t[1] = -3  # MAVLink's time_usec is unsigned
     r = np.zeros((6, 3))
     r[4, 0] = 1e39  # beyond float32
-    assert sink.send_samples(t, r) == 4
+    if rows:  # the daemon's rows path
+        assert sink.send_rows(t, r, np.full(6, np.nan), np.zeros(6, np.uint32)) == 4
+    else:
+        assert sink.send_samples(t, r) == 4
     assert sink.counters.unencodable == 2 and sink.counters.sent == 4
     got = _recv(receiver, "HIGHRES_IMU", 4)
     assert [m.time_usec for m in got] == [5000, 7000, 8000, 10000]

@@ -74,13 +74,23 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
                 continue
             if only is not None and attr not in only:
                 continue
-            if not obj.signatures:
-                continue  # only called from other kernels: compiled into them
-            if len(obj.signatures) != 1:
-                raise ValueError(f"{modname}.{attr} was compiled for {len(obj.signatures)} signatures; "
-                                 "the ahead-of-time build exports one")
-            exports[attr] = obj
-            signatures[attr] = [_spec(t) for t in obj.signatures[0]]
+            # the signatures Python calls can have (C-contiguous writeable arrays, int64 / float64
+            # scalars); a kernel compiled for other types was only called from other kernels
+            # (slices, literals), which hold their own copy
+            callable_from_python = []
+            for cand in obj.signatures:
+                try:
+                    callable_from_python.append((cand, [_spec(t) for t in cand]))
+                except ValueError:
+                    continue
+            if not callable_from_python:
+                continue
+            if len(callable_from_python) != 1:
+                raise ValueError(f"{modname}.{attr} was compiled for {len(callable_from_python)} signatures Python "
+                                 "calls; the ahead-of-time build exports one")
+            chosen, spec = callable_from_python[0]
+            exports[attr] = (obj, chosen)
+            signatures[attr] = spec
         so, sig = jit.library_paths(modname, source, out)
         libname = jit.library_name(modname, jit.source_key(source))
         with tempfile.TemporaryDirectory(prefix="gyrod-kernels-") as tmp, warnings.catch_warnings():
@@ -90,8 +100,8 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
             cc = CC(libname)
             cc.output_dir = tmp
             cc.verbose = False
-            for attr, disp in exports.items():
-                cc.export(attr, disp.nopython_signatures[0])(disp.py_func)
+            for attr, (disp, chosen) in exports.items():
+                cc.export(attr, disp.nopython_signatures[disp.signatures.index(chosen)])(disp.py_func)
             cc.compile()
             (built,) = Path(tmp).glob(libname + "*")
             for old in out.glob(f"gyrod_kernels_{modname.rsplit('.', 1)[-1]}_*"):

@@ -97,6 +97,7 @@ class HighresImuEncoder:
             raise ValueError("signing key must be 32 bytes")
         self.ids = np.array([system_id, component_id, imu_id], np.int64)
         self.sign = signing_key is not None
+        self.sign_int = int(self.sign)  #: the kernel's ``sign`` argument
         self.key = np.frombuffer(signing_key, np.uint8).copy() if signing_key else np.zeros(32, np.uint8)
         self.link_id = int(link_id)
         self.state = np.array([seq % 256, timestamp, -1], np.int64)

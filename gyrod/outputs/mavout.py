@@ -287,14 +287,19 @@ class MavlinkSink:
             fl, mask = np.zeros(n, np.uint32), 0
         else:
             fl, mask = np.ascontiguousarray(flags, np.uint32), _TEMP_VALID
+        return self._encode_send(t, r, tc, fl, mask, n)
+
+    def _encode_send(self, t: npt.NDArray[np.int64], r: npt.NDArray[np.float64], tc: npt.NDArray[np.float64],
+                     fl: npt.NDArray[np.uint32], mask: int, n: int) -> int:
         hi = self._hi
         sent = 0
         i = 0
         while i < n:
             m = n - i
             hi.ensure(m)
-            nbytes = encode_highres_imu_block(t[i:], r[i:], tc[i:], fl[i:], mask, hi.ids, hi.key, int(hi.sign),
-                                              hi.link_id, hi.state, hi.out, hi.ends, hi.scratch, hi.w)
+            ti, ri, tci, fli = (t, r, tc, fl) if i == 0 else (t[i:], r[i:], tc[i:], fl[i:])
+            nbytes = encode_highres_imu_block(ti, ri, tci, fli, mask, hi.ids, hi.key, hi.sign_int, hi.link_id,
+                                              hi.state, hi.out, hi.ends, hi.scratch, hi.w)
             bad = int(hi.state[EncState.FIRST_BAD])
             good = m if bad < 0 else bad
             if nbytes < 0:  # pragma: no cover - the capacity was ensured above
@@ -310,6 +315,14 @@ class MavlinkSink:
                             int(t[i + bad]))
             i += bad + 1
         return sent
+
+    def send_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                  temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32]) -> int:
+        """:meth:`send_samples` for rows the caller guarantees: C-contiguous, int64 / float64
+        (n, 3) / float64 / uint32 (``SampleFlag``), one length (the daemon's rows path); the
+        same bytes, without the conversions."""
+        n = t_us.shape[0]
+        return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n) if n else 0
 
     def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
         """Send frames 0..n-1 of ``out`` (frame k ends at ``ends[k]``), ``frames_per_datagram``
