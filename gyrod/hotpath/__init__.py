@@ -11,10 +11,18 @@ bit (the tests compare them on the golden files, the real recordings and seeded 
   drives it; and the RAW_IMU frame parser, reference :class:`gyrod.drivers.mavlink_in.MessageSorter`
   over pymavlink's parser (and :class:`gyrod.mavlink.signing.SignatureGuard` with a key);
   :mod:`~gyrod.hotpath.mavlink_host` puts them behind the Python interfaces;
-* :mod:`~gyrod.hotpath.crypto`: SHA-256 and MAVLink's CRC in numba.
+* :mod:`~gyrod.hotpath.crypto`: SHA-256 and MAVLink's CRC in numba;
+* :mod:`~gyrod.hotpath.active_kernel`: the pipeline's steady state for ``ms-rate`` (input
+  checks, the filter on every axis, the line-search feed, the ring buffer, the output flags),
+  reference :meth:`gyrod.pipeline.Pipeline.process`; :mod:`~gyrod.hotpath.active_host` its
+  host, owned by the pipeline;
+* :mod:`~gyrod.hotpath.warm`: compiles what a run will call before its input opens.
 
-Nothing here is wired into the daemon yet.  Importing a kernel module compiles nothing (numba
-compiles on the first call, or loads its cache); it imports numba and the modules named above
-whose constants it shares, so the daemon must import this package lazily, as it does the
-drivers.
+The daemon uses them (``docs/hotpath.md``): the serial driver decodes with the compiled
+decoder, the MAVLink sink encodes with the compiled encoder, the pipeline runs its steady
+state compiled, and for serial in / MAVLink out the daemon's rows path moves the samples from
+the read buffer to the datagrams without a Python object per sample.  The RAW_IMU parser is
+not used by the daemon yet (MAVLink input still goes through pymavlink).  Each kernel goes
+through :func:`gyrod.estimators.jit.njit`: numba's JIT, or the library ``gyrod kernels
+--build`` compiled ahead of time (then numba is not imported).
 """
