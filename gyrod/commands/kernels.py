@@ -55,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
         for r in rows:
             state = "built" if r["built"] else "not built"
             if "in_use" in r:
-                state += ", in use" if r["in_use"] else ", not in use (numba JIT)"
+                if r.get("callees_only"):
+                    state += ", compiled into its callers' libraries"
+                else:
+                    state += ", in use" if r["in_use"] else ", not in use (numba JIT)"
             out(f"{r['module']:28s} {state}  {r['library']}")
     return 0

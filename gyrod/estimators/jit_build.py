@@ -130,6 +130,9 @@ def status(directory: Path | None = None, check_use: bool = False) -> list[dict[
         row: dict[str, Any] = {"module": modname, "key": jit.source_key(source), "library": str(so),
                                "built": so.is_file()}
         if check_use:
-            row["in_use"] = jit.using_library(importlib.import_module(modname))
+            mod = importlib.import_module(modname)
+            row["in_use"] = jit.using_library(mod)
+            # a module that exports nothing (its kernels are compiled into their callers')
+            row["callees_only"] = getattr(mod, "AOT_EXPORTS", None) == ()
         rows.append(row)
     return rows
