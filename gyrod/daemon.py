@@ -58,6 +58,7 @@ DIAG_PERIOD_S = 0.1
 STATUS_PERIOD_S = 0.25
 RECONNECT_MAX_S = 1.0
 READ_TIMEOUT_S = 0.05  #: longest wait for input per iteration (the timers run between)
+ROWS_SLOW_PERIOD_S = 0.01  #: the rows path runs notices, the state file and the timers this often
 #: consecutive unexpected errors after which the supervisor gives up
 MAX_CONSECUTIVE_ERRORS = 20
 
@@ -295,7 +296,7 @@ class Daemon:
         self.source.open()
 
     def _hot_driver(self) -> Any:
-        """The serial driver when this run can take the rows path (:meth:`_hot_iteration`):
+        """The serial driver when this run can take the rows path (:meth:`_run_rows`):
         serial in, MAVLink out only (no CSV sink, recorder or rerun, which read blocks);
         None otherwise."""
         if self.csv_sinks or self.recorder is not None or self.diagnostics or not isinstance(self.source, DriverSource):
@@ -384,37 +385,60 @@ class Daemon:
         self.input_down = True
         self._reconnect()
 
-    def _hot_iteration(self) -> None:
-        """One iteration of the rows path: the bytes read straight into the compiled
-        decoder, its rows filtered in place by the pipeline's compiled steady state and
-        encoded and sent by each MAVLink sink, without a block or a Python object per sample
-        (docs/hotpath.md).  Rows the steady state cannot take (warm-up, a defect, a gap...)
-        go the block path of :meth:`run` unchanged: the same output either way."""
-        drv = self._hot
-        try:
-            n = drv.read_rows(READ_TIMEOUT_S)
-        except self.lost_error as e:
-            self._input_lost(e)
-            return
-        if n == 0:
-            return
-        self.last_sample_wall = time.monotonic()
+    def _run_rows(self) -> None:
+        """The rows path, as a loop of its own while it applies: the bytes read straight into
+        the compiled decoder, its rows filtered in place by the pipeline's compiled steady
+        state, encoded and sent by each MAVLink sink, with no block and no Python object per
+        sample (docs/hotpath.md).  The loop's other duties (notices, the state file, the
+        timers) run every :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
+        :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows
+        take it, unchanged, so the output is the same either way), when the input is lost or
+        a stop is requested; an unexpected error propagates to the supervisor (``_guard``)."""
+        drv, pipeline, sinks = self._hot, self.pipeline, self.mav_sinks
         dec = drv.decoder
-        t_us = dec.out_t_us[:n]
-        if not self.pipeline.process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
-            block = drv.rows_block(n)
-            out = self._guard("pipeline", partial(self.pipeline.process, block), None)
-            for component, write in self._outputs(block, out):
-                self._guard(component, write, None)
-            return
-        drv.rows_taken(n)
-        fast = self.pipeline.fast_path
-        rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
-        for m in self.mav_sinks:
-            self._guard(f"output {m.url}", partial(m.send_rows, t_us, rate, temp, flags), None)
-        i = n - 1
-        self._hot_last = (int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(), float(dec.out_temp_c[i]))
-        self.last_out = None  # the diagnostics ask last_output() for the row above
+        read_rows, process_rows, rows_taken = drv.read_rows, pipeline.process_rows, drv.rows_taken
+        monotonic = time.monotonic
+        fast = pipeline.fast_path
+        next_slow = 0.0
+        while not self.stop_requested:
+            try:
+                n = read_rows(READ_TIMEOUT_S)
+            except self.lost_error as e:
+                self._input_lost(e)
+                return
+            now = monotonic()
+            if n:
+                self.last_sample_wall = now
+                t_us = dec.out_t_us[:n]
+                if not process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
+                    self._rows_as_block(n)
+                    return
+                rows_taken(n)
+                rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
+                for m in sinks:
+                    m.send_rows(t_us, rate, temp, flags)
+                i = n - 1
+                self._hot_last = (int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(),
+                                  float(dec.out_temp_c[i]))
+                self.last_out = None  # the diagnostics ask _last_output() for the row above
+            if now >= next_slow:
+                next_slow = now + ROWS_SLOW_PERIOD_S
+                self._slow_duties(now)
+
+    def _rows_as_block(self, n: int) -> None:
+        """Rows 0..n-1 of the last read through the block path."""
+        block = self._hot.rows_block(n)
+        out = self._guard("pipeline", partial(self.pipeline.process, block), None)
+        for component, write in self._outputs(block, out):
+            self._guard(component, write, None)
+
+    def _slow_duties(self, now: float) -> None:
+        """What every iteration of :meth:`run` does after the samples: notices, the state
+        file (written only when the model changed), the timers."""
+        if self.pipeline.notices:
+            self._guard("notices", self._send_notices, None)
+        self._guard("state file", self.save_state, False)
+        self._guard("timers", partial(self._tick, now), None)
 
     def _learn_axes(self) -> None:
         """Hand the source's axes to the pipeline (and the recorder) once it knows them:
@@ -587,8 +611,9 @@ class Daemon:
         while not self.stop_requested and not self.source.finished:
             self._failed_this_round = False
             hot = self._hot
-            if hot is not None and self.pipeline.axes is not None and hot.rows_ready():
-                self._guard("input", self._hot_iteration, None)
+            if (hot is not None and self.pipeline.axes is not None and self.pipeline.fast_path is not None
+                    and hot.rows_ready()):
+                self._guard("input", self._run_rows, None)  # returns when the rows need the block path
             else:
                 block = self._guard("input", self._read, empty)
                 if self.pipeline.axes is None:
@@ -596,10 +621,7 @@ class Daemon:
                 out = self._guard("pipeline", partial(self.pipeline.process, block), None)
                 for component, write in self._outputs(block, out):
                     self._guard(component, write, None)
-            if self.pipeline.notices:
-                self._guard("notices", self._send_notices, None)
-            self._guard("state file", self.save_state, False)  # writes only when the model changed
-            self._guard("timers", partial(self._tick, time.monotonic()), None)
+            self._slow_duties(time.monotonic())
             consecutive = consecutive + 1 if self._failed_this_round else 0
             if consecutive >= MAX_CONSECUTIVE_ERRORS:
                 log.error("giving up after %d iterations in a row with an unexpected error", consecutive)

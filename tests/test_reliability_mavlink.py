@@ -211,10 +211,13 @@ class TcpServer(threading.Thread):
 
     def go_away(self) -> None:
         with self.fc.lock, self.lock:
-            self._abort()
+            # the listener first: a daemon reconnecting at once after the abort must be refused,
+            # not left in the old listener's backlog (its close would reset that connection too:
+            # seen on a loaded machine as a third reset)
             assert self.listener is not None
             self.listener.close()
             self.listener = None
+            self._abort()
 
     def come_back(self) -> float:
         with self.lock:
