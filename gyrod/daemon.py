@@ -16,7 +16,8 @@ columns, the sampler board's fitted channels, xyz for MAVLink).  Each source say
 them to the pipeline once, before the first block, and to the recorder; the status line and the
 summary name them.
 
-Size (~530 lines), one module: the two sources (:class:`ReplaySource`, :class:`DriverSource`) are
+Size (~640 lines; the rows path of the compiled hot path added ~100), one module: the two
+sources (:class:`ReplaySource`, :class:`DriverSource`) are
 the loop's side of each input (opening, axes, reconnect) and share its error policy; the seam to
 split along is those sources into a module of their own.
 

@@ -55,7 +55,8 @@ Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decisi
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
 ``VIBRATION`` where some axis tracks a vibration line.
 
-Size (~920 lines), kept in one module for now: the warm-up, active, long-gap, saved-state and
+Size (~1,090 lines; the compiled steady state's entry points added ~100), kept in one module
+for now: the warm-up, active, long-gap, saved-state and
 refit paths share one state (ring, guard, methods, axes, ``last_t_us``, model source) and hand a
 block to each other at sample-exact split points.  The seam to split along, when it grows
 again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module

@@ -48,7 +48,7 @@ of time by ``gyrod kernels --build``: :mod:`gyrod.estimators.jit`); all state is
 split of a record into blocks gives bit-identical output and ``get_state`` is plain lists.
 Units: rad/s at the interface, internally rad/s too; settings named with their units.
 
-Size (~1,000 lines), kept in one module for now: the state and parameter vector layouts (the
+Size (~1,090 lines), kept in one module for now: the state and parameter vector layouts (the
 index constants below) are shared by the settings, the numba kernel, the line search and the
 host class; split, one layout would be spread over files that must change together.  The next
 split is the layout constants into their own module, then the line search beside them.

@@ -32,7 +32,7 @@ copies each call's rows into a :class:`~gyrod.samples.SampleBlock`); the tests r
 same bytes.  Units: ``t_us`` sensor microseconds (unwrapped), ``rate_rad_s`` rad/s,
 ``temp_c`` deg C, counts raw ADC codes.
 
-Size (~620 lines), kept in one module: the two parsers, the kernel and its host class share
+Size (~670 lines), kept in one module: the two parsers, the kernel and its host class share
 the state and counter layouts (the enums below); the host class is the next split.
 """
 
