@@ -250,8 +250,9 @@ class Daemon:
         self._failed_this_round = False
         self.last_out: OutputBlock | None = None
         self._hot: Any = None  # the serial driver when the rows path is possible (open_endpoints)
-        #: the rows path's last output row: t_us, seq, raw rate (rad/s, 3), temperature (deg C)
-        self._hot_last: tuple[int, int, Any, float] | None = None
+        #: the rows path's last output row: the steady state that made it, t_us, seq, raw rate
+        #: (rad/s, 3), temperature (deg C)
+        self._hot_last: tuple[Any, int, int, Any, float] | None = None
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
@@ -419,7 +420,7 @@ class Daemon:
                 for m in sinks:
                     m.send_rows(t_us, rate, temp, flags)
                 i = n - 1
-                self._hot_last = (int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(),
+                self._hot_last = (fast, int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(),
                                   float(dec.out_temp_c[i]))
                 self.last_out = None  # the diagnostics ask _last_output() for the row above
             if now >= next_slow:
@@ -536,8 +537,9 @@ class Daemon:
 
     def _last_output(self) -> OutputBlock | None:
         """The newest output: the block path's last block, or the rows path's last row."""
-        if self.last_out is None and self._hot_last is not None and self.pipeline.fast_path is not None:
-            t, seq, raw, temp = self._hot_last
+        hot = self._hot_last
+        if self.last_out is None and hot is not None and hot[0] is self.pipeline.fast_path and hot[0].rows > 0:
+            _, t, seq, raw, temp = hot  # a row of the steady state still in force (not of one before a re-warm-up)
             return self.pipeline.last_output(t, seq, raw, temp)
         return self.last_out
 
