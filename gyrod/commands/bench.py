@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -22,6 +22,7 @@ import numpy as np
 from gyrod.console import err, out
 from gyrod.estimators.identify import companion, identify, stationary_p
 from gyrod.estimators.methods import make_method
+from gyrod.lab.timing import best_time_s
 
 TARGET_US = 0.5
 TARGET_RATIO = 70.0
@@ -55,14 +56,6 @@ def _data(n: int) -> np.ndarray:
     return 0.007 + rng.normal(0, 0.005, n) + np.cumsum(rng.normal(0, 2e-6, n))
 
 
-def _best(fn: Any, repeat: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
 
 def bench_filter(n: int, n_ref: int) -> dict[str, float]:
     from filterpy.kalman import KalmanFilter  # noqa: PLC0415 (test extra)
@@ -72,7 +65,7 @@ def bench_filter(n: int, n_ref: int) -> dict[str, float]:
     method = make_method("ms-fakf", z[:4096], 100.0)
     ok = np.ones(n, np.bool_)
     method.process(z[:10], ok[:10])  # compile / load the cache outside the timing
-    t_gyrod = _best(lambda: method.process(z[:n], ok)) / n
+    t_gyrod = best_time_s(lambda: method.process(z[:n], ok)) / n
     model = method.model
     nb = len(model.bands)
     kf = KalmanFilter(dim_x=2 * nb, dim_z=1)
@@ -87,7 +80,7 @@ def bench_filter(n: int, n_ref: int) -> dict[str, float]:
             kf.predict()
             kf.update(zk, R=model.R)
 
-    t_ref = _best(loop, repeat=2) / n_ref
+    t_ref = best_time_s(loop, repeat=2) / n_ref
     return {"gyrod_us_per_sample_axis": t_gyrod * 1e6, "filterpy_us_per_sample_axis": t_ref * 1e6,
             "ratio": t_ref / t_gyrod}
 
@@ -99,11 +92,11 @@ def bench_refit() -> dict[str, float]:
 
     z = _data(65_536)
     identify(z[:4096], 100.0)
-    res = {f"refit_ms_{n}": _best(lambda n=n: identify(z[:n], 100.0)) * 1e3 for n in (4096, 65_536)}
+    res = {f"refit_ms_{n}": best_time_s(partial(identify, z[:n], 100.0)) * 1e3 for n in (4096, 65_536)}
     f = make_rate_filter(z[:4096], 100.0)
     f.fit(z[:4096])
     for n in (4096, 65_536):
-        res[f"ms_rate_refit_ms_{n}"] = _best(lambda n=n: f.fit(z[:n])) * 1e3
+        res[f"ms_rate_refit_ms_{n}"] = best_time_s(partial(f.fit, z[:n])) * 1e3
     return res
 
 

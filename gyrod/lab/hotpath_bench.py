@@ -31,17 +31,10 @@ from typing import Any
 import numpy as np
 
 from gyrod.console import out
+from gyrod.lab.timing import best_time_s
 
 Report = Callable[[str], None] | None
 
-
-def _best(fn: Callable[[], object], repeat: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
@@ -101,8 +94,8 @@ def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, .
     kernel()
     wrapper()
     n = len(block)
-    return {"python_us": _best(python) / n * 1e6, "kernel_us": _best(kernel) / n * 1e6,
-            "wrapper_us": _best(wrapper) / n * 1e6}
+    return {"python_us": best_time_s(python) / n * 1e6, "kernel_us": best_time_s(kernel) / n * 1e6,
+            "wrapper_us": best_time_s(wrapper) / n * 1e6}
 
 
 def _encoder_case(per_block: int, n_frames: int, signed: bool) -> dict[str, float]:
@@ -144,7 +137,7 @@ def _encoder_case(per_block: int, n_frames: int, signed: bool) -> dict[str, floa
             encode_highres_imu_block(tb, rb, cb, fb, 0x80, ids, karr, signed, 0, state, outbuf, ends, scratch, w)
 
     kernel()
-    return {"python_us": _best(python) / n_frames * 1e6, "kernel_us": _best(kernel) / n_frames * 1e6}
+    return {"python_us": best_time_s(python) / n_frames * 1e6, "kernel_us": best_time_s(kernel) / n_frames * 1e6}
 
 
 def _parser_case(per_wake: int, n_frames: int, signed: bool) -> dict[str, float]:
@@ -194,7 +187,7 @@ def _parser_case(per_wake: int, n_frames: int, signed: bool) -> dict[str, float]
                                  p.scratch, p.w, p.digest, p.out_t_us, p.out_rate, p.out_temp, p.out_flags, p.counts)
 
     kernel()
-    return {"python_us": _best(python) / n_frames * 1e6, "kernel_us": _best(kernel) / n_frames * 1e6}
+    return {"python_us": best_time_s(python) / n_frames * 1e6, "kernel_us": best_time_s(kernel) / n_frames * 1e6}
 
 
 def _fuzz_agreement(fmt_name: str, n_pieces: int) -> dict[str, Any]:

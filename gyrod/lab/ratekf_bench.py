@@ -9,22 +9,13 @@ daemon at 1 kHz calls with a few samples and pays the call overhead on top)."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
 import numpy as np
+
+from gyrod.lab.timing import best_time_s
 
 FS = 100.0
 D2R = np.pi / 180.0
 
-
-def _best(fn: Callable[[], object], repeat: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def bench_ratekf(n: int = 100_000) -> dict[str, float]:
@@ -52,11 +43,11 @@ def bench_ratekf(n: int = 100_000) -> dict[str, float]:
             make_rate_filter(still, FS).process(z, ok)
 
         run()  # compile / load the cache
-        build = _best(lambda: make_rate_filter(still, FS))
-        res[f"ms_rate_{name}_us"] = max(_best(run) - build, 0.0) / n * 1e6
+        build = best_time_s(lambda: make_rate_filter(still, FS))
+        res[f"ms_rate_{name}_us"] = max(best_time_s(run) - build, 0.0) / n * 1e6
     ref = make_method("ms-fakf", still, FS)
     ref.process(still[:10], ok[:10])
     z = noise * D2R
-    res["ms_fakf_us"] = _best(lambda: ref.process(z, ok)) / n * 1e6
+    res["ms_fakf_us"] = best_time_s(lambda: ref.process(z, ok)) / n * 1e6
     res["ratio_motion_line_to_ms_fakf"] = res["ms_rate_motion_line_us"] / res["ms_fakf_us"]
     return res
