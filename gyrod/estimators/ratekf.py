@@ -1038,6 +1038,14 @@ class RateFilter:
         """``swap(fit(window))``."""
         self.swap(self.fit(still_window_rad_s))
 
+    def kernel_arrays(self) -> tuple[FloatArray, FloatArray, LineSearch | None]:
+        """The state vector, the parameter vector and the line search (None when there is
+        none) that :meth:`process` hands the filter kernel: for a caller that runs the same
+        kernel on them in place (the pipeline's compiled steady state,
+        :mod:`gyrod.hotpath.active_kernel`).  Read them again after :meth:`swap` (new
+        parameters) or :meth:`set_state` (all three new)."""
+        return self._st, self._par, self._lines
+
     @property
     def lines_hz(self) -> list[float]:
         """Frequencies of the vibration lines tracked now (Hz)."""

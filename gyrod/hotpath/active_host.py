@@ -32,13 +32,6 @@ from gyrod.ring import RingBuffer
 from gyrod.samples import SampleBlock
 
 
-def kernel_arrays(f: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Any]:
-    """A :class:`gyrod.estimators.ratekf.RateFilter`'s state vector, parameter vector and line
-    search (None when it has none): the objects its own ``process`` hands the same kernel.
-    Read at every call: a refit replaces the parameters, a state load all three."""
-    return f._st, f._par, f._lines
-
-
 class MsRateFastPath:
     """One block of the steady state in one compiled call, for ``ms-rate`` on the present
     ``axes`` (ascending indices 0..2).  ``bad_mask``: the input flags that send a block to the
@@ -136,7 +129,7 @@ class MsRateFastPath:
         buf = [none, none, none]
         searches = []
         for k, f in enumerate(filters):
-            s, p, ls = kernel_arrays(f)
+            s, p, ls = f.kernel_arrays()
             st[k] = s
             par[k] = p
             searches.append(ls)
