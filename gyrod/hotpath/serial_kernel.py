@@ -612,15 +612,7 @@ class CompiledStreamDecoder:
         need = required_capacity(self.fmt, held, len(data))
         if need > self.out_t_us.shape[0]:
             self._alloc(2 * need)
-        n = decode_serial(self.work, len(data), int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us,
-                          self.out_seq, self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags,
-                          self.counts)
-        if n < 0:  # pragma: no cover - the capacity was ensured above
-            raise RuntimeError("decode_serial: output capacity too small")
-        if n == 0:
-            return SampleBlock.empty()
-        return SampleBlock(self.out_t_us[:n].copy(), self.out_rate_rad_s[:n].copy(), self.out_temp_c[:n].copy(),
-                           self.out_seq[:n].copy(), self.out_flags[:n].copy())
+        return self.rows_block(self.decode_in_place(len(data)))
 
     def free_space(self) -> memoryview:
         """Where the next read goes: ``work`` after the held tail (read straight into it,
@@ -632,9 +624,8 @@ class CompiledStreamDecoder:
         (``out_t_us``, ``out_seq``, ``out_rate_rad_s``, ``out_temp_c``, ``out_flags``,
         rows 0..n-1, valid until the next decode); returns n.  :meth:`rows_block` copies
         them into a block."""
-        need = required_capacity(self.fmt, self.pending_bytes, n_new)
-        if need > self.out_t_us.shape[0]:  # pragma: no cover - free_space bounds a read by capacity_bytes
-            raise RuntimeError("decode_in_place: more bytes than the decoder was sized for")
+        if required_capacity(self.fmt, self.pending_bytes, n_new) > self.out_t_us.shape[0]:
+            raise RuntimeError("decode_in_place: more bytes than the decoder was sized for")  # pragma: no cover
         n = decode_serial(self.work, n_new, int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us,
                           self.out_seq, self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags,
                           self.counts)
