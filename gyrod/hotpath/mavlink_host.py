@@ -114,6 +114,21 @@ class HighresImuEncoder:
         if n > self.ends.shape[0]:
             self._alloc(2 * n)
 
+    def encode_rows(self, t_us: I64Array, rate_rad_s: npt.NDArray[np.float64], temp_c: npt.NDArray[np.float64],
+                    flags: npt.NDArray[np.uint32], temp_mask: int) -> tuple[int, int]:
+        """The kernel over rows the caller has typed (C-contiguous int64, float64 (n, 3),
+        float64, uint32; the temperature sent only where ``flags & temp_mask``, or wherever
+        finite with ``temp_mask`` 0): frames into :attr:`out`, their ends into :attr:`ends`.
+        Returns (bytes written, index of the first sample pymavlink would refuse or -1); the
+        frames before that sample are written and the state advanced past them."""
+        self.ensure(t_us.shape[0])
+        nbytes = encode_highres_imu_block(t_us, rate_rad_s, temp_c, flags, temp_mask, self.ids, self.key,
+                                          self.sign_int, self.link_id, self.state, self.out, self.ends,
+                                          self.scratch, self.w)
+        if nbytes < 0:  # pragma: no cover - ensure() sized the buffers
+            raise RuntimeError("encode_highres_imu_block: work arrays too small")
+        return int(nbytes), int(self.state[EncState.FIRST_BAD])
+
     @property
     def seq(self) -> int:
         return int(self.state[EncState.SEQ])
@@ -136,10 +151,7 @@ class HighresImuEncoder:
         if temp_valid is not None:
             mask = int(SampleFlag.TEMP_VALID)
             flags = np.where(np.asarray(temp_valid, bool), np.uint32(mask), np.uint32(0)).astype(np.uint32)
-        self.ensure(n)
-        nbytes = encode_highres_imu_block(t, r, tc, flags, mask, self.ids, self.key, int(self.sign), self.link_id,
-                                          self.state, self.out, self.ends, self.scratch, self.w)
-        bad = int(self.state[EncState.FIRST_BAD])
+        nbytes, bad = self.encode_rows(t, r, tc, flags, mask)
         if bad >= 0:
             raise ValueError(f"sample {bad}: t_us {int(t[bad])} or a value out of MAVLink's range "
                              "(time_usec >= 0, float32)")

@@ -44,7 +44,7 @@ import numpy.typing as npt
 
 from gyrod.errors import ConfigError, DeviceError
 from gyrod.hotpath.mavlink_host import HighresImuEncoder
-from gyrod.hotpath.mavlink_kernel import EncState, encode_highres_imu_block
+from gyrod.hotpath.mavlink_kernel import EncState
 from gyrod.mavlink import dialect as mav
 from gyrod.mavlink.signing import setup_outgoing
 from gyrod.samples import SampleFlag
@@ -291,20 +291,15 @@ class MavlinkSink:
 
     def _encode_send(self, t: npt.NDArray[np.int64], r: npt.NDArray[np.float64], tc: npt.NDArray[np.float64],
                      fl: npt.NDArray[np.uint32], mask: int, n: int) -> int:
+        """Encode and send samples 0..n-1; a sample MAVLink cannot carry is dropped and
+        counted, and encoding goes on after it.  Returns the messages sent."""
         hi = self._hi
         sent = 0
         i = 0
         while i < n:
-            m = n - i
-            hi.ensure(m)
             ti, ri, tci, fli = (t, r, tc, fl) if i == 0 else (t[i:], r[i:], tc[i:], fl[i:])
-            nbytes = encode_highres_imu_block(ti, ri, tci, fli, mask, hi.ids, hi.key, hi.sign_int, hi.link_id,
-                                              hi.state, hi.out, hi.ends, hi.scratch, hi.w)
-            bad = int(hi.state[EncState.FIRST_BAD])
-            good = m if bad < 0 else bad
-            if nbytes < 0:  # pragma: no cover - the capacity was ensured above
-                raise RuntimeError("encode_highres_imu_block: work arrays too small")
-            sent += self._send_frames(hi.out, hi.ends, good)
+            _, bad = hi.encode_rows(ti, ri, tci, fli, mask)
+            sent += self._send_frames(hi.out, hi.ends, n - i if bad < 0 else bad)
             if bad < 0:
                 break
             self.counters.unencodable += 1
