@@ -642,8 +642,7 @@ class Pipeline:
         decisions; None (nothing changed) for any other block, which then takes the Python
         path."""
         assert self._fast is not None and self.last_t_us is not None
-        self._poll_refit()  # where _active polls: a refit lands before the block, as there
-        if self.provisional:  # a verified refit failed while landing: the guard watches again
+        if not self._fast_poll():
             return None
         res = self._fast.run(block, self.methods, self.ring, self.last_t_us, self.period_us,
                              self.model_source is ModelSource.SAVED)
@@ -667,8 +666,7 @@ class Pipeline:
         if not self._fast_ready() or t_us.shape[0] == 0:
             return False
         assert self._fast is not None and self.last_t_us is not None
-        self._poll_refit()
-        if self.provisional:
+        if not self._fast_poll():
             return False
         if not self._fast.run_rows(t_us, rate_rad_s, flags, self.methods, self.ring, self.last_t_us,
                                    self.period_us, self.model_source is ModelSource.SAVED):
@@ -688,6 +686,13 @@ class Pipeline:
         return OutputBlock(np.array([t_us], np.int64), np.array([seq], np.int64), raw_rad_s.reshape(1, 3).copy(),
                            fast.out_rate_rad_s[i : i + 1].copy(), np.array([temp_c]), fast.out_flags[i : i + 1].copy(),
                            (got[0], got[1], got[2]))
+
+    def _fast_poll(self) -> bool:
+        """Land a finished refit where :meth:`_active` does, before the samples; False when
+        that left the model provisional (a verified refit failed: the guard watches again,
+        in the Python path)."""
+        self._poll_refit()
+        return not self.provisional
 
     def _fast_done(self, n: int, last_t_us: int) -> None:
         """The bookkeeping of :meth:`_active` after the compiled call took n samples."""
