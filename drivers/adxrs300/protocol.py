@@ -125,10 +125,13 @@ def _crc_table() -> npt.NDArray[np.uint16]:
         for _ in range(8):
             crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
         table[i] = crc & 0xFFFF
+    table.flags.writeable = False
     return table
 
 
-_CRC_TABLE = _crc_table()
+#: the byte table of CRC-16/CCITT-FALSE (read-only), for table-driven implementations
+CRC16_TABLE = _crc_table()
+_CRC_TABLE = CRC16_TABLE
 
 
 def crc16_ccitt_false(data: bytes | bytearray | memoryview) -> int:

@@ -58,6 +58,7 @@ from gyrod.drivers.adxrs300 import (
     WireFormat,
     fitted_axes,
 )
+from gyrod.drivers.adxrs300.protocol import CRC16_TABLE
 from gyrod.estimators.jit import njit
 from gyrod.samples import RAD_PER_DEG, SampleBlock, SampleFlag
 
@@ -154,18 +155,8 @@ _HALF_S = SEQ_MOD // 2
 _HALF_T = TIME_MOD // 2
 
 
-def _crc_table() -> npt.NDArray[np.int64]:
-    table = np.zeros(256, np.int64)
-    for i in range(256):
-        crc = i << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table[i] = crc & 0xFFFF
-    table.flags.writeable = False
-    return table
-
-
-_CRC_TABLE = _crc_table()  # read-only; numba freezes it into the compiled code
+_CRC_TABLE = CRC16_TABLE.astype(np.int64)  # the protocol's table as int64; numba freezes it into the code
+_CRC_TABLE.flags.writeable = False
 
 
 # ---------------------------------------------------------------- kernels
