@@ -243,26 +243,35 @@ class SerialDriver:
         Then exactly one of :meth:`rows_taken` (the caller used them) or :meth:`rows_block`
         (the caller wants them as a block, e.g. for the pipeline's Python path).  Raises
         :class:`DeviceLost` as :meth:`read_block` does."""
+        got = self.read_raw(timeout_s)
+        dec = self._decoder
+        assert isinstance(dec, CompiledStreamDecoder)
+        return dec.decode_in_place(got) if got else 0
+
+    def read_raw(self, timeout_s: float, max_bytes: int = READ_CHUNK) -> int:
+        """:meth:`read_rows` without the decode: up to ``max_bytes`` bytes read straight into
+        the compiled decoder's work buffer (``decoder.free_space()``); returns how many, for
+        ``decoder.decode_in_place`` or a compiled caller that decodes them itself
+        (:mod:`gyrod.hotpath.rows_kernel`).  Raises :class:`DeviceLost` as :meth:`read_block`."""
         dec = self._decoder
         assert isinstance(dec, CompiledStreamDecoder)
         space = dec.free_space()
         if self._injected is not None:
             src = self._injected
             try:
-                data = src.read(min(max(src.in_waiting, 1), len(space)))
+                data = src.read(min(max(src.in_waiting, 1), len(space), max_bytes))
             except OSError as e:
                 raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
             space[: len(data)] = data
-            return dec.decode_in_place(len(data))
+            return len(data)
         port = self._port
         if port is None:
             raise DeviceLost(self.port_path, "port is not open")
         try:
-            got = self._readinto_fd(port.fileno(), space, timeout_s)
+            return self._readinto_fd(port.fileno(), space, timeout_s, max_bytes)
         except OSError as e:
             self._drop_port()
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
-        return dec.decode_in_place(got) if got else 0
 
     def rows_taken(self, n: int) -> None:
         """The caller used rows 0..n-1 of :meth:`read_rows` as they are (no sample out of
@@ -280,12 +289,13 @@ class SerialDriver:
         return self._continue(dec.rows_block(n))
 
     @staticmethod
-    def _readinto_fd(fd: int, space: memoryview, timeout_s: float) -> int:
-        """:meth:`_read_fd` into ``space``; returns the bytes read (0: none waiting)."""
+    def _readinto_fd(fd: int, space: memoryview, timeout_s: float, max_bytes: int = READ_CHUNK) -> int:
+        """:meth:`_read_fd` into ``space``, at most ``max_bytes``; returns the bytes read (0:
+        none waiting)."""
         ready, _, _ = select.select([fd], [], [], timeout_s)
         if not ready:
             return 0
-        got = os.readv(fd, [space[:READ_CHUNK]])
+        got = os.readv(fd, [space[: min(READ_CHUNK, max_bytes)]])
         if not got:
             raise OSError(errno.EIO, "device reports readiness to read but returned no data")
         return got

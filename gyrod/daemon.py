@@ -250,9 +250,10 @@ class Daemon:
         self._failed_this_round = False
         self.last_out: OutputBlock | None = None
         self._hot: Any = None  # the serial driver when the rows path is possible (open_endpoints)
-        #: the rows path's last output row: the steady state that made it, t_us, seq, raw rate
-        #: (rad/s, 3), temperature (deg C)
-        self._hot_last: tuple[Any, int, int, Any, float] | None = None
+        self._rows_step: Any = None  # the fused call when it applies (open_endpoints, _rows_step_for)
+        #: the rows path's last output: the steady state that made it, the decoder holding its
+        #: input rows, their count (read by the diagnostics before the next read replaces them)
+        self._hot_last: tuple[Any, Any, int] | None = None
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
@@ -295,6 +296,7 @@ class Daemon:
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
         self._hot = self._hot_driver()
+        self._rows_step = self._rows_step_for(self._hot)
         self.source.open()
 
     def _hot_driver(self) -> Any:
@@ -305,6 +307,16 @@ class Daemon:
             return None
         drv = self.source.driver
         return drv if callable(getattr(drv, "read_rows", None)) else None
+
+    def _rows_step_for(self, drv: Any) -> Any:
+        """The fused call (:class:`gyrod.hotpath.rows_host.SerialRowsStep`: decode, filter and
+        encode in one compiled call per wake-up) for the rows path with one MAVLink output
+        and ``ms-rate``; None otherwise (the rows path then makes its three calls)."""
+        if drv is None or len(self.mav_sinks) != 1 or self.cfg.method != "ms-rate":
+            return None
+        from gyrod.hotpath.rows_host import SerialRowsStep, available  # noqa: PLC0415
+
+        return SerialRowsStep(drv, self.pipeline, self.mav_sinks[0]) if available() else None
 
     def close(self) -> None:
         """Write the state file (when a model is in force), then close everything, each on
@@ -396,6 +408,9 @@ class Daemon:
         :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows
         take it, unchanged, so the output is the same either way), when the input is lost or
         a stop is requested; an unexpected error propagates to the supervisor (``_guard``)."""
+        if self._rows_step is not None:
+            self._run_fused(self._rows_step)
+            return
         drv, pipeline, sinks = self._hot, self.pipeline, self.mav_sinks
         dec = drv.decoder
         read_rows, process_rows, rows_taken = drv.read_rows, pipeline.process_rows, drv.rows_taken
@@ -419,10 +434,34 @@ class Daemon:
                 rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
                 for m in sinks:
                     m.send_rows(t_us, rate, temp, flags)
-                i = n - 1
-                self._hot_last = (fast, int(t_us[i]), int(dec.out_seq[i]), dec.out_rate_rad_s[i].copy(),
-                                  float(dec.out_temp_c[i]))
-                self.last_out = None  # the diagnostics ask _last_output() for the row above
+                self._hot_last = (fast, dec, n)
+                self.last_out = None  # the diagnostics ask _last_output() for the last row
+            if now >= next_slow:
+                next_slow = now + ROWS_SLOW_PERIOD_S
+                self._slow_duties(now)
+
+    def _run_fused(self, step: Any) -> None:
+        """:meth:`_run_rows` with the fused call: per wake-up one read, one compiled call
+        (:meth:`SerialRowsStep.run_once`) and the sink's send."""
+        run_once = step.run_once
+        drv = self._hot
+        fast = self.pipeline.fast_path
+        monotonic = time.monotonic
+        next_slow = 0.0
+        while not self.stop_requested:
+            try:
+                n = run_once(READ_TIMEOUT_S)
+            except self.lost_error as e:
+                self._input_lost(e)
+                return
+            now = monotonic()
+            if n:
+                self.last_sample_wall = now
+                if n < 0:
+                    self._rows_as_block(-n)
+                    return
+                self._hot_last = (fast, drv.decoder, n)
+                self.last_out = None  # the diagnostics ask _last_output() for the last row
             if now >= next_slow:
                 next_slow = now + ROWS_SLOW_PERIOD_S
                 self._slow_duties(now)
@@ -538,9 +577,15 @@ class Daemon:
     def _last_output(self) -> OutputBlock | None:
         """The newest output: the block path's last block, or the rows path's last row."""
         hot = self._hot_last
-        if self.last_out is None and hot is not None and hot[0] is self.pipeline.fast_path and hot[0].rows > 0:
-            _, t, seq, raw, temp = hot  # a row of the steady state still in force (not of one before a re-warm-up)
-            return self.pipeline.last_output(t, seq, raw, temp)
+        if self.last_out is None and hot is not None:
+            fast, dec, n = hot
+            # a row of the steady state still in force (not of one before a re-warm-up), its
+            # input still in the decoder that gave it (not replaced by a reopen)
+            drv = self._hot
+            if fast is self.pipeline.fast_path and fast.rows == n and drv is not None and dec is drv.decoder:
+                i = n - 1
+                return self.pipeline.last_output(int(dec.out_t_us[i]), int(dec.out_seq[i]),
+                                                 dec.out_rate_rad_s[i].copy(), float(dec.out_temp_c[i]))
         return self.last_out
 
     def _status_line(self) -> None:

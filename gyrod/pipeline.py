@@ -674,6 +674,42 @@ class Pipeline:
         self._fast_done(t_us.shape[0], int(t_us[-1]))
         return True
 
+    # -- the fused call (gyrod.hotpath.rows_kernel): decode, filter, encode at once ----------
+    def rows_steady_state(self, capacity: int) -> tuple[Any, ...] | None:
+        """The steady state's part of :func:`gyrod.hotpath.rows_kernel.serial_rows_step`'s
+        arguments, for up to ``capacity`` rows (:meth:`MsRateFastPath.rows_args`), or None
+        when rows must go through :meth:`process` (as :meth:`process_rows` says False).
+        After the call, exactly one of :meth:`rows_filtered`, :meth:`rows_finish` (a line
+        search fell due) or :meth:`rows_refused`."""
+        if not self._fast_ready():
+            return None
+        assert self._fast is not None and self.last_t_us is not None
+        if not self._fast_poll():
+            return None
+        return self._fast.rows_args(self.methods, self.ring, self.last_t_us, self.period_us,
+                                    self.model_source is ModelSource.SAVED, capacity)
+
+    def rows_filtered(self, n: int, last_t_us: int) -> None:
+        """The fused call filtered all n rows (the last at ``last_t_us``): the bookkeeping
+        :meth:`process_rows` does after its call."""
+        assert self._fast is not None
+        self._fast.rows_done(n, self.ring)
+        self._fast_done(n, last_t_us)
+
+    def rows_finish(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                    flags: npt.NDArray[np.uint32], start: int) -> None:
+        """The fused call filtered rows 0..start-1 of these, then a line search fell due: run
+        it and filter the rest (:meth:`MsRateFastPath.finish_rows`), then the bookkeeping."""
+        assert self._fast is not None
+        self._fast.finish_rows(t_us, rate_rad_s, flags, start, self.ring)
+        self._fast_done(t_us.shape[0], int(t_us[-1]))
+
+    def rows_refused(self) -> None:
+        """The fused call's steady state refused the rows (nothing changed): they go to
+        :meth:`process`."""
+        assert self._fast is not None
+        self._fast.rows_refused()
+
     def last_output(self, t_us: int, seq: int, raw_rad_s: npt.NDArray[np.float64], temp_c: float) -> OutputBlock:
         """The last row of the last :meth:`process_rows` as a one-sample :class:`OutputBlock`
         (for the diagnostics, at 1 Hz); ``t_us`` ... ``temp_c``: that row's input."""

@@ -55,7 +55,8 @@ MODE_ENV = "GYROD_KERNELS"  #: "jit" ignores the libraries built ahead of time
 BUILD_FORMAT = 1
 #: the modules whose kernels ``gyrod kernels --build`` compiles
 KERNEL_MODULES = ("gyrod.estimators.kalman", "gyrod.estimators.ratekf", "gyrod.hotpath.crypto",
-                  "gyrod.hotpath.mavlink_kernel", "gyrod.hotpath.serial_kernel", "gyrod.hotpath.active_kernel")
+                  "gyrod.hotpath.mavlink_kernel", "gyrod.hotpath.serial_kernel", "gyrod.hotpath.active_kernel",
+                  "gyrod.hotpath.rows_kernel")
 _DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64), "bool": np.dtype(np.bool_),
            "uint8": np.dtype(np.uint8), "uint16": np.dtype(np.uint16), "uint32": np.dtype(np.uint32),
            "int16": np.dtype(np.int16)}
@@ -167,6 +168,11 @@ class CompiledKernel:
         self._n = len(signature)
 
     def __call__(self, *args: Any) -> Any:
+        return self._compiled(*self.checked(args))
+
+    def checked(self, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        """``args`` checked against the signature (TypeError as the call raises), with the
+        scalars converted: what the compiled function may be called with."""
         name = self.__name__
         if len(args) != self._n:
             raise TypeError(f"{name}: {self._n} arguments expected, got {len(args)}")
@@ -179,7 +185,7 @@ class CompiledKernel:
                                 f"got {type(a).__name__} {getattr(a, 'dtype', '')}; rebuild the kernels "
                                 f"(gyrod kernels --build) or set {MODE_ENV}=jit")
         if not (self._floats or self._ints):
-            return self._compiled(*args)
+            return args
         conv = list(args)
         for i in self._floats:
             conv[i] = float(conv[i])
@@ -187,7 +193,18 @@ class CompiledKernel:
             if isinstance(conv[i], float | np.floating | bool):
                 raise TypeError(f"{name}: argument {i} must be an integer, got {type(conv[i]).__name__}")
             conv[i] = int(conv[i])
-        return self._compiled(*conv)
+        return tuple(conv)
+
+    @property
+    def compiled(self) -> Callable[..., Any]:
+        """The compiled function without the check: only for arguments :meth:`checked` passed
+        (the same array objects, Python ints and floats in the scalar places)."""
+        return self._compiled
+
+
+def is_compiled_library_kernel(kernel: Any) -> bool:
+    """True when ``kernel`` runs from a library built ahead of time (a :class:`CompiledKernel`)."""
+    return isinstance(kernel, CompiledKernel)
 
 
 def guarded(name: str, compiled: Callable[..., Any], signature: list[Any]) -> CompiledKernel:

@@ -54,11 +54,13 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
         prepare(name)
     from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
     from gyrod.hotpath.mavlink_host import prepare as prepare_mavlink  # noqa: PLC0415
+    from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
     from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
 
     prepare_mavlink()
     prepare_serial()
     prepare_active()
+    prepare_rows()
     out = jit.kernel_dir() if directory is None else directory
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     written = []

@@ -52,6 +52,7 @@ class MsRateFastPath:
         self.out_flags = np.empty(0, np.uint32)
         self.rows = 0  #: rows of the last run_rows
         self._bound: _Binding | None = None  # the filters' arrays while this object keeps their state
+        self._rows_args: tuple[Any, ...] | None = None  # (binding, ring.t_us, rows_args' tuple)
         self.blocks = 0  #: blocks the kernel took
         self.refused = 0  #: blocks it sent to the Python path
 
@@ -91,6 +92,7 @@ class MsRateFastPath:
             self.ax_mov = np.empty((na, cap), np.bool_)
             self.out_rate_rad_s = np.empty((cap, 3))
             self.out_flags = np.empty(cap, np.uint32)
+            self._rows_args = None
         ok = self._call(t_us, rate_rad_s, flags, filters, ring, last_t_us, period_us, saved, self.ax_out,
                         self.ax_mov, self.out_rate_rad_s, self.out_flags)
         if ok:
@@ -152,6 +154,7 @@ class MsRateFastPath:
         if self.z.shape[0] < n:
             self.z = np.empty(2 * n)
             self.u = np.empty(2 * n, np.bool_)
+            self._rows_args = None
         b = self._bound
         if b is None or b.filters is not filters:
             self.sync_out()
@@ -171,18 +174,93 @@ class MsRateFastPath:
                 self.refused += 1
                 return False
             start += got
-            due = int(ints[ActiveInt.DUE])
-            if due:  # a line search (an FFT, a few times a minute): Python, as RateFilter.process
-                for k, ls in enumerate(b.searches):
-                    if ls is not None and due >> k & 1:
-                        ls.count = int(lines[k, LineInt.COUNT])
-                        ls.pos = int(lines[k, LineInt.POS])
-                        ls.update(st[k])
-                        hz = ls.lines_hz(st[k])
-                        vib0[k] = hz[0] if hz else 0.0
+            self._searches_due(b)
         self.blocks += 1
         ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
         return True
+
+    def _searches_due(self, b: _Binding) -> None:
+        """The line searches the last call made due (an FFT, a few times a minute): Python,
+        as ``RateFilter.process`` runs them between its chunks."""
+        ints, lines, vib0 = self.ints, self.lines, self.vib0
+        due = int(ints[ActiveInt.DUE])
+        if not due:
+            return
+        for k, ls in enumerate(b.searches):
+            if ls is not None and due >> k & 1:
+                ls.count = int(lines[k, LineInt.COUNT])
+                ls.pos = int(lines[k, LineInt.POS])
+                ls.update(b.st[k])
+                hz = ls.lines_hz(b.st[k])
+                vib0[k] = hz[0] if hz else 0.0
+
+    # -- the fused call of gyrod.hotpath.rows_kernel (serial in, MAVLink out) ---------------
+    def rows_args(self, filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int, saved: bool,
+                  capacity: int) -> tuple[Any, ...]:
+        """The arguments of :func:`ms_rate_active` from ``bad_mask`` on (the same objects from
+        call to call while the binding holds), for rows of up to ``capacity``, with the
+        pipeline's last time and the ring's position loaded: what
+        :func:`gyrod.hotpath.rows_kernel.serial_rows_step` takes after the decoder's.  Its
+        outputs land in :attr:`out_rate_rad_s` / :attr:`out_flags`; then :meth:`rows_done`,
+        or :meth:`finish_rows` when it stopped at a due line search."""
+        if self.ax_out.shape[2] < capacity:
+            na = len(filters)
+            self.ax_out = np.empty((na, AX_ROWS, capacity))
+            self.ax_mov = np.empty((na, capacity), np.bool_)
+            self.out_rate_rad_s = np.empty((capacity, 3))
+            self.out_flags = np.empty(capacity, np.uint32)
+            self._rows_args = None
+        if self.z.shape[0] < capacity:
+            self.z = np.empty(capacity)
+            self.u = np.empty(capacity, np.bool_)
+            self._rows_args = None
+        b = self._bound
+        if b is None or b.filters is not filters:
+            self.sync_out()
+            b = self._bind(filters, period_us, saved)
+        ints = self.ints
+        ints[ActiveInt.LAST_T] = last_t_us
+        ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
+        args = self._rows_args
+        if args is None or args[0] is not b or args[1] is not ring.t_us:
+            st, par, buf = b.st, b.par, b.buf
+            args = self._rows_args = (b, ring.t_us, (
+                self.bad_mask, ints, self.axes, st[0], st[1], st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2],
+                self.lines, self.vib0, ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
+                self.out_rate_rad_s, self.out_flags))
+        return args[2]
+
+    def rows_done(self, n: int, ring: RingBuffer) -> None:
+        """After the fused call filtered all n rows: the ring's position handed back."""
+        self.rows = n
+        self.blocks += 1
+        ints = self.ints
+        ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
+
+    def rows_refused(self) -> None:
+        """The fused call's steady state refused the rows (counted as :meth:`run` counts)."""
+        self.refused += 1
+
+    def finish_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                    flags: npt.NDArray[np.uint32], start: int, ring: RingBuffer) -> None:
+        """After the fused call stopped at a due line search with rows 0..start-1 filtered:
+        run the search, filter the rest, as :meth:`run_rows` goes on (the rows are the
+        decoder's, the outputs this object's)."""
+        b = self._bound
+        assert b is not None
+        self._searches_due(b)
+        n = t_us.shape[0]
+        st, par, buf = b.st, b.par, b.buf
+        while start < n:
+            got = ms_rate_active(t_us, rate_rad_s, flags, start, self.bad_mask, self.ints, self.axes, st[0], st[1],
+                                 st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2], self.lines, self.vib0,
+                                 ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
+                                 self.out_rate_rad_s, self.out_flags)
+            if got <= 0:  # pragma: no cover - a call from start > 0 never refuses; arrays sized by rows_args
+                raise RuntimeError("ms_rate_active: refused or too small after a line search")
+            start += got
+            self._searches_due(b)
+        self.rows_done(n, ring)
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -623,6 +624,13 @@ class CompiledStreamDecoder:
         if n < 0:  # pragma: no cover - the capacity was ensured above
             raise RuntimeError("decode_serial: output capacity too small")
         return int(n)
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        """:func:`decode_serial`'s arguments after ``n_new``, as :meth:`decode_in_place` passes
+        them (for a compiled caller, :mod:`gyrod.hotpath.rows_kernel`; the arrays are replaced
+        when :meth:`feed` grows them)."""
+        return (self.work, int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us, self.out_seq,
+                self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags, self.counts)
 
     def rows_block(self, n: int) -> SampleBlock:
         """Rows 0..n-1 of the last decode as a new :class:`SampleBlock` (copies)."""

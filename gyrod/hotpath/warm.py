@@ -7,7 +7,8 @@ from __future__ import annotations
 
 def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool) -> None:
     """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
-    ``ms_rate``: the pipeline's compiled steady state."""
+    ``ms_rate``: the pipeline's compiled steady state; all three: the fused call of
+    :mod:`gyrod.hotpath.rows_kernel` too."""
     if serial:
         from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
 
@@ -20,3 +21,9 @@ def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool) -> None:
         from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
 
         prepare_active()
+    if serial and mavlink_out and ms_rate:
+        from gyrod.hotpath.rows_host import available  # noqa: PLC0415
+        from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
+
+        if available():
+            prepare_rows()

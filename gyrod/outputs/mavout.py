@@ -56,6 +56,7 @@ _GYRO_BITS = np.array(
 log = logging.getLogger("gyrod.mavout")
 _TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
 _TEMP_VALID = int(SampleFlag.TEMP_VALID)
+ROWS_TEMP_MASK = _TEMP_VALID  #: the temperature goes out where an input row is flagged TEMP_VALID
 _DROP_ERRNOS = frozenset(
     {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
      errno.ENETUNREACH, errno.EHOSTDOWN, errno.ENETDOWN}
@@ -290,15 +291,19 @@ class MavlinkSink:
         return self._encode_send(t, r, tc, fl, mask, n)
 
     def _encode_send(self, t: npt.NDArray[np.int64], r: npt.NDArray[np.float64], tc: npt.NDArray[np.float64],
-                     fl: npt.NDArray[np.uint32], mask: int, n: int) -> int:
-        """Encode and send samples 0..n-1; a sample MAVLink cannot carry is dropped and
+                     fl: npt.NDArray[np.uint32], mask: int, n: int, encoded: bool = False) -> int:
+        """Encode and send samples 0..n-1 (``encoded``: the encoder holds their frames
+        already, up to its ``FIRST_BAD``); a sample MAVLink cannot carry is dropped and
         counted, and encoding goes on after it.  Returns the messages sent."""
         hi = self._hi
         sent = 0
         i = 0
         while i < n:
-            ti, ri, tci, fli = (t, r, tc, fl) if i == 0 else (t[i:], r[i:], tc[i:], fl[i:])
-            _, bad = hi.encode_rows(ti, ri, tci, fli, mask)
+            if i == 0 and encoded:
+                bad = int(hi.state[EncState.FIRST_BAD])
+            else:
+                ti, ri, tci, fli = (t, r, tc, fl) if i == 0 else (t[i:], r[i:], tc[i:], fl[i:])
+                _, bad = hi.encode_rows(ti, ri, tci, fli, mask)
             sent += self._send_frames(hi.out, hi.ends, n - i if bad < 0 else bad)
             if bad < 0:
                 break
@@ -318,6 +323,20 @@ class MavlinkSink:
         same bytes, without the conversions."""
         n = t_us.shape[0]
         return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n) if n else 0
+
+    @property
+    def rows_encoder(self) -> HighresImuEncoder:
+        """The HIGHRES_IMU encoder :meth:`send_rows` uses; a compiled caller that encodes rows
+        into it itself (:mod:`gyrod.hotpath.rows_kernel`, ``temp_mask`` :data:`ROWS_TEMP_MASK`)
+        then calls :meth:`send_encoded_rows`."""
+        return self._hi
+
+    def send_encoded_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                          temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32]) -> int:
+        """:meth:`send_rows` for rows whose frames :attr:`rows_encoder` holds already (its
+        last encode, of these rows): the same datagrams and counters."""
+        n = t_us.shape[0]
+        return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n, encoded=True) if n else 0
 
     def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
         """Send frames 0..n-1 of ``out`` (frame k ends at ``ends[k]``), ``frames_per_datagram``
