@@ -3,7 +3,8 @@ the Python code they replace, for the tests, the benchmark and integration.
 
 * :func:`dialect_tables`: CRC_EXTRA by message id from pymavlink's dialect, after checking
   the layouts the kernels hard-code against pymavlink's definitions;
-* :class:`HighresImuEncoder`: :func:`gyrod.outputs.mavout.encode_highres_imu`'s contract;
+* :class:`HighresImuEncoder`: :func:`gyrod.outputs.mavout.encode_highres_imu`'s contract,
+  and NAMED_VALUE_FLOAT frames on the same sequence (:meth:`HighresImuEncoder.encode_named_floats`);
 * :class:`RawImuParser`: ``MavlinkDriver.feed`` + ``MessageSorter``;
 * :func:`read_tlog_raw_imu`: :class:`gyrod.replay.tlog.TlogReader`'s samples and counts.
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +30,14 @@ from gyrod.hotpath.mavlink_kernel import (
     HIGHRES_IMU_FORMAT,
     HIGHRES_IMU_ID,
     MAX_HIGHRES_FRAME,
+    MAX_NAMED_VALUE_FLOAT_FRAME,
     MIN_RAW_IMU_FRAME,
     N_MAV_COUNTERS,
     N_PARSE_STATE,
+    NAMED_VALUE_FLOAT_CRC_EXTRA,
+    NAMED_VALUE_FLOAT_FORMAT,
+    NAMED_VALUE_FLOAT_ID,
+    NAMED_VALUE_FLOAT_NAME_LEN,
     RAW_IMU_CRC_EXTRA,
     RAW_IMU_FORMAT,
     RAW_IMU_ID,
@@ -46,6 +53,7 @@ from gyrod.hotpath.mavlink_kernel import (
     ParseMode,
     ParseState,
     encode_highres_imu_block,
+    encode_named_value_floats,
     parse_mavlink_chunks,
     parse_tlog,
     tlog_index_offsets,
@@ -62,6 +70,7 @@ def dialect_tables() -> npt.NDArray[np.int16]:
     mp = mav.mavutil.mavlink.mavlink_map
     raw = mp[RAW_IMU_ID]
     hi = mav.common.MAVLink_highres_imu_message
+    nvf = mav.common.MAVLink_named_value_float_message
     checks = (
         (getattr(raw, "msgname", "RAW_IMU"), "RAW_IMU"),
         (str(raw.unpacker.format), RAW_IMU_FORMAT),
@@ -69,6 +78,9 @@ def dialect_tables() -> npt.NDArray[np.int16]:
         (mav.common.MAVLINK_MSG_ID_HIGHRES_IMU, HIGHRES_IMU_ID),
         (str(hi.unpacker.format), HIGHRES_IMU_FORMAT),
         (hi.crc_extra, HIGHRES_IMU_CRC_EXTRA),
+        (mav.common.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, NAMED_VALUE_FLOAT_ID),
+        (str(nvf.unpacker.format), NAMED_VALUE_FLOAT_FORMAT),
+        (nvf.crc_extra, NAMED_VALUE_FLOAT_CRC_EXTRA),
         (int(mav.HighresImuUpdated.XGYRO), UPDATED_XGYRO),
         (int(mav.HighresImuUpdated.YGYRO), UPDATED_YGYRO),
         (int(mav.HighresImuUpdated.ZGYRO), UPDATED_ZGYRO),
@@ -104,6 +116,7 @@ class HighresImuEncoder:
         self.scratch = np.zeros(SCRATCH_BYTES, np.uint8)
         self.w = np.zeros(SCHEDULE_WORDS, np.int64)
         self._alloc(64)
+        self.named_out = np.zeros(16 * MAX_NAMED_VALUE_FLOAT_FRAME, np.uint8)
 
     def _alloc(self, n: int) -> None:
         self.out = np.zeros(n * MAX_HIGHRES_FRAME, np.uint8)
@@ -127,6 +140,23 @@ class HighresImuEncoder:
                                           self.scratch, self.w)
         if nbytes < 0:  # pragma: no cover - ensure() sized the buffers
             raise RuntimeError("encode_highres_imu_block: work arrays too small")
+        return int(nbytes), int(self.state[EncState.FIRST_BAD])
+
+    def encode_named_floats(self, names: npt.NDArray[np.uint8], values: npt.NDArray[np.float64],
+                            time_boot_ms: int) -> tuple[int, int]:
+        """NAMED_VALUE_FLOAT frames, ``names[i]`` = ``values[i]`` (uint8 (k, 10) from
+        :func:`named_float_names`, float64 k, both C-contiguous), into :attr:`named_out`
+        after the frames of :meth:`encode_rows` in sequence.  Returns (bytes written, index
+        of the first value pymavlink would refuse (finite beyond float32) or -1); the frames
+        before it are written and the state advanced past them."""
+        k = values.shape[0]
+        if self.named_out.shape[0] < k * MAX_NAMED_VALUE_FLOAT_FRAME:
+            self.named_out = np.zeros(2 * k * MAX_NAMED_VALUE_FLOAT_FRAME, np.uint8)
+        nbytes = encode_named_value_floats(names, values, time_boot_ms, self.ids, self.key, self.sign_int,
+                                           self.link_id, self.state, self.named_out, self.scratch, self.w)
+        if nbytes < 0:
+            raise ValueError(f"encode_named_value_floats: names must be uint8 (>= {k}, "
+                             f"{NAMED_VALUE_FLOAT_NAME_LEN})")
         return int(nbytes), int(self.state[EncState.FIRST_BAD])
 
     @property
@@ -156,6 +186,19 @@ class HighresImuEncoder:
             raise ValueError(f"sample {bad}: t_us {int(t[bad])} or a value out of MAVLink's range "
                              "(time_usec >= 0, float32)")
         return self.out[:nbytes].tobytes(), self.ends[:n].astype(np.intp)
+
+
+def named_float_names(names: Sequence[str]) -> npt.NDArray[np.uint8]:
+    """NAMED_VALUE_FLOAT names as the kernel takes them: uint8 (k, 10), ASCII padded with zero
+    bytes.  ValueError for a name that is not 1-10 ASCII characters."""
+    out = np.zeros((len(names), NAMED_VALUE_FLOAT_NAME_LEN), np.uint8)
+    for i, name in enumerate(names):
+        raw = name.encode("ascii") if isinstance(name, str) and name.isascii() else b""
+        if not 1 <= len(raw) <= NAMED_VALUE_FLOAT_NAME_LEN:
+            raise ValueError(f"NAMED_VALUE_FLOAT name {name!r} must be 1-{NAMED_VALUE_FLOAT_NAME_LEN} "
+                             "ASCII characters")
+        out[i, : len(raw)] = np.frombuffer(raw, np.uint8)
+    return out
 
 
 def source_array(source: Any) -> tuple[I64Array, float]:
@@ -282,11 +325,14 @@ def read_tlog_raw_imu(path: str | Path, source: Any, rows_per_call: int = 4096) 
 
 
 def prepare_encoder() -> None:
-    """Compile (or load) the HIGHRES_IMU encoder for the types the sink passes."""
+    """Compile (or load) the HIGHRES_IMU and NAMED_VALUE_FLOAT encoders for the types the sink passes."""
     t = np.arange(4, dtype=np.int64)
     r = np.zeros((4, 3))
+    names = named_float_names(["bias_x", "vib_hz_z"])
     for key in (None, bytes(range(32))):
-        HighresImuEncoder(signing_key=key).encode(t, r, np.full(4, 20.0), np.ones(4, bool))
+        enc = HighresImuEncoder(signing_key=key)
+        enc.encode(t, r, np.full(4, 20.0), np.ones(4, bool))
+        enc.encode_named_floats(names, np.array([0.5, math.nan]), 1234)
 
 
 def prepare() -> None:

@@ -13,6 +13,11 @@ refuses (``t_us`` < 0, a finite value beyond float32) stops the kernel at that s
 the state of the frames before it, as pymavlink's exception leaves its encoder
 (:class:`EncState` ``FIRST_BAD``); the host raises ``ValueError``.
 
+:func:`encode_named_value_floats` writes k NAMED_VALUE_FLOAT frames (the daemon's
+diagnostics) back to back the same way, on the same sequence number and signing timestamp;
+both encoders finish their frames (header, CRC, trimming, signature) with one helper,
+:func:`_finish_frame`.
+
 **Parser** (:func:`parse_mavlink_chunks`, :func:`parse_tlog`): MAVLink 1 and 2 bytes to the
 samples of one RAW_IMU source, with the counts of :class:`gyrod.drivers.mavlink_in.MavlinkCounters`,
 the same as pymavlink's robust parser feeding :class:`~gyrod.drivers.mavlink_in.MessageSorter`:
@@ -40,11 +45,11 @@ A RAW_IMU whose ``time_usec`` is 2**63 or more is dropped and counted (``TIME_OV
 the Python path raises ``OverflowError`` there (``np.array(..., np.int64)``): the one place
 where the kernel does not copy the reference, because the reference crashes.
 
-Constants of the wire format (ids 27 and 105, CRC_EXTRA 93, payload layouts) are checked
+Constants of the wire format (ids 27, 105 and 251, their CRC_EXTRA, payload layouts) are checked
 against pymavlink's definitions when a host object of :mod:`gyrod.hotpath.mavlink_host` is
 built (``dialect_tables``); this module does not import pymavlink.
 
-Size (~700 lines), kept in one module: the encoder and the parser share the frame layout,
+Size (~760 lines), kept in one module: the encoder and the parser share the frame layout,
 the constants checked against pymavlink and the CRC and signing code; the host classes
 live in :mod:`gyrod.hotpath.mavlink_host`.
 """
@@ -76,6 +81,13 @@ HIGHRES_PAYLOAD = 63
 SIGNATURE_BLOCK = 13
 #: the longest HIGHRES_IMU frame: header 10 + payload 63 + CRC 2 + signature 13
 MAX_HIGHRES_FRAME = 10 + HIGHRES_PAYLOAD + 2 + SIGNATURE_BLOCK
+NAMED_VALUE_FLOAT_ID = 251
+NAMED_VALUE_FLOAT_CRC_EXTRA = 170
+NAMED_VALUE_FLOAT_FORMAT = "<If10s"
+NAMED_VALUE_FLOAT_PAYLOAD = 18
+NAMED_VALUE_FLOAT_NAME_LEN = 10
+#: the longest NAMED_VALUE_FLOAT frame: header 10 + payload 18 + CRC 2 + signature 13
+MAX_NAMED_VALUE_FLOAT_FRAME = 10 + NAMED_VALUE_FLOAT_PAYLOAD + 2 + SIGNATURE_BLOCK
 #: the longest MAVLink frame
 MAX_FRAME = 10 + 255 + 2 + SIGNATURE_BLOCK
 #: the held tail (pymavlink's buffer, the guard's pending bytes) is shorter than one frame:
@@ -210,6 +222,48 @@ def _put_f32(out: U8Array, at: int, x: float) -> bool:
 
 
 @njit(cache=True)
+def _finish_frame(f: U8Array, max_payload: int, msg_id: int, crc_extra: int, seq: int, sysid: int, compid: int,
+                  key: U8Array, sign: int, link_id: int, ts: int, scratch: U8Array, w: I64Array) -> int:
+    """Make the frame at ``f[0:]`` whose payload (``max_payload`` bytes) is at ``f[10:]`` a
+    MAVLink 2 frame as pymavlink's ``pack`` does: the payload's trailing zero bytes trimmed
+    (at least one byte kept), the header (sequence ``seq``, ids, the 24-bit ``msg_id``;
+    incompat flag 1 when ``sign`` != 0), the CRC with ``crc_extra``, and with ``sign`` the
+    signature block (``link_id``, the 48-bit timestamp ``ts``, ``sha256(key + frame up to the
+    timestamp)[:6]``).  Returns the frame's length; the caller advances the sequence number
+    and, when signed, the timestamp (+1)."""
+    plen = max_payload
+    while plen > 1 and f[10 + plen - 1] == 0:
+        plen -= 1
+    f[0] = MAGIC_V2
+    f[1] = plen
+    f[2] = 1 if sign != 0 else 0
+    f[3] = 0
+    f[4] = seq
+    f[5] = sysid
+    f[6] = compid
+    f[7] = msg_id & 0xFF
+    f[8] = (msg_id >> 8) & 0xFF
+    f[9] = (msg_id >> 16) & 0xFF
+    end = 10 + plen
+    crc = x25_crc(f, 1, end, crc_extra)
+    f[end] = crc & 0xFF
+    f[end + 1] = crc >> 8
+    end += 2
+    if sign != 0:
+        f[end] = link_id
+        for k in range(6):
+            f[end + 1 + k] = (ts >> (8 * k)) & 0xFF
+        end += 7
+        for k in range(32):
+            scratch[k] = key[k]
+        for k in range(end):
+            scratch[32 + k] = f[k]
+        sha256_into(scratch, 32 + end, w, f, end, 6)
+        end += 6
+    return end
+
+
+@njit(cache=True)
 def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Array, flags: npt.NDArray[np.uint32],
                              temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int,
                              state: I64Array, out: U8Array, frame_ends: I64Array, scratch: U8Array,
@@ -268,38 +322,70 @@ def encode_highres_imu_block(t_us: I64Array, rate_rad_s: F64Array, temp_c: F64Ar
         f[70] = fu & 0xFF
         f[71] = fu >> 8
         f[72] = imu_id
-        plen = HIGHRES_PAYLOAD
-        while plen > 1 and f[10 + plen - 1] == 0:
-            plen -= 1
-        f[0] = MAGIC_V2
-        f[1] = plen
-        f[2] = 1 if sign != 0 else 0
-        f[3] = 0
-        f[4] = seq
-        f[5] = sysid
-        f[6] = compid
-        f[7] = HIGHRES_IMU_ID
-        f[8] = 0
-        f[9] = 0
-        end = 10 + plen
-        crc = x25_crc(f, 1, end, HIGHRES_IMU_CRC_EXTRA)
-        f[end] = crc & 0xFF
-        f[end + 1] = crc >> 8
-        end += 2
+        end = _finish_frame(f, HIGHRES_PAYLOAD, HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, seq, sysid, compid, key,
+                            sign, link_id, ts, scratch, w)
         if sign != 0:
-            f[end] = link_id
-            for k in range(6):
-                f[end + 1 + k] = (ts >> (8 * k)) & 0xFF
-            end += 7
-            for k in range(32):
-                scratch[k] = key[k]
-            for k in range(end):
-                scratch[32 + k] = f[k]
-            sha256_into(scratch, 32 + end, w, f, end, 6)
-            end += 6
             ts += 1
         pos += end
         frame_ends[i] = pos
+        seq = (seq + 1) % 256
+    state[_SEQ] = seq
+    state[_STS] = ts
+    return pos
+
+
+@njit(cache=True)
+def encode_named_value_floats(names: U8Array, values: F64Array, time_boot_ms: int, ids: I64Array, key: U8Array,
+                              sign: int, link_id: int, state: I64Array, out: U8Array, scratch: U8Array,
+                              w: I64Array) -> int:
+    """NAMED_VALUE_FLOAT frames for values 0..k-1 (k = ``values.shape[0]``) back to back into
+    ``out``, byte-identical to pymavlink's ``named_value_float_encode(time_boot_ms, name,
+    value).pack`` one after another: ``time_boot_ms`` (uint32: taken modulo 2**32),
+    ``value`` float32 (a value that is not finite is sent as NaN, 0x7FC00000, as
+    ``struct.pack`` packs ``math.nan``), ``name`` = ``names[i]`` (uint8[k, 10], ASCII padded
+    with zero bytes); system and component id ``ids[0]``, ``ids[1]``.  Sequence number and
+    signing as :func:`encode_highres_imu_block` (the same ``state``, ``key``, ``sign``,
+    ``link_id``, ``scratch``, ``w``), so both kernels number one stream.
+
+    Returns the bytes written, or -1 (nothing done) when ``out`` is shorter than
+    k * :data:`MAX_NAMED_VALUE_FLOAT_FRAME`, ``names`` is not (>= k, 10) or a work array is
+    too short.  A finite value beyond float32 (pymavlink raises OverflowError) stops the
+    frames there: ``state[FIRST_BAD]`` = its index, the frames before it written.
+    """
+    k = values.shape[0]
+    if (out.shape[0] < k * MAX_NAMED_VALUE_FLOAT_FRAME or names.shape[0] < k
+            or names.shape[1] != NAMED_VALUE_FLOAT_NAME_LEN or scratch.shape[0] < SCRATCH_BYTES
+            or w.shape[0] < SCHEDULE_WORDS or (sign != 0 and key.shape[0] != 32)):
+        return -1
+    state[_BAD] = -1
+    pos = 0
+    seq = state[_SEQ]
+    ts = state[_STS]
+    sysid = ids[0]
+    compid = ids[1]
+    ms = time_boot_ms & 0xFFFFFFFF
+    for i in range(k):
+        f = out[pos:]
+        # payload at f[10:28]: time_boot_ms, value, name
+        for b in range(4):
+            f[10 + b] = (ms >> (8 * b)) & 0xFF
+        v = values[i]
+        if np.isfinite(v):
+            if not _put_f32(f, 14, v):
+                state[_BAD] = i
+                break
+        else:
+            f[14] = 0x00
+            f[15] = 0x00
+            f[16] = 0xC0
+            f[17] = 0x7F
+        for b in range(NAMED_VALUE_FLOAT_NAME_LEN):
+            f[18 + b] = names[i, b]
+        end = _finish_frame(f, NAMED_VALUE_FLOAT_PAYLOAD, NAMED_VALUE_FLOAT_ID, NAMED_VALUE_FLOAT_CRC_EXTRA, seq,
+                            sysid, compid, key, sign, link_id, ts, scratch, w)
+        if sign != 0:
+            ts += 1
+        pos += end
         seq = (seq + 1) % 256
     state[_SEQ] = seq
     state[_STS] = ts
