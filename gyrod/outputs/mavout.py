@@ -4,9 +4,10 @@ NAMED_VALUE_FLOAT diagnostics, over UDP, never blocking the caller.
 Speed: the daemon sends 1,000-4,000 HIGHRES_IMU/s.  :class:`MavlinkSink` encodes them with
 the compiled encoder (:class:`gyrod.hotpath.mavlink_host.HighresImuEncoder`, bit-exact
 against pymavlink's ``pack``, signed or not: ``tests/test_hotpath_mavlink.py``; ~1-2 us per
-frame against pymavlink's 6-8), and the rare messages (HEARTBEAT, STATUSTEXT,
-NAMED_VALUE_FLOAT) with one long-lived pymavlink encoder; the two share the sequence number
-and the signing timestamp, handed over at every switch.  :func:`encode_highres_imu` is the
+frame against pymavlink's 6-8), and NAMED_VALUE_FLOAT diagnostics with its sibling kernel, a
+set of values in one call and one datagram (:meth:`MavlinkSink.send_named_floats`); the rare
+messages (HEARTBEAT, STATUSTEXT) go through one long-lived pymavlink encoder.  All share the
+sequence number and the signing timestamp, handed over at every switch to pymavlink.  :func:`encode_highres_imu` is the
 pymavlink reference of the same bytes.  A connected non-blocking socket sends (~4 us per
 ``send`` on a warm cache).  Several frames may share one UDP datagram
 (``frames_per_datagram``), as ArduPilot and mavlink-router do; pymavlink, MAVProxy and
@@ -19,9 +20,9 @@ Never blocking: the socket is non-blocking; a send that fails with ECONNREFUSED,
 EAGAIN and the like (peer gone, queue full) drops that datagram, and its messages are
 counted in ``counters.dropped``.
 
-Diagnostics rate: :meth:`MavlinkSink.send_named_float` itself limits each name to
-``named_float_max_hz`` (10 Hz by default); calls above that rate are not sent and are counted
-in ``counters.rate_limited``.  HEARTBEAT is the caller's to send at 1 Hz.
+Diagnostics rate: :meth:`MavlinkSink.send_named_floats` (and ``send_named_float``, one value)
+itself limits each name to ``named_float_max_hz`` (10 Hz by default); values above that rate
+are not sent and are counted in ``counters.rate_limited``.  HEARTBEAT is the caller's to send at 1 Hz.
 
 Signing: with ``signing_key`` (32 bytes, :func:`gyrod.mavlink.signing.load_key`) every frame is
 MAVLink 2 signed (13-byte signature block, timestamps from the wall clock, link ``link_id``).
@@ -35,7 +36,7 @@ import logging
 import math
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.errors import ConfigError, DeviceError
-from gyrod.hotpath.mavlink_host import HighresImuEncoder
+from gyrod.hotpath.mavlink_host import HighresImuEncoder, named_float_names
 from gyrod.hotpath.mavlink_kernel import EncState
 from gyrod.mavlink import dialect as mav
 from gyrod.mavlink.signing import setup_outgoing
@@ -155,7 +156,9 @@ class SinkCounters:
     dropped: int = 0  #: messages dropped because the send failed (peer unreachable / slow)
     datagrams: int = 0  #: datagrams sent
     rate_limited: int = 0  #: NAMED_VALUE_FLOAT calls not sent (over the per-name rate)
-    unencodable: int = 0  #: samples MAVLink cannot carry (t_us < 0, a rate beyond float32): not sent
+    #: samples MAVLink cannot carry (t_us < 0, a rate beyond float32), NAMED_VALUE_FLOAT values
+    #: beyond float32: not sent
+    unencodable: int = 0
     bytes_sent: int = 0
 
 
@@ -210,7 +213,14 @@ class MavlinkSink:
         self.counters = SinkCounters()
         self._min_named_interval_s = 1.0 / named_float_max_hz if named_float_max_hz > 0 else 0.0
         self._clock = clock
+        #: when each name was last sent, except the names of ``_named_group``: the name set
+        #: send_named_floats sent last, all of it at ``_named_group_t`` (one check per call)
         self._named_last: dict[str, float] = {}
+        self._named_group: tuple[str, ...] = ()
+        self._named_group_t = 0.0
+        #: the encoded names (uint8 (k, 10)) of each name set send_named_floats has seen
+        self._named_sets: dict[tuple[str, ...], npt.NDArray[np.uint8]] = {}
+        self._said_named_unencodable = False
         self._statustext_id = 0
         self._logged_errnos: set[int | None] = set()
         self._enc = mav.common.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
@@ -365,16 +375,98 @@ class MavlinkSink:
     def send_named_float(self, name: str, value: float, time_boot_ms: int) -> bool:
         """NAMED_VALUE_FLOAT ``name`` (ASCII, at most 10 characters) = ``value``;
         ``time_boot_ms`` is the daemon's uptime in ms.  At most ``named_float_max_hz`` per
-        name: calls above that rate return False and count in ``rate_limited``."""
-        raw = name.encode("ascii", errors="strict") if name.isascii() else b""
-        if not raw or len(raw) > 10:
-            raise ConfigError(f"NAMED_VALUE_FLOAT name {name!r} must be 1-10 ASCII characters")
+        name: calls above that rate return False and count in ``rate_limited``.  One value
+        of :meth:`send_named_floats`; True when it was sent."""
+        return self.send_named_floats({name: value}, time_boot_ms) == 1
+
+    def send_named_floats(self, values: Mapping[str, float], time_boot_ms: int) -> int:
+        """NAMED_VALUE_FLOAT ``name`` = ``value`` for every item of ``values``, in its order,
+        each as :meth:`send_named_float` would send it (a name that is not 1-10 ASCII
+        characters: ConfigError, before anything is sent; at most ``named_float_max_hz`` per
+        name, the others counted in ``rate_limited``; a value that is not finite sent as NaN;
+        one beyond float32, which MAVLink cannot carry, dropped and counted in
+        ``unencodable``), but encoded in one compiled call and sent in ONE datagram (a
+        failed send drops, and counts, them all).  Returns the number of values sent.
+
+        The names are encoded once per name set (the daemon sends the same set 10 times a
+        second); a set of more than ~1500 values does not fit a UDP datagram."""
+        key = tuple(values)
+        names = self._named_sets.get(key)
+        if names is None:
+            names = self._named_set(key)
+        k = len(key)
+        if k == 0:
+            return 0
         now = self._clock()
-        last = self._named_last.get(name)
-        if last is not None and now - last < self._min_named_interval_s - 1e-6:
-            self.counters.rate_limited += 1
-            return False
-        self._named_last[name] = now
-        v = float(value) if math.isfinite(value) else math.nan
-        msg = self._enc.named_value_float_encode(int(time_boot_ms) & 0xFFFFFFFF, raw, v)
-        return self._send_message(msg)
+        thr = self._min_named_interval_s - 1e-6
+        if key == self._named_group:  # the set sent last, all at one time: one check for them all
+            if now - self._named_group_t < thr:
+                self.counters.rate_limited += k
+                return 0
+            self._named_group_t = now
+            vals = np.fromiter(values.values(), np.float64, k)
+        else:
+            last = self._named_last
+            if self._named_group:  # their time into the per-name table first
+                last.update(dict.fromkeys(self._named_group, self._named_group_t))
+                self._named_group = ()
+            get = last.get
+            limited = [i for i, name in enumerate(key) if (t := get(name)) is not None and now - t < thr]
+            vals = np.fromiter(values.values(), np.float64, k)
+            if limited:
+                self.counters.rate_limited += len(limited)
+                if len(limited) == k:
+                    return 0
+                ok = np.ones(k, np.bool_)
+                ok[limited] = False
+                names, vals = names[ok], vals[ok]
+                last.update(dict.fromkeys((n for n, o in zip(key, ok.tolist(), strict=True) if o), now))
+            else:  # all sent now: the set becomes the group
+                self._named_group, self._named_group_t = key, now
+        return self._encode_send_named(names, vals, int(time_boot_ms) & 0xFFFFFFFF)
+
+    def _named_set(self, key: tuple[str, ...]) -> npt.NDArray[np.uint8]:
+        """The encoded names of a name set not seen before (cached; the cache is bounded)."""
+        try:
+            names = named_float_names(key)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        if len(self._named_sets) >= _NAMED_SETS_CACHED:
+            self._named_sets.clear()
+        self._named_sets[key] = names
+        return names
+
+    def _encode_send_named(self, names: npt.NDArray[np.uint8], vals: npt.NDArray[np.float64], ms: int) -> int:
+        """Encode NAMED_VALUE_FLOAT ``names[i]`` = ``vals[i]`` and send the frames as one
+        datagram; a value beyond float32 is dropped and counted.  Returns the values sent."""
+        hi = self._hi
+        k = vals.shape[0]
+        nbytes, bad = hi.encode_named_floats(names, vals, ms)
+        if bad < 0:  # the usual case: every value encoded
+            return k if self._send(hi.named_out.data[:nbytes], k) else 0
+        parts: list[bytes] = []
+        n = 0
+        i = 0
+        while True:  # rare: skip each value MAVLink cannot carry, encode on after it
+            parts.append(hi.named_out[:nbytes].tobytes())
+            if bad < 0:
+                n += k - i
+                break
+            n += bad
+            self.counters.unencodable += 1
+            if not self._said_named_unencodable:
+                self._said_named_unencodable = True
+                log.warning("MAVLink output %s: NAMED_VALUE_FLOAT %s = %r is beyond float32: dropped and counted, "
+                            "and so is every later one", self.url, bytes(names[i + bad]).rstrip(b"\0").decode(),
+                            float(vals[i + bad]))
+            i += bad + 1
+            if i >= k:
+                break
+            nbytes, bad = hi.encode_named_floats(names[i:], vals[i:], ms)
+        if n == 0:
+            return 0
+        return n if self._send(b"".join(parts), n) else 0
+
+
+#: name sets :meth:`MavlinkSink.send_named_floats` keeps encoded (the daemon uses one)
+_NAMED_SETS_CACHED = 64
