@@ -455,5 +455,6 @@ def test_one_compiled_signature_per_kernel() -> None:
     each compiles once (the tests above, in any order, add no second signature)."""
     from gyrod.hotpath import mavlink_kernel as k
 
-    for fn in (k.encode_highres_imu_block, k.parse_mavlink_chunks, k.parse_tlog, k.tlog_index_offsets):
+    for fn in (k.encode_highres_imu_block, k.encode_named_value_floats, k.parse_mavlink_chunks, k.parse_tlog,
+               k.tlog_index_offsets):
         assert len(fn.signatures) <= 1, (fn, fn.signatures)

@@ -208,3 +208,36 @@ def test_a_library_writable_by_others_is_not_loaded(built: Path, tmp_path: Path)
     bad = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 0 and json.loads(bad.stdout) is False, bad.stderr
     assert "not owned by this user or writable by others" in bad.stderr
+
+
+_ENCODE_BOTH = """
+import json, math, sys
+import numpy as np
+from gyrod.estimators import jit
+from gyrod.hotpath import mavlink_kernel as k
+from gyrod.hotpath.mavlink_host import HighresImuEncoder, named_float_names
+out = {"compiled": [isinstance(f, jit.CompiledKernel) for f in (k.encode_highres_imu_block,
+                                                                 k.encode_named_value_floats)]}
+for key in (None, bytes(range(32))):
+    enc = HighresImuEncoder(5, 200, 1, signing_key=key, link_id=2, timestamp=2**40, seq=253)
+    frames, _ = enc.encode(np.arange(3, dtype=np.int64) * 1000, np.full((3, 3), 0.25))
+    names = named_float_names(["bias_x", "vib_hz_z", "0123456789"])
+    n, bad = enc.encode_named_floats(names, np.array([0.125, math.nan, -3e38]), 2**32 + 9)
+    out[str(key is not None)] = [frames.hex(), enc.named_out[:n].tobytes().hex(), bad, enc.seq, enc.timestamp]
+print(json.dumps(out))
+"""
+
+
+def test_built_named_float_encoder_runs_compiled_and_matches_the_jit(built: Path) -> None:
+    """The NAMED_VALUE_FLOAT kernel is in the library (prepare() compiled it for the types the
+    host passes) and gives the JIT's bytes, on the HIGHRES_IMU encoder's sequence."""
+    got = {}
+    for mode in ("jit", "auto"):
+        env = {**os.environ, jit.KERNEL_DIR_ENV: str(built), jit.MODE_ENV: mode}
+        res = subprocess.run([sys.executable, "-c", _ENCODE_BOTH], capture_output=True, text=True, env=env,
+                             timeout=300)
+        assert res.returncode == 0, res.stderr[-2000:]
+        got[mode] = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["jit"]["compiled"] == [False, False] and got["auto"]["compiled"] == [True, True]
+    assert got["jit"] == {**got["auto"], "compiled": [False, False]}
+    assert got["auto"]["True"][3] == (253 + 6) % 256
