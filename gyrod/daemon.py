@@ -59,7 +59,7 @@ DIAG_PERIOD_S = 0.1
 STATUS_PERIOD_S = 0.25
 RECONNECT_MAX_S = 1.0
 READ_TIMEOUT_S = 0.05  #: longest wait for input per iteration (the timers run between)
-ROWS_SLOW_PERIOD_S = 0.01  #: the rows path runs notices, the state file and the timers this often
+ROWS_SLOW_PERIOD_S = 0.02  #: the rows path runs notices, the state file and the timers this often
 #: consecutive unexpected errors after which the supervisor gives up
 MAX_CONSECUTIVE_ERRORS = 20
 
@@ -571,8 +571,7 @@ class Daemon:
                 values[f"still_{axis}"] = 1.0 if flags & SampleFlag.still(a) else 0.0
                 values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
         for m in self.mav_sinks:
-            for name, v in values.items():
-                m.send_named_float(name, v, ms)
+            m.send_named_floats(values, ms)  # one compiled call, one datagram
 
     def _last_output(self) -> OutputBlock | None:
         """The newest output: the block path's last block, or the rows path's last row."""

@@ -58,6 +58,7 @@ class SerialRowsStep:
         self._call: Any = None
         self.calls = 0  #: wake-ups that went through the fused call
         self.handed_back = 0  #: of them, rows the block path took (warm-up, defects, gaps, ...)
+        self.resumed = 0  #: calls that stopped at a due line search (Python ran it and went on)
 
     def _capacity(self, dec: Any) -> int:
         return required_capacity(dec.fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
@@ -112,6 +113,7 @@ class SerialRowsStep:
             self.handed_back += n
             return -n
         elif code == _DUE:
+            self.resumed += 1
             t_us = dec.out_t_us[:n]
             pipeline.rows_finish(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n], int(step[_FILTERED]))
         else:  # pragma: no cover - the arrays are sized by _bind

@@ -14,9 +14,9 @@ and the bookkeeping of the three hosts (:mod:`gyrod.hotpath.rows_host`).
 
 Whatever the steady state would not take stops the call where the three-call path would have
 left Python: the rows it decoded are handed back (``REFUSED``, the block path takes them), a
-line search falling due hands back the rows filtered so far (``DUE``: Python runs the FFT and
-finishes the rows as before), a sample MAVLink cannot carry hands back the frames before it
-(``UNENCODABLE``).  Units as the kernels': ``t_us`` integer microseconds, rates rad/s.
+line search falling due (inside the rows or at their last) hands back the rows filtered so far
+(``DUE``: Python runs the FFT and finishes the rows as before), a sample MAVLink cannot carry
+hands back the frames before it (``UNENCODABLE``).  Units as the kernels': ``t_us`` integer microseconds, rates rad/s.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gyrod.estimators.jit import njit
-from gyrod.hotpath.active_kernel import ms_rate_active
+from gyrod.hotpath.active_kernel import ActiveInt, ms_rate_active
 from gyrod.hotpath.mavlink_kernel import EncState, encode_highres_imu_block
 from gyrod.hotpath.serial_kernel import decode_serial
 
@@ -45,7 +45,7 @@ class RowsCode(enum.IntEnum):
     NONE = 0  #: no complete record in the bytes: nothing decoded
     SENT = 1  #: ``step[ROWS]`` rows decoded, filtered and encoded (``step[BYTES]`` bytes of frames)
     REFUSED = 2  #: rows decoded, the steady state refused them (nothing else changed): the block path
-    DUE = 3  #: rows decoded, ``step[FILTERED]`` of them filtered, then a line search fell due
+    DUE = 3  #: rows decoded, ``step[FILTERED]`` of them filtered (maybe all), then a line search fell due
     UNENCODABLE = 4  #: rows filtered; the encoder stopped at ``encoder state[FIRST_BAD]``
     TOO_SMALL = -1  #: an array is too small (a host sizing bug)
 
@@ -63,6 +63,7 @@ _ROWS = int(StepInt.ROWS)
 _FILTERED = int(StepInt.FILTERED)
 _BYTES = int(StepInt.BYTES)
 _FIRST_BAD = int(EncState.FIRST_BAD)
+_DUE = int(ActiveInt.DUE)
 _NONE = int(RowsCode.NONE)
 _SENT = int(RowsCode.SENT)
 _REFUSED = int(RowsCode.REFUSED)
@@ -109,7 +110,7 @@ def serial_rows_step(n_new: int, step: I64Array,
     if got == 0:
         return _REFUSED
     step[_FILTERED] = got
-    if got < n:
+    if got < n or ints[_DUE] != 0:  # a search due inside the rows, or at their last one
         return _DUE_CODE
     nbytes = encode_highres_imu_block(t_us, f_rate_rad_s[:n], d_temp_c[:n], f_flags[:n], temp_mask, ids, key, sign,
                                       link_id, estate, e_out, e_ends, scratch, w)

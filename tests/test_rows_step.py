@@ -1,0 +1,192 @@
+"""The fused call of the rows path (gyrod.hotpath.rows_kernel: decode, filter, encode in one
+compiled call) against the three calls it replaces, byte for byte on the wire.
+
+Two identical set-ups read the same ADXRS300 byte stream, cut into the same random chunks
+(refits in line, so they land at the same sample in both):
+the reference runs the rows path as it was before the fused call (``read_rows``,
+``Pipeline.process_rows``, ``MavlinkSink.send_rows``; the block path for what the steady
+state refuses), the other :meth:`SerialRowsStep.run_once`.  The stream has a warm-up, turns,
+an 8 Hz line, knocks, saturation, garbage bytes, a torn frame, lost frames (gaps) and a
+repeated frame (out of order), so the fused call hands rows back (REFUSED), stops at due line
+searches (DUE) and sends (SENT).  Both outputs go to real UDP sockets on 127.0.0.1; every
+datagram must be equal, and so must every counter."""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
+from gyrod.drivers.serial_port import SerialDriver
+from gyrod.hotpath import rows_host
+from gyrod.hotpath.rows_host import SerialRowsStep
+from gyrod.outputs.mavout import MavlinkSink
+from gyrod.pipeline import Pipeline, PipelineSettings
+
+RATE_HZ = 200
+RAD = np.pi / 180.0
+
+
+class ChunkSource:
+    """A byte source (the driver's ``ByteSource``) that gives ``data`` in the given chunks:
+    ``in_waiting`` is what is left of the current chunk, ``read`` takes from it."""
+
+    def __init__(self, data: bytes, cuts: np.ndarray) -> None:
+        self.data = data
+        self.ends = [*cuts.tolist(), len(data)]
+        self.pos = 0
+        self.k = 0
+
+    @property
+    def done(self) -> bool:
+        return self.pos >= len(self.data)
+
+    @property
+    def in_waiting(self) -> int:
+        while self.k < len(self.ends) and self.ends[self.k] <= self.pos:
+            self.k += 1
+        return 0 if self.k == len(self.ends) else self.ends[self.k] - self.pos
+
+    def read(self, n: int) -> bytes:
+        got = self.data[self.pos : self.pos + min(n, self.in_waiting)]
+        self.pos += len(got)
+        return got
+
+
+def stream(seconds: float, seed: int) -> bytes:
+    """Binary frames at RATE_HZ: noise and a bias, turns, an 8 Hz line, knocks and a stretch
+    at the rail; then garbage, a torn frame, lost frames and a repeated frame spliced in."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * RATE_HZ)
+    t_s = np.arange(n) / RATE_HZ
+    rate = rng.normal(0.0, 0.3 * RAD, (n, 3)) + np.array([0.4, -0.2, 0.1]) * RAD
+    rate[(t_s > 40) & (t_s < 46)] += 20.0 * RAD
+    line = (t_s > 55) & (t_s < 85)
+    rate[line] += 2.0 * RAD * np.sin(2 * np.pi * 8.0 * t_s[line])[:, None]
+    for k0 in (90.0, 100.0):
+        i = int(k0 * RATE_HZ)
+        rate[i : i + 5, 0] += 60.0 * RAD
+    rate[int(105 * RATE_HZ) : int(105 * RATE_HZ) + 3, 1] = 400.0 * RAD  # beyond the 300 deg/s range
+    counts = AdcModel().rate_to_counts(rate)
+    seq = np.arange(n)
+    t_us = 1_000_000 + (seq * 1_000_000) // RATE_HZ
+    frames = [encode_binary_many(seq[i : i + 1], t_us[i : i + 1], counts[i : i + 1], [2048]) for i in range(n)]
+    for i in (int(95 * RATE_HZ), int(110 * RATE_HZ)):
+        frames[i] = b""  # a lost frame: a gap of one sample
+    frames[int(112 * RATE_HZ)] += frames[int(112 * RATE_HZ) - 1]  # the previous frame again: out of order
+    frames[int(50 * RATE_HZ)] = b"\x00\xff garbage \x13" + frames[int(50 * RATE_HZ)]
+    frames[int(70 * RATE_HZ)] = frames[int(70 * RATE_HZ)][:7]  # torn: a CRC error, then resync
+    return b"".join(frames)
+
+
+class Setup:
+    def __init__(self, data: bytes, cuts: np.ndarray) -> None:
+        self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        self.rx.bind(("127.0.0.1", 0))
+        self.rx.setblocking(False)
+        self.src = ChunkSource(data, cuts)
+        self.drv = SerialDriver("fake", source=self.src)
+        self.pipeline = Pipeline(PipelineSettings(method="ms-rate", warmup_s=20.0, refit_s=30.0, refit_window=2048,
+                                                  refit_in_thread=False))  # refits at fixed samples
+        self.sink = MavlinkSink(f"udpout:127.0.0.1:{self.rx.getsockname()[1]}")
+        self.datagrams: list[bytes] = []
+
+    def drain(self) -> None:
+        while True:
+            try:
+                self.datagrams.append(self.rx.recv(65536))
+            except BlockingIOError:
+                return
+
+    def block_path(self, block: Any) -> None:
+        if self.pipeline.axes is None and self.drv.axes is not None:
+            self.pipeline.set_axes(self.drv.axes)
+        out = self.pipeline.process(block)
+        if out is not None and len(out):
+            self.sink.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
+
+    def rows_ready(self) -> bool:
+        return self.pipeline.axes is not None and self.pipeline.fast_path is not None and self.drv.rows_ready()
+
+    def close(self) -> None:
+        self.drain()
+        self.sink.close()
+        self.rx.close()
+
+
+def run_reference(s: Setup) -> None:
+    """The rows path with three calls (Daemon._run_rows before the fused call)."""
+    while not s.src.done:
+        if s.rows_ready():
+            dec = s.drv.decoder
+            n = s.drv.read_rows(0.0)
+            if n:
+                t, r, f = dec.out_t_us[:n], dec.out_rate_rad_s[:n], dec.out_flags[:n]
+                if s.pipeline.process_rows(t, r, f):
+                    s.drv.rows_taken(n)
+                    fast = s.pipeline.fast_path
+                    s.sink.send_rows(t, fast.out_rate_rad_s[:n], dec.out_temp_c[:n], fast.out_flags[:n])
+                else:
+                    s.block_path(s.drv.rows_block(n))
+        else:
+            s.block_path(s.drv.read_block(0.0))
+        s.drain()
+
+
+def run_fused(s: Setup) -> SerialRowsStep:
+    step = SerialRowsStep(s.drv, s.pipeline, s.sink)
+    while not s.src.done:
+        if s.rows_ready():
+            n = step.run_once(0.0)
+            if n < 0:
+                s.block_path(s.drv.rows_block(-n))
+        else:
+            s.block_path(s.drv.read_block(0.0))
+        s.drain()
+    return step
+
+
+@pytest.mark.skipif(not rows_host.available(), reason="the fused call's library is not built beside built callees")
+@pytest.mark.parametrize("seed", [3, 11])
+def test_fused_call_sends_the_same_datagrams_and_counts_as_the_three_calls(seed: int) -> None:
+    data = stream(200.0, seed)
+    rng = np.random.default_rng(seed)
+    cuts = np.cumsum(rng.integers(1, 400, len(data) // 150))
+    cuts = cuts[cuts < len(data)]
+    ref, fused = Setup(data, cuts), Setup(data, cuts)
+    try:
+        run_reference(ref)
+        step = run_fused(fused)
+    finally:
+        ref.close()
+        fused.close()
+    assert len(ref.datagrams) > 0.7 * 200.0 * RATE_HZ  # most samples out, after the warm-up
+    assert len(fused.datagrams) == len(ref.datagrams)
+    first_diff = next((i for i, (a, b) in enumerate(zip(ref.datagrams, fused.datagrams, strict=True)) if a != b), None)
+    assert first_diff is None, f"datagram {first_diff} differs"
+    assert asdict(fused.pipeline.counters) == asdict(ref.pipeline.counters)
+    assert fused.drv.counters == ref.drv.counters and ref.drv.counters.crc_errors >= 1
+    assert asdict(fused.sink.counters) == asdict(ref.sink.counters)
+    c = ref.pipeline.counters
+    assert c.gaps >= 2 and c.out_of_order + c.duplicates >= 1 and c.saturated >= 3  # the defects arrived
+    assert c.refits >= 2  # models replaced under the fused call's bound arguments
+    # every branch of the fused call ran: sent, handed back, stopped at a due line search
+    assert step.calls > 1000 and step.handed_back > 0 and step.resumed > 0
+    fast = fused.pipeline.fast_path
+    np.testing.assert_array_equal(fast.ints, ref.pipeline.fast_path.ints)
+    np.testing.assert_array_equal(fast.lines, ref.pipeline.fast_path.lines)
+
+
+def test_the_fused_call_reads_at_most_its_capacity() -> None:
+    """A backlog larger than one read is taken over several wake-ups, never past the arrays."""
+    data = stream(120.0, 5)
+    s = Setup(data, np.array([len(data) - 1]))
+    try:
+        assert s.drv.read_raw(0.0, rows_host.MAX_READ_BYTES) == rows_host.MAX_READ_BYTES
+    finally:
+        s.close()
