@@ -681,13 +681,14 @@ class Pipeline:
         when rows must go through :meth:`process` (as :meth:`process_rows` says False).
         After the call, exactly one of :meth:`rows_filtered`, :meth:`rows_finish` (a line
         search fell due) or :meth:`rows_refused`."""
-        if not self._fast_ready():
+        fast, last_t_us = self._fast, self.last_t_us
+        if (fast is None or self.state is not PipelineState.ACTIVE or self.provisional or not self._rate_checked
+                or last_t_us is None):  # _fast_ready, inline: this runs at every wake-up
             return None
-        assert self._fast is not None and self.last_t_us is not None
-        if not self._fast_poll():
+        if (self._pending is not None or self._waiting is not None) and not self._fast_poll():
             return None
-        return self._fast.rows_args(self.methods, self.ring, self.last_t_us, self.period_us,
-                                    self.model_source is ModelSource.SAVED, capacity)
+        return fast.rows_args(self.methods, self.ring, last_t_us, self.period_us,
+                              self.model_source is ModelSource.SAVED, capacity)
 
     def rows_filtered(self, n: int, last_t_us: int) -> None:
         """The fused call filtered all n rows (the last at ``last_t_us``): the bookkeeping

@@ -25,6 +25,7 @@ MAX_READ_BYTES = 4096
 
 _ROWS = int(StepInt.ROWS)
 _FILTERED = int(StepInt.FILTERED)
+_BYTES = int(StepInt.BYTES)
 _SENT = int(RowsCode.SENT)
 _NONE = int(RowsCode.NONE)
 _REFUSED = int(RowsCode.REFUSED)
@@ -124,7 +125,7 @@ class SerialRowsStep:
         if code == _DUE:
             self.sink.send_rows(t_us, rate, temp, flags)
         else:
-            self.sink.send_encoded_rows(t_us, rate, temp, flags)
+            self.sink.send_encoded_rows(t_us, rate, temp, flags, int(step[_BYTES]))
         return n
 
 

@@ -342,10 +342,14 @@ class MavlinkSink:
         return self._hi
 
     def send_encoded_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                          temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32]) -> int:
+                          temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32], nbytes: int = -1) -> int:
         """:meth:`send_rows` for rows whose frames :attr:`rows_encoder` holds already (its
-        last encode, of these rows): the same datagrams and counters."""
+        last encode, of these rows, ``nbytes`` long when known): the same datagrams and
+        counters."""
         n = t_us.shape[0]
+        hi = self._hi
+        if 0 < n <= self.frames_per_datagram and nbytes > 0 and hi.state[EncState.FIRST_BAD] < 0:
+            return n if self._send(hi.out.data[:nbytes], n) else 0  # one datagram: _send_frames' case
         return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n, encoded=True) if n else 0
 
     def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
