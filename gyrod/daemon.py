@@ -403,54 +403,20 @@ class Daemon:
         """The rows path, as a loop of its own while it applies: the bytes read straight into
         the compiled decoder, its rows filtered in place by the pipeline's compiled steady
         state, encoded and sent by each MAVLink sink, with no block and no Python object per
-        sample (docs/hotpath.md).  The loop's other duties (notices, the state file, the
-        timers) run every :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
+        sample (docs/hotpath.md); one compiled call per wake-up with one MAVLink output
+        (:class:`gyrod.hotpath.rows_host.SerialRowsStep`), three otherwise (:meth:`_rows_once`).
+        The loop's other duties (notices, the state file, the timers) run every
+        :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
         :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows
         take it, unchanged, so the output is the same either way), when the input is lost or
         a stop is requested; an unexpected error propagates to the supervisor (``_guard``)."""
-        if self._rows_step is not None:
-            self._run_fused(self._rows_step)
-            return
-        drv, pipeline, sinks = self._hot, self.pipeline, self.mav_sinks
-        dec = drv.decoder
-        read_rows, process_rows, rows_taken = drv.read_rows, pipeline.process_rows, drv.rows_taken
-        monotonic = time.monotonic
-        fast = pipeline.fast_path
-        next_slow = 0.0
-        while not self.stop_requested:
-            try:
-                n = read_rows(READ_TIMEOUT_S)
-            except self.lost_error as e:
-                self._input_lost(e)
-                return
-            now = monotonic()
-            if n:
-                self.last_sample_wall = now
-                t_us = dec.out_t_us[:n]
-                if not process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
-                    self._rows_as_block(n)
-                    return
-                rows_taken(n)
-                rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
-                for m in sinks:
-                    m.send_rows(t_us, rate, temp, flags)
-                self._hot_last = (fast, dec, n)
-                self.last_out = None  # the diagnostics ask _last_output() for the last row
-            if now >= next_slow:
-                next_slow = now + ROWS_SLOW_PERIOD_S
-                self._slow_duties(now)
-
-    def _run_fused(self, step: Any) -> None:
-        """:meth:`_run_rows` with the fused call: per wake-up one read, one compiled call
-        (:meth:`SerialRowsStep.run_once`) and the sink's send."""
-        run_once = step.run_once
-        drv = self._hot
-        fast = self.pipeline.fast_path
+        once = self._rows_step.run_once if self._rows_step is not None else self._rows_once
+        drv, fast = self._hot, self.pipeline.fast_path
         monotonic = time.monotonic
         next_slow = 0.0
         while not self.stop_requested:
             try:
-                n = run_once(READ_TIMEOUT_S)
+                n = once(READ_TIMEOUT_S)
             except self.lost_error as e:
                 self._input_lost(e)
                 return
@@ -465,6 +431,25 @@ class Daemon:
             if now >= next_slow:
                 next_slow = now + ROWS_SLOW_PERIOD_S
                 self._slow_duties(now)
+
+    def _rows_once(self, timeout_s: float) -> int:
+        """One wake-up of the rows path in three compiled calls (decode, steady state, encode
+        per sink): :meth:`SerialRowsStep.run_once`'s contract, for two or more MAVLink outputs
+        or kernels half built."""
+        drv, pipeline = self._hot, self.pipeline
+        n = drv.read_rows(timeout_s)
+        if not n:
+            return 0
+        dec = drv.decoder
+        t_us = dec.out_t_us[:n]
+        if not pipeline.process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
+            return -n
+        drv.rows_taken(n)
+        fast = pipeline.fast_path
+        rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
+        for m in self.mav_sinks:
+            m.send_rows(t_us, rate, temp, flags)
+        return n
 
     def _rows_as_block(self, n: int) -> None:
         """Rows 0..n-1 of the last read through the block path."""

@@ -190,3 +190,86 @@ def test_the_fused_call_reads_at_most_its_capacity() -> None:
         assert s.drv.read_raw(0.0, rows_host.MAX_READ_BYTES) == rows_host.MAX_READ_BYTES
     finally:
         s.close()
+
+
+def _daemon_highres(data: bytes, n_outputs: int) -> tuple[list[list[tuple[int, ...]]], Any]:
+    """A daemon in this process on a real pty with ``n_outputs`` MAVLink outputs (real UDP
+    sockets on 127.0.0.1), fed ``data``; per output, the HIGHRES_IMU (time_usec and the gyro
+    fields as float32 bit patterns) in the order received."""
+    import os
+    import threading
+    import time
+    import tty
+
+    from pymavlink.dialects.v20 import common as mav
+
+    from gyrod.config import build_config
+    from gyrod.daemon import Daemon
+
+    rxs = []
+    for _ in range(n_outputs):
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        rx.bind(("127.0.0.1", 0))
+        rx.setblocking(False)
+        rxs.append(rx)
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    cfg = build_config({}, {"port": os.ttyname(slave), "warmup_s": 20.0, "status": "off", "refit_s": 1e6,
+                            "out": tuple(f"udpout:127.0.0.1:{rx.getsockname()[1]}" for rx in rxs)})
+    d = Daemon(cfg)
+    d.open_endpoints()
+    got: list[list[tuple[int, ...]]] = [[] for _ in rxs]
+    parsers = [mav.MAVLink(None) for _ in rxs]
+
+    def drain() -> None:
+        for k, rx in enumerate(rxs):
+            while True:
+                try:
+                    dgram = rx.recv(65536)
+                except BlockingIOError:
+                    break
+                for m in parsers[k].parse_buffer(dgram) or []:
+                    if m.get_type() == "HIGHRES_IMU":
+                        gyro = np.array([m.xgyro, m.ygyro, m.zgyro], np.float32).view(np.uint32)
+                        got[k].append((int(m.time_usec), *map(int, gyro)))
+
+    def feed() -> None:
+        for a in range(0, len(data), 240):  # 10 frames at a time, a little faster than real time
+            os.write(master, data[a : a + 240])
+            time.sleep(0.004)
+            drain()
+        deadline = time.monotonic() + 60.0  # then until the daemon has taken every sample
+        seen = -1
+        while time.monotonic() < deadline and d.pipeline.counters.samples_in != seen:
+            seen = d.pipeline.counters.samples_in
+            time.sleep(0.5)
+        d.stop_requested = True
+
+    writer = threading.Thread(target=feed)
+    writer.start()
+    try:
+        d.run()
+    finally:
+        writer.join()
+        d.close()
+        os.close(master)
+        os.close(slave)
+    drain()
+    for rx in rxs:
+        rx.close()
+    return got, d
+
+
+@pytest.mark.skipif(not rows_host.available(), reason="the fused call's library is not built beside built callees")
+def test_daemon_with_one_output_fused_and_two_outputs_three_calls_send_the_same() -> None:
+    """End to end in the daemon: one MAVLink output runs the fused call, two run the three
+    calls (``Daemon._rows_once``); every output gets the same HIGHRES_IMU values."""
+    data = stream(120.0, 7)
+    one, d1 = _daemon_highres(data, 1)
+    two, d2 = _daemon_highres(data, 2)
+    assert d1._rows_step is not None and d1._rows_step.calls > 1000
+    assert d2._rows_step is None  # two outputs: the three calls
+    assert len(one[0]) > 0.7 * 120.0 * RATE_HZ
+    assert d1.pipeline.counters.samples_in == d2.pipeline.counters.samples_in
+    assert one[0] == two[0] == two[1]
