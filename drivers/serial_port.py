@@ -137,6 +137,7 @@ class SerialDriver:
         self._ooo_run = 0
         self._injected = source
         self._port: serial.Serial | None = None
+        self._fd = -1  # the open port's file descriptor (read per wake-up without pyserial's checks)
         self._said_fitted = False
         self._decoder_axes_seen: tuple[int, ...] | None = None  # fitted channels of the decoder last seen
 
@@ -195,6 +196,7 @@ class SerialDriver:
             self._port = serial.Serial(self.port_path, self.baud, timeout=0.0)
         except OSError as e:  # serial.SerialException is an OSError
             raise DeviceLost(self.port_path, f"cannot open: {e}", _errno_of(e)) from e
+        self._fd = self._port.fileno()
         self.opens += 1
         if self._last_seq is not None:  # a reopen after samples: fresh decoder, re-anchored
             self._totals.add(self._decoder.finish())
@@ -264,11 +266,11 @@ class SerialDriver:
                 raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
             space[: len(data)] = data
             return len(data)
-        port = self._port
-        if port is None:
+        fd = self._fd
+        if fd < 0:
             raise DeviceLost(self.port_path, "port is not open")
         try:
-            return self._readinto_fd(port.fileno(), space, timeout_s, max_bytes)
+            return self._readinto_fd(fd, space, timeout_s, max_bytes)
         except OSError as e:
             self._drop_port()
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
@@ -358,6 +360,7 @@ class SerialDriver:
 
     def _drop_port(self) -> None:
         port, self._port = self._port, None
+        self._fd = -1
         if port is not None:
             try:
                 port.close()

@@ -57,6 +57,7 @@ class SerialRowsStep:
         self._key: tuple[Any, ...] = ()  # the objects the arguments below were built from
         self._args: tuple[Any, ...] = ()
         self._call: Any = None
+        self._cap, self._cap_for = 0, None  # the row capacity, for that decoder
         self.calls = 0  #: wake-ups that went through the fused call
         self.handed_back = 0  #: of them, rows the block path took (warm-up, defects, gaps, ...)
         self.resumed = 0  #: calls that stopped at a due line search (Python ran it and went on)
@@ -89,7 +90,9 @@ class SerialRowsStep:
         if not nb:
             return 0
         dec = drv.decoder
-        capacity = self._capacity(dec)
+        if dec is not self._cap_for:
+            self._cap, self._cap_for = self._capacity(dec), dec
+        capacity = self._cap
         pipeline = self.pipeline
         fast_args = pipeline.rows_steady_state(capacity)
         if fast_args is None:
@@ -120,6 +123,8 @@ class SerialRowsStep:
         else:  # pragma: no cover - the arrays are sized by _bind
             raise RuntimeError(f"serial_rows_step: {RowsCode(code).name}")
         drv.rows_taken(n)
+        if code == _SENT and self.sink.send_encoded(n, int(step[_BYTES])) >= 0:
+            return n  # the common case: one datagram, no row needed
         fast = pipeline.fast_path
         rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
         if code == _DUE:

@@ -515,6 +515,9 @@ def finish_serial(state: I64Array, counters: I64Array) -> None:
 # ---------------------------------------------------------------- host side
 
 
+_PENDING_SLOT = int(SerialState.PENDING)
+
+
 def required_capacity(fmt: SerialFormat, pending: int, n_bytes: int) -> int:
     """Output rows :func:`decode_serial` needs for ``n_bytes`` after ``pending`` held ones."""
     return (pending + n_bytes) // (FRAME_LEN if fmt is SerialFormat.BINARY else MIN_ASCII_RECORD)
@@ -609,7 +612,7 @@ class CompiledStreamDecoder:
     def free_space(self) -> memoryview:
         """Where the next read goes: ``work`` after the held tail (read straight into it,
         then :meth:`decode_in_place` with the byte count); at least ``capacity_bytes`` long."""
-        return self.work.data[self.pending_bytes :]
+        return self.work.data[int(self.state[_PENDING_SLOT]) :]
 
     def decode_in_place(self, n_new: int) -> int:
         """Decode ``n_new`` bytes already written at :meth:`free_space` into the row arrays

@@ -57,6 +57,7 @@ _GYRO_BITS = np.array(
 log = logging.getLogger("gyrod.mavout")
 _TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
 _TEMP_VALID = int(SampleFlag.TEMP_VALID)
+_FIRST_BAD = int(EncState.FIRST_BAD)
 ROWS_TEMP_MASK = _TEMP_VALID  #: the temperature goes out where an input row is flagged TEMP_VALID
 _DROP_ERRNOS = frozenset(
     {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
@@ -347,10 +348,19 @@ class MavlinkSink:
         last encode, of these rows, ``nbytes`` long when known): the same datagrams and
         counters."""
         n = t_us.shape[0]
-        hi = self._hi
-        if 0 < n <= self.frames_per_datagram and nbytes > 0 and hi.state[EncState.FIRST_BAD] < 0:
-            return n if self._send(hi.out.data[:nbytes], n) else 0  # one datagram: _send_frames' case
+        sent = self.send_encoded(n, nbytes)
+        if sent >= 0:
+            return sent
         return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n, encoded=True) if n else 0
+
+    def send_encoded(self, n: int, nbytes: int) -> int:
+        """:meth:`send_encoded_rows` where it needs no rows: n frames, ``nbytes`` long, that
+        fit one datagram, none refused by the encoder; returns the messages sent, or -1 when
+        the rows are needed (call :meth:`send_encoded_rows`)."""
+        hi = self._hi
+        if 0 < n <= self.frames_per_datagram and nbytes > 0 and hi.state[_FIRST_BAD] < 0:
+            return n if self._send(hi.out.data[:nbytes], n) else 0  # one datagram: _send_frames' case
+        return -1
 
     def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
         """Send frames 0..n-1 of ``out`` (frame k ends at ``ends[k]``), ``frames_per_datagram``
