@@ -56,6 +56,14 @@ def test_forwarder_reference_routes_the_stream_and_costs_cpu() -> None:
     _check_reference(e2e_bench.bench_forwarder(RATE_HZ, measure_s=WINDOW_S))
 
 
+def test_floor_relay_carries_every_frame_time_and_costs_cpu() -> None:
+    """The floor (a bare Python relay in the daemon's place) through the same pty and UDP
+    path as the daemon: every frame's time arrives (the bench matches arrivals by it)."""
+    r = e2e_bench.bench_floor(RATE_HZ, measure_s=WINDOW_S)
+    assert r["received"] == r["sent"] == RATE_HZ * WINDOW_S
+    assert r["cpu_us_per_sample"] > 0 and r["latency_p99_us"] < 50_000
+
+
 def test_mavproxy_reference_routes_the_stream_and_costs_cpu() -> None:
     if e2e_bench.mavproxy_launcher() is None:
         pytest.skip("MAVProxy not installed (pip install 'gyrod[bench]')")

@@ -12,6 +12,8 @@ receives its HIGHRES_IMU on 127.0.0.1:P.
 * reference 1: a bare pymavlink forwarder written here (receive one HIGHRES_IMU with
   ``recv_msg``, re-send it), driven with HIGHRES_IMU at the same rate: the floor of one
   wake-up per message on this machine;
+* the floor (no target): a bare Python relay in the daemon's place (``bench_floor``,
+  :mod:`gyrod.lab.relay_floor`), what one Python wake-up per frame costs here at least;
 * reference 2, when MAVProxy is installed (``pip install 'gyrod[bench]'``): MAVProxy routing
   the same HIGHRES_IMU stream UDP -> UDP, run as lean as it goes (``mavproxy_router_command``:
   no modules beyond ``link``, no tlog); skipped with the reason otherwise.
@@ -137,10 +139,11 @@ def _pace(rate_hz: int, seconds: float, emit: Any) -> None:
 
 
 def bench_daemon(rate_hz: int, method: str = "ms-rate",
-                 python: tuple[str, ...] = (sys.executable,), measure_s: float = MEASURE_S) -> dict[str, float]:
+                 python: tuple[str, ...] = (sys.executable,), measure_s: float = MEASURE_S,
+                 module: str = "gyrod") -> dict[str, float]:
     """The daemon at ``rate_hz`` over a ``measure_s`` window after warm-up: latency p50/p99 (us),
     CPU us per 3-axis sample received; ``python`` is the interpreter command (add cProfile to
-    profile it)."""
+    profile it), ``module`` what it runs with the daemon's arguments (``bench_floor``)."""
     port = _free_port()
     rx = _Arrivals(port)
     rx.start()
@@ -148,7 +151,7 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
     tty.setraw(slave)
     path = os.ttyname(slave)
     proc = subprocess.Popen(
-        [*python, "-m", "gyrod", "--port", path, "--out", f"udpout:127.0.0.1:{port}", "--warmup-s",
+        [*python, "-m", module, "--port", path, "--out", f"udpout:127.0.0.1:{port}", "--warmup-s",
          str(WARMUP_S), "--method", method, "--status", "off", "--refit-s", "1e6"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     adc = AdcModel()
@@ -322,6 +325,13 @@ def bench_forwarder(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, flo
                          p_in, p_out, rate_hz, measure_s)
 
 
+def bench_floor(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float]:
+    """The floor of a Python serial -> UDP relay (:mod:`gyrod.lab.relay_floor`: select, readv,
+    one send per frame, nothing decoded or filtered) in the daemon's place at ``rate_hz``:
+    ``bench_daemon``'s figures."""
+    return bench_daemon(rate_hz, measure_s=measure_s, module="gyrod.lab.relay_floor")
+
+
 def bench_mavproxy(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float] | None:
     """MAVProxy routing the same HIGHRES_IMU stream (``mavproxy_router_command``) at ``rate_hz``:
     CPU us per message received; None when MAVProxy is not installed."""
@@ -382,6 +392,7 @@ def bench_e2e(progress: bool = True, rates_hz: tuple[int, ...] = RATES_HZ,
         m = bench_mavproxy(rate) if have_mavproxy else None
         row["mavproxy_cpu_us_per_message"] = None if m is None else m["cpu_us_per_message"]
         row["mavproxy_received"] = None if m is None else m["received"]
+        row["floor_cpu_us_per_sample"] = bench_floor(rate)["cpu_us_per_sample"]
         res[f"{rate}hz"] = judge(row, rate)
     load_1, load_5, load_15 = os.getloadavg()
     res["machine"]["load_avg_end"] = [round(load_1, 2), round(load_5, 2), round(load_15, 2)]
@@ -418,6 +429,12 @@ def report_lines(res: dict[str, Any]) -> list[str]:
             f"{_num(r['mavproxy_cpu_us_per_message'], '.0f'):>8s} {_num(r['mavproxy_ratio'], '.2f'):>6s} "
             f"{r['mavproxy_ratio_verdict']:>6s} {r['latency_p50_us'] / 1e3:6.2f} {r['latency_p99_us'] / 1e3:6.2f} "
             f"{r['p99_verdict']:>6s}  {received} of {r['sent']:.0f}")
+    floors = [(r["rate_hz"], r["cpu_us_per_sample"], r["floor_cpu_us_per_sample"]) for k, r in res.items()
+              if k.endswith("hz") and r.get("floor_cpu_us_per_sample") is not None]
+    if floors:
+        lines.append("e2e floor    a Python relay in gyrod's place (select + readv + one send per frame, nothing "
+                     "decoded or filtered: gyrod.lab.relay_floor), us/sample: "
+                     + ", ".join(f"{h:.0f} Hz {f:.0f} (gyrod +{g - f:.0f})" for h, g, f in floors))
     lines.append("CPU targets at " + " and ".join(f"{h:,} Hz" for h in CPU_TARGET_RATES_HZ)
                  + " (issue 10); n/a: no target at that rate or no reference")
     return lines
