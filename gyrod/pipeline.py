@@ -681,14 +681,13 @@ class Pipeline:
         when rows must go through :meth:`process` (as :meth:`process_rows` says False).
         After the call, exactly one of :meth:`rows_filtered`, :meth:`rows_finish` (a line
         search fell due) or :meth:`rows_refused`."""
-        fast, last_t_us = self._fast, self.last_t_us
-        if (fast is None or self.state is not PipelineState.ACTIVE or self.provisional or not self._rate_checked
-                or last_t_us is None):  # _fast_ready, inline: this runs at every wake-up
+        if not self._fast_ready():
             return None
-        if (self._pending is not None or self._waiting is not None) and not self._fast_poll():
+        assert self._fast is not None and self.last_t_us is not None
+        if not self._fast_poll():
             return None
-        return fast.rows_args(self.methods, self.ring, last_t_us, self.period_us,
-                              self.model_source is ModelSource.SAVED, capacity)
+        return self._fast.rows_args(self.methods, self.ring, self.last_t_us, self.period_us,
+                                    self.model_source is ModelSource.SAVED, capacity)
 
     def rows_filtered(self, n: int, last_t_us: int) -> None:
         """The fused call filtered all n rows (the last at ``last_t_us``): the bookkeeping
@@ -713,7 +712,7 @@ class Pipeline:
 
     def last_output(self, t_us: int, seq: int, raw_rad_s: npt.NDArray[np.float64], temp_c: float) -> OutputBlock:
         """The last row of the last :meth:`process_rows` as a one-sample :class:`OutputBlock`
-        (for the diagnostics, at 1 Hz); ``t_us`` ... ``temp_c``: that row's input."""
+        (for the diagnostics, at 10 Hz); ``t_us`` ... ``temp_c``: that row's input."""
         assert self._fast is not None and self._fast.rows > 0
         fast = self._fast
         i = fast.rows - 1

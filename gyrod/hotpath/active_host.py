@@ -155,29 +155,51 @@ class MsRateFastPath:
             self.z = np.empty(2 * n)
             self.u = np.empty(2 * n, np.bool_)
             self._rows_args = None
+        b = self._prologue(filters, ring, last_t_us, period_us, saved)
+        if not self._filter_from(0, b, t_us, rate_in, flags_in, ring, ax_out, ax_mov, out_rate, out_flags):
+            self.refused += 1
+            return False
+        self._block_done(ring)
+        return True
+
+    def _prologue(self, filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int,
+                  saved: bool) -> _Binding:
+        """Bind the filters' arrays (again when they changed) and load the pipeline's last
+        time and the ring's position: before a block's first call of the kernel."""
         b = self._bound
         if b is None or b.filters is not filters:
             self.sync_out()
             b = self._bind(filters, period_us, saved)
-        ints, lines, vib0 = self.ints, self.lines, self.vib0
+        ints = self.ints
         ints[ActiveInt.LAST_T] = last_t_us
         ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
+        return b
+
+    def _filter_from(self, start: int, b: _Binding, t_us: npt.NDArray[np.int64], rate_in: npt.NDArray[np.float64],
+                     flags_in: npt.NDArray[np.uint32], ring: RingBuffer, ax_out: npt.NDArray[np.float64],
+                     ax_mov: npt.NDArray[np.bool_], out_rate: npt.NDArray[np.float64],
+                     out_flags: npt.NDArray[np.uint32]) -> bool:
+        """The kernel over rows ``start`` on, with the line searches that fall due between its
+        calls; False when it refused the block (only from ``start`` = 0; nothing changed)."""
+        n = t_us.shape[0]
         st, par, buf = b.st, b.par, b.buf
-        start = 0
         while start < n:
-            got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, ints, self.axes, st[0], st[1], st[2],
-                                 par[0], par[1], par[2], buf[0], buf[1], buf[2], lines, vib0, ring.t_us,
-                                 ring.rate_rad_s, self.z, self.u, ax_out, ax_mov, out_rate, out_flags)
+            got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, self.ints, self.axes, st[0], st[1],
+                                 st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2], self.lines, self.vib0,
+                                 ring.t_us, ring.rate_rad_s, self.z, self.u, ax_out, ax_mov, out_rate, out_flags)
             if got <= 0:
                 if got < 0:  # pragma: no cover - every array is sized by the callers
                     raise RuntimeError("ms_rate_active: an array is too small")
-                self.refused += 1
                 return False
             start += got
             self._searches_due(b)
-        self.blocks += 1
-        ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
         return True
+
+    def _block_done(self, ring: RingBuffer) -> None:
+        """A block filtered to its end: counted, the ring's position handed back."""
+        self.blocks += 1
+        ints = self.ints
+        ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
 
     def _searches_due(self, b: _Binding) -> None:
         """The line searches the last call made due (an FFT, a few times a minute): Python,
@@ -214,28 +236,20 @@ class MsRateFastPath:
             self.z = np.empty(capacity)
             self.u = np.empty(capacity, np.bool_)
             self._rows_args = None
-        b = self._bound
-        if b is None or b.filters is not filters:
-            self.sync_out()
-            b = self._bind(filters, period_us, saved)
-        ints = self.ints
-        ints[ActiveInt.LAST_T] = last_t_us
-        ints[ActiveInt.RING_POS], ints[ActiveInt.RING_COUNT] = ring.position()
+        b = self._prologue(filters, ring, last_t_us, period_us, saved)
         args = self._rows_args
         if args is None or args[0] is not b or args[1] is not ring.t_us:
             st, par, buf = b.st, b.par, b.buf
             args = self._rows_args = (b, ring.t_us, (
-                self.bad_mask, ints, self.axes, st[0], st[1], st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2],
-                self.lines, self.vib0, ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
+                self.bad_mask, self.ints, self.axes, st[0], st[1], st[2], par[0], par[1], par[2], buf[0], buf[1],
+                buf[2], self.lines, self.vib0, ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
                 self.out_rate_rad_s, self.out_flags))
         return args[2]
 
     def rows_done(self, n: int, ring: RingBuffer) -> None:
         """After the fused call filtered all n rows: the ring's position handed back."""
         self.rows = n
-        self.blocks += 1
-        ints = self.ints
-        ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
+        self._block_done(ring)
 
     def rows_refused(self) -> None:
         """The fused call's steady state refused the rows (counted as :meth:`run` counts)."""
@@ -249,18 +263,10 @@ class MsRateFastPath:
         b = self._bound
         assert b is not None
         self._searches_due(b)
-        n = t_us.shape[0]
-        st, par, buf = b.st, b.par, b.buf
-        while start < n:
-            got = ms_rate_active(t_us, rate_rad_s, flags, start, self.bad_mask, self.ints, self.axes, st[0], st[1],
-                                 st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2], self.lines, self.vib0,
-                                 ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
-                                 self.out_rate_rad_s, self.out_flags)
-            if got <= 0:  # pragma: no cover - a call from start > 0 never refuses; arrays sized by rows_args
-                raise RuntimeError("ms_rate_active: refused or too small after a line search")
-            start += got
-            self._searches_due(b)
-        self.rows_done(n, ring)
+        if not self._filter_from(start, b, t_us, rate_rad_s, flags, ring, self.ax_out, self.ax_mov,
+                                 self.out_rate_rad_s, self.out_flags):  # pragma: no cover - never from start > 0
+            raise RuntimeError("ms_rate_active: refused rows after a line search")
+        self.rows_done(t_us.shape[0], ring)
 
 
 @dataclass(frozen=True, slots=True)

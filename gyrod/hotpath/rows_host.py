@@ -53,22 +53,20 @@ class SerialRowsStep:
 
         self.driver, self.pipeline, self.sink = driver, pipeline, sink
         self.step = np.zeros(N_STEP_INTS, np.int64)
-        self._temp_mask = ROWS_TEMP_MASK
+        self._temp_mask = int(ROWS_TEMP_MASK)
+        #: rows one read can complete (a reopen's fresh decoder has the same wire format)
+        self._capacity = required_capacity(driver.decoder.fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
         self._key: tuple[Any, ...] = ()  # the objects the arguments below were built from
         self._args: tuple[Any, ...] = ()
         self._call: Any = None
-        self._cap, self._cap_for = 0, None  # the row capacity, for that decoder
         self.calls = 0  #: wake-ups that went through the fused call
         self.handed_back = 0  #: of them, rows the block path took (warm-up, defects, gaps, ...)
         self.resumed = 0  #: calls that stopped at a due line search (Python ran it and went on)
 
-    def _capacity(self, dec: Any) -> int:
-        return required_capacity(dec.fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
-
     def _bind(self, dec: Any, fast_args: tuple[Any, ...], capacity: int) -> None:
         enc = self.sink.rows_encoder
         enc.ensure(capacity)
-        enc_args = (int(self._temp_mask), enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends,
+        enc_args = (self._temp_mask, enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends,
                     enc.scratch, enc.w)
         args = (self.step, *dec.kernel_args(), *fast_args, *enc_args)
         kernel = serial_rows_step
@@ -90,9 +88,7 @@ class SerialRowsStep:
         if not nb:
             return 0
         dec = drv.decoder
-        if dec is not self._cap_for:
-            self._cap, self._cap_for = self._capacity(dec), dec
-        capacity = self._cap
+        capacity = self._capacity
         pipeline = self.pipeline
         fast_args = pipeline.rows_steady_state(capacity)
         if fast_args is None:

@@ -215,11 +215,7 @@ class MavlinkSink:
         self.counters = SinkCounters()
         self._min_named_interval_s = 1.0 / named_float_max_hz if named_float_max_hz > 0 else 0.0
         self._clock = clock
-        #: when each name was last sent, except the names of ``_named_group``: the name set
-        #: send_named_floats sent last, all of it at ``_named_group_t`` (one check per call)
-        self._named_last: dict[str, float] = {}
-        self._named_group: tuple[str, ...] = ()
-        self._named_group_t = 0.0
+        self._named_last: dict[str, float] = {}  #: when each name was last sent
         #: the encoded names (uint8 (k, 10)) of each name set send_named_floats has seen
         self._named_sets: dict[tuple[str, ...], npt.NDArray[np.uint8]] = {}
         self._said_named_unencodable = False
@@ -432,30 +428,17 @@ class MavlinkSink:
             return 0
         now = self._clock()
         thr = self._min_named_interval_s - 1e-6
-        if key == self._named_group:  # the set sent last, all at one time: one check for them all
-            if now - self._named_group_t < thr:
-                self.counters.rate_limited += k
+        last = self._named_last
+        ok = [(t := last.get(name)) is None or now - t >= thr for name in key]
+        vals = np.fromiter(values.values(), np.float64, k)
+        limited = k - sum(ok)
+        if limited:
+            self.counters.rate_limited += limited
+            if limited == k:
                 return 0
-            self._named_group_t = now
-            vals = np.fromiter(values.values(), np.float64, k)
-        else:
-            last = self._named_last
-            if self._named_group:  # their time into the per-name table first
-                last.update(dict.fromkeys(self._named_group, self._named_group_t))
-                self._named_group = ()
-            get = last.get
-            limited = [i for i, name in enumerate(key) if (t := get(name)) is not None and now - t < thr]
-            vals = np.fromiter(values.values(), np.float64, k)
-            if limited:
-                self.counters.rate_limited += len(limited)
-                if len(limited) == k:
-                    return 0
-                ok = np.ones(k, np.bool_)
-                ok[limited] = False
-                names, vals = names[ok], vals[ok]
-                last.update(dict.fromkeys((n for n, o in zip(key, ok.tolist(), strict=True) if o), now))
-            else:  # all sent now: the set becomes the group
-                self._named_group, self._named_group_t = key, now
+            keep = np.array(ok, np.bool_)
+            names, vals = names[keep], vals[keep]
+        last.update((name, now) for name, o in zip(key, ok, strict=True) if o)
         return self._encode_send_named(names, vals, int(time_boot_ms) & 0xFFFFFFFF)
 
     def _named_set(self, key: tuple[str, ...]) -> npt.NDArray[np.uint8]:
