@@ -281,8 +281,32 @@ class SerialDriver:
         if n:
             dec = self._decoder
             assert isinstance(dec, CompiledStreamDecoder)
-            self._last_seq, self._last_t = int(dec.out_seq[n - 1]), int(dec.out_t_us[n - 1])
-            self._ooo_run = 0
+            self.rows_taken_to(int(dec.out_seq[n - 1]), int(dec.out_t_us[n - 1]))
+
+    def rows_taken_to(self, seq: int, t_us: int) -> None:
+        """:meth:`rows_taken` for rows a compiled caller read and used itself, the last with
+        sequence number ``seq`` at ``t_us`` (:mod:`gyrod.hotpath.rows_kernel`'s loop)."""
+        self._last_seq, self._last_t = seq, t_us
+        self._ooo_run = 0
+
+    def raw_fd(self) -> int:
+        """The open port's file descriptor for a compiled caller that reads it itself into
+        the decoder's :meth:`~CompiledStreamDecoder.free_space` (then calls
+        :meth:`rows_taken_to`, or :meth:`read_failed`): the port's, or an injected source's
+        ``fileno()``; -1 when the port is closed or the injected source has no descriptor."""
+        src = self._injected
+        if src is None:
+            return self._fd
+        fileno = getattr(src, "fileno", None)
+        return int(fileno()) if callable(fileno) else -1
+
+    def read_failed(self, err: int) -> None:
+        """A compiled caller's read of :meth:`raw_fd` failed with errno ``err`` (0: readable
+        with no data): raises :class:`DeviceLost` as :meth:`read_raw` would have."""
+        e = (OSError(err, os.strerror(err)) if err else
+             OSError(errno.EIO, "device reports readiness to read but returned no data"))
+        self._drop_port()
+        raise DeviceLost(self.port_path, str(e), _errno_of(e)) from e
 
     def rows_block(self, n: int) -> SampleBlock:
         """Rows 0..n-1 of :meth:`read_rows` as the block :meth:`read_block` would have given."""

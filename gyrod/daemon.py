@@ -59,7 +59,9 @@ DIAG_PERIOD_S = 0.1
 STATUS_PERIOD_S = 0.25
 RECONNECT_MAX_S = 1.0
 READ_TIMEOUT_S = 0.05  #: longest wait for input per iteration (the timers run between)
-ROWS_SLOW_PERIOD_S = 0.02  #: the rows path runs notices, the state file and the timers this often
+#: the rows path runs notices, the state file and the timers at least this often (and when a
+#: timer is due: the diagnostics' 10 Hz sets the pace)
+ROWS_SLOW_PERIOD_S = 0.1
 #: consecutive unexpected errors after which the supervisor gives up
 MAX_CONSECUTIVE_ERRORS = 20
 
@@ -218,9 +220,17 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
 
 @dataclass
 class Timers:
+    """When each periodic duty is next due (``time.monotonic`` seconds)."""
+
     heartbeat: float = 0.0
     diag: float = 0.0
     status: float = 0.0
+
+    def next_due(self, now: float, limit: float, status_on: bool) -> float:
+        """The earliest of them after ``now`` (the status line's only when it is on; one
+        that is not running, left in the past, does not count), at the latest ``limit``."""
+        times = (self.heartbeat, self.diag, self.status) if status_on else (self.heartbeat, self.diag)
+        return min([limit, *(t for t in times if t > now)])
 
 
 class Daemon:
@@ -405,18 +415,19 @@ class Daemon:
         state, encoded and sent by each MAVLink sink, with no block and no Python object per
         sample (docs/hotpath.md); one compiled call per wake-up with one MAVLink output
         (:class:`gyrod.hotpath.rows_host.SerialRowsStep`), three otherwise (:meth:`_rows_once`).
-        The loop's other duties (notices, the state file, the timers) run every
-        :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
+        The loop's other duties (notices, the state file, the timers) run when a timer is
+        due and at least every :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
         :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows
         take it, unchanged, so the output is the same either way), when the input is lost or
         a stop is requested; an unexpected error propagates to the supervisor (``_guard``)."""
-        once = self._rows_step.run_once if self._rows_step is not None else self._rows_once
+        step = self._rows_step
         drv, fast = self._hot, self.pipeline.fast_path
-        monotonic = time.monotonic
-        next_slow = 0.0
+        monotonic, monotonic_ns = time.monotonic, time.monotonic_ns  # one clock (CLOCK_MONOTONIC), in s and ns
+        next_slow_ns = 0
         while not self.stop_requested:
             try:
-                n = once(READ_TIMEOUT_S)
+                # with the fused call, every wake-up until the slow duties are due in one call
+                n = step.serve(next_slow_ns) if step is not None else self._rows_once(READ_TIMEOUT_S)
             except self.lost_error as e:
                 self._input_lost(e)
                 return
@@ -426,11 +437,11 @@ class Daemon:
                 if n < 0:
                     self._rows_as_block(-n)
                     return
-                self._hot_last = (fast, drv.decoder, n)
+                self._hot_last = (fast, drv.decoder, n if step is None else step.last_rows)
                 self.last_out = None  # the diagnostics ask _last_output() for the last row
-            if now >= next_slow:
-                next_slow = now + ROWS_SLOW_PERIOD_S
+            if monotonic_ns() >= next_slow_ns:
                 self._slow_duties(now)
+                next_slow_ns = int(self._timers.next_due(now, now + ROWS_SLOW_PERIOD_S, self._status_on) * 1e9)
 
     def _rows_once(self, timeout_s: float) -> int:
         """One wake-up of the rows path in three compiled calls (decode, steady state, encode

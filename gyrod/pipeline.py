@@ -696,6 +696,15 @@ class Pipeline:
         self._fast.rows_done(n, self.ring)
         self._fast_done(n, last_t_us)
 
+    def rows_served(self, n: int, wakeups: int, last_rows: int, last_t_us: int) -> None:
+        """The compiled loop (:func:`gyrod.hotpath.rows_kernel.serial_rows_serve`) filtered
+        n rows over ``wakeups`` fused calls, the last of ``last_rows`` rows ending at
+        ``last_t_us``: :meth:`rows_filtered`'s bookkeeping for all of them at once (no refit
+        fell due before the last, the loop stops there)."""
+        assert self._fast is not None
+        self._fast.rows_done(last_rows, self.ring, wakeups)
+        self._fast_done(n, last_t_us)
+
     def rows_finish(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
                     flags: npt.NDArray[np.uint32], start: int) -> None:
         """The fused call filtered rows 0..start-1 of these, then a line search fell due: run

@@ -269,6 +269,7 @@ def test_daemon_with_one_output_fused_and_two_outputs_three_calls_send_the_same(
     one, d1 = _daemon_highres(data, 1)
     two, d2 = _daemon_highres(data, 2)
     assert d1._rows_step is not None and d1._rows_step.calls > 1000
+    assert d1._rows_step.served > 0.9 * d1._rows_step.calls  # most wake-ups inside the compiled loop
     assert d2._rows_step is None  # two outputs: the three calls
     assert len(one[0]) > 0.7 * 120.0 * RATE_HZ
     assert d1.pipeline.counters.samples_in == d2.pipeline.counters.samples_in

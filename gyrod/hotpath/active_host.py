@@ -195,9 +195,10 @@ class MsRateFastPath:
             self._searches_due(b)
         return True
 
-    def _block_done(self, ring: RingBuffer) -> None:
-        """A block filtered to its end: counted, the ring's position handed back."""
-        self.blocks += 1
+    def _block_done(self, ring: RingBuffer, blocks: int = 1) -> None:
+        """A block (or ``blocks`` in a row) filtered to its end: counted, the ring's position
+        handed back."""
+        self.blocks += blocks
         ints = self.ints
         ring.set_position(int(ints[ActiveInt.RING_POS]), int(ints[ActiveInt.RING_COUNT]))
 
@@ -246,10 +247,11 @@ class MsRateFastPath:
                 self.out_rate_rad_s, self.out_flags))
         return args[2]
 
-    def rows_done(self, n: int, ring: RingBuffer) -> None:
-        """After the fused call filtered all n rows: the ring's position handed back."""
+    def rows_done(self, n: int, ring: RingBuffer, calls: int = 1) -> None:
+        """After the fused call filtered all n rows (``calls`` fused calls in a row, the last
+        of n rows): the ring's position handed back."""
         self.rows = n
-        self._block_done(ring)
+        self._block_done(ring, calls)
 
     def rows_refused(self) -> None:
         """The fused call's steady state refused the rows (counted as :meth:`run` counts)."""

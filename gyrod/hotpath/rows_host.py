@@ -10,13 +10,25 @@ a buffer grown: built again), so the Python around the call stays a few attribut
 
 from __future__ import annotations
 
+import select
+import sys
+import time
 from typing import Any
 
 import numpy as np
 
 from gyrod.estimators import jit
 from gyrod.hotpath import active_kernel, mavlink_kernel, serial_kernel
-from gyrod.hotpath.rows_kernel import N_STEP_INTS, RowsCode, StepInt, serial_rows_step
+from gyrod.hotpath.rows_kernel import (
+    N_SERVE_INTS,
+    N_STEP_INTS,
+    RowsCode,
+    ServeCode,
+    ServeInt,
+    StepInt,
+    serial_rows_serve,
+    serial_rows_step,
+)
 from gyrod.hotpath.serial_kernel import CARRY_BYTES, required_capacity
 
 #: bytes read per wake-up at most (a backlog is read over several wake-ups; the arrays the
@@ -31,6 +43,26 @@ _NONE = int(RowsCode.NONE)
 _REFUSED = int(RowsCode.REFUSED)
 _DUE = int(RowsCode.DUE)
 _UNENCODABLE = int(RowsCode.UNENCODABLE)
+_DEADLINE = int(ServeCode.DEADLINE)
+_SEND_FAILED = int(ServeCode.SEND_FAILED)
+_READ_FAILED = int(ServeCode.READ_FAILED)
+_ERRNO = int(ServeInt.ERRNO)
+_WAKEUPS = int(ServeInt.WAKEUPS)
+_IO_ROWS = int(ServeInt.ROWS)
+_IO_BYTES = int(ServeInt.BYTES)
+_DATAGRAMS = int(ServeInt.DATAGRAMS)
+_DROPPED = int(ServeInt.DROPPED)
+_LAST_ROWS = int(ServeInt.LAST_ROWS)
+_LAST_SEQ = int(ServeInt.LAST_SEQ)
+_LAST_T_US = int(ServeInt.LAST_T_US)
+_READS = int(ServeInt.READS)
+#: ``struct pollfd`` (int fd; short events; short revents), native byte order
+POLLFD_DTYPE = np.dtype([("fd", np.int32), ("events", np.int16), ("revents", np.int16)])
+#: where :meth:`SerialRowsStep.serve` can run its loop in compiled code (the C calls it makes,
+#: ``__errno_location`` and the clock's id, are Linux's)
+SERVES = sys.platform.startswith("linux")
+#: the longest wait of :meth:`SerialRowsStep.serve`'s fallback (``run_once``) per call
+READ_WAIT_S = 0.05
 
 
 def available() -> bool:
@@ -59,9 +91,16 @@ class SerialRowsStep:
         self._key: tuple[Any, ...] = ()  # the objects the arguments below were built from
         self._args: tuple[Any, ...] = ()
         self._call: Any = None
+        self._serve: Any = None
+        self.io = np.zeros(N_SERVE_INTS, np.int64)
+        self._pollfd = np.zeros((), POLLFD_DTYPE)  # struct pollfd, in the machine's layout
+        self._pollfd_bytes = self._pollfd.reshape(1).view(np.uint8)
+        self._timespec = np.zeros(2, np.int64)
         self.calls = 0  #: wake-ups that went through the fused call
         self.handed_back = 0  #: of them, rows the block path took (warm-up, defects, gaps, ...)
         self.resumed = 0  #: calls that stopped at a due line search (Python ran it and went on)
+        self.served = 0  #: of them, those :meth:`serve` finished in compiled code (no Python)
+        self.last_rows = 0  #: rows of the last wake-up that had any (the decoder's rows 0..last_rows-1)
 
     def _bind(self, dec: Any, fast_args: tuple[Any, ...], capacity: int) -> None:
         enc = self.sink.rows_encoder
@@ -69,12 +108,13 @@ class SerialRowsStep:
         enc_args = (self._temp_mask, enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends,
                     enc.scratch, enc.w)
         args = (self.step, *dec.kernel_args(), *fast_args, *enc_args)
-        kernel = serial_rows_step
-        if jit.is_compiled_library_kernel(kernel):
-            args = kernel.checked((0, *args))[1:]  # checked once here, called unchecked per wake-up
-            self._call = kernel.compiled
+        if jit.is_compiled_library_kernel(serial_rows_step):
+            # checked once here (with placeholders for the per-call scalars), called unchecked
+            args = serial_rows_step.checked((0, *args))[1:]
+            serial_rows_serve.checked((0, 0, 0, 0, 1, 1, self.io, self._pollfd_bytes, self._timespec, *args))
+            self._call, self._serve = serial_rows_step.compiled, serial_rows_serve.compiled
         else:
-            self._call = kernel
+            self._call, self._serve = serial_rows_step, serial_rows_serve
         self._args = args
         self._key = (dec, dec.work, dec.out_t_us, fast_args, enc.out)
 
@@ -87,22 +127,75 @@ class SerialRowsStep:
         nb = drv.read_raw(timeout_s, MAX_READ_BYTES)
         if not nb:
             return 0
-        dec = drv.decoder
-        capacity = self._capacity
-        pipeline = self.pipeline
-        fast_args = pipeline.rows_steady_state(capacity)
+        fast_args = self.pipeline.rows_steady_state(self._capacity)
         if fast_args is None:
-            n = dec.decode_in_place(nb)
-            self.handed_back += n
-            return -n
+            return self._hand_back(nb)
+        self._bound_for(fast_args)
+        self.calls += 1
+        n = self._after_call(self._call(nb, *self._args))
+        if n > 0:
+            self.last_rows = n
+        return n
+
+    def serve(self, deadline_ns: int) -> int:
+        """The wake-ups until ``deadline_ns`` (``time.monotonic_ns``) in one compiled call
+        (:func:`serial_rows_serve`: ``poll``, ``read``, the call and ``send`` in compiled code,
+        the GIL released), returning early when a wake-up needs Python; :meth:`run_once`'s
+        return contract, for all of them (the rows sent, or -n for the last one's rows that
+        need the block path).  Falls back to :meth:`run_once` where the loop cannot run (an
+        injected source, no steady state yet, not Linux).  Raises the driver's ``DeviceLost``."""
+        drv, pipeline = self.driver, self.pipeline
+        fd = drv.raw_fd()
+        fast_args = pipeline.rows_steady_state(self._capacity) if fd >= 0 and SERVES else None
+        if fast_args is None:
+            return self.run_once(max(0.0, min(READ_WAIT_S, (deadline_ns - time.monotonic_ns()) * 1e-9)))
+        self._bound_for(fast_args)
+        sink = self.sink
+        pollfd = self._pollfd
+        pollfd["fd"], pollfd["events"], pollfd["revents"] = fd, select.POLLIN, 0
+        code = self._serve(fd, sink.socket_fd(), deadline_ns, pipeline.next_refit_us, sink.frames_per_datagram,
+                           MAX_READ_BYTES, self.io, self._pollfd_bytes, self._timespec, *self._args)
+        io = self.io
+        reads = int(io[_READS])
+        self.calls += reads
+        self.served += reads - (code < _DEADLINE)
+        k = int(io[_WAKEUPS])
+        rows = 0
+        if k:
+            rows = int(io[_IO_ROWS])
+            self.last_rows = int(io[_LAST_ROWS])
+            pipeline.rows_served(rows, k, self.last_rows, int(io[_LAST_T_US]))
+            drv.rows_taken_to(int(io[_LAST_SEQ]), int(io[_LAST_T_US]))
+            sink.count_served(rows - int(io[_DROPPED]), int(io[_DATAGRAMS]), int(io[_IO_BYTES]))
+        if code < _DEADLINE:  # a wake-up that needs Python, as run_once's after its call
+            last = self._after_call(code)
+            if last > 0:
+                self.last_rows = last
+            return last if last < 0 else rows + last
+        if code == _SEND_FAILED:
+            sink.count_send_failure(int(io[_DROPPED]), int(io[_ERRNO]))
+        elif code == _READ_FAILED:
+            drv.read_failed(int(io[_ERRNO]))  # raises DeviceLost
+        return rows
+
+    def _hand_back(self, nb: int) -> int:
+        n = self.driver.decoder.decode_in_place(nb)
+        self.handed_back += n
+        return -n
+
+    def _bound_for(self, fast_args: tuple[Any, ...]) -> None:
+        """The call's arguments built again when an array in them is no longer the one in use."""
+        dec = self.driver.decoder
         key = self._key
         if (not key or key[0] is not dec or key[1] is not dec.work or key[2] is not dec.out_t_us
                 or key[3] is not fast_args or key[4] is not self.sink.rows_encoder.out):
-            self._bind(dec, fast_args, capacity)
-        self.calls += 1
-        code = self._call(nb, *self._args)
+            self._bind(dec, fast_args, self._capacity)
+
+    def _after_call(self, code: int) -> int:
+        """What follows the call of one wake-up (its :class:`RowsCode`): :meth:`run_once`'s return."""
         step = self.step
         n = int(step[_ROWS])
+        dec, pipeline, sink = self.driver.decoder, self.pipeline, self.sink
         if code == _SENT or code == _UNENCODABLE:
             t_us = dec.out_t_us[:n]
             pipeline.rows_filtered(n, int(t_us[-1]))
@@ -118,15 +211,15 @@ class SerialRowsStep:
             pipeline.rows_finish(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n], int(step[_FILTERED]))
         else:  # pragma: no cover - the arrays are sized by _bind
             raise RuntimeError(f"serial_rows_step: {RowsCode(code).name}")
-        drv.rows_taken(n)
-        if code == _SENT and self.sink.send_encoded(n, int(step[_BYTES])) >= 0:
+        self.driver.rows_taken(n)
+        if code == _SENT and sink.send_encoded(n, int(step[_BYTES])) >= 0:
             return n  # the common case: one datagram, no row needed
         fast = pipeline.fast_path
         rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
         if code == _DUE:
-            self.sink.send_rows(t_us, rate, temp, flags)
+            sink.send_rows(t_us, rate, temp, flags)
         else:
-            self.sink.send_encoded_rows(t_us, rate, temp, flags, int(step[_BYTES]))
+            sink.send_encoded_rows(t_us, rate, temp, flags, int(step[_BYTES]))
         return n
 
 
@@ -154,5 +247,9 @@ def prepare() -> None:
         enc.ensure(64)
         fast_args = fast.rows_args(filters, ring, 0, 10_000, False, 64)
         step = np.zeros(N_STEP_INTS, np.int64)
-        serial_rows_step(len(data), step, *dec.kernel_args(), *fast_args, 0, enc.ids, enc.key, enc.sign_int,
-                         enc.link_id, enc.state, enc.out, enc.ends, enc.scratch, enc.w)
+        enc_args = (0, enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends, enc.scratch, enc.w)
+        serial_rows_step(len(data), step, *dec.kernel_args(), *fast_args, *enc_args)
+        if SERVES:  # a deadline already past: typed and compiled, returns before any I/O
+            pollfd = np.zeros(1, POLLFD_DTYPE).view(np.uint8)
+            serial_rows_serve(-1, -1, 0, 0, 1, MAX_READ_BYTES, np.zeros(N_SERVE_INTS, np.int64), pollfd,
+                              np.zeros(2, np.int64), step, *dec.kernel_args(), *fast_args, *enc_args)

@@ -34,6 +34,7 @@ import enum
 import errno
 import logging
 import math
+import os
 import socket
 import time
 from collections.abc import Callable, Mapping
@@ -249,17 +250,38 @@ class MavlinkSink:
         try:
             self._sock.send(data)
         except OSError as e:
-            # never fatal: an unreachable, refused, filtered or misconfigured peer costs the
-            # datagram (counted), not the input; unexpected errnos are logged once each
-            self.counters.dropped += n_messages
-            if e.errno not in _DROP_ERRNOS and e.errno not in self._logged_errnos:
-                self._logged_errnos.add(e.errno)
-                log.warning("MAVLink output %s: %s; dropping (counted) and carrying on", self.url, e)
+            self._dropped(n_messages, e)
             return False
         self.counters.sent += n_messages
         self.counters.datagrams += 1
         self.counters.bytes_sent += len(data)
         return True
+
+    def _dropped(self, n_messages: int, e: OSError) -> None:
+        # never fatal: an unreachable, refused, filtered or misconfigured peer costs the
+        # datagram (counted), not the input; unexpected errnos are logged once each
+        self.counters.dropped += n_messages
+        if e.errno not in _DROP_ERRNOS and e.errno not in self._logged_errnos:
+            self._logged_errnos.add(e.errno)
+            log.warning("MAVLink output %s: %s; dropping (counted) and carrying on", self.url, e)
+
+    def socket_fd(self) -> int:
+        """The connected datagram socket's descriptor, for a compiled caller that sends the
+        :attr:`rows_encoder`'s frames itself (then :meth:`count_served`)."""
+        return self._sock.fileno()
+
+    def count_served(self, messages: int, datagrams: int, nbytes: int) -> None:
+        """A compiled caller sent ``datagrams`` datagrams of ``messages`` HIGHRES_IMU,
+        ``nbytes`` bytes, on :meth:`socket_fd`: counted as :meth:`send_encoded` counts."""
+        c = self.counters
+        c.sent += messages
+        c.datagrams += datagrams
+        c.bytes_sent += nbytes
+
+    def count_send_failure(self, n_messages: int, err: int) -> None:
+        """A compiled caller's ``send`` of a datagram of ``n_messages`` failed with errno
+        ``err``: dropped, counted and logged as :meth:`send_encoded`'s failure is."""
+        self._dropped(n_messages, OSError(err, os.strerror(err)))
 
     def _send_message(self, msg: object) -> bool:
         """One rare message through pymavlink's encoder, which takes over the sequence number
