@@ -32,7 +32,7 @@ from gyrod.hotpath import rows_host
 from gyrod.hotpath.rows_host import SerialRowsStep
 from gyrod.outputs.mavout import MavlinkSink
 from gyrod.pipeline import Pipeline, PipelineSettings
-from tests.test_rows_step import RATE_HZ, Setup, run_fused, stream
+from test_rows_step import RATE_HZ, Setup, run_fused, stream
 
 pytestmark = [
     pytest.mark.skipif(not rows_host.available(), reason="the fused call's library is not built beside built callees"),
