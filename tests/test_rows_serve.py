@@ -25,6 +25,7 @@ from dataclasses import asdict
 
 import numpy as np
 import pytest
+from test_rows_step import RATE_HZ, Setup, run_fused, stream
 
 from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
 from gyrod.drivers.serial_port import DeviceLost, SerialDriver
@@ -32,7 +33,6 @@ from gyrod.hotpath import rows_host
 from gyrod.hotpath.rows_host import SerialRowsStep
 from gyrod.outputs.mavout import MavlinkSink
 from gyrod.pipeline import Pipeline, PipelineSettings
-from test_rows_step import RATE_HZ, Setup, run_fused, stream
 
 pytestmark = [
     pytest.mark.skipif(not rows_host.available(), reason="the fused call's library is not built beside built callees"),
