@@ -438,7 +438,7 @@ class Daemon:
                     self._rows_as_block(-n)
                     return
                 self._hot_last = (fast, drv.decoder, n if step is None else step.last_rows)
-                self.last_out = None  # the diagnostics ask _last_output() for the last row
+                self.last_out = None  # the diagnostics ask _last_axes() for the last row
             if monotonic_ns() >= next_slow_ns:
                 self._slow_duties(now)
                 next_slow_ns = int(self._timers.next_due(now, now + ROWS_SLOW_PERIOD_S, self._status_on) * 1e9)
@@ -554,23 +554,24 @@ class Daemon:
         values: dict[str, float] = {"in_errors": float(c.not_finite + c.saturated + c.out_of_order
                                                        + c.duplicates + c.samples_missing)}
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
-        last = self._last_output()
-        if last is not None and len(last):
-            flags = int(last.flags[-1])
+        last = self._last_axes()
+        if last is not None:
+            flags, axes = last
             for a, axis in enumerate("xyz"):
-                ax = last.axes[a]
-                if ax is None:  # an axis the input does not measure: nothing to report
+                got = axes.get(a)
+                if got is None:  # an axis the input does not measure: nothing to report
                     continue
-                values[f"bias_{axis}"] = float(ax.bias_rad_s[-1])
-                values[f"alpha_{axis}"] = float(ax.alpha[-1])
+                values[f"bias_{axis}"], values[f"alpha_{axis}"], vib_hz = got
                 # 1: the output on that axis is 0 (or the vibration line) because it is judged still
                 values[f"still_{axis}"] = 1.0 if flags & SampleFlag.still(a) else 0.0
-                values[f"vib_hz_{axis}"] = float(ax.vib_hz_array[-1])
+                values[f"vib_hz_{axis}"] = vib_hz
         for m in self.mav_sinks:
             m.send_named_floats(values, ms)  # one compiled call, one datagram
 
-    def _last_output(self) -> OutputBlock | None:
-        """The newest output: the block path's last block, or the rows path's last row."""
+    def _last_axes(self) -> tuple[int, dict[int, tuple[float, float, float]]] | None:
+        """The newest output's last sample as the diagnostics report it: its flags and, per
+        axis the input measures, (bias rad/s, alpha, vibration line Hz); from the block
+        path's last block, or read straight from the rows path's last row."""
         hot = self._hot_last
         if self.last_out is None and hot is not None:
             fast, dec, n = hot
@@ -578,10 +579,13 @@ class Daemon:
             # input still in the decoder that gave it (not replaced by a reopen)
             drv = self._hot
             if fast is self.pipeline.fast_path and fast.rows == n and drv is not None and dec is drv.decoder:
-                i = n - 1
-                return self.pipeline.last_output(int(dec.out_t_us[i]), int(dec.out_seq[i]),
-                                                 dec.out_rate_rad_s[i].copy(), float(dec.out_temp_c[i]))
-        return self.last_out
+                return fast.last_diagnostics()
+        last = self.last_out
+        if last is None or not len(last):
+            return None
+        axes = {a: (float(ax.bias_rad_s[-1]), float(ax.alpha[-1]), float(ax.vib_hz_array[-1]))
+                for a, ax in enumerate(last.axes) if ax is not None}
+        return int(last.flags[-1]), axes
 
     def _status_line(self) -> None:
         c = self.pipeline.counters

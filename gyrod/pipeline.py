@@ -719,19 +719,6 @@ class Pipeline:
         assert self._fast is not None
         self._fast.rows_refused()
 
-    def last_output(self, t_us: int, seq: int, raw_rad_s: npt.NDArray[np.float64], temp_c: float) -> OutputBlock:
-        """The last row of the last :meth:`process_rows` as a one-sample :class:`OutputBlock`
-        (for the diagnostics, at 10 Hz); ``t_us`` ... ``temp_c``: that row's input."""
-        assert self._fast is not None and self._fast.rows > 0
-        fast = self._fast
-        i = fast.rows - 1
-        got: list[AxisOutput | None] = [None, None, None]
-        for a, ax in zip(self._axes, fast.last_axis_outputs(), strict=True):
-            got[a] = ax
-        return OutputBlock(np.array([t_us], np.int64), np.array([seq], np.int64), raw_rad_s.reshape(1, 3).copy(),
-                           fast.out_rate_rad_s[i : i + 1].copy(), np.array([temp_c]), fast.out_flags[i : i + 1].copy(),
-                           (got[0], got[1], got[2]))
-
     def _fast_poll(self) -> bool:
         """Land a finished refit where :meth:`_active` does, before the samples; False when
         that left the model provisional (a verified refit failed: the guard watches again,

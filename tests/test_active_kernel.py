@@ -165,3 +165,29 @@ def test_the_line_search_ring_holds_the_last_window_in_order() -> None:
     restored = LineSearch(100.0, RateFilterSettings(), 1e-6)
     restored.set_state(ls.get_state())
     assert restored.window().tobytes() == ref.tobytes() and restored.pos == 0
+
+
+@pytest.mark.parametrize("axes", [(0, 1, 2), (1, 2)])
+def test_the_rows_last_diagnostics_are_the_last_outputs_of_the_python_path(axes: tuple[int, ...]) -> None:
+    """What the daemon's diagnostics read straight from the compiled rows (``last_diagnostics``:
+    flags, bias, alpha, vibration line per axis) equals the Python path's last output, in the
+    line's stretch (a tracked line, vib_hz > 0) and after it."""
+    block = _scenario(720.0, axes, seed=7)
+    settings = PipelineSettings(warmup_s=60.0, refit_s=1e6, refit_in_thread=False, axes=axes)
+    for end_s in (400.0, 440.0):
+        n = int(np.searchsorted(block.t_us, block.t_us[0] + int(end_s * 1e6)))
+        head, rows = block.slice(0, n - 8), block.slice(n - 8, n)
+        clean = np.where(np.isfinite(rows.rate_rad_s), rows.rate_rad_s, 0.0)  # the rows path needs no defect
+        rows = SampleBlock(rows.t_us, clean, rows.temp_c, rows.seq, rows.flags & np.uint32(SampleFlag.TEMP_VALID))
+        ref = _run([*_blocks(head, 1), rows], replace(settings, compiled_steady_state=False))[1][-1]
+        p, _ = _run(_blocks(head, 1), settings)
+        assert p.process_rows(rows.t_us.copy(), rows.rate_rad_s.copy(), rows.flags.copy())
+        flags, got = p.fast_path.last_diagnostics()
+        assert flags == int(ref.flags[-1])
+        assert sorted(got) == list(axes)
+        for a in axes:
+            ax = ref.axes[a]
+            assert ax is not None
+            assert got[a] == (float(ax.bias_rad_s[-1]), float(ax.alpha[-1]), float(ax.vib_hz_array[-1]))
+        if end_s == 400.0:
+            assert all(got[a][2] > 0 for a in axes)  # the 8 Hz line is tracked there

@@ -31,6 +31,9 @@ from gyrod.hotpath.active_kernel import (
 from gyrod.ring import RingBuffer
 from gyrod.samples import SampleBlock
 
+#: the rows of ``ax_out`` the diagnostics read: bias, alpha, vibration line (Hz)
+_DIAG_ROWS = [1, 2, 6]
+
 
 class MsRateFastPath:
     """One block of the steady state in one compiled call, for ``ms-rate`` on the present
@@ -99,13 +102,12 @@ class MsRateFastPath:
             self.rows = n
         return ok
 
-    def last_axis_outputs(self) -> list[AxisOutput]:
-        """The present axes' outputs at the last row of the last :meth:`run_rows` (copies)."""
+    def last_diagnostics(self) -> tuple[int, dict[int, tuple[float, float, float]]]:
+        """The last row of the last call as the daemon's diagnostics report it: its output
+        flags and, per present axis (input axis index), (bias rad/s, alpha, vibration line Hz)."""
         i = self.rows - 1
-        a, m = self.ax_out, self.ax_mov
-        return [AxisOutput(a[k, 0, i : i + 1].copy(), a[k, 1, i : i + 1].copy(), a[k, 2, i : i + 1].copy(),
-                           a[k, 3, i : i + 1].copy(), a[k, 4, i : i + 1].copy(), m[k, i : i + 1].copy(),
-                           a[k, 6, i : i + 1].copy()) for k in range(a.shape[0])]
+        vals = self.ax_out[:, _DIAG_ROWS, i].tolist()
+        return int(self.out_flags[i]), {int(a): (v[0], v[1], v[2]) for a, v in zip(self.axes, vals, strict=True)}
 
     def sync_out(self) -> None:
         """Hand the state this object keeps between calls back to the Python objects (each
