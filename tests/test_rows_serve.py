@@ -21,11 +21,12 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import asdict
 
 import numpy as np
 import pytest
-from test_rows_step import RATE_HZ, Setup, run_fused, stream
+from test_rows_step import RATE_HZ, Setup, random_cuts, run_fused, stream
 
 from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
 from gyrod.drivers.serial_port import DeviceLost, SerialDriver
@@ -63,6 +64,18 @@ class PipeSource:
         return os.read(self.fd, n) if ready else b""
 
 
+def serve_until(s: Setup, step: SerialRowsStep, finished: Callable[[], bool], wait_ns: int) -> None:
+    """``run_fused``'s loop with :meth:`SerialRowsStep.serve` (deadlines ``wait_ns`` ahead)."""
+    while not finished():
+        if s.rows_ready():
+            n = step.serve(time.monotonic_ns() + wait_ns)
+            if n < 0:
+                s.block_path(s.drv.rows_block(-n))
+        else:
+            s.block_path(s.drv.read_block(0.0))
+        s.drain()
+
+
 def run_served(s: Setup, data: bytes, cuts: np.ndarray) -> SerialRowsStep:
     """``s`` reads ``data`` from a pipe, cut at ``cuts``, with :meth:`SerialRowsStep.serve`
     where the rows path applies (the block path elsewhere, as in ``run_fused``)."""
@@ -86,14 +99,7 @@ def run_served(s: Setup, data: bytes, cuts: np.ndarray) -> SerialRowsStep:
     writer = threading.Thread(target=write)
     writer.start()
     try:
-        while not (done.is_set() and not _waiting(r)):
-            if s.rows_ready():
-                n = step.serve(time.monotonic_ns() + 30_000_000)
-                if n < 0:
-                    s.block_path(s.drv.rows_block(-n))
-            else:
-                s.block_path(s.drv.read_block(0.0))
-            s.drain()
+        serve_until(s, step, lambda: done.is_set() and not _waiting(r), 30_000_000)
     finally:
         writer.join()
         os.close(r)
@@ -105,9 +111,7 @@ def run_served(s: Setup, data: bytes, cuts: np.ndarray) -> SerialRowsStep:
 @pytest.mark.parametrize("seed", [3, 11])
 def test_the_compiled_loop_sends_what_one_call_per_wake_up_sends(seed: int) -> None:
     data = stream(200.0, seed)
-    rng = np.random.default_rng(seed)
-    cuts = np.cumsum(rng.integers(1, 400, len(data) // 150))
-    cuts = cuts[cuts < len(data)]
+    cuts = random_cuts(data, seed)
     ref, served = Setup(data, cuts), Setup(data, cuts)
     try:
         one = run_fused(ref)
@@ -311,22 +315,13 @@ def test_an_unplugged_device_raises_device_lost(pty_path: Pty) -> None:
 def test_a_source_without_a_descriptor_falls_back_to_one_call_per_wake_up() -> None:
     """``serve`` on an in-process source (no ``fileno``) makes the calls ``run_once`` makes."""
     data = stream(120.0, 5)
-    rng = np.random.default_rng(5)
-    cuts = np.cumsum(rng.integers(1, 400, len(data) // 150))
-    cuts = cuts[cuts < len(data)]
+    cuts = random_cuts(data, 5)
     ref, fallback = Setup(data, cuts), Setup(data, cuts)
     try:
         run_fused(ref)
         assert fallback.drv.raw_fd() == -1
         step = SerialRowsStep(fallback.drv, fallback.pipeline, fallback.sink)
-        while not fallback.src.done:
-            if fallback.rows_ready():
-                n = step.serve(time.monotonic_ns() + 1_000_000_000)
-                if n < 0:
-                    fallback.block_path(fallback.drv.rows_block(-n))
-            else:
-                fallback.block_path(fallback.drv.read_block(0.0))
-            fallback.drain()
+        serve_until(fallback, step, lambda: fallback.src.done, 1_000_000_000)
     finally:
         ref.close()
         fallback.close()

@@ -83,6 +83,13 @@ def stream(seconds: float, seed: int) -> bytes:
     return b"".join(frames)
 
 
+def random_cuts(data: bytes, seed: int) -> np.ndarray:
+    """Where to cut ``data`` into chunks of 1-399 bytes (seeded)."""
+    rng = np.random.default_rng(seed)
+    cuts = np.cumsum(rng.integers(1, 400, len(data) // 150))
+    return cuts[cuts < len(data)]
+
+
 class Setup:
     def __init__(self, data: bytes, cuts: np.ndarray) -> None:
         self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -155,9 +162,7 @@ def run_fused(s: Setup) -> SerialRowsStep:
 @pytest.mark.parametrize("seed", [3, 11])
 def test_fused_call_sends_the_same_datagrams_and_counts_as_the_three_calls(seed: int) -> None:
     data = stream(200.0, seed)
-    rng = np.random.default_rng(seed)
-    cuts = np.cumsum(rng.integers(1, 400, len(data) // 150))
-    cuts = cuts[cuts < len(data)]
+    cuts = random_cuts(data, seed)
     ref, fused = Setup(data, cuts), Setup(data, cuts)
     try:
         run_reference(ref)

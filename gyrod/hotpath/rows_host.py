@@ -43,19 +43,6 @@ _NONE = int(RowsCode.NONE)
 _REFUSED = int(RowsCode.REFUSED)
 _DUE = int(RowsCode.DUE)
 _UNENCODABLE = int(RowsCode.UNENCODABLE)
-_DEADLINE = int(ServeCode.DEADLINE)
-_SEND_FAILED = int(ServeCode.SEND_FAILED)
-_READ_FAILED = int(ServeCode.READ_FAILED)
-_ERRNO = int(ServeInt.ERRNO)
-_WAKEUPS = int(ServeInt.WAKEUPS)
-_IO_ROWS = int(ServeInt.ROWS)
-_IO_BYTES = int(ServeInt.BYTES)
-_DATAGRAMS = int(ServeInt.DATAGRAMS)
-_DROPPED = int(ServeInt.DROPPED)
-_LAST_ROWS = int(ServeInt.LAST_ROWS)
-_LAST_SEQ = int(ServeInt.LAST_SEQ)
-_LAST_T_US = int(ServeInt.LAST_T_US)
-_READS = int(ServeInt.READS)
 #: ``struct pollfd`` (int fd; short events; short revents), native byte order
 POLLFD_DTYPE = np.dtype([("fd", np.int32), ("events", np.int16), ("revents", np.int16)])
 #: where :meth:`SerialRowsStep.serve` can run its loop in compiled code (the C calls it makes,
@@ -155,27 +142,25 @@ class SerialRowsStep:
         pollfd["fd"], pollfd["events"], pollfd["revents"] = fd, select.POLLIN, 0
         code = self._serve(fd, sink.socket_fd(), deadline_ns, pipeline.next_refit_us, sink.frames_per_datagram,
                            MAX_READ_BYTES, self.io, self._pollfd_bytes, self._timespec, *self._args)
-        io = self.io
-        reads = int(io[_READS])
-        self.calls += reads
-        self.served += reads - (code < _DEADLINE)
-        k = int(io[_WAKEUPS])
+        io = self.io.tolist()  # ServeInt: what the loop's wake-ups did (about 10 times a second)
+        self.calls += io[ServeInt.READS]
+        self.served += io[ServeInt.READS] - (code < ServeCode.DEADLINE)
         rows = 0
-        if k:
-            rows = int(io[_IO_ROWS])
-            self.last_rows = int(io[_LAST_ROWS])
-            pipeline.rows_served(rows, k, self.last_rows, int(io[_LAST_T_US]))
-            drv.rows_taken_to(int(io[_LAST_SEQ]), int(io[_LAST_T_US]))
-            sink.count_served(rows - int(io[_DROPPED]), int(io[_DATAGRAMS]), int(io[_IO_BYTES]))
-        if code < _DEADLINE:  # a wake-up that needs Python, as run_once's after its call
+        if io[ServeInt.WAKEUPS]:
+            rows = io[ServeInt.ROWS]
+            self.last_rows = io[ServeInt.LAST_ROWS]
+            pipeline.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
+            drv.rows_taken_to(io[ServeInt.LAST_SEQ], io[ServeInt.LAST_T_US])
+            sink.count_served(rows - io[ServeInt.DROPPED], io[ServeInt.DATAGRAMS], io[ServeInt.BYTES])
+        if code < ServeCode.DEADLINE:  # a wake-up that needs Python, as run_once's after its call
             last = self._after_call(code)
             if last > 0:
                 self.last_rows = last
             return last if last < 0 else rows + last
-        if code == _SEND_FAILED:
-            sink.count_send_failure(int(io[_DROPPED]), int(io[_ERRNO]))
-        elif code == _READ_FAILED:
-            drv.read_failed(int(io[_ERRNO]))  # raises DeviceLost
+        if code == ServeCode.SEND_FAILED:
+            sink.count_send_failure(io[ServeInt.DROPPED], io[ServeInt.ERRNO])
+        elif code == ServeCode.READ_FAILED:
+            drv.read_failed(io[ServeInt.ERRNO])  # raises DeviceLost
         return rows
 
     def _hand_back(self, nb: int) -> int:

@@ -198,45 +198,28 @@ def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: in
     int64[:class:`ServeInt`] sums the wake-ups it finished.  ``timespec``: int64[2] scratch."""
     for k in range(io.shape[0]):
         io[k] = 0
-    gil = save_thread()
-    code = _serve(fd, sock_fd, deadline_ns, next_refit_us, max_frames, max_read, io, pollfd, timespec, step,
-                  work, fmt, dstate, lo_hi, model, d_t_us, d_seq, d_counts, d_rate_rad_s, d_temp_c, d_flags,
-                  d_counters, bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0,
-                  ring_t_us, ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags, temp_mask, ids, key,
-                  sign, link_id, estate, e_out, e_ends, scratch, w)
-    restore_thread(gil)
-    return code
-
-
-@njit(cache=True)
-def _serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int, max_read: int,
-           io: I64Array, pollfd: U8Array, timespec: I64Array, step: I64Array, work: U8Array, fmt: int,
-           dstate: I64Array, lo_hi: I64Array, model: F64Array, d_t_us: I64Array, d_seq: I64Array,
-           d_counts: U16Array, d_rate_rad_s: F64Array, d_temp_c: F64Array, d_flags: U32Array,
-           d_counters: I64Array, bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array,
-           st2: F64Array, par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-           buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array, ring_rate_rad_s: F64Array,
-           z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray, f_rate_rad_s: F64Array,
-           f_flags: U32Array, temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int,
-           estate: I64Array, e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """:func:`serial_rows_serve`'s loop, with the GIL released (no Python object touched)."""
     ts_addr = timespec.ctypes.data
     pfd_addr = pollfd.ctypes.data
     work_addr = work.ctypes.data
     out_addr = e_out.ctypes.data
+    gil = save_thread()  # no Python object is touched from here to restore_thread
+    code = _DEADLINE
     while True:
         c_clock_gettime(_CLOCK_MONOTONIC, ts_addr)
         now_ns = timespec[0] * 1_000_000_000 + timespec[1]
         if now_ns >= deadline_ns:
-            return _DEADLINE
+            code = _DEADLINE
+            break
         wait_ms = (deadline_ns - now_ns + 999_999) // 1_000_000
         ready = c_poll(pfd_addr, 1, wait_ms)
         if ready < 0:
             err = c_errno_location()[0]
             if err == _EINTR:
-                return _INTERRUPTED
+                code = _INTERRUPTED
+                break
             io[_ERRNO] = err
-            return _READ_FAILED
+            code = _READ_FAILED
+            break
         if ready == 0:
             continue
         pending = dstate[_PENDING]
@@ -246,9 +229,11 @@ def _serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_fram
             if err == _EINTR or err == _EAGAIN:
                 continue
             io[_ERRNO] = err
-            return _READ_FAILED
+            code = _READ_FAILED
+            break
         if nb == 0:  # readable with no data: the device is gone (pyserial's reading of it)
-            return _READ_FAILED
+            code = _READ_FAILED
+            break
         io[_READS] += 1
         code = serial_rows_step(nb, step, work, fmt, dstate, lo_hi, model, d_t_us, d_seq, d_counts,
                                 d_rate_rad_s, d_temp_c, d_flags, d_counters, bad_mask, ints, axes, st0, st1, st2,
@@ -260,7 +245,7 @@ def _serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_fram
         n = step[_ROWS]
         if code != _SENT:
             io[_READ_BYTES] = nb
-            return code
+            break
         dropped = 0
         start = 0
         for a in range(0, n, max_frames):  # max_frames frames to a datagram, as MavlinkSink._send_frames
@@ -283,9 +268,13 @@ def _serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_fram
         io[_LAST_T_US] = d_t_us[n - 1]
         if dropped:
             io[_DROPPED] = dropped
-            return _SEND_FAILED
+            code = _SEND_FAILED
+            break
         if d_t_us[n - 1] >= next_refit_us:
-            return _REFIT_DUE
+            code = _REFIT_DUE
+            break
+    restore_thread(gil)
+    return code
 
 
 if not jit.is_compiled_library_kernel(serial_rows_serve):  # numba compiles it here: the calls it makes
