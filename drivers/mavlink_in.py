@@ -215,6 +215,13 @@ class MavlinkCounters:
     bad_signature: int = 0  #: frames rejected for a wrong signature
     replayed: int = 0  #: frames rejected for an old (replayed) signing timestamp
     link_lost: int = 0  #: TCP / serial link losses seen (DeviceLost raised)
+    time_overflow: int = 0  #: RAW_IMU dropped for a time_usec >= 2**63 (the compiled parser; pymavlink's path raises)
+    streams_full: int = 0  #: signed frames rejected: the compiled parser's stream table (256) was full
+
+
+#: the counters the compiled parser keeps for :class:`MavlinkCounters` (the others are the driver's)
+_PARSER_COUNTED = ("messages", "imu_samples", "bad_data", "other_messages", "wrong_source", "out_of_order",
+                   "bytes_received", "unsigned", "bad_signature", "replayed", "time_overflow", "streams_full")
 
 
 class MessageSorter:
@@ -284,6 +291,7 @@ class MavlinkDriver:
         signing_key: bytes | None = None,
         link_id: int = 0,
         allow_unsigned: bool = False,
+        compiled: bool = True,
     ) -> None:
         self.url = normalize_listen_url(url)
         self.source = source or ImuSource()
@@ -298,9 +306,19 @@ class MavlinkDriver:
         #: every open, and to every new UDP peer, with the next heartbeat
         self.request_rate_hz = 0.0
         self._request_due = False
-        #: called with the bytes of every good message received (the daemon's tlog recorder)
-        self.tap: Callable[[bytes], None] | None = None
+        self._tap: Callable[[bytes], None] | None = None
         self._sorter = MessageSorter(self.source, self.counters)
+        #: the compiled RAW_IMU parser (gyrod.hotpath.mavlink_host.RawImuParser: the same
+        #: samples and counts as the guard + pymavlink + MessageSorter chain, without a Python
+        #: object per message) where it applies: RAW_IMU on all three axes, no tap
+        self._hot: Any = None
+        if compiled and self.source.message is ImuMessage.RAW_IMU and self.source.axes == ALL_AXES:
+            from gyrod.hotpath.mavlink_host import RawImuParser  # noqa: PLC0415
+            from gyrod.mavlink.signing import now_timestamp  # noqa: PLC0415
+
+            self._hot = RawImuParser(self.source, signing_key=signing_key, allow_unsigned=allow_unsigned,
+                                     guard_timestamp=now_timestamp() if signing_key else 0)
+        self._hot_fed = False
         self._next_heartbeat = 0.0
         self.signing_key = signing_key
         self._guard = SignatureGuard(signing_key, allow_unsigned=allow_unsigned) if signing_key else None
@@ -315,6 +333,26 @@ class MavlinkDriver:
     def axes(self) -> tuple[int, ...]:
         """The gyro axes delivered (``source.axes``)."""
         return self.source.axes
+
+    @property
+    def tap(self) -> Callable[[bytes], None] | None:
+        """Called with the bytes of every good message received (the daemon's tlog recorder).
+        Set it before the first read: the messages then go through pymavlink, which hands
+        each one's bytes over (the compiled parser does not)."""
+        return self._tap
+
+    @tap.setter
+    def tap(self, fn: Callable[[bytes], None] | None) -> None:
+        if fn is not None and self._hot is not None:
+            if self._hot_fed:
+                raise ConfigError("MavlinkDriver.tap must be set before the first read")
+            self._hot = None
+        self._tap = fn
+
+    @property
+    def compiled(self) -> bool:
+        """True when the compiled RAW_IMU parser reads the link (RAW_IMU, all three axes, no tap)."""
+        return self._hot is not None
 
     # -- lifecycle ---------------------------------------------------------------------
     def open(self) -> None:
@@ -334,6 +372,8 @@ class MavlinkDriver:
         )
         self._conn.robust_parsing = True
         self._conn.mav.robust_parsing = True
+        if self._hot is not None:
+            self._hot.reset_framing()  # a new link: nothing of a frame carries over (as a new pymavlink parser)
         self._next_heartbeat = self._clock()
         self._request_due = True
 
@@ -465,6 +505,9 @@ class MavlinkDriver:
         """Parse raw MAVLink bytes (also used by tests to inject corrupt frames); with a
         signing key only the frames the guard accepts reach pymavlink.  ``datagram``: the
         bytes are one whole UDP datagram (no frame continues in the next)."""
+        if self._hot is not None:
+            self._feed_compiled([data], datagram)
+            return
         self.counters.bytes_received += len(data)
         guard = self._guard
         if guard is not None:
@@ -506,9 +549,29 @@ class MavlinkDriver:
             if now >= deadline:
                 return SampleBlock.empty()
         datagram = isinstance(conn, mav.mavutil.mavudp)
-        for data in self._drain():
+        chunks = self._drain()
+        if self._hot is not None:
+            self._feed_compiled(chunks, datagram)
+            return self._hot.take_block()
+        for data in chunks:
             self.feed(data, datagram=datagram)
         return self._sorter.take_block()
+
+    def _feed_compiled(self, chunks: list[bytes], datagram: bool) -> None:
+        """:meth:`feed` for every chunk, in one call of the compiled parser; its counters
+        copied into :attr:`counters` (the same names)."""
+        hot = self._hot
+        self._hot_fed = True
+        if chunks:
+            hot.feed_chunks(chunks, datagram=datagram)
+        got = hot.counters()
+        c = self.counters
+        for name in _PARSER_COUNTED:
+            setattr(c, name, got[name])
+
+    def take_block(self) -> SampleBlock:
+        """The samples :meth:`feed` parsed since the last :meth:`read_block` or call."""
+        return self._hot.take_block() if self._hot is not None else self._sorter.take_block()
 
 
 def _split_host(url: str) -> tuple[str, str, str] | None:

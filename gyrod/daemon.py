@@ -276,10 +276,12 @@ class Daemon:
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
         mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
-        if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate":
+        mavlink_in = isinstance(self.source, DriverSource) and bool(getattr(self.source.driver, "compiled", False))
+        if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
 
-            prepare_run(serial=bool(self.cfg.port), mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate")
+            prepare_run(serial=bool(self.cfg.port), mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate",
+                        mavlink_in=mavlink_in)
         for url in self.cfg.out:
             if url.startswith("csv:"):
                 from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)

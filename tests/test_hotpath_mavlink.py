@@ -17,12 +17,14 @@ import socket
 import struct
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gyrod.drivers.mavlink_in import ImuSource, MavlinkCounters, MavlinkDriver, MessageSorter, RawImuUnits
+from gyrod.drivers.mavlink_in import ImuMessage, ImuSource, MavlinkCounters, MavlinkDriver, MessageSorter, RawImuUnits
+from gyrod.errors import ConfigError
 from gyrod.hotpath.crypto import padded_len, sha256_into, x25_crc
 from gyrod.hotpath.mavlink_host import HighresImuEncoder, RawImuParser, dialect_tables, read_tlog_raw_imu
 from gyrod.hotpath.mavlink_kernel import (
@@ -369,7 +371,7 @@ def test_a_real_mavlink_driver_over_udp(key: bytes | None) -> None:
     ts = now_timestamp()
     items = mavlink_stream(rng, 2000, key=key, wrong_key=WRONG_KEY, sign_ts0=ts + 100_000)
     hot = RawImuParser(ImuSource(), signing_key=key, guard_timestamp=now_timestamp())
-    drv = MavlinkDriver("udpin:127.0.0.1:0", ImuSource(), heartbeat_hz=0, signing_key=key)
+    drv = MavlinkDriver("udpin:127.0.0.1:0", ImuSource(), heartbeat_hz=0, signing_key=key, compiled=False)
     drv.open()
     try:
         block = _drive(drv, items)
@@ -381,6 +383,48 @@ def test_a_real_mavlink_driver_over_udp(key: bytes | None) -> None:
     got = hot.counters()
     assert {f: getattr(drv.counters, f) for f in COUNTED} == {f: got[f] for f in COUNTED}
     assert got["imu_samples"] > 500
+
+
+@pytest.mark.parametrize("key", [None, KEY])
+def test_the_daemons_driver_reads_with_the_compiled_parser_what_pymavlink_reads(key: bytes | None) -> None:
+    """The same fuzz over UDP to two MavlinkDrivers, the default one (the compiled parser
+    wired in) and one on pymavlink's chain: the same samples, bit for bit, and counts."""
+    rng = np.random.default_rng(71)
+    ts = now_timestamp()
+    items = mavlink_stream(rng, 2000, key=key, wrong_key=WRONG_KEY, sign_ts0=ts + 100_000)
+    got: list[tuple[SampleBlock, MavlinkCounters]] = []
+    for compiled in (False, True):
+        drv = MavlinkDriver("udpin:127.0.0.1:0", ImuSource(), heartbeat_hz=0, signing_key=key, compiled=compiled)
+        assert drv.compiled is compiled
+        drv.open()
+        try:
+            got.append((_drive(drv, items), drv.counters))
+        finally:
+            drv.close()
+    (ref, c_ref), (hot, c_hot) = got
+    _same_block(ref, hot)
+    assert asdict(c_ref) == asdict(c_hot)
+    assert c_hot.imu_samples > 500 and c_hot.out_of_order > 0 and c_hot.wrong_source > 0
+    if key is None:
+        assert c_hot.bad_data > 0  # the fuzz's damaged frames
+    else:
+        assert c_hot.bad_signature > 0 and c_hot.unsigned > 0 and c_hot.replayed > 0  # the guard took them
+
+
+def test_a_tap_keeps_pymavlinks_chain_and_other_messages_keep_it_too() -> None:
+    """The recorder's tap needs every good message's bytes, which only pymavlink hands over;
+    SCALED_IMU and a subset of axes are not in the compiled parser."""
+    drv = MavlinkDriver("udpin:127.0.0.1:0", ImuSource(), heartbeat_hz=0)
+    assert drv.compiled
+    drv.tap = lambda data: None
+    assert not drv.compiled
+    assert not MavlinkDriver("udpin:127.0.0.1:0", ImuSource(axes=(2,)), heartbeat_hz=0).compiled
+    assert not MavlinkDriver("udpin:127.0.0.1:0", ImuSource(message=ImuMessage.SCALED_IMU), heartbeat_hz=0).compiled
+    fed = MavlinkDriver("udpin:127.0.0.1:0", ImuSource(), heartbeat_hz=0)
+    fed.feed(_raw_imu_at(100), datagram=True)
+    assert len(fed.take_block()) == 1
+    with pytest.raises(ConfigError):
+        fed.tap = lambda data: None  # too late: bytes went through the compiled parser
 
 
 # ------------------------------------------------------------------ RAW_IMU parser: edges

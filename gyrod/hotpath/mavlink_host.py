@@ -275,6 +275,13 @@ class RawImuParser:
     def feed(self, data: bytes, *, datagram: bool = False) -> int:
         return self.feed_chunks([data], datagram=datagram)
 
+    def reset_framing(self) -> None:
+        """A new link (a reopen): the bytes held of an unfinished frame are dropped and the
+        frame search starts afresh, as a new pymavlink parser does; the signing streams, the
+        newest sample time (out-of-order marking) and the counters stay."""
+        self.state[ParseState.HELD] = 0
+        self.state[ParseState.EXPECTED] = 8
+
     def take_block(self) -> SampleBlock:
         """The samples parsed since the last call."""
         block = SampleBlock.concat(self._blocks)
@@ -335,6 +342,18 @@ def prepare_encoder() -> None:
         enc.encode_named_floats(names, np.array([0.5, math.nan]), 1234)
 
 
+def prepare_parser() -> bytes:
+    """Compile (or load) the RAW_IMU parser (``MavlinkDriver``'s, by default); returns the
+    frames it parsed (four HIGHRES_IMU, skipped)."""
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+
+    frames, _ = HighresImuEncoder().encode(np.arange(4, dtype=np.int64), np.zeros((4, 3)))
+    parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
+    parser.feed(frames, datagram=True)  # HIGHRES_IMU frames: parsed and skipped
+    parser.take_block()
+    return frames
+
+
 def prepare() -> None:
     """Compile (or load) every MAVLink kernel the daemon and the host classes call from
     Python, for the argument types they pass: the ahead-of-time build
@@ -342,10 +361,7 @@ def prepare() -> None:
     from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
 
     prepare_encoder()
-    frames, _ = HighresImuEncoder().encode(np.arange(4, dtype=np.int64), np.zeros((4, 3)))
-    parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
-    parser.feed(frames, datagram=True)  # HIGHRES_IMU frames: parsed and skipped
-    parser.take_block()
+    frames = prepare_parser()
     with tempfile.TemporaryDirectory(prefix="gyrod-prepare-") as tmp:
         log = Path(tmp) / "prepare.tlog"
         log.write_bytes(b"".join(int(k).to_bytes(8, "big") + frames[:40] for k in range(2)))

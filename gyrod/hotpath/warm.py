@@ -5,10 +5,14 @@ would stall the input for seconds (a serial port's buffer overflows meanwhile)."
 from __future__ import annotations
 
 
-def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool) -> None:
+def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: bool = False) -> None:
     """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
     ``ms_rate``: the pipeline's compiled steady state; all three: the fused call of
-    :mod:`gyrod.hotpath.rows_kernel` too."""
+    :mod:`gyrod.hotpath.rows_kernel` too; ``mavlink_in``: the RAW_IMU parser."""
+    if mavlink_in:
+        from gyrod.hotpath.mavlink_host import prepare_parser  # noqa: PLC0415
+
+        prepare_parser()
     if serial:
         from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
 

@@ -1,0 +1,112 @@
+"""The daemon's CPU on MAVLink input: RAW_IMU in over UDP, HIGHRES_IMU out, with the compiled
+RAW_IMU parser (the default) against pymavlink's parsing chain in the same run.
+
+``python -m gyrod.lab.mavlink_in_bench [--rates 250 1000] [--seconds 5]`` prints, per rate, the
+daemon's CPU (utime + stime of the whole process, ``/proc``) per sample received over the
+window, for both parsers, and their ratio.  The input is a paced stream of RAW_IMU frames
+(ArduPilot's mrad/s) sent from this process to ``gyrod --mavlink udpin:127.0.0.1:P``; each
+daemon gets the same stream.  ``--python-parser`` (internal) runs the daemon with
+``MavlinkDriver(compiled=False)``, the pymavlink chain it had before.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from gyrod.lab.e2e_bench import WARMUP_S, _Arrivals, _cpu_s, _free_port, _pace, machine
+from gyrod.mavlink import dialect as mav
+
+
+def _frames(n: int, rate_hz: int) -> list[bytes]:
+    """n RAW_IMU frames (MAVLink 2) of a still gyro with noise, ``rate_hz`` apart in time_usec."""
+    rng = np.random.default_rng(3)
+    enc = mav.mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc.WIRE_PROTOCOL_VERSION = "2.0"
+    gyro = np.round(rng.normal(0.0, 5.0, (n, 3))).astype(int)  # mrad/s
+    return [bytes(enc.raw_imu_encode(1_000_000 + (k * 1_000_000) // rate_hz, 0, 0, 1000, *map(int, gyro[k]),
+                                     0, 0, 0, 0, 3000).pack(enc)) for k in range(n)]
+
+
+def bench(rate_hz: int, python_parser: bool, measure_s: float = 5.0) -> dict[str, float]:
+    """One daemon run at ``rate_hz``: CPU us per HIGHRES_IMU received over ``measure_s``."""
+    p_in, p_out = _free_port(), _free_port()
+    rx = _Arrivals(p_out)
+    rx.start()
+    cmd = [sys.executable, "-m", "gyrod.lab.mavlink_in_bench", "--daemon", *(["--python-parser"] if python_parser
+                                                                          else []),
+           "--mavlink", f"udpin:127.0.0.1:{p_in}", "--out", f"udpout:127.0.0.1:{p_out}", "--warmup-s",
+           str(WARMUP_S), "--status", "off", "--refit-s", "1e6"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    n_warm = int((WARMUP_S + 1.0) * rate_hz)
+    frames = _frames(n_warm + int(measure_s * rate_hz), rate_hz)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        time.sleep(3.0)  # the daemon starts, loads its kernels and binds the port
+
+        def emit(k: int, n: int) -> None:
+            for f in frames[k : k + n]:
+                tx.sendto(f, ("127.0.0.1", p_in))
+
+        _pace(rate_hz, WARMUP_S + 1.0, emit)
+        cpu0, got0 = _cpu_s(proc.pid), len(rx.times)
+        _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
+        time.sleep(0.5)
+        cpu1, got1 = _cpu_s(proc.pid), len(rx.times)
+    finally:
+        proc.terminate()
+        _, stderr = proc.communicate(timeout=30)
+        tx.close()
+        rx.close()
+    n = got1 - got0
+    if n <= 0:
+        raise RuntimeError(f"no HIGHRES_IMU from the MAVLink daemon at {rate_hz} Hz: {stderr[-500:]}")
+    return {"rate_hz": float(rate_hz), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / n, "received": float(n)}
+
+
+def _daemon(argv: list[str]) -> int:
+    """The daemon with these arguments; with ``--python-parser`` first, on pymavlink's chain."""
+    if argv and argv[0] == "--python-parser":
+        argv = argv[1:]
+        from gyrod.drivers import mavlink_in  # noqa: PLC0415
+
+        init = mavlink_in.MavlinkDriver.__init__
+
+        def python_chain(self: Any, *args: Any, **kwargs: Any) -> None:
+            kwargs["compiled"] = False
+            init(self, *args, **kwargs)
+
+        mavlink_in.MavlinkDriver.__init__ = python_chain
+    from gyrod.cli import main  # noqa: PLC0415
+
+    return int(main(argv) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] == "--daemon":
+        return _daemon(args[1:])
+    ap = argparse.ArgumentParser(prog="python -m gyrod.lab.mavlink_in_bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rates", type=int, nargs="+", default=[250, 1000], help="RAW_IMU rates, Hz")
+    ap.add_argument("--seconds", type=float, default=5.0, help="measured window per run, s")
+    ns = ap.parse_args(args)
+    m = machine()
+    sys.stdout.write(f"machine  {m['cpu_model']}, {m['logical_cores']} logical cores, Python {m['python']}\n")
+    sys.stdout.write("   rate  compiled parser  pymavlink chain  ratio   (us of daemon CPU per sample)\n")
+    for rate in ns.rates:
+        hot = bench(rate, False, ns.seconds)
+        ref = bench(rate, True, ns.seconds)
+        sys.stdout.write(f"{rate:5d} Hz  {hot['cpu_us_per_sample']:12.0f}  {ref['cpu_us_per_sample']:15.0f}  "
+                         f"{hot['cpu_us_per_sample'] / ref['cpu_us_per_sample']:5.2f}\n")
+        sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
