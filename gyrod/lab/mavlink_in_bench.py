@@ -1,7 +1,8 @@
 """The daemon's CPU on MAVLink input: RAW_IMU in over UDP, HIGHRES_IMU out, with the compiled
 RAW_IMU parser (the default) against pymavlink's parsing chain in the same run.
 
-``python -m gyrod.lab.mavlink_in_bench [--rates 250 1000] [--seconds 5]`` prints, per rate, the
+``python -m gyrod.lab.mavlink_in_bench [--rates 250 1000] [--seconds 5] [--telemetry 0 3]`` prints, per
+rate and number of other messages per sample (a flight controller's telemetry beside its IMU), the
 daemon's CPU (utime + stime of the whole process, ``/proc``) per sample received over the
 window, for both parsers, and their ratio.  The input is a paced stream of RAW_IMU frames
 (ArduPilot's mrad/s) sent from this process to ``gyrod --mavlink udpin:127.0.0.1:P``; each
@@ -24,18 +25,30 @@ from gyrod.lab.e2e_bench import WARMUP_S, _Arrivals, _cpu_s, _free_port, _pace, 
 from gyrod.mavlink import dialect as mav
 
 
-def _frames(n: int, rate_hz: int) -> list[bytes]:
-    """n RAW_IMU frames (MAVLink 2) of a still gyro with noise, ``rate_hz`` apart in time_usec."""
+def _frames(n: int, rate_hz: int, telemetry: int) -> list[list[bytes]]:
+    """Per sample, a RAW_IMU frame (MAVLink 2) of a still gyro with noise, ``rate_hz`` apart in
+    time_usec, then ``telemetry`` other messages (ATTITUDE, VFR_HUD, SCALED_PRESSURE in turn, as
+    a flight controller streams them beside the IMU), each its own datagram."""
     rng = np.random.default_rng(3)
     enc = mav.mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     enc.WIRE_PROTOCOL_VERSION = "2.0"
     gyro = np.round(rng.normal(0.0, 5.0, (n, 3))).astype(int)  # mrad/s
-    return [bytes(enc.raw_imu_encode(1_000_000 + (k * 1_000_000) // rate_hz, 0, 0, 1000, *map(int, gyro[k]),
-                                     0, 0, 0, 0, 3000).pack(enc)) for k in range(n)]
+    out = []
+    for k in range(n):
+        ms = k * 1000 // rate_hz
+        msgs = [enc.raw_imu_encode(1_000_000 + (k * 1_000_000) // rate_hz, 0, 0, 1000, *map(int, gyro[k]),
+                                   0, 0, 0, 0, 3000)]
+        others = (enc.attitude_encode(ms, 0.01, -0.02, 1.5, 0.0, 0.0, 0.0),
+                  enc.vfr_hud_encode(0.0, 0.0, 90, 0, 12.5, 0.0),
+                  enc.scaled_pressure_encode(ms, 1013.2, 0.0, 2500))
+        msgs += [others[j % 3] for j in range(telemetry)]
+        out.append([bytes(m.pack(enc)) for m in msgs])
+    return out
 
 
-def bench(rate_hz: int, python_parser: bool, measure_s: float = 5.0) -> dict[str, float]:
-    """One daemon run at ``rate_hz``: CPU us per HIGHRES_IMU received over ``measure_s``."""
+def bench(rate_hz: int, python_parser: bool, measure_s: float = 5.0, telemetry: int = 0) -> dict[str, float]:
+    """One daemon run at ``rate_hz`` (``telemetry`` other messages per sample): CPU us per
+    HIGHRES_IMU received over ``measure_s``."""
     p_in, p_out = _free_port(), _free_port()
     rx = _Arrivals(p_out)
     rx.start()
@@ -45,14 +58,15 @@ def bench(rate_hz: int, python_parser: bool, measure_s: float = 5.0) -> dict[str
            str(WARMUP_S), "--status", "off", "--refit-s", "1e6"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     n_warm = int((WARMUP_S + 1.0) * rate_hz)
-    frames = _frames(n_warm + int(measure_s * rate_hz), rate_hz)
+    frames = _frames(n_warm + int(measure_s * rate_hz), rate_hz, telemetry)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         time.sleep(3.0)  # the daemon starts, loads its kernels and binds the port
 
         def emit(k: int, n: int) -> None:
-            for f in frames[k : k + n]:
-                tx.sendto(f, ("127.0.0.1", p_in))
+            for sample in frames[k : k + n]:
+                for f in sample:
+                    tx.sendto(f, ("127.0.0.1", p_in))
 
         _pace(rate_hz, WARMUP_S + 1.0, emit)
         cpu0, got0 = _cpu_s(proc.pid), len(rx.times)
@@ -95,16 +109,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m gyrod.lab.mavlink_in_bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", type=int, nargs="+", default=[250, 1000], help="RAW_IMU rates, Hz")
     ap.add_argument("--seconds", type=float, default=5.0, help="measured window per run, s")
+    ap.add_argument("--telemetry", type=int, nargs="+", default=[0, 3],
+                    help="other messages per RAW_IMU (a flight controller's stream beside the IMU)")
     ns = ap.parse_args(args)
     m = machine()
     sys.stdout.write(f"machine  {m['cpu_model']}, {m['logical_cores']} logical cores, Python {m['python']}\n")
-    sys.stdout.write("   rate  compiled parser  pymavlink chain  ratio   (us of daemon CPU per sample)\n")
-    for rate in ns.rates:
-        hot = bench(rate, False, ns.seconds)
-        ref = bench(rate, True, ns.seconds)
-        sys.stdout.write(f"{rate:5d} Hz  {hot['cpu_us_per_sample']:12.0f}  {ref['cpu_us_per_sample']:15.0f}  "
-                         f"{hot['cpu_us_per_sample'] / ref['cpu_us_per_sample']:5.2f}\n")
-        sys.stdout.flush()
+    sys.stdout.write("   rate  others  compiled parser  pymavlink chain  ratio   (us of daemon CPU per sample)\n")
+    for tel in ns.telemetry:
+        for rate in ns.rates:
+            hot = bench(rate, False, ns.seconds, tel)
+            ref = bench(rate, True, ns.seconds, tel)
+            h, r = hot["cpu_us_per_sample"], ref["cpu_us_per_sample"]
+            sys.stdout.write(f"{rate:5d} Hz  {tel:6d}  {h:15.0f}  {r:15.0f}  {h / r:5.2f}\n")
+            sys.stdout.flush()
     return 0
 
 
