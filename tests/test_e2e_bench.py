@@ -106,3 +106,17 @@ def test_table_names_the_machine_and_says_why_mavproxy_is_missing() -> None:
     assert rate_line.split()[1:5] == ["120", "100", "1.20", "MISSED"]
     assert "0.80" in rate_line.split() and "met" in rate_line.split()
     assert json.loads(json.dumps(res)) == res  # --json prints the same object
+
+
+def test_the_mavlink_input_bench_compares_the_two_parsers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its reference daemon really reads with pymavlink's chain, and both daemons deliver."""
+    from gyrod.drivers import mavlink_in
+    from gyrod.lab import mavlink_in_bench
+
+    monkeypatch.setattr(mavlink_in.MavlinkDriver, "__init__", mavlink_in.MavlinkDriver.__init__)  # restored after
+    assert mavlink_in.MavlinkDriver("udpin:127.0.0.1:0", heartbeat_hz=0).compiled
+    mavlink_in_bench.use_pymavlink_chain()
+    assert not mavlink_in.MavlinkDriver("udpin:127.0.0.1:0", heartbeat_hz=0).compiled
+    for python_parser in (False, True):
+        got = mavlink_in_bench.bench(200, python_parser, measure_s=1.0, telemetry=1)
+        assert got["received"] >= 150 and got["cpu_us_per_sample"] > 0

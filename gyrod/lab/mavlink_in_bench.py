@@ -84,19 +84,25 @@ def bench(rate_hz: int, python_parser: bool, measure_s: float = 5.0, telemetry: 
     return {"rate_hz": float(rate_hz), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / n, "received": float(n)}
 
 
+def use_pymavlink_chain() -> None:
+    """Make every MavlinkDriver built from now on in this process read with pymavlink's chain
+    (``compiled=False``): the reference daemon of this bench."""
+    from gyrod.drivers import mavlink_in  # noqa: PLC0415
+
+    init = mavlink_in.MavlinkDriver.__init__
+
+    def python_chain(self: Any, *args: Any, **kwargs: Any) -> None:
+        kwargs["compiled"] = False
+        init(self, *args, **kwargs)
+
+    mavlink_in.MavlinkDriver.__init__ = python_chain
+
+
 def _daemon(argv: list[str]) -> int:
     """The daemon with these arguments; with ``--python-parser`` first, on pymavlink's chain."""
     if argv and argv[0] == "--python-parser":
         argv = argv[1:]
-        from gyrod.drivers import mavlink_in  # noqa: PLC0415
-
-        init = mavlink_in.MavlinkDriver.__init__
-
-        def python_chain(self: Any, *args: Any, **kwargs: Any) -> None:
-            kwargs["compiled"] = False
-            init(self, *args, **kwargs)
-
-        mavlink_in.MavlinkDriver.__init__ = python_chain
+        use_pymavlink_chain()
     from gyrod.cli import main  # noqa: PLC0415
 
     return int(main(argv) or 0)
