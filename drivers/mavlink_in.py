@@ -551,11 +551,11 @@ class MavlinkDriver:
         datagram = isinstance(conn, mav.mavutil.mavudp)
         chunks = self._drain()
         if self._hot is not None:
-            self._feed_compiled(chunks, datagram)
-            return self._hot.take_block()
-        for data in chunks:
-            self.feed(data, datagram=datagram)
-        return self._sorter.take_block()
+            self._feed_compiled(chunks, datagram)  # every chunk in one call
+        else:
+            for data in chunks:
+                self.feed(data, datagram=datagram)
+        return self.take_block()
 
     def _feed_compiled(self, chunks: list[bytes], datagram: bool) -> None:
         """:meth:`feed` for every chunk, in one call of the compiled parser; its counters

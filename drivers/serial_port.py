@@ -303,8 +303,7 @@ class SerialDriver:
     def read_failed(self, err: int) -> None:
         """A compiled caller's read of :meth:`raw_fd` failed with errno ``err`` (0: readable
         with no data): raises :class:`DeviceLost` as :meth:`read_raw` would have."""
-        e = (OSError(err, os.strerror(err)) if err else
-             OSError(errno.EIO, "device reports readiness to read but returned no data"))
+        e = OSError(err, os.strerror(err)) if err else _no_data()
         self._drop_port()
         raise DeviceLost(self.port_path, str(e), _errno_of(e)) from e
 
@@ -323,7 +322,7 @@ class SerialDriver:
             return 0
         got = os.readv(fd, [space[: min(READ_CHUNK, max_bytes)]])
         if not got:
-            raise OSError(errno.EIO, "device reports readiness to read but returned no data")
+            raise _no_data()
         return got
 
     @staticmethod
@@ -337,7 +336,7 @@ class SerialDriver:
             return b""
         data = os.read(fd, READ_CHUNK)
         if not data:
-            raise OSError(errno.EIO, "device reports readiness to read but returned no data")
+            raise _no_data()
         return data
 
     def _continue(self, block: SampleBlock) -> SampleBlock:
@@ -391,6 +390,11 @@ class SerialDriver:
             except OSError:  # the device is already gone; the fd is released regardless
                 pass
         self._decoder.finish()
+
+
+def _no_data() -> OSError:
+    """Readable with no data: an unplugged device, as pyserial reports it."""
+    return OSError(errno.EIO, "device reports readiness to read but returned no data")
 
 
 def _nearest_wrap(diff: int, modulus: int) -> int:

@@ -321,9 +321,10 @@ class Daemon:
         return drv if callable(getattr(drv, "read_rows", None)) else None
 
     def _rows_step_for(self, drv: Any) -> Any:
-        """The fused call (:class:`gyrod.hotpath.rows_host.SerialRowsStep`: decode, filter and
-        encode in one compiled call per wake-up) for the rows path with one MAVLink output
-        and ``ms-rate``; None otherwise (the rows path then makes its three calls)."""
+        """The fused call (:class:`gyrod.hotpath.rows_host.SerialRowsStep`: the wake-ups, with
+        their read, decode, filter, encode and send, in one compiled loop) for the rows path
+        with one MAVLink output and ``ms-rate``; None otherwise (the rows path then makes its
+        three calls per wake-up)."""
         if drv is None or len(self.mav_sinks) != 1 or self.cfg.method != "ms-rate":
             return None
         from gyrod.hotpath.rows_host import SerialRowsStep, available  # noqa: PLC0415
@@ -415,8 +416,9 @@ class Daemon:
         """The rows path, as a loop of its own while it applies: the bytes read straight into
         the compiled decoder, its rows filtered in place by the pipeline's compiled steady
         state, encoded and sent by each MAVLink sink, with no block and no Python object per
-        sample (docs/hotpath.md); one compiled call per wake-up with one MAVLink output
-        (:class:`gyrod.hotpath.rows_host.SerialRowsStep`), three otherwise (:meth:`_rows_once`).
+        sample (docs/hotpath.md); with one MAVLink output the wake-ups until the slow duties
+        are due run in one compiled loop (:meth:`gyrod.hotpath.rows_host.SerialRowsStep.serve`),
+        otherwise three compiled calls per wake-up (:meth:`_rows_once`).
         The loop's other duties (notices, the state file, the timers) run when a timer is
         due and at least every :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
         :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows

@@ -692,9 +692,7 @@ class Pipeline:
     def rows_filtered(self, n: int, last_t_us: int) -> None:
         """The fused call filtered all n rows (the last at ``last_t_us``): the bookkeeping
         :meth:`process_rows` does after its call."""
-        assert self._fast is not None
-        self._fast.rows_done(n, self.ring)
-        self._fast_done(n, last_t_us)
+        self.rows_served(n, 1, n, last_t_us)
 
     def rows_served(self, n: int, wakeups: int, last_rows: int, last_t_us: int) -> None:
         """The compiled loop (:func:`gyrod.hotpath.rows_kernel.serial_rows_serve`) filtered

@@ -502,3 +502,20 @@ def test_one_compiled_signature_per_kernel() -> None:
     for fn in (k.encode_highres_imu_block, k.encode_named_value_floats, k.parse_mavlink_chunks, k.parse_tlog,
                k.tlog_index_offsets):
         assert len(fn.signatures) <= 1, (fn, fn.signatures)
+
+
+def test_a_reopen_drops_the_unfinished_frame_as_a_new_pymavlink_parser_does() -> None:
+    """Half a frame, then the link reopens (a new pymavlink parser on the driver's side): the
+    next frame parses whole, where the held half would have eaten into it."""
+    first, second = _raw_imu_at(100), _raw_imu_at(200)
+    ref, c, _ = _reference([second], ImuSource(), datagram=False)  # what a fresh parser gives
+    hot = RawImuParser(ImuSource())
+    hot.feed(first[:10])
+    hot.reset_framing()
+    hot.feed(second)
+    _same_block(ref, hot.take_block())
+    assert hot.counters()["bad_data"] == c.bad_data == 0
+    kept = RawImuParser(ImuSource())  # without the reset the two pieces are one stream
+    kept.feed(first[:10])
+    kept.feed(second)
+    assert kept.take_block().t_us.tolist() != [200]

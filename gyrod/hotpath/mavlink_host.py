@@ -127,6 +127,13 @@ class HighresImuEncoder:
         if n > self.ends.shape[0]:
             self._alloc(2 * n)
 
+    def kernel_args(self, temp_mask: int) -> tuple[Any, ...]:
+        """:func:`encode_highres_imu_block`'s arguments after the rows, as :meth:`encode_rows`
+        passes them (for a compiled caller, :mod:`gyrod.hotpath.rows_kernel`; the arrays are
+        replaced when :meth:`ensure` grows them)."""
+        return (temp_mask, self.ids, self.key, self.sign_int, self.link_id, self.state, self.out, self.ends,
+                self.scratch, self.w)
+
     def encode_rows(self, t_us: I64Array, rate_rad_s: npt.NDArray[np.float64], temp_c: npt.NDArray[np.float64],
                     flags: npt.NDArray[np.uint32], temp_mask: int) -> tuple[int, int]:
         """The kernel over rows the caller has typed (C-contiguous int64, float64 (n, 3),
@@ -135,9 +142,7 @@ class HighresImuEncoder:
         Returns (bytes written, index of the first sample pymavlink would refuse or -1); the
         frames before that sample are written and the state advanced past them."""
         self.ensure(t_us.shape[0])
-        nbytes = encode_highres_imu_block(t_us, rate_rad_s, temp_c, flags, temp_mask, self.ids, self.key,
-                                          self.sign_int, self.link_id, self.state, self.out, self.ends,
-                                          self.scratch, self.w)
+        nbytes = encode_highres_imu_block(t_us, rate_rad_s, temp_c, flags, *self.kernel_args(temp_mask))
         if nbytes < 0:  # pragma: no cover - ensure() sized the buffers
             raise RuntimeError("encode_highres_imu_block: work arrays too small")
         return int(nbytes), int(self.state[EncState.FIRST_BAD])

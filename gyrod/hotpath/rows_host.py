@@ -1,9 +1,10 @@
-"""The host side of :mod:`gyrod.hotpath.rows_kernel`: one read, one compiled call, one send.
+"""The host side of :mod:`gyrod.hotpath.rows_kernel`: the wake-ups until a deadline in one
+compiled loop (:meth:`SerialRowsStep.serve`), or one read, one compiled call, one send.
 
-:class:`SerialRowsStep` joins the three hosts the call works on (the serial driver's
+:class:`SerialRowsStep` joins the three hosts the calls work on (the serial driver's
 compiled decoder, the pipeline's compiled steady state, the one MAVLink sink's HIGHRES_IMU
-encoder) and does per wake-up what ``Daemon._run_rows`` did with three calls: read, then the
-call, then the sink's send and the hosts' bookkeeping.  The call's arguments are built once
+encoder) and does what ``Daemon._run_rows`` did with three calls per wake-up: read, decode,
+filter, encode, send, then the hosts' bookkeeping (once per loop).  The call's arguments are built once
 and reused while every array they hold is still the one in use (a reopen, a refit landing,
 a buffer grown: built again), so the Python around the call stays a few attribute reads.
 """
@@ -65,7 +66,8 @@ def available() -> bool:
 class SerialRowsStep:
     """Serial in (``driver``: :class:`gyrod.drivers.serial_port.SerialDriver` on its compiled
     decoder), ``pipeline`` (:class:`gyrod.pipeline.Pipeline`, ``ms-rate``), one MAVLink
-    ``sink`` (:class:`gyrod.outputs.mavout.MavlinkSink`) out.  :meth:`run_once` per wake-up."""
+    ``sink`` (:class:`gyrod.outputs.mavout.MavlinkSink`) out.  :meth:`serve` until a deadline
+    (the daemon's loop), :meth:`run_once` for one wake-up."""
 
     def __init__(self, driver: Any, pipeline: Any, sink: Any) -> None:
         from gyrod.outputs.mavout import ROWS_TEMP_MASK  # noqa: PLC0415
@@ -92,9 +94,7 @@ class SerialRowsStep:
     def _bind(self, dec: Any, fast_args: tuple[Any, ...], capacity: int) -> None:
         enc = self.sink.rows_encoder
         enc.ensure(capacity)
-        enc_args = (self._temp_mask, enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends,
-                    enc.scratch, enc.w)
-        args = (self.step, *dec.kernel_args(), *fast_args, *enc_args)
+        args = (self.step, *dec.kernel_args(), *fast_args, *enc.kernel_args(self._temp_mask))
         if jit.is_compiled_library_kernel(serial_rows_step):
             # checked once here (with placeholders for the per-call scalars), called unchecked
             args = serial_rows_step.checked((0, *args))[1:]
@@ -232,7 +232,7 @@ def prepare() -> None:
         enc.ensure(64)
         fast_args = fast.rows_args(filters, ring, 0, 10_000, False, 64)
         step = np.zeros(N_STEP_INTS, np.int64)
-        enc_args = (0, enc.ids, enc.key, enc.sign_int, enc.link_id, enc.state, enc.out, enc.ends, enc.scratch, enc.w)
+        enc_args = enc.kernel_args(0)
         serial_rows_step(len(data), step, *dec.kernel_args(), *fast_args, *enc_args)
         if SERVES:  # a deadline already past: typed and compiled, returns before any I/O
             pollfd = np.zeros(1, POLLFD_DTYPE).view(np.uint8)
