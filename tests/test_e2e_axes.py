@@ -46,7 +46,9 @@ def test_board_with_fewer_gyros_to_ground_station(tmp_path: Path, fmt: str, axes
     out_csv = tmp_path / "out.csv"
     rx = Receiver(p_out)
     rx.start()
-    emu = gyrod("emulate", str(log), "--pty", "--link", str(link), "--format", fmt, "--speed", "3", *emu_axes)
+    # the board plays once the daemon has opened the port: it may take seconds to start on a loaded machine
+    emu = gyrod("emulate", str(log), "--pty", "--link", str(link), "--format", fmt, "--speed", "3",
+                "--wait-reader", *emu_axes)
     daemon = None
     try:
         assert emu.stdout is not None
@@ -62,7 +64,7 @@ def test_board_with_fewer_gyros_to_ground_station(tmp_path: Path, fmt: str, axes
     summary = json.loads(d_out.strip().splitlines()[-1])
     p, src = summary["pipeline"], summary["input"]
     assert summary["axes"] == axes, d_err
-    assert p["samples_in"] > N // 4, d_err
+    assert p["samples_in"] >= N * 9 // 10, d_err
     # an absent channel is no defect: nothing counted anywhere
     assert p["not_finite"] == p["saturated"] == p["gaps"] == 0
     assert src["crc_errors"] + src["checksum_errors"] + src["axes_mismatch"] + src["bad_header"] == 0

@@ -33,8 +33,8 @@ def test_sampler_board_to_ground_station(log: Path, tmp_path: Path, fmt: str) ->
     out_csv = tmp_path / "out.csv"
     rx = Receiver(p_out)
     rx.start()
-    # the board starts first (as hardware would be powered), paused until the daemon is up
-    emu = gyrod("emulate", str(log), "--pty", "--link", str(link), "--format", fmt, "--speed", "3")
+    # the board starts first (as hardware would be powered), paused until the daemon opens the port
+    emu = gyrod("emulate", str(log), "--pty", "--link", str(link), "--format", fmt, "--speed", "3", "--wait-reader")
     daemon = None
     try:
         assert emu.stdout is not None
@@ -50,9 +50,9 @@ def test_sampler_board_to_ground_station(log: Path, tmp_path: Path, fmt: str) ->
         rx.stop()
     summary = json.loads(d_out.strip().splitlines()[-1])
     p, src = summary["pipeline"], summary["input"]
-    # bytes written before the daemon opened the port are lost (a real UART does that too);
-    # from its first frame on, nothing may be lost
-    assert p["samples_in"] > N // 4, d_err  # the daemon may take seconds to start on a loaded machine
+    # the board plays once the daemon has opened the port (--wait-reader: the daemon may take
+    # seconds to start on a loaded machine); from its first frame on, nothing may be lost
+    assert p["samples_in"] >= N * 9 // 10, d_err
     assert src["crc_errors"] + src.get("checksum_errors", 0) == 0
     assert p["gaps"] == 0 and p["not_finite"] == 0
     rows = np.genfromtxt(out_csv, delimiter=",", names=True)

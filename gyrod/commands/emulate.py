@@ -39,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", default="1", help="1 = recorded pace (default), 10 = ten times faster, max")
     p.add_argument("--loop", action="store_true", help="play the log again and again")
     p.add_argument("--count", type=int, metavar="N", help="stop after N samples")
+    p.add_argument("--wait-reader", action="store_true",
+                   help="with --pty: play only once a program has opened the port, so that it gets the log "
+                        "from its first sample (a real board streams from power-on, and what it sends before "
+                        "the port is opened is lost; that is the default)")
     add_log_options(p)
     return p
 
@@ -56,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--speed", "must be positive")
     select = log_select(args)
     first = open_log(args.log, select=select)  # opens (and checks) the log before any device is made
+    if args.wait_reader and not args.pty:
+        raise InputError("--wait-reader", "applies to --pty only (a MAVLink peer is not opened)")
     target: PtyBoard | MavlinkFlightController
     if args.pty:
         target = PtyBoard(WireFormat(args.format), link=args.link, axes=tuple(first.axes))
@@ -74,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
         return open_log(args.log, select=select)
 
     try:
+        if isinstance(target, PtyBoard) and args.wait_reader:
+            err(f"gyrod emulate: waiting for a program to open {args.link or target.path}")
+            target.wait_for_reader()
         sent = play(paced(blocks, speed, loop=args.loop), target, args.count)
     except KeyboardInterrupt:
         sent = target.counters.samples

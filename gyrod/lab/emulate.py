@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 import time
 import tty
 from collections.abc import Iterator
@@ -62,6 +63,11 @@ def encode_block(block: SampleBlock, seq0: int, fmt: WireFormat, adc: AdcModel,
                     for s, t, c, k in zip(seq, block.t_us, counts, tc, strict=True))
 
 
+#: seconds :meth:`PtyBoard.wait_for_reader` leaves the reader after its open (pyserial sets the
+#: terminal up and flushes its input after the open: bytes written meanwhile would be lost)
+READER_SETTLE_S = 0.2
+
+
 class PtyBoard:
     """A pseudo-terminal that speaks the sampler-board protocol; ``axes`` the gyros fitted
     (the other channels are marked not fitted in every frame)."""
@@ -103,6 +109,26 @@ class PtyBoard:
             self.counters.bytes_written += n
             view = view[n:]
 
+    def wait_for_reader(self, timeout_s: float | None = None) -> bool:
+        """Wait until a program opens the slave (the daemon's open of the port), at most
+        ``timeout_s`` seconds (None: no limit); True once it has.  The board gives up its own
+        hold of the slave for this: a pty master reports ``POLLHUP`` while no slave is open.
+        The slave's raw settings stay with the terminal."""
+        if self._slave >= 0:
+            os.close(self._slave)
+            self._slave = -1
+        poller = select.poll()
+        poller.register(self.master, select.POLLHUP)
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            wait_ms = 100 if deadline is None else max(0, min(100, int((deadline - time.monotonic()) * 1e3)))
+            if not any(ev & select.POLLHUP for _, ev in poller.poll(wait_ms)):
+                time.sleep(READER_SETTLE_S)  # let the reader finish configuring (and flushing) the port
+                return True
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+            time.sleep(wait_ms / 1e3)  # POLLHUP is level-triggered: poll returns at once while it holds
+
     def drain_echo(self) -> None:
         """Discard anything the daemon wrote to the port (the board ignores input)."""
         try:
@@ -113,6 +139,8 @@ class PtyBoard:
 
     def close(self) -> None:
         for fd in (self.master, self._slave):
+            if fd < 0:
+                continue
             try:
                 os.close(fd)
             except OSError:
