@@ -627,6 +627,7 @@ class Daemon:
                 "stretch_t0_us": None if stretch is None else stretch.t0_us,
                 "stretch_t1_us": None if stretch is None else stretch.t1_us,
                 "longest_still_s": p.guard.longest_s,
+                "longest_still_samples": p.guard.longest_samples,
             },
             "state_file": {"path": self.cfg.state_file, "writes": self.state_writes,
                            "write_errors": self.state_write_errors},

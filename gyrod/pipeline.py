@@ -468,8 +468,10 @@ class Pipeline:
             why = (f"too few samples: {n} in {seen:.1f} s of input, a still stretch of {need} with at least "
                    f"{MIN_WINDOW} samples per axis is needed")
         else:
-            why = (f"never still for {need}: the longest still stretch was {g.longest_s:.1f} s "
-                   f"({g.motion_events} moving segments)")
+            short = min(self.settings.warmup_min_s, self.settings.warmup_s)
+            why = (f"never still for {need}: the longest still stretch was {g.longest_s:.1f} s with "
+                   f"{g.longest_samples} samples ({g.motion_events} moving segments; a stretch that motion "
+                   f"ends is used from {short:g} s with {MIN_WINDOW} samples per axis)")
         self.warmup_reason = f"warm-up did not complete{' (input ended)' if ended else ''}: {why}; no output"
         self._notice(Severity.WARNING, self.warmup_reason, g.last_t_us)
 

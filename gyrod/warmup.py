@@ -182,6 +182,7 @@ class WarmupGuard:
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
         self.longest_s = 0.0  #: longest verified still stretch so far, s
+        self.longest_samples = 0  #: samples of that stretch (the fewest of its axes)
         self.first_t_us: int | None = None
         self.last_t_us: int | None = None
         self.last_motion_t_us: int | None = None
@@ -269,7 +270,10 @@ class WarmupGuard:
         self._st_sum += np.where(has, s, 0.0)
         self._stds[self._n_segs % TYPICAL_KEEP] = np.where(has, std, np.nan)
         self._n_segs += 1
-        self.longest_s = max(self.longest_s, (t_close_us - self._st_t0) / 1e6)
+        length_s = (t_close_us - self._st_t0) / 1e6
+        if length_s >= self.longest_s:
+            self.longest_s = length_s
+            self.longest_samples = int(self._st_cnt.min())
         return False
 
     def _stretch(self, t1_us: int, verdict: Verdict) -> Stretch:

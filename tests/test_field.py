@@ -313,6 +313,32 @@ def test_a_never_still_replay_says_why_once_and_in_the_summary(tmp_path: Path, c
     assert said == [w["reason"]]
 
 
+def test_a_log_whose_still_stretches_are_long_but_too_sparse_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                                                      ) -> None:
+    """2 Hz telemetry (like ArduSub's RAW_IMU tlog) still for 20 s between turns: each stretch is
+    longer than warmup_min_s but holds 40 samples, fewer than identification needs.  The reason
+    given names the samples, not only the seconds."""
+    from gyrod.replay.csvlog import write_csv_log
+
+    rng = np.random.default_rng(11)
+    fs, period = 2.0, 48  # 20 s still, 4 s turning
+    n = 600
+    t = np.arange(n) / fs
+    rate = rng.normal(0.0, 0.01, (n, 3))
+    turning = (np.arange(n) % period) >= 40
+    rate[turning] += 20.0
+    path = tmp_path / "sparse.csv"
+    write_csv_log(path, block_of(t, rate))
+    code = main(["--replay", str(path), "--speed", "max", "--summary-json", "--status", "off",
+                 "--out", f"csv:{tmp_path / 'o.csv'}"])
+    captured = capsys.readouterr()
+    assert code == 0
+    w = json.loads(captured.out.strip().splitlines()[-1])["warmup"]
+    assert w["longest_still_s"] >= 15.0 and 0 < w["longest_still_samples"] < 64, w
+    assert f"with {w['longest_still_samples']} samples" in w["reason"], w["reason"]
+    assert "used from 15 s with 64 samples per axis" in w["reason"], w["reason"]
+
+
 def test_a_live_warmup_that_cannot_complete_says_so_after_three_warmups(caplog: pytest.LogCaptureFixture) -> None:
     rng = np.random.default_rng(8)
     n = 20_000
