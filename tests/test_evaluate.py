@@ -47,6 +47,16 @@ def test_metrics_closed_forms() -> None:
     m = ev.score(out, truth, FS)
     assert m["gain"] == pytest.approx(0.8 * np.cos(2 * np.pi * 0.5 * delay_s), rel=1e-3)
     assert m["delay_ms"] == pytest.approx(13.7, abs=0.3)
+    # a line repeats within the lag search: the delay is the one within half a period, not
+    # the next period's peak (5 Hz: 200 ms; 20 Hz: 50 ms).  The output here, like a line
+    # tracker's, holds the line only from 10 s on: every period's peak is then as high
+    for f_hz, late in ((5.0, 1), (5.0, 0), (20.0, 1), (20.0, 0), (45.0, 0)):
+        line = np.sin(2 * np.pi * f_hz * t)
+        for _ in range(3):
+            out = np.roll(line, late) + rng.standard_normal(n) * 0.3
+            out[: int(10 * FS)] = 0.0
+            m = ev.score(out, line, FS)
+            assert m["delay_ms"] == pytest.approx(1e3 * late / FS, abs=1.0), (f_hz, late, m["delay_ms"])
     w = rng.standard_normal(n) * 0.3
     m = ev.score(w, np.zeros(n), FS)
     assert m["rms"] == pytest.approx(0.3, rel=0.02)

@@ -136,13 +136,31 @@ def make_truth(scenario: str, n: int, rate_hz: float, seed: int = 0) -> FloatArr
 # ---------------------------------------------------------------------------- metrics
 
 
+def _lag_limit(a: FloatArray, max_lag: int) -> int:
+    """``max_lag``, or less than half the truth's period where the truth (de-meaned) repeats
+    within it: a line's cross-correlation peaks once per period, and the search must not
+    pick the next period's peak (a 5 Hz line output in phase would read 200 ms late)."""
+    n = a.size
+    r0 = float(np.dot(a, a))
+    for lag in range(1, max_lag + 1):
+        if float(np.dot(a[: n - lag], a[lag:])) > 0.5 * r0:
+            continue  # still on the zero-lag peak
+        for later in range(lag + 1, max_lag + 1):
+            if float(np.dot(a[: n - later], a[later:])) > 0.8 * r0:  # a repeat: a periodic truth
+                return max(1, later // 2)
+        return max_lag
+    return max_lag
+
+
 def _delay_ms(out: FloatArray, truth: FloatArray, rate_hz: float, max_lag: int = 25) -> float:
-    """Lag (ms) maximising the cross-correlation of ``out`` with ``truth``; positive = late."""
+    """Lag (ms) maximising the cross-correlation of ``out`` with ``truth``; positive = late.
+    The search is within +-``max_lag`` samples, or +- half a period for a periodic truth."""
     a = truth - truth.mean()
     b = out - out.mean()
     if not np.any(np.abs(a) > 1e-12):
         return math.nan
     n = a.size
+    max_lag = _lag_limit(a, max_lag)
     lags = np.arange(-max_lag, max_lag + 1)
     c = np.array([np.dot(a[: n - lag], b[lag:]) if lag >= 0 else np.dot(a[-lag:], b[: n + lag])
                   for lag in lags])
