@@ -104,6 +104,7 @@ _COUNTED = np.uint32(_OUT_OF_ORDER | _DUPLICATE | _NOT_FINITE | _SATURATED)
 _GAP_BEFORE = np.uint32(SampleFlag.GAP_BEFORE)
 _DROPPED = np.uint32(SampleFlag.DROPPED)
 _STILL = tuple(np.uint32(SampleFlag.still(a)) for a in range(3))
+_SATURATED_AXIS = tuple(np.uint32(SampleFlag.saturated(a)) for a in range(3))
 _SAVED_MODEL = np.uint32(SampleFlag.SAVED_MODEL)
 _VIBRATION = np.uint32(SampleFlag.VIBRATION)
 
@@ -953,11 +954,24 @@ class Pipeline:
                 rate[:, a] = ax.rate_rad_s
                 got[a] = ax
             by_axis = (got[0], got[1], got[2])
-        flags = self._output_flags(flags, b.flags, axes)
+        if not all_ok:
+            # where an axis's sample did not enter the filter the output is what was measured,
+            # not the method's open-loop prediction (a band model's runs off over a stretch of
+            # them: -1466 deg/s in a 2 s saturation), which HIGHRES_IMU would send as measured:
+            # a saturated axis carries the sensor's railed reading (the rate is at least that),
+            # a value that is not finite NaN (HIGHRES_IMU clears the axis's bit); DROPPED and
+            # the defect bits say which
+            for a in present:
+                bad = ~usable[:, a]
+                railed = bad & ((b.flags & _SATURATED_AXIS[a]) != 0) & np.isfinite(b.rate_rad_s[:, a])
+                rate[bad, a] = np.nan
+                rate[railed, a] = b.rate_rad_s[railed, a]
+        flags = self._output_flags(flags, b.flags, axes, None if all_ok else usable)
         return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, by_axis)
 
     def _output_flags(self, flags: npt.NDArray[np.uint32], input_flags: npt.NDArray[np.uint32],
-                      axes: tuple[AxisOutput, ...]) -> npt.NDArray[np.uint32]:
+                      axes: tuple[AxisOutput, ...], usable: npt.NDArray[np.bool_] | None = None
+                      ) -> npt.NDArray[np.uint32]:
         """Add what the output is: STILL_X/Y/Z, SAVED_MODEL, VIBRATION (``axes``: the present
         axes' outputs, in the order of :attr:`axes`; nothing to do, and nothing allocated, for
         methods with neither a rest decision nor line tracking)."""
@@ -966,7 +980,8 @@ class Pipeline:
             return flags
         extra = np.full(flags.shape[0], _SAVED_MODEL if saved else np.uint32(0), np.uint32)
         for k, a in self._rest_axes:
-            extra |= np.where(axes[k].moving, np.uint32(0), _STILL[a])
+            still = ~axes[k].moving if usable is None else ~axes[k].moving & usable[:, a]  # not filtered: no decision
+            extra |= np.where(still, _STILL[a], np.uint32(0))
         for k in self._vib_axes:
             vib = axes[k].vib_hz_array > 0
             if vib.any():

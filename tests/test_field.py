@@ -433,3 +433,50 @@ def test_csv_round_trip_of_the_flags(tmp_path: Path, adis_noise_dps: npt.NDArray
     assert not still_z[(t_us >= 50.5e6) & (t_us < 60e6)].any()  # moving in it
     assert not (flags & int(SampleFlag.SAVED_MODEL)).any()
     assert load_csv_log(log_path).samples.t_us.shape[0] == n
+
+
+# -- samples that did not enter the filter ---------------------------------------------------------
+
+
+def test_saturated_and_not_finite_samples_give_no_output_not_a_prediction(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    """A 400 deg/s half-sine over 2 s, clipped at the ADXRS300's +-300 deg/s and flagged as its
+    decoder flags it, then 0.2 s of NaN inside a 30 deg/s sine: where an axis's sample was kept
+    out of the filter its output is NaN (no measurement, no output, no STILL decision), never
+    the band model's open-loop prediction (before: -1466 to +494 deg/s during the saturation,
+    sent on MAVLink as measured); elsewhere the output stays within the truth's range."""
+    n = 160 * int(RATE_HZ)
+    t = t_axis_s(n)
+    truth = np.zeros(n)
+    sat_win = (t >= 100.0) & (t < 102.0)
+    truth[sat_win] = 400.0 * np.sin(np.pi * (t[sat_win] - 100.0) / 2.0)
+    sine_win = (t >= 120.0) & (t < 150.0)
+    truth[sine_win] = 30.0 * np.sin(2 * np.pi * 0.5 * (t[sine_win] - 120.0))
+    z = adis_noise_dps[:n] + truth[:, None]
+    saturated = np.abs(z) > 300.0
+    z = np.clip(z, -300.0, 300.0)
+    nan_win = (t >= 130.1) & (t < 130.3)
+    z[nan_win, 1] = np.nan
+    flags = np.zeros(n, np.uint32)
+    for a in range(3):
+        flags[saturated[:, a]] |= np.uint32(SampleFlag.SATURATED_X << a)
+    flags[nan_win] |= np.uint32(SampleFlag.NOT_FINITE)
+    b = SampleBlock.build(np.rint(t * 1e6).astype(np.int64), np.deg2rad(z), flags=flags)
+    p = Pipeline(PipelineSettings(refit_in_thread=False))
+    out = feed(p, b, 100)
+    assert out is not None and p.state is PipelineState.ACTIVE
+    assert saturated.any(axis=0).all() and p.counters.saturated > 0 and p.counters.not_finite > 0
+    row = (out.t_us // 10_000).astype(np.int64)
+    rate_dps = np.rad2deg(out.rate_rad_s)
+    railed, lost = saturated[row], np.zeros_like(saturated[row])
+    lost[:, 1] = nan_win[row]
+    np.testing.assert_array_equal(rate_dps[railed], z[row][railed])  # the railed reading: at least that
+    assert np.isnan(rate_dps[lost]).all()  # no measurement, no output
+    assert np.isfinite(rate_dps[~lost]).all()
+    for a in range(3):
+        still = (out.flags & np.uint32(SampleFlag.STILL_X << a)) != 0
+        assert not still[railed[:, a] | lost[:, a]].any()  # not filtered: no zero-rate decision
+    assert np.all(out.flags[(railed | lost).any(axis=1)] & np.uint32(SampleFlag.DROPPED))
+    assert np.nanmax(np.abs(rate_dps)) <= 300.0 + 5.0  # nothing made up beyond what was measured
+    err = np.abs(rate_dps - truth[row][:, None])
+    assert np.nanmax(err[~railed]) < 40.0  # and back on the truth once the rails are left

@@ -76,8 +76,15 @@ def test_each_defect_counted_by_name_and_kept_out_of_the_filter() -> None:
     assert c.samples_out == 3000 - 1000 - 3  # out-of-order and duplicates are dropped
     assert not np.isin([1700, 1800, 1900], out.seq).any()
     dropped = out.flags & np.uint32(SampleFlag.DROPPED)
-    assert np.count_nonzero(dropped) == 3  # NaN, inf, saturated: predicted across, flagged
-    assert np.isfinite(out.rate_rad_s).all()
+    assert np.count_nonzero(dropped) == 3  # NaN, inf, saturated: kept out of the filter, flagged
+    # ... and their output is what was measured on that axis: NaN where not finite, the railed
+    # reading where saturated; the other axes of those samples are filtered as usual
+    at = {int(s): i for i, s in enumerate(out.seq)}
+    assert np.isnan(out.rate_rad_s[at[1500], 0]) and np.isnan(out.rate_rad_s[at[1501], 1])
+    assert out.rate_rad_s[at[1600], 2] == 5.0
+    bad_cells = np.zeros(out.rate_rad_s.shape, bool)
+    bad_cells[at[1500], 0] = bad_cells[at[1501], 1] = bad_cells[at[1600], 2] = True
+    assert np.isfinite(out.rate_rad_s[~bad_cells]).all()
     # the filter state never saw the bad values: compare with a run where they are marked unusable
     ok_only = Pipeline(settings())
     rate2 = clean.rate_rad_s.copy()
@@ -88,7 +95,7 @@ def test_each_defect_counted_by_name_and_kept_out_of_the_filter() -> None:
     f2[1501] = SampleFlag.SATURATED_Y
     f2[1600] = SampleFlag.SATURATED_Z
     ref = run(ok_only, SampleBlock.build(clean.t_us[keep], rate2[keep], seq=clean.seq[keep], flags=f2[keep]))
-    np.testing.assert_array_equal(out.rate_rad_s, ref.rate_rad_s)
+    np.testing.assert_array_equal(out.rate_rad_s[~bad_cells], ref.rate_rad_s[~bad_cells])
 
 
 def test_gap_is_counted_and_predicted_across_not_filled() -> None:
