@@ -83,6 +83,7 @@ from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_st
 from gyrod.ring import RingBuffer
 from gyrod.samples import (
     ALL_AXES,
+    DEG_PER_RAD,
     RAD_PER_DEG,
     REJECT_MASK,
     SATURATED_ANY,
@@ -125,6 +126,9 @@ MAX_NOTICES = 32
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
 #: refit can impose on sample processing (Python's default is 5 ms).
 SWITCH_INTERVAL_S = 0.0002
+#: a verified still stretch's bias this far (deg/s) from the model's in force is a notice
+#: (the rest rate of ``ms-rate``: below it the filter's own bias tracking follows)
+BIAS_MOVED_DPS = 0.05
 
 
 class PipelineState(enum.Enum):
@@ -1127,7 +1131,14 @@ class Pipeline:
         self.counters.refits += 1
         self.model_version += 1
         if refit.verified:
-            t = refit.window[0]
+            t, w = refit.window
+            # the stretch was verified still: its mean is the bias now (a saved state's may
+            # have moved since, across a power cycle, and would be output as a turn for good)
+            moved = [m.rebias(float(np.nanmean(w[:, a]))) for a, m in zip(self._axes, self.methods, strict=True)]
+            if max(abs(c) for c in moved) * DEG_PER_RAD > BIAS_MOVED_DPS:
+                self._notice(Severity.WARNING, "bias moved by " + " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
+                             + f" deg/s ({axes_name(self._axes)}) since the model in force: taken from the verified "
+                             "still stretch", int(t[-1]) if len(t) else None)
             was = self.model_source
             self.model_source = ModelSource.FRESH
             self.counters.models_verified += 1

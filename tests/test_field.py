@@ -153,6 +153,33 @@ def test_a_restart_in_motion_from_a_saved_state_tracks_from_its_first_sample(
     assert not out.flags[-1] & SampleFlag.SAVED_MODEL
 
 
+@pytest.mark.parametrize("method", ["ms-rate", "none"])
+def test_a_saved_state_whose_bias_moved_is_re_anchored_by_the_verified_still_stretch(
+        adis_noise_dps: npt.NDArray[np.float64], caplog: pytest.LogCaptureFixture, method: str) -> None:
+    """A power cycle between two runs moves the turn-on bias by +0.3 deg/s; the second run,
+    started from the first's saved state, is still.  Until a still stretch is verified the
+    offset is output (a saved model, flagged); once it is, its mean is the bias: the output is
+    the still truth again and a notice says by how much the bias moved.  Before, the saved
+    bias was kept: +0.3 deg/s of phantom yaw for good, unflagged once "verified"."""
+    n_first, n_second = 10_000, 30_000
+    t = t_axis_s(n_first + n_second)
+    first = Pipeline(PipelineSettings(method=method))
+    feed(first, block_of(t[:n_first], adis_noise_dps[:n_first]))
+    saved = json.loads(json.dumps(first.export_state()))
+    shifted = adis_noise_dps[n_first : n_first + n_second] + 0.3
+    second = Pipeline(PipelineSettings(method=method, refit_in_thread=False), saved=saved)
+    with caplog.at_level(logging.INFO, logger="gyrod.pipeline"):
+        out = feed(second, block_of(t[n_first:] + 100.0, shifted))
+    assert out is not None and second.counters.models_verified == 1
+    verified_at = 100.0 + t[n_first] + 60.0
+    late = out.t_us >= (verified_at + 5.0) * 1e6
+    mean_late = np.rad2deg(out.rate_rad_s[late].mean(axis=0))
+    assert np.all(np.abs(mean_late) < 0.03), mean_late
+    assert not (out.flags[late] & np.uint32(SampleFlag.SAVED_MODEL)).any()
+    said = [r.getMessage() for r in caplog.records if "bias moved by" in r.getMessage()]
+    assert len(said) == 1 and "+0.3" in said[0], said
+
+
 def test_a_daemon_restart_in_motion_with_a_state_file(adis_noise_dps: npt.NDArray[np.float64], tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     from gyrod.replay.csvlog import write_csv_log

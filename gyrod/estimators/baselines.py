@@ -189,6 +189,12 @@ class LowPassMethod:
         """``swap(fit(window))``."""
         self.swap(self.fit(still_window_rad_s))
 
+    def rebias(self, bias_rad_s: float) -> float:
+        """Slew to a verified still stretch's mean, as :meth:`swap` does; returns the change."""
+        change = float(bias_rad_s) - float(self._bias[0])
+        self.swap(float(bias_rad_s))
+        return change
+
     def get_state(self) -> dict[str, Any]:
         return {
             "name": self.name,

@@ -126,6 +126,12 @@ class KalmanMethod:
     def refit(self, still_window_rad_s: FloatArray) -> None:
         self.swap(self.fit(still_window_rad_s))
 
+    def rebias(self, bias_rad_s: float) -> float:
+        """The bias is the model's mean: a verified still stretch's model (:meth:`swap`) set it
+        already (the window mean); nothing more to do.  Returns 0."""
+        del bias_rad_s
+        return 0.0
+
     def get_state(self) -> dict[str, Any]:
         return {
             "name": self.name,

@@ -1038,6 +1038,18 @@ class RateFilter:
         """``swap(fit(window))``."""
         self.swap(self.fit(still_window_rad_s))
 
+    def rebias(self, bias_rad_s: float) -> float:
+        """A verified still stretch's mean is the bias now.  Where it moved by more than
+        ``rest_rate_dps`` from the one in force (a saved state across a power cycle: a
+        turn-on bias shift that the filter would otherwise take for a turn for good, since
+        it tracks the bias only at rest) the dynamic state also restarts, at rest
+        (:meth:`restart`).  Returns the change, rad/s."""
+        change = float(bias_rad_s) - float(self._st[S_B])
+        self._st[S_B] = float(bias_rad_s)
+        if abs(change) > self._par[P_RESTW]:
+            self.restart()
+        return change
+
     def kernel_arrays(self) -> tuple[FloatArray, FloatArray, LineSearch | None]:
         """The state vector, the parameter vector and the line search (None when there is
         none) that :meth:`process` hands the filter kernel: for a caller that runs the same

@@ -258,6 +258,11 @@ class FusionBias:
     def refit(self, still_window_rad_s: FloatArray) -> None:
         del still_window_rad_s
 
+    def rebias(self, bias_rad_s: float) -> float:
+        """Fusion finds the offset itself (no still window): nothing to take; returns 0."""
+        del bias_rad_s
+        return 0.0
+
     def get_state(self) -> dict[str, Any]:
         return {"name": self.name, "offset_dps": float(self._bias.get_offset()[0])}
 
