@@ -1037,7 +1037,22 @@ class Pipeline:
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in self._axes):
             self.counters.refits_skipped_motion += 1
             return
+        if self._moved_within(len(t)):
+            self.counters.refits_skipped_motion += 1
+            return
         self._submit_refit(t, w)
+
+    def _moved_within(self, n: int) -> bool:
+        """True when a method with a rest decision saw motion in the last ``n`` samples: a
+        slow constant turn passes :func:`is_still` (every segment mean shifted alike) but not
+        the filter, which declared it; identified as noise it would inflate the long scales'
+        sigma_j and zero the next slow turns.  (The compiled steady state runs on the
+        methods' own state arrays: what they say is current.)"""
+        for m in self.methods:
+            rest = getattr(m, "rest_samples", None)
+            if rest is not None and int(rest) < n:
+                return True
+        return False
 
     def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
         if self._pending is not None:

@@ -271,6 +271,7 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     """Motion begins (or a rate step): restart the rate model on the measurement y."""
     n = int(par[P_ORDER])
     st[S_MODE] = 1.0
+    st[S_NREST] = 0.0  # the samples at rest since the last motion: none
     st[S_LAM] = par[P_LAMENTRY]
     _clear_rate_model(st)
     st[S_X] = y
@@ -1057,6 +1058,12 @@ class RateFilter:
         :mod:`gyrod.hotpath.active_kernel`).  Read them again after :meth:`swap` (new
         parameters) or :meth:`set_state` (all three new)."""
         return self._st, self._par, self._lines
+
+    @property
+    def rest_samples(self) -> int:
+        """Samples judged still since the filter last saw motion (0 in motion): the refit's
+        stillness test asks it of its window (``Pipeline._start_refit``)."""
+        return 0 if self._st[S_MODE] != 0.0 else int(self._st[S_NREST])
 
     @property
     def lines_hz(self) -> list[float]:
