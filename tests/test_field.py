@@ -90,6 +90,32 @@ def test_motion_inside_the_warmup_is_not_identified_as_noise(adis_noise_dps: npt
     assert int(out.t_us[0]) >= 20_000_000
 
 
+def test_a_slow_nudge_inside_the_warmup_does_not_zero_the_later_slow_turns(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    """0.15 deg/s for 20 s inside the warm-up (a 3 degree nudge): below what the guard's
+    1 s means can see, so the stretch is identified as still.  The long scales' thresholds
+    must not take it for noise (their colour correction is held within 2x of the robust,
+    Allan-type estimate), so a later 0.3 deg/s turn is kept.  Before: sigma_4..6 grew 2-4x
+    and the turn came out at gain 0.13-0.76."""
+    from gyrod.estimators.ratekf import _scale_sigmas
+
+    n = 240 * int(RATE_HZ)
+    t = t_axis_s(n)
+    nudge = np.where((t >= 30.0) & (t < 50.0), 0.15, 0.0)
+    turn = np.where((t >= 150.0) & (t < 210.0), 0.3, 0.0)
+    p = Pipeline(PipelineSettings(refit_in_thread=False))
+    out = feed(p, block_of(t, adis_noise_dps[:n] + (nudge + turn)[:, None]))
+    assert out is not None and p.counters.warmup_motion == 0  # the guard did not see it
+    for axis in range(3):
+        g = gain(out, turn, 155.0, 210.0, axis)
+        assert g >= 0.8, (axis, g)
+    settings = p.methods[0].settings
+    clean = np.deg2rad(adis_noise_dps[:6000, 0])
+    _, sig_clean = _scale_sigmas(clean, RATE_HZ, settings)
+    _, sig_nudged = _scale_sigmas(clean + np.deg2rad(nudge[:6000]), RATE_HZ, settings)
+    assert np.all(sig_nudged[4:] <= 1.6 * sig_clean[4:]), sig_nudged / sig_clean
+
+
 def test_a_still_stretch_too_short_before_motion_is_discarded(adis_noise_dps: npt.NDArray[np.float64]) -> None:
     n = 12_000
     t = t_axis_s(n)

@@ -587,13 +587,37 @@ def _ewma_into(x: FloatArray, a: float, out: FloatArray) -> None:
         out[i] = acc
 
 
+#: the colour correction of a scale (its EWMA variance over white noise's) is kept within this
+#: factor of the robust one (:func:`_robust_colour`); chosen from the estimators' spread on
+#: still 60 s windows of ADIS16405 runs 1 and 2, not from any score: their ratio's 99th
+#: percentile is 1.4-1.7 at tau = 16 and 64 samples and 2.0-2.7 at 256, and a 0.15 deg/s slow
+#: turn over 20 s of the window lifts it to 4-10 (c to 5-16)
+COLOUR_CAP = 2.0
+
+
+def _robust_colour(x: FloatArray, tau: int, r: float) -> float:
+    """The colour correction at scale ``tau`` (samples) from differences of consecutive
+    ``tau``-sample means (the Allan variance: (1/2) E[(m_k+1 - m_k)^2] = r / tau for white
+    noise of variance r), robustly: the median of the squared differences over 0.4549 (the
+    median of a chi-squared of one degree of freedom).  A level shift in the window (a slow
+    turn) moves two differences, not the estimate, where it moves every deviation from the
+    window's mean.  NaN with fewer than 8 differences."""
+    k = x.size // tau
+    if k < 9 or not r > 0:
+        return math.nan
+    m = x[: k * tau].reshape(k, tau).mean(axis=1)
+    d2 = np.diff(m) ** 2
+    return float(np.median(d2) / 0.4549 / 2.0 / (r / tau))
+
+
 def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple[float, FloatArray]:
     """R and the per-scale detector sigmas (rad/s) from a still window (eq. 6).
 
     Each scale's EWMA is run over the de-meaned window; where the window is at least 10
     time constants long its RMS is measured, beyond that it is extrapolated from the longest
-    measured scale as colour-corrected white noise, sigma_j^2 = c R / (2 tau_j - 1).  The bias
-    floor is added in quadrature at every scale."""
+    measured scale as colour-corrected white noise, sigma_j^2 = c R / (2 tau_j - 1), c held
+    within ``COLOUR_CAP`` of the robust estimate (:func:`_robust_colour`).  The bias floor is
+    added in quadrature at every scale."""
     x = w - np.mean(w)
     r = float(np.var(x))
     if not r > 0:
@@ -608,7 +632,11 @@ def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple
             _ewma_into(x, 1.0 / tau, e)
             skip = int(min(3 * tau, x.size // 2))
             v = float(np.mean(e[skip:] ** 2))
-            c_last = max(v / white, 1.0)
+            c = v / white
+            c_rob = _robust_colour(x, int(tau), r)
+            if math.isfinite(c_rob):  # slow motion the guard let through lifts c, not c_rob
+                c = min(c, COLOUR_CAP * max(c_rob, 1.0))
+            c_last = max(c, 1.0)
         sig[j] = math.sqrt(c_last * white)
     floor = s.bias_floor_dps * RAD_PER_DEG
     sig = np.sqrt(sig**2 + floor**2)
