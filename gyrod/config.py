@@ -60,9 +60,11 @@ class DaemonConfig:
                              "s (at most warmup_s)", 15.0)
     sensor: str = _f("filter", f"gyro profile for the warm-up's noise bound: {', '.join(SENSOR_PROFILES)} "
                      "(datasheet noise density and bias stability; generic is permissive)", "generic")
-    state_file: str | None = _f("filter", "save the identified model, bias and filter state here (JSON, written "
+    state_file: str | None = _f("filter", "save the identified model and the tracked bias here (JSON, written "
                                 "atomically after each identification or refit and at exit); a matching state "
-                                "makes the next start ACTIVE from its first sample, e.g. /var/lib/gyrod/state.json")
+                                "makes the next start ACTIVE from its first sample (the filter's dynamic state "
+                                "restarts; the next verified still stretch replaces model and bias), e.g. "
+                                "/var/lib/gyrod/state.json")
     refit_s: float = _f("filter", "re-identify from a still ring-buffer window every this many s", 600.0)
     ring_capacity: int = _f("filter", "ring buffer length per axis, samples", 65_536)
     long_gap_s: float = _f("filter", "a gap longer than this restarts the filters (the model stays in force), s",

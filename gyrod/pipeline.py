@@ -129,6 +129,8 @@ SWITCH_INTERVAL_S = 0.0002
 #: a verified still stretch's bias this far (deg/s) from the model's in force is a notice
 #: (the rest rate of ``ms-rate``: below it the filter's own bias tracking follows)
 BIAS_MOVED_DPS = 0.05
+#: ... and a warning from this far (deg/s): the output before it was off by that much
+BIAS_MOVED_WARN_DPS = 0.2
 
 
 class PipelineState(enum.Enum):
@@ -1150,10 +1152,12 @@ class Pipeline:
             # the stretch was verified still: its mean is the bias now (a saved state's may
             # have moved since, across a power cycle, and would be output as a turn for good)
             moved = [m.rebias(float(np.nanmean(w[:, a]))) for a, m in zip(self._axes, self.methods, strict=True)]
-            if max(abs(c) for c in moved) * DEG_PER_RAD > BIAS_MOVED_DPS:
-                self._notice(Severity.WARNING, "bias moved by " + " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
-                             + f" deg/s ({axes_name(self._axes)}) since the model in force: taken from the verified "
-                             "still stretch", int(t[-1]) if len(t) else None)
+            shift_dps = max(abs(c) for c in moved) * DEG_PER_RAD
+            if shift_dps > BIAS_MOVED_DPS:
+                shifts = " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
+                self._notice(Severity.WARNING if shift_dps > BIAS_MOVED_WARN_DPS else Severity.INFO,
+                             f"bias moved by {shifts} deg/s ({axes_name(self._axes)}) since the model in force: "
+                             "taken from the verified still stretch", int(t[-1]) if len(t) else None)
             was = self.model_source
             self.model_source = ModelSource.FRESH
             self.counters.models_verified += 1

@@ -57,6 +57,8 @@ STD_RATIO_MAX = 2.0
 STD_RATIO_MAX_QUIET = 3.0
 MEAN_K = 6.0
 TYPICAL_KEEP = 64
+#: segments of the drift test: the mean of the last DRIFT_SEGMENTS against the stretch's before them
+DRIFT_SEGMENTS = 8
 #: the plausibility bound is this many times the profile's full-band noise
 NOISE_BOUND_K = 3.0
 #: the bias allowance is this many times the profile's bias instability
@@ -178,6 +180,10 @@ class WarmupGuard:
         self._st_sum = np.zeros(k)
         self._stds = np.full((TYPICAL_KEEP, k), np.nan)
         self._n_segs = 0
+        # the stretch's last DRIFT_SEGMENTS - 1 segments (a ring): start time, usable count, sum
+        self._win_t0 = np.zeros(DRIFT_SEGMENTS - 1, np.int64)
+        self._win_cnt = np.zeros((DRIFT_SEGMENTS - 1, k))
+        self._win_sum = np.zeros((DRIFT_SEGMENTS - 1, k))
         # history (for the "cannot complete" message and the diagnostics)
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
@@ -208,6 +214,7 @@ class WarmupGuard:
         self._st_cnt[:] = self._st_sum[:] = 0.0
         self._stds[:] = np.nan
         self._n_segs = 0
+        self._win_cnt[:] = self._win_sum[:] = 0.0
 
     # -- segments ---------------------------------------------------------------------------
     def _add(self, clean: npt.NDArray[np.float64]) -> None:
@@ -257,8 +264,16 @@ class WarmupGuard:
                 elif not means_consistent(mean[a], float(center[a]), float(typ[a]), float(cnt[a]),
                                           self.profile.bias_allowance_rad_s, float(self._st_cnt[a])):
                     moving = True
+        drift_t0 = None
+        if not moving and not quiet and self._st_t0 is not None:
+            drift_t0 = self._drift(has, cnt, s)
+            moving = drift_t0 is not None
         if moving:
             self.motion_events += 1
+            if drift_t0 is not None:  # the motion began with the drift window: take it out of the stretch
+                seg_t0 = drift_t0
+                self._st_cnt -= self._win_cnt.sum(axis=0)
+                self._st_sum -= self._win_sum.sum(axis=0)
             self.last_motion_t_us = seg_t0
             if self.first_motion_t_us is None:
                 self.first_motion_t_us = seg_t0
@@ -269,12 +284,39 @@ class WarmupGuard:
         self._st_cnt += cnt
         self._st_sum += np.where(has, s, 0.0)
         self._stds[self._n_segs % TYPICAL_KEEP] = np.where(has, std, np.nan)
+        w = self._n_segs % (DRIFT_SEGMENTS - 1)
+        self._win_t0[w] = seg_t0
+        self._win_cnt[w] = cnt
+        self._win_sum[w] = np.where(has, s, 0.0)
         self._n_segs += 1
         length_s = (t_close_us - self._st_t0) / 1e6
         if length_s >= self.longest_s:
             self.longest_s = length_s
             self.longest_samples = int(self._st_cnt.min())
         return False
+
+    def _drift(self, has: npt.NDArray[np.bool_], cnt: npt.NDArray[np.float64],
+               s: npt.NDArray[np.float64]) -> int | None:
+        """The drift test: the mean of the stretch's last ``DRIFT_SEGMENTS`` segments (this
+        one included) against the stretch's mean before them, by the same rule as one
+        segment's (:func:`means_consistent`).  It sees a slow turn that no single segment's
+        mean shows (about 0.12 deg/s and up on ADIS16405 noise, against 0.28 for one 1 s
+        segment).  Returns the start time of the window when it moved, else None; needs as
+        many segments before the window as in it."""
+        if self._n_segs < 2 * DRIFT_SEGMENTS - 1:
+            return None
+        typ = self._typical()
+        w_cnt = self._win_cnt.sum(axis=0) + np.where(has, cnt, 0.0)
+        w_sum = self._win_sum.sum(axis=0) + np.where(has, s, 0.0)
+        b_cnt = self._st_cnt - self._win_cnt.sum(axis=0)
+        b_sum = self._st_sum - self._win_sum.sum(axis=0)
+        for a in range(len(self.axes)):
+            if not has[a] or not np.isfinite(typ[a]) or w_cnt[a] < 2 or b_cnt[a] < 2:
+                continue
+            if not means_consistent(w_sum[a] / w_cnt[a], float(b_sum[a] / b_cnt[a]), float(typ[a]),
+                                    float(w_cnt[a]), self.profile.bias_allowance_rad_s, float(b_cnt[a])):
+                return int(self._win_t0[self._n_segs % (DRIFT_SEGMENTS - 1)])  # the oldest in the ring
+        return None
 
     def _stretch(self, t1_us: int, verdict: Verdict) -> Stretch:
         assert self._st_t0 is not None

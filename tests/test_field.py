@@ -22,6 +22,7 @@ from gyrod.cli import main
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.replay.csvlog import load_csv_log
 from gyrod.samples import SampleBlock, SampleFlag
+from gyrod.warmup import Stretch, Verdict
 
 RATE_HZ = 100.0
 FIELD_ROWS = 60_000  # 10 minutes of the 100 Hz run
@@ -92,11 +93,13 @@ def test_motion_inside_the_warmup_is_not_identified_as_noise(adis_noise_dps: npt
 
 def test_a_slow_nudge_inside_the_warmup_does_not_zero_the_later_slow_turns(
         adis_noise_dps: npt.NDArray[np.float64]) -> None:
-    """0.15 deg/s for 20 s inside the warm-up (a 3 degree nudge): below what the guard's
-    1 s means can see, so the stretch is identified as still.  The long scales' thresholds
-    must not take it for noise (their colour correction is held within 2x of the robust,
-    Allan-type estimate), so a later 0.3 deg/s turn is kept.  Before: sigma_4..6 grew 2-4x
-    and the turn came out at gain 0.13-0.76."""
+    """0.15 deg/s for 20 s inside the warm-up (a 3 degree nudge): below what one 1 s
+    segment's mean shows (0.28 deg/s here).  The guard's drift test (the last 8 segments'
+    mean against the stretch's before them) sees it, and the model is identified on the 30 s
+    before it; and where slow motion does get into a still window, the long scales'
+    thresholds do not take it for noise (their colour correction is held within 2x of the
+    robust, Allan-type estimate).  A later 0.3 deg/s turn is kept.  Before: the nudge was
+    identified as noise, sigma_4..6 grew 2-4x and the turn came out at gain 0.13-0.76."""
     from gyrod.estimators.ratekf import _scale_sigmas
 
     n = 240 * int(RATE_HZ)
@@ -105,15 +108,47 @@ def test_a_slow_nudge_inside_the_warmup_does_not_zero_the_later_slow_turns(
     turn = np.where((t >= 150.0) & (t < 210.0), 0.3, 0.0)
     p = Pipeline(PipelineSettings(refit_in_thread=False))
     out = feed(p, block_of(t, adis_noise_dps[:n] + (nudge + turn)[:, None]))
-    assert out is not None and p.counters.warmup_motion == 0  # the guard did not see it
+    assert out is not None and p.counters.warmup_motion == 1  # the drift test saw it
+    assert p.guard.first_motion_t_us is not None and 30.0 <= p.guard.first_motion_t_us / 1e6 <= 40.0
     for axis in range(3):
         g = gain(out, turn, 155.0, 210.0, axis)
-        assert g >= 0.8, (axis, g)
+        assert g >= 0.85, (axis, g)
     settings = p.methods[0].settings
     clean = np.deg2rad(adis_noise_dps[:6000, 0])
     _, sig_clean = _scale_sigmas(clean, RATE_HZ, settings)
     _, sig_nudged = _scale_sigmas(clean + np.deg2rad(nudge[:6000]), RATE_HZ, settings)
     assert np.all(sig_nudged[4:] <= 1.6 * sig_clean[4:]), sig_nudged / sig_clean
+
+
+@pytest.mark.parametrize("profile", ["generic", "adis16405"])
+def test_the_guard_drift_test_sees_a_slow_turn_and_never_still_noise(
+        adis_noise_dps: npt.NDArray[np.float64], profile: str) -> None:
+    """The warm-up guard on real still ADIS16405 noise: 10 minutes, ten complete stretches,
+    not one segment called moving (the drift test included).  With 0.15 deg/s from 100 s on
+    (no single 1 s mean shows it) motion is seen, and the stretch offered ends no later than
+    8 s after the turn began."""
+    from gyrod.warmup import WarmupGuard, sensor_profile
+
+    def scan_all(rate_dps: npt.NDArray[np.float64]) -> tuple[WarmupGuard, list[Stretch]]:
+        g = WarmupGuard(sensor_profile(profile), 60.0, 15.0, 64)
+        t_us = np.arange(rate_dps.shape[0], dtype=np.int64) * 10_000
+        z = np.deg2rad(rate_dps)
+        got, pos = [], 0
+        while (r := g.scan(t_us[pos:], z[pos:])) is not None:
+            got.append(r[1])
+            pos += r[0]
+        return g, got
+
+    g, stretches = scan_all(adis_noise_dps)
+    assert g.motion_events == 0 and len(stretches) == 9
+    turn = np.where(t_axis_s(FIELD_ROWS) >= 100.0, 0.15, 0.0)
+    g, stretches = scan_all(adis_noise_dps + turn[:, None])
+    # the motion is dated from the start of the window that showed it (up to 8 s early)
+    assert g.first_motion_t_us is not None and 92.0 <= g.first_motion_t_us / 1e6 <= 112.0
+    assert g.last_t_us is not None and g.motion_events >= 1
+    ended = [st for st in stretches if st.verdict is Verdict.MOTION]
+    assert stretches[0].verdict is Verdict.COMPLETE and stretches[0].t1_us == 60_000_000
+    assert len(ended) == 1 and ended[0].t0_us == 60_000_000 and 90.0 <= ended[0].t1_us / 1e6 <= 108.0
 
 
 def test_a_still_stretch_too_short_before_motion_is_discarded(adis_noise_dps: npt.NDArray[np.float64]) -> None:

@@ -262,8 +262,16 @@ def test_bad_samples_through_the_daemon_are_counted_flagged_and_kept_from_the_fi
     sa_, sb_ = a[a["t_us"] < info["back_at"] - 500_000], b[b["t_us"] < info["back_at"] - 500_000]
     np.testing.assert_array_equal(sa_["t_us"], sb_["t_us"])
     assert len(sa_) == 1000  # k = 500..1499: every good sample after the 1 s warm-up up to the 0.3 s jump
-    for col in ("x_rad_s", "y_rad_s", "z_rad_s"):
-        np.testing.assert_array_equal(sa_[col], sb_[col])
+    n_railed = 0
+    for axis, col in enumerate(("x_rad_s", "y_rad_s", "z_rad_s")):
+        railed = np.isin(sa_["t_us"].astype(np.int64), [ts for ts, ax in info["sat_t"].items() if ax == axis])
+        np.testing.assert_array_equal(sa_[col][~railed], sb_[col][~railed])
+        # a saturated axis is output as the railed reading, not a prediction: one run's rail is
+        # the ADC's 0, the other's its 4095
+        np.testing.assert_array_equal(sa_[col][railed], sa_[f"raw_{col}"][railed])
+        assert np.all(sa_[col][railed] < 0) and np.all(sb_[col][railed] > 0)
+        n_railed += int(railed.sum())
+    assert n_railed == len(info["sat_t"]) == 3
     # output flags name the dropped samples: the saturated axis and DROPPED
     flags = dict(zip(t.tolist(), a["flags"].astype(np.int64).tolist(), strict=True))
     for ts, axis in info["sat_t"].items():
