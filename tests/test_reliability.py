@@ -314,4 +314,11 @@ def test_nan_and_inf_through_a_replay_are_counted_and_kept_from_the_filter(tmp_p
     for other in outs[1:]:
         for col in ("x_rad_s", "y_rad_s", "z_rad_s"):
             np.testing.assert_array_equal(a[col], other[col])
-    assert np.isfinite(np.column_stack([a["x_rad_s"], a["y_rad_s"], a["z_rad_s"]])).all()
+    # the bad cells, and only they, are output empty (no measurement, no output), whatever the
+    # value was; every other cell, the same samples' other axes included, is filtered
+    out = np.column_stack([a["x_rad_s"], a["y_rad_s"], a["z_rad_s"]])
+    row = {int(v): i for i, v in enumerate(t)}
+    bad_cells = np.zeros(out.shape, bool)
+    for i, axis in bad:
+        bad_cells[row[i * PERIOD_US], axis] = True
+    np.testing.assert_array_equal(~np.isfinite(out), bad_cells)
