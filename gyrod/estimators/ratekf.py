@@ -593,6 +593,9 @@ def _ewma_into(x: FloatArray, a: float, out: FloatArray) -> None:
 #: percentile is 1.4-1.7 at tau = 16 and 64 samples and 2.0-2.7 at 256, and a 0.15 deg/s slow
 #: turn over 20 s of the window lifts it to 4-10 (c to 5-16)
 COLOUR_CAP = 2.0
+#: ... from this scale on (tau = 16 samples): slow motion barely moves the shorter ones, and the
+#: median over the 4-sample means would cost 0.6 ms of a 65,536-sample refit
+COLOUR_CAP_MIN_SCALE = 2
 
 
 def _robust_colour(x: FloatArray, tau: int, r: float) -> float:
@@ -633,8 +636,8 @@ def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple
             skip = int(min(3 * tau, x.size // 2))
             v = float(np.mean(e[skip:] ** 2))
             c = v / white
-            c_rob = _robust_colour(x, int(tau), r)
-            if math.isfinite(c_rob):  # slow motion the guard let through lifts c, not c_rob
+            c_rob = _robust_colour(x, int(tau), r) if j >= COLOUR_CAP_MIN_SCALE else math.nan
+            if math.isfinite(c_rob):  # slow motion the guard let through lifts c, not c_rob (eq. 7b)
                 c = min(c, COLOUR_CAP * max(c_rob, 1.0))
             c_last = max(c, 1.0)
         sig[j] = math.sqrt(c_last * white)
