@@ -34,7 +34,8 @@ matching state (method, sensor; the rate is checked on the first samples, within
 once and ignored: the pipeline warms up fresh.
 
 Input checks, each counted under its own name (:class:`PipelineCounters`), none reaching
-the filter state or the identification: NaN / inf and saturated axes (predicted across),
+the filter state or the identification: NaN / inf and saturated axes (output as measured:
+NaN, or the railed reading),
 time that does not advance (``OUT_OF_ORDER``, dropped), repeated sequence numbers
 (``DUPLICATE``, from the decoder, dropped).  A time step over 1.5 nominal periods is a
 gap: the method is told how many samples are missing (``skip``) instead of being fed
@@ -126,7 +127,7 @@ MAX_NOTICES = 32
 #: GIL hand-off interval while a refit runs on the worker thread: bounds the stall the
 #: refit can impose on sample processing (Python's default is 5 ms).
 SWITCH_INTERVAL_S = 0.0002
-#: a verified still stretch's bias this far (deg/s) from the model's in force is a notice
+#: a verified still stretch's bias this far (deg/s) from the model's in force is a NOTICE
 #: (the rest rate of ``ms-rate``: below it the filter's own bias tracking follows)
 BIAS_MOVED_DPS = 0.05
 #: ... and a warning from this far (deg/s): the output before it was off by that much
@@ -1039,22 +1040,7 @@ class Pipeline:
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in self._axes):
             self.counters.refits_skipped_motion += 1
             return
-        if self._moved_within(len(t)):
-            self.counters.refits_skipped_motion += 1
-            return
         self._submit_refit(t, w)
-
-    def _moved_within(self, n: int) -> bool:
-        """True when a method with a rest decision saw motion in the last ``n`` samples: a
-        slow constant turn passes :func:`is_still` (every segment mean shifted alike) but not
-        the filter, which declared it; identified as noise it would inflate the long scales'
-        sigma_j and zero the next slow turns.  (The compiled steady state runs on the
-        methods' own state arrays: what they say is current.)"""
-        for m in self.methods:
-            rest = getattr(m, "rest_samples", None)
-            if rest is not None and int(rest) < n:
-                return True
-        return False
 
     def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
         if self._pending is not None:
@@ -1155,7 +1141,7 @@ class Pipeline:
             shift_dps = max(abs(c) for c in moved) * DEG_PER_RAD
             if shift_dps > BIAS_MOVED_DPS:
                 shifts = " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
-                self._notice(Severity.WARNING if shift_dps > BIAS_MOVED_WARN_DPS else Severity.INFO,
+                self._notice(Severity.WARNING if shift_dps > BIAS_MOVED_WARN_DPS else Severity.NOTICE,
                              f"bias moved by {shifts} deg/s ({axes_name(self._axes)}) since the model in force: "
                              "taken from the verified still stretch", int(t[-1]) if len(t) else None)
             was = self.model_source

@@ -23,7 +23,12 @@ usable samples,
     :func:`gyrod.pipeline.is_still` applies to refit windows).
 
 That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
-own noise) with a plausibility bound from the datasheet.  A segment whose standard
+own noise) with a plausibility bound from the datasheet.  The **drift test** applies rule (b)
+to the mean of the stretch's last ``DRIFT_SEGMENTS`` (8) segments against the stretch's mean
+before them: a slow turn no single segment's mean shows (on ADIS16405 noise 0.12 deg/s and up,
+against 0.28 for one 1 s segment); it needs 15 segments in the stretch, so it does not run in
+a warm-up shorter than that, and the motion it finds is dated from the start of those 8
+segments, which leave the stretch.  A segment whose standard
 deviation is below s_typ / ``STD_RATIO_MAX_QUIET`` (3) says the stretch so far was not still
 (vibration): the stretch restarts from that segment.  An inconsistent segment is
 **motion**: when the stretch collected so far covers ``warmup_min_s`` (and holds

@@ -523,13 +523,13 @@ def test_csv_round_trip_of_the_flags(tmp_path: Path, adis_noise_dps: npt.NDArray
     assert load_csv_log(log_path).samples.t_us.shape[0] == n
 
 
-def test_a_refit_window_holding_a_slow_turn_the_filter_declared_is_not_identified_as_noise(
+def test_a_refit_window_holding_a_slow_turn_does_not_zero_the_later_slow_turns(
         adis_noise_dps: npt.NDArray[np.float64]) -> None:
     """A constant 0.2 deg/s turn for 180 s fills most of a refit window: every 1 s mean is
-    shifted alike, so the refit's mean test passes it, but ms-rate declared it motion.  The
-    refit is skipped (counted as skipped while moving) and a later 0.3 deg/s turn is kept;
-    before, the refit took the turn for noise, the long scales' thresholds grew 2-5x, and
-    the later turn came out at gain 0.12-0.44."""
+    shifted alike, so the refit's stillness test passes it and the window is identified.
+    Its level steps cannot lift the long scales' thresholds beyond 2x the robust estimate
+    (eq. 7b), so a later 0.3 deg/s turn is kept; before, the refit took the turn for noise,
+    those thresholds grew 2-5x, and the later turn came out at gain 0.12-0.44."""
     n = 520 * int(RATE_HZ)
     t = t_axis_s(n)
     slow = np.where((t >= 100.0) & (t < 280.0), 0.2, 0.0)
@@ -537,10 +537,22 @@ def test_a_refit_window_holding_a_slow_turn_the_filter_declared_is_not_identifie
     p = Pipeline(PipelineSettings(refit_in_thread=False, refit_s=240.0, refit_window=16_384))
     out = feed(p, block_of(t, adis_noise_dps[:n] + (slow + test)[:, None]))
     assert out is not None
-    assert p.counters.refits_skipped_motion >= 1 and p.counters.refits == 0
+    assert p.counters.refits == 1  # the window with the turn was identified
     for axis in range(3):
         g = gain(out, test, 460.0, 510.0, axis)
         assert g >= 0.85, (axis, g)
+
+
+def test_the_first_refit_runs_on_still_data_with_the_default_window(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    """At 100 Hz the default refit window (65,536 samples) is longer than the data since the
+    warm-up ended, so it holds warm-up samples: still data must be refitted anyway (a motion
+    check on the filter's rest count, tried in this session, skipped it)."""
+    n = FIELD_ROWS
+    t = t_axis_s(n)
+    p = Pipeline(PipelineSettings(refit_in_thread=False, refit_s=300.0))
+    feed(p, block_of(t, adis_noise_dps[:n]))
+    assert p.counters.refits == 1 and p.counters.refits_skipped_motion == 0
 
 
 # -- samples that did not enter the filter ---------------------------------------------------------

@@ -271,7 +271,6 @@ def _motion_start(st: FloatArray, par: FloatArray, y: float) -> None:
     """Motion begins (or a rate step): restart the rate model on the measurement y."""
     n = int(par[P_ORDER])
     st[S_MODE] = 1.0
-    st[S_NREST] = 0.0  # the samples at rest since the last motion: none
     st[S_LAM] = par[P_LAMENTRY]
     _clear_rate_model(st)
     st[S_X] = y
@@ -588,10 +587,11 @@ def _ewma_into(x: FloatArray, a: float, out: FloatArray) -> None:
 
 
 #: the colour correction of a scale (its EWMA variance over white noise's) is kept within this
-#: factor of the robust one (:func:`_robust_colour`); chosen from the estimators' spread on
-#: still 60 s windows of ADIS16405 runs 1 and 2, not from any score: their ratio's 99th
-#: percentile is 1.4-1.7 at tau = 16 and 64 samples and 2.0-2.7 at 256, and a 0.15 deg/s slow
-#: turn over 20 s of the window lifts it to 4-10 (c to 5-16)
+#: factor of the robust one (:func:`_robust_colour`, eq. 7b); chosen from the estimators'
+#: spread on still 60 s windows of ADIS16405 runs 1 and 2, not from any score: their ratio's
+#: 99th percentile is 1.4-1.7 at tau = 16 and 64 samples (the cap does not bind) and 2.0-2.7 at
+#: 256 (it binds on a few % of still windows, lowering that scale's threshold a little), and a
+#: 0.15 deg/s slow turn over 20 s of the window lifts it to 4-10 (c to 5-16)
 COLOUR_CAP = 2.0
 #: ... from this scale on (tau = 16 samples): slow motion barely moves the shorter ones, and the
 #: median over the 4-sample means would cost 0.6 ms of a 65,536-sample refit
@@ -637,7 +637,7 @@ def _scale_sigmas(w: FloatArray, rate_hz: float, s: RateFilterSettings) -> tuple
             v = float(np.mean(e[skip:] ** 2))
             c = v / white
             c_rob = _robust_colour(x, int(tau), r) if j >= COLOUR_CAP_MIN_SCALE else math.nan
-            if math.isfinite(c_rob):  # slow motion the guard let through lifts c, not c_rob (eq. 7b)
+            if math.isfinite(c_rob):  # slow motion in the window lifts c, not c_rob (eq. 7b)
                 c = min(c, COLOUR_CAP * max(c_rob, 1.0))
             c_last = max(c, 1.0)
         sig[j] = math.sqrt(c_last * white)
@@ -1071,14 +1071,18 @@ class RateFilter:
         self.swap(self.fit(still_window_rad_s))
 
     def rebias(self, bias_rad_s: float) -> float:
-        """A verified still stretch's mean is the bias now.  Where it moved by more than
-        ``rest_rate_dps`` from the one in force (a saved state across a power cycle: a
-        turn-on bias shift that the filter would otherwise take for a turn for good, since
-        it tracks the bias only at rest) the dynamic state also restarts, at rest
-        (:meth:`restart`).  Returns the change, rad/s."""
+        """A verified still stretch's mean is the bias now (a saved state across a power
+        cycle: a turn-on bias shift that the filter would otherwise take for a turn for good,
+        since it tracks the bias only at rest).  Where it moved by more than ``rest_rate_dps``
+        the dynamic state restarts, at rest (:meth:`restart`), if the filter is at rest (its
+        scales' memory was of the old bias) or in a motion that the shift explains (rate
+        estimate within ``rest_rate_dps`` of the shift); a motion that began after the
+        stretch, before this call, goes on.
+        Returns the change, rad/s."""
         change = float(bias_rad_s) - float(self._st[S_B])
         self._st[S_B] = float(bias_rad_s)
-        if abs(change) > self._par[P_RESTW]:
+        restw = self._par[P_RESTW]
+        if abs(change) > restw and (self._st[S_MODE] == 0.0 or abs(float(self._st[S_X]) - change) < restw):
             self.restart()
         return change
 
@@ -1089,12 +1093,6 @@ class RateFilter:
         :mod:`gyrod.hotpath.active_kernel`).  Read them again after :meth:`swap` (new
         parameters) or :meth:`set_state` (all three new)."""
         return self._st, self._par, self._lines
-
-    @property
-    def rest_samples(self) -> int:
-        """Samples judged still since the filter last saw motion (0 in motion): the refit's
-        stillness test asks it of its window (``Pipeline._start_refit``)."""
-        return 0 if self._st[S_MODE] != 0.0 else int(self._st[S_NREST])
 
     @property
     def lines_hz(self) -> list[float]:
