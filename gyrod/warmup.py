@@ -194,6 +194,7 @@ class WarmupGuard:
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
         self.longest_s = 0.0  #: longest verified still stretch so far, s
         self.longest_samples = 0  #: samples of that stretch (the fewest of its axes)
+        self._longest_prev = (0.0, 0)  # the same over the stretches before the current one
         self.first_t_us: int | None = None
         self.last_t_us: int | None = None
         self.last_motion_t_us: int | None = None
@@ -215,6 +216,7 @@ class WarmupGuard:
         self._drop_stretch()
 
     def _drop_stretch(self) -> None:
+        self._longest_prev = (self.longest_s, self.longest_samples)
         self._st_t0 = None
         self._st_cnt[:] = self._st_sum[:] = 0.0
         self._stds[:] = np.nan
@@ -279,6 +281,10 @@ class WarmupGuard:
                 seg_t0 = drift_t0
                 self._st_cnt -= self._win_cnt.sum(axis=0)
                 self._st_sum -= self._win_sum.sum(axis=0)
+                assert self._st_t0 is not None
+                kept_s = max(drift_t0 - self._st_t0, 0) / 1e6
+                if self.longest_s > self._longest_prev[0]:  # it was the longest: without the window now
+                    self.longest_s, self.longest_samples = max((kept_s, int(self._st_cnt.min())), self._longest_prev)
             self.last_motion_t_us = seg_t0
             if self.first_motion_t_us is None:
                 self.first_motion_t_us = seg_t0
@@ -295,7 +301,7 @@ class WarmupGuard:
         self._win_sum[w] = np.where(has, s, 0.0)
         self._n_segs += 1
         length_s = (t_close_us - self._st_t0) / 1e6
-        if length_s >= self.longest_s:
+        if length_s >= self._longest_prev[0]:
             self.longest_s = length_s
             self.longest_samples = int(self._st_cnt.min())
         return False

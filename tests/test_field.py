@@ -146,6 +146,12 @@ def test_the_guard_drift_test_sees_a_slow_turn_and_never_still_noise(
     # the motion is dated from the start of the window that showed it (up to 8 s early)
     assert g.first_motion_t_us is not None and 92.0 <= g.first_motion_t_us / 1e6 <= 112.0
     assert g.last_t_us is not None and g.motion_events >= 1
+    # a warm-up longer than the data: the stretch that the turn ends is the longest, without
+    # the 8 segments the drift test took out of it
+    long_g = WarmupGuard(sensor_profile(profile), 500.0, 15.0, 64)
+    assert long_g.scan(np.arange(FIELD_ROWS, dtype=np.int64) * 10_000,
+                       np.deg2rad(adis_noise_dps + turn[:, None]))[1].verdict is Verdict.MOTION
+    assert long_g.longest_s == pytest.approx(long_g.last_motion_t_us / 1e6 if long_g.last_motion_t_us else -1)
     ended = [st for st in stretches if st.verdict is Verdict.MOTION]
     assert stretches[0].verdict is Verdict.COMPLETE and stretches[0].t1_us == 60_000_000
     assert len(ended) == 1 and ended[0].t0_us == 60_000_000 and 90.0 <= ended[0].t1_us / 1e6 <= 108.0
