@@ -25,8 +25,9 @@ usable samples,
 That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
 own noise) with a plausibility bound from the datasheet.  The **drift test** applies rule (b)
 to the mean of the stretch's last ``DRIFT_SEGMENTS`` (8) segments against the stretch's mean
-before them: a slow turn no single segment's mean shows (on ADIS16405 noise 0.12 deg/s and up,
-against 0.28 for one 1 s segment); it needs 15 segments in the stretch, so it does not run in
+before them: a slow turn no single segment's mean shows (on ADIS16405 noise with the generic
+profile 0.15 deg/s is always seen and 0.1 in a third of windows, against 0.28 for one 1 s
+segment: ``python -m gyrod.lab.guard_check``); it needs 15 segments in the stretch, so it does not run in
 a warm-up shorter than that, and the motion it finds is dated from the start of those 8
 segments, which leave the stretch.  A segment whose standard
 deviation is below s_typ / ``STD_RATIO_MAX_QUIET`` (3) says the stretch so far was not still
@@ -311,9 +312,8 @@ class WarmupGuard:
         """The drift test: the mean of the stretch's last ``DRIFT_SEGMENTS`` segments (this
         one included) against the stretch's mean before them, by the same rule as one
         segment's (:func:`means_consistent`).  It sees a slow turn that no single segment's
-        mean shows (about 0.12 deg/s and up on ADIS16405 noise, against 0.28 for one 1 s
-        segment).  Returns the start time of the window when it moved, else None; needs as
-        many segments before the window as in it."""
+        mean shows (what it sees: the module docstring).  Returns the start time of the
+        window when it moved, else None; needs as many segments before the window as in it."""
         if self._n_segs < 2 * DRIFT_SEGMENTS - 1:
             return None
         typ = self._typical()
