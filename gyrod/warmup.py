@@ -25,9 +25,10 @@ usable samples,
 That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
 own noise) with a plausibility bound from the datasheet.  The **drift test** applies rule (b)
 to the mean of the stretch's last ``DRIFT_SEGMENTS`` (8) segments against the stretch's mean
-before them: a slow turn no single segment's mean shows (on ADIS16405 noise with the generic
-profile 0.15 deg/s is always seen and 0.1 in a third of windows, against 0.28 for one 1 s
-segment: ``python -m gyrod.lab.guard_check``); it needs 15 segments in the stretch, so it does not run in
+before them: a slow turn no single segment's mean shows (a yaw on ADIS16405 noise, starting
+30 s into the warm-up, with the generic profile: 0.2 deg/s always seen, 0.15 in two thirds of
+warm-ups, 0.1 never, against 0.28 for one 1 s segment: ``python -m gyrod.lab.guard_check``);
+it needs 15 segments in the stretch, so it does not run in
 a warm-up shorter than that, and the motion it finds is dated from the start of those 8
 segments, which leave the stretch.  A segment whose standard
 deviation is below s_typ / ``STD_RATIO_MAX_QUIET`` (3) says the stretch so far was not still
