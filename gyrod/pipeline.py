@@ -84,6 +84,7 @@ from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_st
 from gyrod.ring import RingBuffer
 from gyrod.samples import (
     ALL_AXES,
+    AXES,
     DEG_PER_RAD,
     RAD_PER_DEG,
     REJECT_MASK,
@@ -212,6 +213,7 @@ class PipelineCounters:
     saved_state_loaded: int = 0  # 1 when the run started from a saved state
     saved_state_rejected: int = 0  # events: a saved state that did not match was ignored
     models_verified: int = 0  # events: a provisional model replaced from a verified still stretch
+    bias_doubts: int = 0  # events: a still-looking refit window output as a constant rate (see _doubt_bias)
     refits: int = 0  # events
     refits_skipped_motion: int = 0  # events
     refits_skipped_busy: int = 0  # events: the previous refit was still running (replay at max speed)
@@ -1040,7 +1042,30 @@ class Pipeline:
         if not all(is_still(w[:, a], self.rate_hz, float(self.reference_std[a])) for a in self._axes):
             self.counters.refits_skipped_motion += 1
             return
+        self._doubt_bias(t, w)
         self._submit_refit(t, w)
+
+    def _doubt_bias(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64]) -> None:
+        """A refit window that looks still (noise around a constant) but whose mean is off the
+        bias in force: the output there is that constant rate.  It is either a constant turn
+        or a bias that moved (temperature) faster than the method follows it (ms-rate tracks
+        it at rest only; a drift over ``rest_rate_dps`` puts it in motion, where the bias is
+        frozen).  Gyro data alone cannot tell them apart, so the refit changes nothing about
+        it; a warning says so, with the axis and the rate (``bias_doubts``)."""
+        shifts = []
+        for a, m in zip(self._axes, self.methods, strict=True):
+            b = getattr(m, "bias_rad_s", None)
+            if b is not None:
+                shifts.append((a, (float(np.nanmean(w[:, a])) - float(b)) * DEG_PER_RAD))
+        off = [(a, d) for a, d in shifts if abs(d) > BIAS_MOVED_DPS]
+        if not off:
+            return
+        self.counters.bias_doubts += 1
+        span = (int(t[-1]) - int(t[0])) / 1e6
+        said = ", ".join(f"{AXES[a]} {d:+.3f}" for a, d in off)
+        self._notice(Severity.WARNING, f"the last {span:.0f} s look still but are output as a constant rate "
+                     f"({said} deg/s): a constant turn, or a bias that moved; gyro data alone cannot tell "
+                     "them apart, so that output may be off by as much", int(t[-1]))
 
     def _submit_refit(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64], verified: bool = False) -> None:
         if self._pending is not None:

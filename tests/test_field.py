@@ -561,6 +561,37 @@ def test_the_first_refit_runs_on_still_data_with_the_default_window(
     assert p.counters.refits == 1 and p.counters.refits_skipped_motion == 0
 
 
+def test_a_bias_that_ramps_away_at_rest_is_said_not_silently_output(
+        adis_noise_dps: npt.NDArray[np.float64], caplog: pytest.LogCaptureFixture) -> None:
+    """The z bias ramps by 0.4 deg/s over 2 minutes on a still sensor (temperature), faster
+    than ms-rate follows it at rest, so the filter goes into motion, freezes the bias and
+    outputs the offset as a turn.  Gyro data cannot tell that from a constant turn; what the
+    daemon must not do is stay silent: the next refit window looks still around the offset,
+    and a warning names the axis and the rate (``bias_doubts``).  The same data without the
+    ramp gives no such warning."""
+    n = FIELD_ROWS
+    t = t_axis_s(n)
+    ramp = np.clip((t - 100.0) / 120.0, 0.0, 1.0) * 0.4
+    settings = PipelineSettings(refit_in_thread=False, refit_s=200.0, refit_window=16_384)
+    still = Pipeline(settings)
+    feed(still, block_of(t, adis_noise_dps[:n]))
+    assert still.counters.refits >= 1 and still.counters.bias_doubts == 0
+    rate = adis_noise_dps[:n].copy()
+    rate[:, 2] += ramp
+    p = Pipeline(settings)
+    with caplog.at_level(logging.INFO, logger="gyrod.pipeline"):
+        out = feed(p, block_of(t, rate))
+    assert out is not None and p.counters.bias_doubts >= 1
+    late = out.t_us >= 300_000_000
+    assert np.rad2deg(out.rate_rad_s[late, 2]).mean() > 0.2  # the limitation itself: the offset is output
+    said = [r.getMessage() for r in caplog.records if "look still but are output as a constant rate" in r.getMessage()]
+    assert len(said) >= 1, said
+    for m in said:  # z alone is named, at the ramp's 0.4 deg/s less what rest tracking took
+        named = m[m.index("(") + 1 : m.index(" deg/s)")]
+        assert named.startswith("z +0.3") or named.startswith("z +0.4"), m
+        assert "," not in named, m
+
+
 # -- samples that did not enter the filter ---------------------------------------------------------
 
 

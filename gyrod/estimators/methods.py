@@ -70,6 +70,11 @@ class BiasRemoval:
     def swap(self, model: float) -> None:
         return None
 
+    @property
+    def bias_rad_s(self) -> float:
+        """The bias removed, rad/s."""
+        return self.bias
+
     def rebias(self, bias_rad_s: float) -> float:
         """A verified still stretch's mean is the start-up bias now (it replaces the model)."""
         change, self.bias = float(bias_rad_s) - self.bias, float(bias_rad_s)

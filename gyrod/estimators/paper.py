@@ -126,6 +126,11 @@ class KalmanMethod:
     def refit(self, still_window_rad_s: FloatArray) -> None:
         self.swap(self.fit(still_window_rad_s))
 
+    @property
+    def bias_rad_s(self) -> float:
+        """The bias removed (the model's mean), rad/s."""
+        return float(self.model.mean)
+
     def rebias(self, bias_rad_s: float) -> float:
         """The bias is the model's mean: a verified still stretch's model (:meth:`swap`) set it
         already (the window mean); nothing more to do.  Returns 0."""

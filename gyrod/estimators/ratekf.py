@@ -1070,6 +1070,11 @@ class RateFilter:
         """``swap(fit(window))``."""
         self.swap(self.fit(still_window_rad_s))
 
+    @property
+    def bias_rad_s(self) -> float:
+        """The bias in force (tracked at rest, frozen in motion), rad/s."""
+        return float(self._st[S_B])
+
     def rebias(self, bias_rad_s: float) -> float:
         """A verified still stretch's mean is the bias now (a saved state across a power
         cycle: a turn-on bias shift that the filter would otherwise take for a turn for good,
