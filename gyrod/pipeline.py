@@ -552,8 +552,9 @@ class Pipeline:
         self.counters.saved_state_loaded = 1
         self._rate_probe = []
         self._rate_checked = False
-        self._notice(Severity.INFO, f"started from a saved state ({s.method}, {s.sensor}, {rate_hz:.3g} Hz): "
-                     "filtering from the first sample; the next verified still stretch replaces the model")
+        self._notice(Severity.INFO, f"loaded a saved state ({s.method}, {s.sensor}, {rate_hz:.3g} Hz): filtering "
+                     f"from the first sample once the first {RATE_CHECK_INTERVALS} intervals show that rate; the "
+                     "next verified still stretch replaces the model")
         return None
 
     def _check_saved_rate(self, t_us: npt.NDArray[np.int64]) -> bool:
@@ -572,6 +573,7 @@ class Pipeline:
         self._rate_checked = True
         if abs(measured_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
             return True
+        self.counters.saved_state_loaded = 0  # loaded, then rejected: the run did not start from it
         self._reject_saved(f"it is for {self.rate_hz:.4g} Hz, the input runs at {measured_hz:.4g} Hz")
         self._restart_warmup()
         return False

@@ -487,7 +487,10 @@ def test_a_saved_state_at_another_rate_is_ignored_once_the_input_shows_its_rate(
     with caplog.at_level(logging.WARNING, logger="gyrod.pipeline"):
         out = feed(p, block_of(t, adis_noise_dps[:n]))
     assert p.counters.saved_state_rejected == 1 and p.counters.rewarmups == 1
+    assert p.counters.saved_state_loaded == 0  # loaded, then rejected: not "started from" it
     assert any("the input runs at 50 Hz" in r.getMessage() for r in caplog.records)
+    loaded = [n.text for n in p.pop_notices() if n.text.startswith("loaded a saved state")]
+    assert len(loaded) == 1 and "once the first 8 intervals show that rate" in loaded[0]
     assert p.state is PipelineState.ACTIVE and p.model_source is ModelSource.FRESH  # warmed up fresh
     assert out is not None and abs(p.rate_hz - 50.0) < 0.01
 
