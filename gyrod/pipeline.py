@@ -1162,22 +1162,30 @@ class Pipeline:
         self.model_version += 1
         if refit.verified:
             t, w = refit.window
-            # the stretch was verified still: its mean is the bias now (a saved state's may
-            # have moved since, across a power cycle, and would be output as a turn for good)
-            moved = [m.rebias(float(np.nanmean(w[:, a]))) for a, m in zip(self._axes, self.methods, strict=True)]
-            shift_dps = max(abs(c) for c in moved) * DEG_PER_RAD
-            if shift_dps > BIAS_MOVED_DPS:
-                shifts = " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
-                self._notice(Severity.WARNING if shift_dps > BIAS_MOVED_WARN_DPS else Severity.NOTICE,
-                             f"bias moved by {shifts} deg/s ({axes_name(self._axes)}) since the model in force: "
-                             "taken from the verified still stretch", int(t[-1]) if len(t) else None)
             was = self.model_source
+            if was is ModelSource.SAVED:
+                # a saved state's bias is another power-on's: it may have moved since, and would
+                # be output as a turn for good; the verified stretch's mean is the bias now.  A
+                # provisional model's bias was measured still in this run: it stays (the stretch
+                # may hold a slow constant turn, which the guard cannot tell from still)
+                self._rebias_from(t, w)
             self.model_source = ModelSource.FRESH
             self.counters.models_verified += 1
             span = (int(t[-1]) - int(t[0])) / 1e6 if len(t) else 0.0
             self._notice(Severity.INFO, f"model {'from the saved state ' if was is ModelSource.SAVED else ''}"
                          f"replaced by one identified on a verified {span:.1f} s still stretch",
                          int(t[-1]) if len(t) else None)
+
+    def _rebias_from(self, t: npt.NDArray[np.int64], w: npt.NDArray[np.float64]) -> None:
+        """Every method takes the verified still stretch's mean as its bias; a notice when it
+        moved by more than ``BIAS_MOVED_DPS``, a warning from ``BIAS_MOVED_WARN_DPS``."""
+        moved = [m.rebias(float(np.nanmean(w[:, a]))) for a, m in zip(self._axes, self.methods, strict=True)]
+        shift_dps = max(abs(c) for c in moved) * DEG_PER_RAD
+        if shift_dps > BIAS_MOVED_DPS:
+            shifts = " / ".join(f"{c * DEG_PER_RAD:+.3f}" for c in moved)
+            self._notice(Severity.WARNING if shift_dps > BIAS_MOVED_WARN_DPS else Severity.NOTICE,
+                         f"bias moved by {shifts} deg/s ({axes_name(self._axes)}) since the saved state: "
+                         "taken from the verified still stretch", int(t[-1]) if len(t) else None)
 
     def wait_refit(self) -> None:
         """Block until the running refit, and a verified window waiting for it, have landed

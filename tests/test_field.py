@@ -247,6 +247,25 @@ def test_a_saved_state_whose_bias_moved_is_re_anchored_by_the_verified_still_str
     assert len(said) == 1 and "+0.3" in said[0], said
 
 
+def test_a_slow_turn_verified_as_still_does_not_move_a_fresh_models_bias(
+        adis_noise_dps: npt.NDArray[np.float64]) -> None:
+    """A 0.15 deg/s yaw from 30 s to 120 s: the guard's drift test sees its start, the model
+    is identified on the still stretch before it (provisional), and the guard then verifies
+    60 s of the constant turn as still (it cannot tell a constant rate from a bias).  That
+    verification replaces the noise model but not this run's bias: afterwards, at rest, the
+    output is the still truth.  (Re-anchoring the bias there, as a saved state's is, put it
+    0.13-0.17 deg/s off for good.)"""
+    n = 300 * int(RATE_HZ)
+    t = t_axis_s(n)
+    rate = adis_noise_dps[:n].copy()
+    rate[:, 2] += np.where((t >= 30.0) & (t < 120.0), 0.15, 0.0)
+    p = Pipeline(PipelineSettings(refit_in_thread=False))
+    out = feed(p, block_of(t, rate))
+    assert out is not None and p.counters.warmup_motion >= 1 and p.counters.models_verified == 1
+    rest = out.t_us >= 200_000_000
+    assert abs(float(np.rad2deg(out.rate_rad_s[rest, 2]).mean())) < 0.02
+
+
 def test_a_daemon_restart_in_motion_with_a_state_file(adis_noise_dps: npt.NDArray[np.float64], tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     from gyrod.replay.csvlog import write_csv_log

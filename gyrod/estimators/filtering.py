@@ -113,8 +113,8 @@ class AxisMethod(Protocol):
     def rebias(self, bias_rad_s: float) -> float:
         """The sensor was verified still over a stretch whose mean is ``bias_rad_s`` (rad/s):
         take it as the bias from now on (called after the :meth:`swap` of a model identified
-        on a verified still stretch; a saved state's bias may have moved since, across a
-        power cycle).  Returns the change, rad/s."""
+        on a verified still stretch that replaces a saved state's: its bias may have moved
+        since, across a power cycle).  Returns the change, rad/s."""
         ...
 
     def get_state(self) -> dict[str, Any]:

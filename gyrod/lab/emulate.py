@@ -120,14 +120,12 @@ class PtyBoard:
         poller = select.poll()
         poller.register(self.master, select.POLLHUP)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            wait_ms = 100 if deadline is None else max(0, min(100, int((deadline - time.monotonic()) * 1e3)))
-            if not any(ev & select.POLLHUP for _, ev in poller.poll(wait_ms)):
-                time.sleep(READER_SETTLE_S)  # let the reader finish configuring (and flushing) the port
-                return True
+        while any(ev & select.POLLHUP for _, ev in poller.poll(0)):  # level-triggered: poll can't wait for it to clear
             if deadline is not None and time.monotonic() >= deadline:
                 return False
-            time.sleep(wait_ms / 1e3)  # POLLHUP is level-triggered: poll returns at once while it holds
+            time.sleep(0.05)
+        time.sleep(READER_SETTLE_S)  # let the reader finish configuring (and flushing) the port
+        return True
 
     def drain_echo(self) -> None:
         """Discard anything the daemon wrote to the port (the board ignores input)."""
