@@ -141,15 +141,12 @@ def _lag_limit(a: FloatArray, max_lag: int) -> int:
     within it: a line's cross-correlation peaks once per period, and the search must not
     pick the next period's peak (a 5 Hz line output in phase would read 200 ms late)."""
     n = a.size
-    r0 = float(np.dot(a, a))
-    for lag in range(1, max_lag + 1):
-        if float(np.dot(a[: n - lag], a[lag:])) > 0.5 * r0:
-            continue  # still on the zero-lag peak
-        for later in range(lag + 1, max_lag + 1):
-            if float(np.dot(a[: n - later], a[later:])) > 0.8 * r0:  # a repeat: a periodic truth
-                return max(1, later // 2)
+    r = np.array([float(np.dot(a[: n - lag], a[lag:])) for lag in range(max_lag + 1)])  # autocorrelation
+    below = np.flatnonzero(r[1:] <= 0.5 * r[0])  # off the zero-lag peak
+    if not below.size:
         return max_lag
-    return max_lag
+    repeat = np.flatnonzero(r[below[0] + 2 :] > 0.8 * r[0])  # a later peak: a periodic truth
+    return max(1, (int(repeat[0]) + int(below[0]) + 2) // 2) if repeat.size else max_lag
 
 
 def _delay_ms(out: FloatArray, truth: FloatArray, rate_hz: float, max_lag: int = 25) -> float:
