@@ -48,6 +48,9 @@ class DaemonConfig:
     request_hz: float = _f("input", "ask the autopilot for the IMU message at this rate (0 = don't ask)", 0.0)
     axes: str = _f("input", "gyro axes to use, e.g. x or xz (default: every axis the input measures: a log's "
                    "gyro columns, the sampler board's fitted channels; xyz for MAVLink)", "")
+    topic: str = _f("input", "ROS bag replay: the sensor_msgs/msg/Imu topic (default: the first)", "")
+    bag_time: str = _f("input", "ROS bag replay: sample time from header (header.stamp) or receive (bag time)",
+                       "header")
     speed: str = _f("input", "replay speed: a factor (1 = recorded pace) or max", "1")
     loop: bool = _f("input", "replay the log again and again", False)
     # filter

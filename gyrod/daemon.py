@@ -88,9 +88,11 @@ class ReplaySource:
     """A recorded log through the pacing wrapper (``gyrod.replay``); ``want_axes`` the axes to
     use (None: every axis the log has)."""
 
-    def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None) -> None:
+    def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None,
+                 topic: str = "", bag_time: str = "header") -> None:
         self.path, self.speed, self.loop = path, speed, loop
         self.want_axes = want_axes
+        self.topic, self.bag_time = topic or None, bag_time
         self.finished = False
         self._it: Iterator[SampleBlock] | None = None
         self._first: Iterator[SampleBlock] | None = None
@@ -102,14 +104,19 @@ class ReplaySource:
         return 4096 if self.speed is None else 256
 
     def _open_log(self) -> Any:
-        from gyrod.replay import LogSelect, open_log  # noqa: PLC0415
+        from gyrod.replay import BagTime, LogSelect, open_log  # noqa: PLC0415
 
-        return open_log(self.path, block_size=self._block_size, select=LogSelect(axes=self.want_axes))
+        try:
+            bag_time = BagTime(self.bag_time)
+        except ValueError:
+            raise InputError("bag_time", f"must be header or receive, not {self.bag_time!r}") from None
+        return open_log(self.path, block_size=self._block_size,
+                        select=LogSelect(axes=self.want_axes, topic=self.topic, bag_time=bag_time))
 
     def check(self) -> None:
         """InputError for a log that is missing, no log, or lacks an axis asked for, before
         anything else is opened (the log is opened here; :meth:`open` plays it)."""
-        if not Path(self.path).is_file():
+        if not Path(self.path).exists():  # a file, or a ROS 2 bag directory
             raise InputError(self.path, "no such file")
         blocks = self._open_log()
         self._first, self.axes = blocks, tuple(blocks.axes)
@@ -195,7 +202,7 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
     want = parse_axes(cfg.axes) if cfg.axes else None
     if cfg.replay:
-        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want), DeviceError
+        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want, cfg.topic, cfg.bag_time), DeviceError
     if cfg.port:
         from gyrod.drivers.adxrs300 import AdcModel  # noqa: PLC0415
         from gyrod.drivers.serial_port import DeviceLost, SerialDriver  # noqa: PLC0415

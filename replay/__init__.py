@@ -1,4 +1,4 @@
-"""Log reading and replay: CSV, MAVLink tlog, PX4 ULog and ArduPilot DataFlash as SampleBlocks.
+"""Log reading and replay: CSV, MAVLink tlog, PX4 ULog, ArduPilot DataFlash and ROS bags as SampleBlocks.
 
 The log type is recognised from the content (:func:`sniff`), not the name.
 :mod:`gyrod.replay.logs` is the layer every command reads logs through (:func:`load_log`,
@@ -27,12 +27,14 @@ from .logs import (
     open_blocks,
 )
 from .pacing import paced, split_by_span
+from .rosbag import BagTime
 from .sniff import LogKind, sniff
 
 
 def open_log(path: str | Path, **opts: Any) -> LogBlocks:
     """Samples of a recorded log as blocks (see :func:`gyrod.replay.logs.open_blocks`); the
-    type is recognised from the content: CSV (plain or gzip), tlog, ULog, DataFlash ``.BIN``.
+    type is recognised from the content: CSV (plain or gzip), tlog, ULog, DataFlash ``.BIN``,
+    ROS bags (ROS 1 ``.bag``, ROS 2 directory, ``.db3``, ``.mcap``).
 
     Options: ``block_size``; ``select`` a :class:`LogSelect`; or, as before, ``instance``
     (ULog, DataFlash, tlog) and ``source`` (tlog: an :class:`~gyrod.drivers.mavlink_in.ImuSource`,
@@ -59,7 +61,8 @@ def open_log(path: str | Path, **opts: Any) -> LogBlocks:
 
 
 __all__ = [
-    "DEFAULT_BLOCK_SIZE", "MESSAGES", "AccelSeries", "GyroLog", "LogBlocks", "LogKind", "LogSelect", "RawUnits",
+    "BagTime", "DEFAULT_BLOCK_SIZE", "MESSAGES",
+    "AccelSeries", "GyroLog", "LogBlocks", "LogKind", "LogSelect", "RawUnits",
     "TruncationPolicy", "load_log", "load_noise_dps", "open_blocks", "open_log", "paced", "sniff",
     "split_by_span",
 ]

@@ -24,6 +24,10 @@ PX4 ULog           :mod:`gyrod.replay.ulog`: ``sensor_gyro`` (preferred) or ``se
                    instance; accelerometer ``sensor_accel`` / ``sensor_combined``
 DataFlash ``.BIN`` :mod:`gyrod.replay.dataflash`: ``IMU`` (preferred) or ``GYR``; instance;
                    temperature (IMU); accelerometer ``IMU`` / ``ACC``
+ROS bags           :mod:`gyrod.replay.rosbag`: ROS 1 ``.bag``, ROS 2 bag directories, ``.db3``,
+                   ``.mcap``: ``sensor_msgs/msg/Imu`` on ``topic`` (default: the first Imu
+                   topic); time ``header.stamp`` or receive time; accelerometer from the same
+                   message; a bag cut short is read up to the cut (said in ``notes``)
 =================  ==========================================================================
 
 Axes: a log may hold any non-empty subset of x, y, z (a CSV with ``gz_dps`` only; a board
@@ -40,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,8 +65,11 @@ from gyrod.samples import (
     median_rate_hz,
 )
 
-from .binstream import LoadedGyro, TruncationPolicy
+from .binstream import LoadedGyro, TruncationPolicy, gap_flags
+from .rosbag import BagTime
 from .sniff import LogKind, sniff
+
+log = logging.getLogger("gyrod")
 
 #: fewest samples a log needs for analysis: a depth-4 wavelet decomposition and an AR(2) fit
 MIN_SAMPLES = 64
@@ -76,7 +84,12 @@ MESSAGES = {
     LogKind.ULOG: ("sensor_gyro", "sensor_combined"),
     LogKind.DATAFLASH: ("IMU", "GYR"),
     LogKind.CSV: (),
+    LogKind.ROS1: (),
+    LogKind.ROS2: (),
+    LogKind.MCAP: (),
 }
+#: the reader container of each bag kind (:func:`gyrod.replay.rosbag.read_bag`)
+BAG_CONTAINERS = {LogKind.ROS1: "ros1", LogKind.ROS2: "rosbag2", LogKind.MCAP: "mcap"}
 
 
 class RawUnits(enum.Enum):
@@ -100,6 +113,9 @@ class LogSelect:
     ``truncated`` what to do with a ULog or DataFlash log cut inside a record.
     ``axes``      the gyro axes to use (ascending indices, e.g. (0,) = x); None: every axis
                   the log has.  Naming an axis the log lacks is an InputError.
+    ``topic``     ROS bags only: the ``sensor_msgs/msg/Imu`` topic (None: the first the bag has).
+    ``bag_time``  ROS bags only: ``header`` (``header.stamp``, default) or ``receive`` (the
+                  bag's receive time).
     """
 
     message: str | None = None
@@ -110,6 +126,8 @@ class LogSelect:
     counts_to_rad_s: float | None = None
     truncated: TruncationPolicy = TruncationPolicy.ERROR
     axes: tuple[int, ...] | None = None
+    topic: str | None = None
+    bag_time: BagTime = BagTime.HEADER
 
     def check(self, kind: LogKind, source: str) -> None:
         """InputError for a choice that does not apply to a log of ``kind``."""
@@ -118,6 +136,12 @@ class LogSelect:
                 check_axes(self.axes)
             except ValueError as e:
                 raise InputError(source, str(e)) from None
+        if kind.is_bag:
+            if self.message is not None or self.instance != 0:
+                raise InputError(source, f"a {kind.value} has Imu topics, no message or instance to choose "
+                                         "(choose a topic with --topic)")
+        elif self.topic is not None:
+            raise InputError(source, f"a {kind.value} log has no topics (--topic is for ROS bags)")
         if kind is LogKind.CSV:
             if self.message is not None or self.instance != 0:
                 raise InputError(source, "a CSV log holds one gyro stream: no message or instance to choose")
@@ -253,8 +277,43 @@ def _load_binary(kind: LogKind, p: Path, sel: LogSelect, with_accel: bool = Fals
     return load_dataflash(p, sel.message, sel.instance, sel.truncated, with_accel=with_accel)
 
 
+def _load_bag(kind: LogKind, p: Path, sel: LogSelect, with_accel: bool = False) -> LoadedGyro:
+    """A ROS bag's Imu topic (``sel.topic``, default the first), read whole: what could be
+    read of a bag cut short or corrupt part way (logged, and said in ``notes``)."""
+    from .rosbag import IMU_TYPE, read_bag  # noqa: PLC0415
+
+    bag = read_bag(p, BAG_CONTAINERS[kind])
+    topic = bag.choose(sel.topic)
+    s = bag.stream(topic, sel.bag_time)
+    notes: list[str] = []
+    if bag.stopped:
+        notes.append(f"the bag stopped at {bag.stopped}: read the {s.t_us.shape[0]} {topic} messages before it")
+        log.warning("%s: %s", p, notes[-1])
+    imu = bag.imu_topics
+    if len(imu) > 1 and sel.topic is None:
+        notes.append(f"{len(imu)} Imu topics ({', '.join(imu)}): read {topic} (choose one with --topic)")
+    if s.undecodable:
+        notes.append(f"{s.undecodable} {topic} messages that do not decode as {IMU_TYPE} skipped")
+    if s.stamps_not_advancing:
+        notes.append(f"{s.stamps_not_advancing} {topic} time stamps ({s.time.value}) that go backwards or repeat")
+    if s.t_us.shape[0] == 0:
+        raise InputError(str(p), f"no {IMU_TYPE} message on {topic} could be decoded"
+                                 + (f" before {bag.stopped}" if bag.stopped else ""))
+    block = SampleBlock.build(s.t_us, s.rate_rad_s, flags=gap_flags(s.t_us))
+    stamp = "header.stamp" if s.time is BagTime.HEADER else "receive time"
+    counters = {"messages": sum(t.messages for t in bag.topics), "imu_messages": int(s.t_us.shape[0]),
+                "undecodable": s.undecodable, "stamps_not_advancing": s.stamps_not_advancing}
+    names = (f"{topic}.angular_velocity.x", f"{topic}.angular_velocity.y", f"{topic}.angular_velocity.z")
+    accel_t = s.t_us if with_accel else None
+    accel = s.accel_m_s2 if with_accel else None
+    return LoadedGyro(block, f"{topic} ({stamp})", names, accel_t, accel, f"{topic} linear_acceleration",
+                      counters, tuple(notes))
+
+
 def _load_block(kind: LogKind, p: Path, sel: LogSelect) -> SampleBlock:
-    """The gyro samples of a CSV, ULog or DataFlash log as one block, as recorded."""
+    """The gyro samples of a CSV, ULog, DataFlash log or ROS bag as one block, as recorded."""
+    if kind.is_bag:
+        return _load_bag(kind, p, sel).samples
     if kind is LogKind.CSV:
         from .csvlog import load_csv_log  # noqa: PLC0415
 
@@ -332,8 +391,8 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
             accel_stream = f"{src.type_name} xacc..zacc"
         if reader.counters.bad_data:
             notes.append(f"{reader.counters.bad_data} corrupt MAVLink frames skipped")
-    else:  # ULog, DataFlash
-        g = _load_binary(kind, p, sel, with_accel)
+    else:  # ULog, DataFlash, ROS bags
+        g = _load_bag(kind, p, sel, with_accel) if kind.is_bag else _load_binary(kind, p, sel, with_accel)
         block, stream, names, counters = g.samples, g.stream, g.rate_columns, g.counters
         accel_t, accel, accel_stream = g.accel_t_us, g.accel_m_s2, g.accel_stream
         notes.extend(g.notes)

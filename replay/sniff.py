@@ -12,6 +12,9 @@ Recognised logs:
 * MAVLink telemetry log (``.tlog``): no magic of its own; an 8-byte big-endian UNIX time in
   microseconds (a plausible date, 1990-2100) followed by a MAVLink 1 (``FE``) or MAVLink 2
   (``FD``) frame start;
+* ROS 1 bag: the line ``#ROSBAG V2.0``; MCAP: the magic ``89 4D 43 41 50 30 0D 0A``; ROS 2
+  bag: a directory with ``metadata.yaml`` (:func:`sniff` only), or an SQLite database with
+  the ``topics`` and ``messages`` tables of rosbag2's ``.db3`` storage;
 * CSV: text (UTF-8, no NUL byte) whose first line has a comma; gzip-compressed CSV is
   recognised by the gzip magic ``1F 8B`` and the text inside.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import enum
 import gzip
+import sqlite3
 import struct
 import zlib
 from pathlib import Path
@@ -35,6 +39,11 @@ GZIP_MAGIC = b"\x1f\x8b"
 TLOG_T_MIN_US = 631_152_000_000_000
 TLOG_T_MAX_US = 4_102_444_800_000_000
 MAVLINK_STX = (0xFE, 0xFD)
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+#: the tables of rosbag2's SQLite storage
+DB3_TABLES = frozenset({"topics", "messages"})
 
 #: magic numbers of common files that are not logs, for a message that says what was found
 _NOT_LOGS: tuple[tuple[bytes, str], ...] = (
@@ -45,12 +54,11 @@ _NOT_LOGS: tuple[tuple[bytes, str], ...] = (
     (b"PK\x03\x04", "a ZIP archive"),
     (b"\x7fELF", "an ELF executable"),
     (b"RRF", "a rerun recording (.rrd)"),
-    (b"SQLite format 3\x00", "an SQLite database"),
     (b"BZh", "a bzip2 archive"),
     (b"\xfd7zXZ\x00", "an xz archive"),
     (b"\x93NUMPY", "a NumPy .npy array"),
     (b"\x89HDF", "an HDF5 file"),
-    (b"#ROSBAG", "a ROS 1 bag (export the IMU topic to CSV first)"),
+    (b"#ROSBAG", "a ROS 1 bag of a format other than 2.0"),
 )
 
 
@@ -61,6 +69,14 @@ class LogKind(enum.Enum):
     TLOG = "MAVLink tlog"
     ULOG = "PX4 ULog"
     DATAFLASH = "ArduPilot DataFlash"
+    ROS1 = "ROS 1 bag"
+    ROS2 = "ROS 2 bag"
+    MCAP = "MCAP"
+
+    @property
+    def is_bag(self) -> bool:
+        """A ROS bag (its gyro stream is chosen by topic)."""
+        return self in (LogKind.ROS1, LogKind.ROS2, LogKind.MCAP)
 
 
 def _looks_like_tlog(head: bytes) -> bool:
@@ -87,15 +103,26 @@ def _text_kind(head: bytes) -> str | None:
     return None
 
 
-def sniff_bytes(head: bytes, gunzipped: bytes | None = None) -> LogKind | str:
+def sniff_bytes(head: bytes, gunzipped: bytes | None = None, sqlite_tables: frozenset[str] | None = None,
+                ) -> LogKind | str:
     """The kind of a file from its first bytes, or a short description of what it is when
     it is no log (``"an empty file"``, ``"a PNG image"``, ``"binary data"``).
 
     ``gunzipped``: for a gzip file, the head of its decompressed content (``None`` when it
     could not be decompressed); needed to tell a gzipped CSV from other gzip files.
+    ``sqlite_tables``: for an SQLite database, its table names (``None``: unreadable); needed
+    to tell a rosbag2 ``.db3`` from other databases.
     """
     if not head:
         return "an empty file"
+    if head.startswith(ROS1_MAGIC):
+        return LogKind.ROS1
+    if head.startswith(MCAP_MAGIC):
+        return LogKind.MCAP
+    if head.startswith(SQLITE_MAGIC):
+        if sqlite_tables is not None and DB3_TABLES <= sqlite_tables:
+            return LogKind.ROS2
+        return "an SQLite database that is no ROS 2 bag (no topics and messages tables)"
     if head.startswith(ULOG_MAGIC):
         return LogKind.ULOG
     if head.startswith(ULOG_MAGIC[:4]):
@@ -131,11 +158,28 @@ def _gunzip_head(path: Path) -> bytes | None:
         return None
 
 
+def _sqlite_tables(path: Path) -> frozenset[str] | None:
+    """The table names of an SQLite file, opened read-only (None when it does not open)."""
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            rows = con.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
+        finally:
+            con.close()
+    except sqlite3.Error:
+        return None
+    return frozenset(str(r[0]) for r in rows)
+
+
 def sniff(path: str | Path) -> LogKind:
     """The kind of the log at ``path``, recognised by its content.  Raises
     :class:`InputError` naming the file and what it holds when it is missing, empty or no
     log gyrod reads."""
     p = Path(path)
+    if p.is_dir():
+        if (p / "metadata.yaml").is_file() or any(q.suffix in (".db3", ".mcap") for q in p.iterdir()):
+            return LogKind.ROS2  # the reader checks metadata.yaml and the storage files it names
+        raise InputError(str(path), "a directory that is no ROS 2 bag (no metadata.yaml, .db3 or .mcap in it)")
     if not p.is_file():
         raise InputError(str(path), "no such file" if not p.exists() else "not a regular file")
     try:
@@ -143,8 +187,9 @@ def sniff(path: str | Path) -> LogKind:
             head = f.read(HEAD_BYTES)
     except OSError as e:
         raise InputError(str(path), f"cannot read: {e.strerror or e}") from None
-    kind = sniff_bytes(head, _gunzip_head(p) if head.startswith(GZIP_MAGIC) else None)
+    kind = sniff_bytes(head, _gunzip_head(p) if head.startswith(GZIP_MAGIC) else None,
+                       _sqlite_tables(p) if head.startswith(SQLITE_MAGIC) else None)
     if isinstance(kind, LogKind):
         return kind
     raise InputError(str(path), f"not a gyro log: {kind} (gyrod reads CSV, CSV.gz, MAVLink .tlog, "
-                                "PX4 .ulg and ArduPilot DataFlash .BIN)")
+                                "PX4 .ulg, ArduPilot DataFlash .BIN, ROS 1 .bag, ROS 2 bags and .db3, MCAP)")

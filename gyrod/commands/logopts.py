@@ -11,16 +11,17 @@ from __future__ import annotations
 import argparse
 
 from gyrod.errors import InputError
-from gyrod.replay import LogSelect, RawUnits, TruncationPolicy
+from gyrod.replay import BagTime, LogSelect, RawUnits, TruncationPolicy
 from gyrod.samples import parse_axes
 
-LOG_TYPES_HELP = ("CSV (plain or .gz), MAVLink .tlog, PX4 .ulg or ArduPilot DataFlash .BIN; "
-                  "the type is recognised from the content")
+LOG_TYPES_HELP = ("CSV (plain or .gz), MAVLink .tlog, PX4 .ulg, ArduPilot DataFlash .BIN, ROS 1 .bag, "
+                  "ROS 2 bag directory, .db3 or .mcap; the type is recognised from the content")
 
 
 def add_log_options(p: argparse.ArgumentParser) -> None:
-    """Add the ``log selection`` group: message, instance, sender, RAW_IMU units, truncation, axes."""
-    g = p.add_argument_group("log selection (tlog, ULog, DataFlash; --axes for every log)")
+    """Add the ``log selection`` group: message, instance, sender, RAW_IMU units, truncation,
+    ROS bag topic and time, axes."""
+    g = p.add_argument_group("log selection (tlog, ULog, DataFlash, ROS bags; --axes for every log)")
     g.add_argument("--message", metavar="NAME", default=None,
                    help="gyro message or topic: tlog RAW_IMU|SCALED_IMU|HIGHRES_IMU, ULog "
                         "sensor_gyro|sensor_combined, DataFlash IMU|GYR (default: the first of these "
@@ -39,6 +40,12 @@ def add_log_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--truncated", choices=[t.value for t in TruncationPolicy], default="error",
                    help="a ULog or DataFlash log cut inside a record: error (default) or keep what "
                         "is before the cut")
+    g.add_argument("--topic", metavar="TOPIC", default=None,
+                   help="ROS bags: the sensor_msgs/msg/Imu topic to read (default: the first Imu topic; "
+                        "the topics found are said when there are several)")
+    g.add_argument("--bag-time", choices=[t.value for t in BagTime], default="header",
+                   help="ROS bags: sample time from header.stamp (header, default: when the sensor "
+                        "sampled) or the bag's receive time (receive)")
     g.add_argument("--axes", metavar="AXES", default=None,
                    help="gyro axes to use, e.g. x or xz: the others are left out as if not measured "
                         "(default: every axis the log has; a CSV has those it has columns for)")
@@ -62,4 +69,6 @@ def log_select(args: argparse.Namespace) -> LogSelect:
         counts_to_rad_s=args.raw_imu_counts_to_rad_s,
         truncated=TruncationPolicy(args.truncated),
         axes=axes,
+        topic=args.topic,
+        bag_time=BagTime(args.bag_time),
     )
