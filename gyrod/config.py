@@ -73,7 +73,7 @@ class DaemonConfig:
     long_gap_s: float = _f("filter", "a gap longer than this restarts the filters (the model stays in force), s",
                            5.0)
     # output
-    out: tuple[str, ...] = _f("output", "outputs: pymavlink udpout:HOST:PORT or csv:PATH (repeatable)",
+    out: tuple[str, ...] = _f("output", "outputs: pymavlink udpout:HOST:PORT, csv:PATH or mcap:PATH (repeatable)",
                               default_factory=lambda: ("udpout:127.0.0.1:14550",))
     system_id: int = _f("output", "our MAVLink system id", 1)
     component_id: int = _f("output", "our MAVLink component id (200 = MAV_COMP_ID_IMU)", 200)
@@ -237,8 +237,8 @@ def validate(cfg: DaemonConfig) -> None:
     if not 1 <= cfg.system_id <= 255 or not 0 <= cfg.component_id <= 255 or not 0 <= cfg.imu_id <= 255:
         raise ConfigError("system_id must be 1..255, component_id and imu_id 0..255")
     for o in cfg.out:
-        if not (o.startswith(("udpout:", "udp:", "csv:"))):
-            raise ConfigError(f"out {o!r}: use udpout:HOST:PORT or csv:PATH")
+        if not (o.startswith(("udpout:", "udp:", "csv:", "mcap:"))):
+            raise ConfigError(f"out {o!r}: use udpout:HOST:PORT, csv:PATH or mcap:PATH")
     mode = cfg.rerun.split("=", 1)[0]
     if mode not in RERUN_MODES:
         raise ConfigError(f"rerun must be one of {', '.join(RERUN_MODES)} (save=FILE.rrd, connect=URL), "

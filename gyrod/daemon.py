@@ -49,6 +49,7 @@ from gyrod.state_file import read_state, write_state
 
 if TYPE_CHECKING:  # imported where a file sink is opened: pyarrow only when a CSV is written
     from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
+    from gyrod.outputs.mcap_sink import McapSink
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -255,7 +256,7 @@ class Daemon:
         self.state_write_errors = 0
         self.source, self.lost_error = make_source(cfg)
         self.mav_sinks: list[Any] = []
-        self.csv_sinks: list[CsvSink] = []
+        self.csv_sinks: list[CsvSink | McapSink] = []  # the file outputs: csv:PATH, mcap:PATH
         self.recorder: Recorder | TlogRecorder | None = None
         self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, daemon), tick, log_notices (rerun)
         self.stop_requested = False
@@ -282,7 +283,7 @@ class Daemon:
         the loop can take it."""
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
-        mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
+        mavlink_out = any(not url.startswith(("csv:", "mcap:")) for url in self.cfg.out)
         mavlink_in = isinstance(self.source, DriverSource) and bool(getattr(self.source.driver, "compiled", False))
         if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
@@ -294,6 +295,10 @@ class Daemon:
                 from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
 
                 self.csv_sinks.append(CsvSink(url[4:]))
+            elif url.startswith("mcap:"):
+                from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
+
+                self.csv_sinks.append(McapSink(url[5:]))
             else:
                 from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
 
@@ -533,7 +538,7 @@ class Daemon:
         for m in self.mav_sinks:
             steps.append((f"output {m.url}", partial(m.send_samples, out.t_us, out.rate_rad_s, out.temp_c, out.flags)))
         for c in self.csv_sinks:
-            steps.append((f"output csv:{c.path}", partial(c.write, out)))
+            steps.append((f"output {c.spec}", partial(c.write, out)))
         for d in self.diagnostics:
             steps.append((f"diagnostics {type(d).__name__}", partial(d.write, out, self)))
         return steps
@@ -550,7 +555,8 @@ class Daemon:
             self._send_diagnostics(now)
         for d in self.diagnostics:
             d.tick(self)  # health and state changes, also while no sample is output
-        files: list[CsvSink | Recorder | TlogRecorder] = [*self.csv_sinks, *([self.recorder] if self.recorder else [])]
+        files: list[CsvSink | McapSink | Recorder | TlogRecorder] = [*self.csv_sinks,
+                                                                     *([self.recorder] if self.recorder else [])]
         for f in files:
             f.flush_if_due()  # at most a second of rows in user space, even when input stops
         if self._status_on and now >= t.status:

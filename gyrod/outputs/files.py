@@ -135,6 +135,7 @@ class CsvSink:
 
     def __init__(self, path: str) -> None:
         self.path = path
+        self.spec = f"csv:{path}"
         f64, i64 = pa.float64(), pa.int64()
         self._w = _CsvWriter(path, OUTPUT_COLUMNS, [i64, i64, f64, f64, f64, f64, f64, f64, f64, pa.uint32()])
 
