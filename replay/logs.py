@@ -181,6 +181,7 @@ class GyroLog:
     ``accel_note``     where the accelerometer came from, or why there is none.
     ``counters``       the reader's counts (messages, corrupt frames, dropouts...).
     ``notes``          things a user should know (samples dropped, gaps).
+    ``topic``          the Imu topic read, for a ROS bag (``""`` otherwise).
     """
 
     source: str
@@ -194,6 +195,7 @@ class GyroLog:
     accel_note: str = ""
     counters: dict[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    topic: str = ""
 
     def where(self, index: int) -> tuple[str, int | None]:
         """(problem suffix, line) locating sample ``index``: a CSV line number, else the
@@ -304,8 +306,9 @@ def _load_bag(kind: LogKind, p: Path, sel: LogSelect, with_accel: bool = False) 
     counters = {"messages": sum(t.messages for t in bag.topics), "imu_messages": int(s.t_us.shape[0]),
                 "undecodable": s.undecodable, "stamps_not_advancing": s.stamps_not_advancing}
     names = (f"{topic}.angular_velocity.x", f"{topic}.angular_velocity.y", f"{topic}.angular_velocity.z")
-    accel_t = s.t_us if with_accel else None
-    accel = s.accel_m_s2 if with_accel else None
+    has_accel = bool(np.isfinite(s.accel_m_s2).any() and np.nanmax(np.abs(s.accel_m_s2)) > 0)
+    accel_t = s.t_us if with_accel and has_accel else None
+    accel = s.accel_m_s2 if with_accel and has_accel else None
     return LoadedGyro(block, f"{topic} ({stamp})", names, accel_t, accel, f"{topic} linear_acceleration",
                       counters, tuple(notes))
 
@@ -419,8 +422,9 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
                       else f"the {kind.value} log has no accelerometer samples in {stream}"
                       if kind is not LogKind.CSV else "the CSV log has no accelerometer columns "
                       "(ax_g, ax_mg or ax_m_s2)")
+    topic = stream.rsplit(" (", 1)[0] if kind.is_bag else ""  # _load_bag names the stream "TOPIC (time)"
     return GyroLog(source, kind, stream, block, rate_hz, axes, (names[0], names[1], names[2]),
-                   acc, accel_note, counters, tuple(notes))
+                   acc, accel_note, counters, tuple(notes), topic)
 
 
 class LogBlocks(Iterator[SampleBlock]):

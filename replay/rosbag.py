@@ -20,7 +20,9 @@ with ``rosbags``' deserialisers.  What is read per topic (:class:`ImuStream`):
   sensor sampled) or the bag's receive time (:attr:`BagTime.RECEIVE`: when the recorder got
   the message);
 * ``angular_velocity`` x, y, z in rad/s (ROS's unit, REP 103);
-* ``linear_acceleration`` x, y, z in m/s^2.
+* ``linear_acceleration`` x, y, z in m/s^2; NaN for a message whose
+  ``linear_acceleration_covariance[0]`` is -1 (sensor_msgs' "not provided"); a topic whose
+  acceleration is zero throughout has no accelerometer either.
 
 A stamp that does not advance (backwards or repeated) is kept, in bag order, and counted
 (``stamps_not_advancing``): the layers above flag and drop it like any other input's.
@@ -38,6 +40,7 @@ from __future__ import annotations
 
 import bz2
 import enum
+import math
 import sqlite3
 import struct
 import tempfile
@@ -83,8 +86,9 @@ def decode_imu_ros1(raw: bytes | memoryview) -> _Decoded:
     """One ROS 1 ``sensor_msgs/Imu``: (stamp ns, wx, wy, wz rad/s, ax, ay, az m/s^2).
 
     Layout (ROS 1 serialisation, little-endian, packed): header (uint32 seq, uint32 secs,
-    uint32 nsecs, string frame_id as uint32 length + bytes), then 37 float64.  ValueError
-    for a message too short for that layout."""
+    uint32 nsecs, string frame_id as uint32 length + bytes), then 37 float64.  The acceleration
+    is NaN when ``linear_acceleration_covariance[0]`` is -1 (not provided).  ValueError for a
+    message too short for that layout."""
     if len(raw) < 16:
         raise ValueError(f"{len(raw)} bytes is too short for a sensor_msgs/Imu")
     _, sec, nsec, n = struct.unpack_from("<IIII", raw, 0)
@@ -92,7 +96,9 @@ def decode_imu_ros1(raw: bytes | memoryview) -> _Decoded:
     if len(raw) < at + _BODY:
         raise ValueError(f"{len(raw)} bytes is too short for a sensor_msgs/Imu with a {n}-byte frame_id")
     wx, wy, wz = struct.unpack_from("<3d", raw, at + _AV_AT)
-    ax, ay, az = struct.unpack_from("<3d", raw, at + _LA_AT)
+    ax, ay, az, cov0 = struct.unpack_from("<4d", raw, at + _LA_AT)
+    if cov0 == -1.0:
+        ax = ay = az = math.nan
     return sec * 1_000_000_000 + nsec, wx, wy, wz, ax, ay, az
 
 
@@ -101,8 +107,9 @@ def decode_imu_cdr(raw: bytes | memoryview) -> _Decoded:
 
     Layout: a 4-byte encapsulation header (byte 1: 1 little-endian, 0 big-endian), then,
     aligned relative to byte 4: int32 sec, uint32 nanosec, string frame_id (uint32 length
-    with the NUL, bytes), padding to 8, 37 float64.  ValueError for another encapsulation
-    or a message too short for that layout."""
+    with the NUL, bytes), padding to 8, 37 float64.  The acceleration is NaN when
+    ``linear_acceleration_covariance[0]`` is -1.  ValueError for another encapsulation or a
+    message too short for that layout."""
     if len(raw) < 16:
         raise ValueError(f"{len(raw)} bytes is too short for a sensor_msgs/msg/Imu")
     if raw[1] not in (0, 1) or raw[0] != 0:
@@ -113,7 +120,9 @@ def decode_imu_cdr(raw: bytes | memoryview) -> _Decoded:
     if len(raw) < at + _BODY:
         raise ValueError(f"{len(raw)} bytes is too short for a sensor_msgs/msg/Imu with a {n}-byte frame_id")
     wx, wy, wz = struct.unpack_from(e + "3d", raw, at + _AV_AT)
-    ax, ay, az = struct.unpack_from(e + "3d", raw, at + _LA_AT)
+    ax, ay, az, cov0 = struct.unpack_from(e + "4d", raw, at + _LA_AT)
+    if cov0 == -1.0:
+        ax = ay = az = math.nan
     return sec * 1_000_000_000 + nsec, wx, wy, wz, ax, ay, az
 
 

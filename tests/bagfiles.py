@@ -30,13 +30,13 @@ def imu_message(ts, stamp_ns: int, w: Sequence[float], a: Sequence[float], frame
     Quat = ts.types["geometry_msgs/msg/Quaternion"]
     Vec = ts.types["geometry_msgs/msg/Vector3"]
     kw = {"seq": 0} if "seq" in Header.__dataclass_fields__ else {}
-    cov = np.zeros(9)
     stamp = Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
     return Imu(header=Header(**kw, stamp=stamp, frame_id=frame),
                orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=np.array([-1.0, *[0.0] * 8]),
-               angular_velocity=Vec(x=float(w[0]), y=float(w[1]), z=float(w[2])), angular_velocity_covariance=cov,
+               angular_velocity=Vec(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+               angular_velocity_covariance=np.zeros(9),
                linear_acceleration=Vec(x=float(a[0]), y=float(a[1]), z=float(a[2])),
-               linear_acceleration_covariance=cov)
+               linear_acceleration_covariance=np.zeros(9))
 
 
 def write_bag(path: Path, kind: str, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],

@@ -9,7 +9,7 @@ constrain are marked so, with an upper bound) and the classic slope readings.
 density from N, random walk from K or its upper bound, the accelerometer too where the log
 has one).
 
-Input is any log :func:`gyrod.replay.load_log` reads (CSV, tlog, ULog, DataFlash; the
+Input is any log :func:`gyrod.replay.load_log` reads (CSV, tlog, ULog, DataFlash, ROS bags; the
 ``log selection`` options pick the stream, ``--axes`` its axes); NaN/inf rates are refused
 for every analysed axis; an axis the log does not have (a one-gyro CSV ``t_s,gz_dps``, or a
 column NaN throughout) is skipped with a note under ``--axis all`` and an error when asked for.
@@ -54,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write Kalibr's IMU noise file (gyroscope_noise_density rad/s/sqrt(Hz) from N, "
                         "gyroscope_random_walk rad/s^2/sqrt(Hz) from K, accelerometer keys where the log "
                         "has an accelerometer, update_rate, rostopic)")
-    p.add_argument("--rostopic", default="/imu0", help="rostopic written with --kalibr (default /imu0)")
+    p.add_argument("--rostopic", default=None,
+                   help="rostopic written with --kalibr (default: the Imu topic read, for a ROS bag; else /imu0)")
     add_log_options(p)
     return p
 
@@ -243,7 +244,8 @@ def run(args: argparse.Namespace) -> int:
         err(f"gyrod analyze: {log.source}: {note}")
     if args.plot:
         _plot(args.plot, log.source, results)
-    kalibr = _write_kalibr(args.kalibr, log, results, args.rostopic) if args.kalibr else None
+    rostopic = args.rostopic or log.topic or "/imu0"
+    kalibr = _write_kalibr(args.kalibr, log, results, rostopic) if args.kalibr else None
     if args.json:
         reports = {name: axis_report(ad, fit) for name, (ad, fit) in results.items()}
         doc: dict[str, Any] = {"source": log.source, "log_type": log.kind.value, "stream": log.stream,
