@@ -22,6 +22,7 @@ import pytest
 from bagfiles import IMU, imu_message, storage_file, write_bag
 from conftest import SHARED_DATA, shared_file
 
+from gyrod.analysis.allan import allan_deviation, fit_noise_terms
 from gyrod.cli import main
 from gyrod.errors import InputError
 from gyrod.replay import BagTime, LogKind, LogSelect, load_log, open_blocks, sniff
@@ -132,6 +133,42 @@ def test_kalibr_from_a_bag_in_one_command(logs: dict[str, Path], tmp_path: Path,
         assert bag[k] == csv[k] and bag[k] > 0, k
     # the accelerometer's white noise: 0.01 m/s^2 at 100 Hz is 0.001 m/s^2/sqrt(Hz)
     assert bag["accelerometer_noise_density"] == pytest.approx(0.001, rel=0.1)
+
+
+def test_kalibr_and_allan_variance_ros_method_on_white_noise_and_on_the_adis(
+        logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The white-noise figure two ways: gyrod's five-term fit of the overlapping ADEV, and
+    allan_variance_ros's slope -1/2 line on its non-overlapping ADEV (:mod:`avr_method`).  On
+    seeded white noise of known density both find it; on the ADIS16405, whose ADEV flattens
+    towards bias instability before 10 s, the fixed-slope line over 0.1-10 s reads higher on
+    every axis (docs/logs.md gives the figures)."""
+    yaml = pytest.importorskip("yaml")
+    import allantools
+    from avr_method import adev_nonoverlapping, avr_axis
+
+    rate_hz, sigma = 100.0, 0.002  # rad/s per sample: density sigma / sqrt(rate)
+    rng = np.random.default_rng(11)
+    n = 60_000
+    t = np.arange(n, dtype=np.int64) * 10_000
+    white = write_bag(tmp_path / "white.bag", "ros1", t, rng.normal(0.0, sigma, (n, 3)),
+                      rng.normal(0.0, 0.02, (n, 3)) + [0, 0, 9.8])
+    y = tmp_path / "imu.yaml"
+    assert _cli(capsys, "analyze", str(white), "--kalibr", str(y))[0] == 0
+    k = yaml.safe_load(y.read_text())
+    g = load_log(white)
+    truth = sigma / np.sqrt(rate_hz)
+    avr = max(avr_axis(g.axis_rad_s(a), g.rate_hz).white for a in range(3))
+    assert k["gyroscope_noise_density"] == pytest.approx(truth, rel=0.05)
+    assert avr == pytest.approx(truth, rel=0.05)
+    # the re-implementation's ADEV is the non-overlapping ADEV (allantools), where both use the same bins
+    tau, ad = adev_nonoverlapping(g.axis_rad_s(0), g.rate_hz)
+    pick = [0, 9, 99]  # 0.1, 1, 10 s: n / m is not a whole number of bins plus one there
+    _, ref, _, _ = allantools.adev(g.axis_rad_s(0), rate=rate_hz, data_type="freq", taus=tau[pick])
+    np.testing.assert_allclose(ad[pick], ref, rtol=0.02)
+    adis = load_log(logs["ros1"])
+    for a in range(3):
+        fit_n = fit_noise_terms(allan_deviation(adis.axis_dps(a), adis.rate_hz)).term("N").value
+        assert avr_axis(adis.axis_dps(a), adis.rate_hz).white > fit_n
 
 
 # ---------------------------------------------------------------------------- decoding
