@@ -38,6 +38,7 @@ short or corrupt part way is read up to that point and says where it stopped
 
 from __future__ import annotations
 
+import array
 import bz2
 import enum
 import math
@@ -171,9 +172,11 @@ class ImuStream:
 
 @dataclass
 class _Collect:
-    stamp_ns: list[int] = field(default_factory=list)
-    recv_ns: list[int] = field(default_factory=list)
-    values: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
+    """One Imu topic's decoded messages, packed (8 bytes a number, not a Python object each)."""
+
+    stamp_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
+    recv_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
+    values: array.array[float] = field(default_factory=lambda: array.array("d"))  #: wx wy wz ax ay az ...
     undecodable: int = 0
 
 
@@ -222,9 +225,9 @@ class BagContents:
     def stream(self, topic: str, time: BagTime = BagTime.HEADER) -> ImuStream:
         """One Imu topic's samples (``topic`` must be one of :attr:`imu_topics`)."""
         c = self._imu[topic]
-        ns = np.array(c.stamp_ns if time is BagTime.HEADER else c.recv_ns, np.int64)
+        ns = np.frombuffer(c.stamp_ns if time is BagTime.HEADER else c.recv_ns, np.int64)
         t_us = ns // 1000
-        v = np.array(c.values, np.float64).reshape(-1, 6)
+        v = np.frombuffer(c.values, np.float64).reshape(-1, 6)
         back = 0
         if t_us.shape[0] >= 2:
             back = int(np.count_nonzero(t_us[1:] <= np.maximum.accumulate(t_us)[:-1]))
@@ -485,13 +488,13 @@ def read_bag(path: str | Path, container: str) -> BagContents:
             if c is None:
                 c = imu[name] = _Collect()
             try:
-                stamp_ns, *v = decode(raw)
+                got = decode(raw)
             except (ValueError, struct.error):
                 c.undecodable += 1
                 continue
-            c.stamp_ns.append(stamp_ns)
+            c.stamp_ns.append(got[0])
             c.recv_ns.append(recv_ns)
-            c.values.append((v[0], v[1], v[2], v[3], v[4], v[5]))
+            c.values.extend(got[1:])
     except _Stop as s:
         stopped = s.where
     except OSError as e:
