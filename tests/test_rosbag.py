@@ -25,7 +25,7 @@ from conftest import SHARED_DATA, shared_file
 from gyrod.analysis.allan import allan_deviation, fit_noise_terms
 from gyrod.cli import main
 from gyrod.errors import InputError
-from gyrod.replay import BagTime, LogKind, LogSelect, load_log, open_blocks, sniff
+from gyrod.replay import BagTime, LogKind, LogSelect, load_log, load_noise_dps, open_blocks, sniff
 from gyrod.replay.rosbag import INSTALL_HINT, decode_imu_cdr, decode_imu_ros1, read_bag
 
 pytest.importorskip("rosbags", reason="the ros extra is not installed (pip install 'gyrod[ros]')")
@@ -89,6 +89,8 @@ def test_bag_samples_equal_the_csv(logs: dict[str, Path], recording: tuple[np.nd
     assert np.array_equal(g.samples.t_us, t)
     assert np.array_equal(g.samples.rate_rad_s, r)
     assert g.axes == ("x", "y", "z") and g.notes == ()
+    noise_dps, rate_hz, _ = load_noise_dps(logs[key])  # what evaluate --noise reads
+    assert rate_hz == 100.0 and np.array_equal(noise_dps, np.degrees(r))
 
 
 def test_analyze_gives_every_term_the_same_from_csv_and_bags(logs: dict[str, Path],
@@ -251,6 +253,30 @@ def test_several_imu_topics_default_first_and_topic_chooses(tmp_path: Path,
         load_log(bag, LogSelect(topic="/imu2"))
     with pytest.raises(InputError, match=r"topic /chatter is std_msgs/msg/String, not sensor_msgs/msg/Imu"):
         load_log(bag, LogSelect(topic="/chatter"))
+
+
+def test_daemon_replay_takes_topic_and_bag_time(tmp_path: Path, recording: tuple[np.ndarray, np.ndarray]) -> None:
+    t, r = recording[0][:3000], recording[1][:3000]
+    bag = write_bag(tmp_path / "two.bag", "ros1", t, r, topic="/imu0", extra_topics={"/imu1": -r},
+                    recv_offset_ns=3_000_000)
+    out = tmp_path / "o.csv"
+    cmd = [sys.executable, "-m", "gyrod", "--replay", str(bag), "--speed", "max", "--warmup-s", "15",
+           "--out", f"csv:{out}", "--status", "off"]
+    res = subprocess.run([*cmd, "--topic", "/imu1", "--bag-time", "receive"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    import pyarrow.csv as pacsv
+
+    rows = pacsv.read_csv(out)
+    t_out = rows.column("t_us").to_numpy()
+    assert t_out.shape[0] > 1000
+    i = np.searchsorted(t + 3000, t_out)  # receive time = stamp + 3 ms
+    assert np.array_equal(t[i] + 3000, t_out)
+    assert np.array_equal(rows.column("raw_x_rad_s").to_numpy(), -r[i, 0])
+    bad = subprocess.run([*cmd, "--topic", "/nothing"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "no topic '/nothing' in the bag; Imu topics: /imu0, /imu1" in bad.stderr
+    bad = subprocess.run([*cmd, "--bag-time", "wall"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "must be header or receive, not 'wall'" in bad.stderr
 
 
 def test_receive_time_option(tmp_path: Path, recording: tuple[np.ndarray, np.ndarray]) -> None:
