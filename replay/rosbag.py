@@ -402,13 +402,67 @@ def _scan_rosbag2(path: Path, topics: dict[str, list[Any]]) -> Iterator[_Message
         raise InputError(str(path), INSTALL_HINT) from None
     source = str(path)
     if path.is_dir():
-        _check_bag_dir(path)
+        files = _check_bag_dir(path)
+        if all(f.suffix == ".mcap" for f in files):  # forward reads: a file cut short is read to the cut
+            for f in files:
+                yield from _scan_mcap(f, topics)
+            return
     with tempfile.TemporaryDirectory(prefix="gyrod-db3-") as tmp:
         if path.is_file() and path.suffix != ".db3":  # rosbags picks the storage by the name's suffix
             link = Path(tmp) / "bag.db3"
             link.symlink_to(path.resolve())
             path = link
-        yield from _rosbag2_messages(Reader, ReaderError, path, source, topics)
+        try:
+            yield from _rosbag2_messages(Reader, ReaderError, path, source, topics)
+        except _Unopenable as e:  # a database cut short: read its rows as far as they go
+            files = [path] if path.is_file() else _check_bag_dir(path)
+            if not all(f.suffix == ".db3" for f in files):
+                raise InputError(source, f"not a readable ROS 2 bag: {e}") from None
+            for f in files:
+                yield from _scan_sqlite(f, topics, str(e))
+
+
+class _Unopenable(Exception):
+    """rosbags could not open the bag."""
+
+
+def _scan_sqlite(path: Path, topics: dict[str, list[Any]], why: str) -> Iterator[_Message]:
+    """The messages of a rosbag2 SQLite file that ``rosbags`` could not open (``why``), read
+    straight from its ``topics`` and ``messages`` tables in storage order; :class:`_Stop` at
+    the first row that does not read."""
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+    except sqlite3.Error as e:
+        raise InputError(str(path), f"not a readable ROS 2 bag: {why}; {e}") from None
+    try:
+        try:
+            conns = {int(i): (str(n), str(t), str(f)) for i, n, t, f in
+                     con.execute("SELECT id, name, type, serialization_format FROM topics")}
+        except sqlite3.Error as e:
+            raise InputError(str(path), f"not a readable ROS 2 bag: {why}; its topics table: {e}") from None
+        for name, typ, _ in conns.values():
+            topics.setdefault(name, [typ, 0])
+        n = 0
+        try:
+            rows = con.execute("SELECT topic_id, timestamp, data FROM messages")
+        except sqlite3.Error as e:
+            raise _Stop(f"the start of the messages table of {path.name} (SQLite: {e})") from None
+        while True:
+            try:
+                row = rows.fetchone()
+            except sqlite3.Error as e:
+                raise _Stop(f"message {n} of {path.name} (SQLite: {e})") from None
+            if row is None:
+                return
+            n += 1
+            name, typ, fmt = conns.get(int(row[0]), ("", "", ""))
+            if not name:
+                continue
+            topics[name][1] += 1
+            if typ == IMU_TYPE and fmt == "cdr":
+                yield name, typ, int(row[1]), bytes(row[2]), decode_imu_cdr
+    finally:
+        con.close()
 
 
 def _rosbag2_messages(reader_cls: Any, reader_error: type[Exception], path: Path, source: str,
@@ -416,7 +470,9 @@ def _rosbag2_messages(reader_cls: Any, reader_error: type[Exception], path: Path
     try:
         reader = reader_cls(path)
         reader.open()
-    except (reader_error, sqlite3.DatabaseError, OSError, KeyError, ValueError) as e:
+    except (reader_error, sqlite3.DatabaseError) as e:
+        raise _Unopenable(str(e)) from None
+    except (OSError, KeyError, ValueError) as e:
         raise InputError(source, f"not a readable ROS 2 bag: {e}") from None
     try:
         imu: dict[int, bool] = {}
@@ -440,8 +496,9 @@ def _rosbag2_messages(reader_cls: Any, reader_error: type[Exception], path: Path
         reader.close()
 
 
-def _check_bag_dir(path: Path) -> None:
-    """InputError for a bag directory without ``metadata.yaml`` or whose storage files are missing."""
+def _check_bag_dir(path: Path) -> list[Path]:
+    """The storage files of a bag directory as ``metadata.yaml`` lists them; InputError for a
+    directory without ``metadata.yaml`` or whose storage files are missing."""
     meta = path / "metadata.yaml"
     storage = sorted(p.name for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
     if not meta.is_file():
@@ -455,6 +512,7 @@ def _check_bag_dir(path: Path) -> None:
         what = f"{', '.join(missing)} missing" if missing else "metadata.yaml lists no storage file"
         raise InputError(str(path), f"a ROS 2 bag directory without its storage: {what} "
                                     f"(found {', '.join(storage) if storage else 'no .db3 or .mcap file'})")
+    return [path / Path(n).name for n in named]
 
 
 def _section(text: str, key: str) -> list[str]:

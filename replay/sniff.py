@@ -120,7 +120,9 @@ def sniff_bytes(head: bytes, gunzipped: bytes | None = None, sqlite_tables: froz
     if head.startswith(MCAP_MAGIC):
         return LogKind.MCAP
     if head.startswith(SQLITE_MAGIC):
-        if sqlite_tables is not None and DB3_TABLES <= sqlite_tables:
+        if sqlite_tables is None:
+            return "an SQLite database that does not open (cut short or corrupt: SQLite reads no part of it)"
+        if DB3_TABLES <= sqlite_tables:
             return LogKind.ROS2
         return "an SQLite database that is no ROS 2 bag (no topics and messages tables)"
     if head.startswith(ULOG_MAGIC):

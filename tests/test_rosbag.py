@@ -365,6 +365,40 @@ def test_truncated_bag_reads_what_is_before_the_cut(logs: dict[str, Path], tmp_p
     assert code == 0 and "the bag stopped at" in err
 
 
+def test_truncated_ros2_mcap_directory_reads_to_the_cut(logs: dict[str, Path], tmp_path: Path) -> None:
+    d = tmp_path / "cut_dir"
+    shutil.copytree(logs["mcap"], d)
+    f = storage_file(d)
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    g = load_log(d)
+    assert 0.3 * N_SAMPLES < len(g.samples) < 0.6 * N_SAMPLES
+    assert any(n.startswith("the bag stopped at byte") for n in g.notes)
+
+
+def test_truncated_db3_is_one_clear_line(logs: dict[str, Path], tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    data = storage_file(logs["db3"]).read_bytes()
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(data[: len(data) // 2])
+    line = _error_line(capsys, "analyze", str(cut))
+    assert "an SQLite database that does not open (cut short or corrupt" in line
+
+
+def test_corrupt_db3_page_reads_the_rows_before_it(logs: dict[str, Path], tmp_path: Path) -> None:
+    data = bytearray(storage_file(logs["db3"]).read_bytes())
+    page = 4096  # rosbag2's SQLite page size
+    mid = len(data) // page // 2
+    data[mid * page:(mid + 1) * page] = b"\xa5" * page  # a page of messages in the middle overwritten
+    bad = tmp_path / "corrupt.db3"
+    bad.write_bytes(bytes(data))
+    g = load_log(bad)
+    assert 0.3 * N_SAMPLES < len(g.samples) < 0.7 * N_SAMPLES
+    full = load_log(logs["db3"])
+    assert np.array_equal(g.samples.rate_rad_s, full.samples.rate_rad_s[: len(g.samples)])
+    assert any(n.startswith("the bag stopped at message") and "malformed" in n for n in g.notes)
+
+
 def test_corrupt_ros1_chunk_stops_there(logs: dict[str, Path], tmp_path: Path) -> None:
     data = bytearray(logs["ros1"].read_bytes())
     i = data.index(b"op=\x05", len(data) // 2)  # a chunk header past the middle
