@@ -88,6 +88,22 @@ def test_foxglove_format_checks(run: tuple[Path, dict[str, np.ndarray]]) -> None
         assert summary.statistics.channel_message_counts[c.id] == len(rows["t_us"])
     assert schemas[channels[DIAG_TOPIC].schema_id].data.decode() == DIAG_MSGDEF
     assert summary.statistics.chunk_count >= 1 and summary.chunk_indexes
+    from mcap.records import Footer
+    from mcap.stream_reader import StreamReader
+
+    with open(mcap, "rb") as f:  # every chunk's CRC and the data section's CRC check out, up to the footer
+        last = list(StreamReader(f, validate_crcs=True).records)[-1]
+    assert isinstance(last, Footer)
+
+
+def test_missing_extra_is_one_config_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from gyrod.errors import ConfigError
+    from gyrod.outputs.mcap_sink import McapSink
+
+    monkeypatch.setitem(sys.modules, "mcap.writer", None)
+    with pytest.raises(ConfigError, match=r"out mcap:.*: writing MCAP needs: pip install 'gyrod\[ros\]'"):
+        McapSink(str(tmp_path / "x.mcap"))
+    assert not (tmp_path / "x.mcap").exists()
 
 
 def test_mcap_ros2_reader_decodes_what_the_csv_holds(run: tuple[Path, dict[str, np.ndarray]]) -> None:
