@@ -42,11 +42,12 @@ def imu_message(ts, stamp_ns: int, w: Sequence[float], a: Sequence[float], frame
 def write_bag(path: Path, kind: str, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
               accel_m_s2: npt.NDArray[np.float64] | None = None, topic: str = "/imu/data",
               recv_offset_ns: int = 1_500_000, extra_topics: dict[str, npt.NDArray[np.float64]] | None = None,
-              other: bool = True) -> Path:
+              other: bool = True, compression: str = "") -> Path:
     """Write the samples as sensor_msgs/msg/Imu on ``topic`` into a bag of ``kind``: ``ros1``
     (a ``.bag`` file), ``db3`` or ``mcap`` (a ROS 2 bag directory).  Receive time = stamp +
     ``recv_offset_ns``.  ``extra_topics``: more Imu topics (same times, these rates);
-    ``other``: also a ``std_msgs/msg/String`` topic, so that the bag holds a non-Imu topic."""
+    ``other``: also a ``std_msgs/msg/String`` topic, so that the bag holds a non-Imu topic;
+    ``compression``: ROS 1 chunk compression, ``bz2`` or ``lz4`` (default none)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
@@ -58,6 +59,8 @@ def write_bag(path: Path, kind: str, t_us: npt.NDArray[np.int64], rate_rad_s: np
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
     if ros1:
         writer = Writer1(path)
+        if compression:
+            writer.set_compression(Writer1.CompressionFormat[compression.upper()])
     else:
         writer = Writer2(path, version=9, storage_plugin=StoragePlugin.SQLITE3 if kind == "db3" else StoragePlugin.MCAP)
     with writer as w:

@@ -279,6 +279,15 @@ def test_daemon_replay_takes_topic_and_bag_time(tmp_path: Path, recording: tuple
     assert bad.returncode == 2 and "must be header or receive, not 'wall'" in bad.stderr
 
 
+@pytest.mark.parametrize("compression", ["bz2", "lz4"])
+def test_compressed_ros1_chunks(tmp_path: Path, recording: tuple[np.ndarray, np.ndarray], compression: str) -> None:
+    t, r = recording[0][:5000], recording[1][:5000]
+    bag = write_bag(tmp_path / "c.bag", "ros1", t, r, compression=compression)
+    assert f"compression={compression}".encode() in bag.read_bytes()
+    g = load_log(bag)
+    assert np.array_equal(g.samples.t_us, t) and np.array_equal(g.samples.rate_rad_s, r)
+
+
 def test_receive_time_option(tmp_path: Path, recording: tuple[np.ndarray, np.ndarray]) -> None:
     t, r = recording[0][:500], recording[1][:500]
     bag = write_bag(tmp_path / "b.bag", "ros1", t, r, recv_offset_ns=2_345_000)
