@@ -32,7 +32,8 @@ class DaemonConfig:
     # input: exactly one of port / mavlink / replay
     port: str | None = _f("input", "serial device of the ADXRS300 sampler board, e.g. /dev/ttyUSB0")
     mavlink: str | None = _f("input", "pymavlink connection string to read IMU from, e.g. udpin:127.0.0.1:14551")
-    replay: str | None = _f("input", "recorded log to play: .csv, .csv.gz, .tlog or .ulg")
+    replay: str | None = _f("input", "recorded log to play: .csv(.gz), .tlog, .ulg, .BIN or a ROS bag "
+                            "(.bag, ROS 2 directory, .db3, .mcap)")
     format: str = _f("input", "serial wire format: binary or ascii", "binary")
     baud: int = _f("input", "serial baud rate", 921600)
     adc_bits: int = _f("input", "ADC resolution of the sampler board, bits", 12)

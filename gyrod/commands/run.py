@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
             "  gyrod --port /dev/ttyUSB0                   sampler board, out to udpout:127.0.0.1:14550\n"
             "  gyrod --mavlink udpin:127.0.0.1:14551 --message SCALED_IMU --imu-instance 1\n"
             "  gyrod --replay log.csv --speed max --out csv:filtered.csv\n"
+            "  gyrod --replay run.bag --speed max --out mcap:filtered.mcap   ROS bag in, MCAP for Foxglove out\n"
             "  gyrod --replay log.csv --rerun spawn       watch it live in the rerun viewer\n\n"
             "other commands (gyrod COMMAND --help):\n" + COMMAND_HELP
         ),
