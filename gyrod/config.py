@@ -32,7 +32,8 @@ class DaemonConfig:
     # input: exactly one of port / mavlink / replay
     port: str | None = _f("input", "serial device of the ADXRS300 sampler board, e.g. /dev/ttyUSB0")
     mavlink: str | None = _f("input", "pymavlink connection string to read IMU from, e.g. udpin:127.0.0.1:14551")
-    replay: str | None = _f("input", "recorded log to play: .csv, .csv.gz, .tlog or .ulg")
+    replay: str | None = _f("input", "recorded log to play: .csv(.gz), .tlog, .ulg, .BIN or a ROS bag "
+                            "(.bag, ROS 2 directory, .db3, .mcap)")
     format: str = _f("input", "serial wire format: binary or ascii", "binary")
     baud: int = _f("input", "serial baud rate", 921600)
     adc_bits: int = _f("input", "ADC resolution of the sampler board, bits", 12)
@@ -48,6 +49,9 @@ class DaemonConfig:
     request_hz: float = _f("input", "ask the autopilot for the IMU message at this rate (0 = don't ask)", 0.0)
     axes: str = _f("input", "gyro axes to use, e.g. x or xz (default: every axis the input measures: a log's "
                    "gyro columns, the sampler board's fitted channels; xyz for MAVLink)", "")
+    topic: str = _f("input", "ROS bag replay: the sensor_msgs/msg/Imu topic (default: the first)", "")
+    bag_time: str = _f("input", "ROS bag replay: sample time from header (header.stamp) or receive (bag time)",
+                       "header")
     speed: str = _f("input", "replay speed: a factor (1 = recorded pace) or max", "1")
     loop: bool = _f("input", "replay the log again and again", False)
     # filter
@@ -70,7 +74,7 @@ class DaemonConfig:
     long_gap_s: float = _f("filter", "a gap longer than this restarts the filters (the model stays in force), s",
                            5.0)
     # output
-    out: tuple[str, ...] = _f("output", "outputs: pymavlink udpout:HOST:PORT or csv:PATH (repeatable)",
+    out: tuple[str, ...] = _f("output", "outputs: pymavlink udpout:HOST:PORT, csv:PATH or mcap:PATH (repeatable)",
                               default_factory=lambda: ("udpout:127.0.0.1:14550",))
     system_id: int = _f("output", "our MAVLink system id", 1)
     component_id: int = _f("output", "our MAVLink component id (200 = MAV_COMP_ID_IMU)", 200)
@@ -234,8 +238,8 @@ def validate(cfg: DaemonConfig) -> None:
     if not 1 <= cfg.system_id <= 255 or not 0 <= cfg.component_id <= 255 or not 0 <= cfg.imu_id <= 255:
         raise ConfigError("system_id must be 1..255, component_id and imu_id 0..255")
     for o in cfg.out:
-        if not (o.startswith(("udpout:", "udp:", "csv:"))):
-            raise ConfigError(f"out {o!r}: use udpout:HOST:PORT or csv:PATH")
+        if not (o.startswith(("udpout:", "udp:", "csv:", "mcap:"))):
+            raise ConfigError(f"out {o!r}: use udpout:HOST:PORT, csv:PATH or mcap:PATH")
     mode = cfg.rerun.split("=", 1)[0]
     if mode not in RERUN_MODES:
         raise ConfigError(f"rerun must be one of {', '.join(RERUN_MODES)} (save=FILE.rrd, connect=URL), "

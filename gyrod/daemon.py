@@ -49,6 +49,7 @@ from gyrod.state_file import read_state, write_state
 
 if TYPE_CHECKING:  # imported where a file sink is opened: pyarrow only when a CSV is written
     from gyrod.outputs.files import CsvSink, Recorder, TlogRecorder
+    from gyrod.outputs.mcap_sink import McapSink
 
 log = logging.getLogger("gyrod")
 T = TypeVar("T")
@@ -88,9 +89,11 @@ class ReplaySource:
     """A recorded log through the pacing wrapper (``gyrod.replay``); ``want_axes`` the axes to
     use (None: every axis the log has)."""
 
-    def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None) -> None:
+    def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None,
+                 topic: str = "", bag_time: str = "header") -> None:
         self.path, self.speed, self.loop = path, speed, loop
         self.want_axes = want_axes
+        self.topic, self.bag_time = topic or None, bag_time
         self.finished = False
         self._it: Iterator[SampleBlock] | None = None
         self._first: Iterator[SampleBlock] | None = None
@@ -102,14 +105,19 @@ class ReplaySource:
         return 4096 if self.speed is None else 256
 
     def _open_log(self) -> Any:
-        from gyrod.replay import LogSelect, open_log  # noqa: PLC0415
+        from gyrod.replay import BagTime, LogSelect, open_log  # noqa: PLC0415
 
-        return open_log(self.path, block_size=self._block_size, select=LogSelect(axes=self.want_axes))
+        try:
+            bag_time = BagTime(self.bag_time)
+        except ValueError:
+            raise InputError("bag_time", f"must be header or receive, not {self.bag_time!r}") from None
+        return open_log(self.path, block_size=self._block_size,
+                        select=LogSelect(axes=self.want_axes, topic=self.topic, bag_time=bag_time))
 
     def check(self) -> None:
         """InputError for a log that is missing, no log, or lacks an axis asked for, before
         anything else is opened (the log is opened here; :meth:`open` plays it)."""
-        if not Path(self.path).is_file():
+        if not Path(self.path).exists():  # a file, or a ROS 2 bag directory
             raise InputError(self.path, "no such file")
         blocks = self._open_log()
         self._first, self.axes = blocks, tuple(blocks.axes)
@@ -195,7 +203,7 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
     want = parse_axes(cfg.axes) if cfg.axes else None
     if cfg.replay:
-        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want), DeviceError
+        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want, cfg.topic, cfg.bag_time), DeviceError
     if cfg.port:
         from gyrod.drivers.adxrs300 import AdcModel  # noqa: PLC0415
         from gyrod.drivers.serial_port import DeviceLost, SerialDriver  # noqa: PLC0415
@@ -248,7 +256,7 @@ class Daemon:
         self.state_write_errors = 0
         self.source, self.lost_error = make_source(cfg)
         self.mav_sinks: list[Any] = []
-        self.csv_sinks: list[CsvSink] = []
+        self.csv_sinks: list[CsvSink | McapSink] = []  # the file outputs: csv:PATH, mcap:PATH
         self.recorder: Recorder | TlogRecorder | None = None
         self.diagnostics: list[Any] = []  # sinks with write(OutputBlock, daemon), tick, log_notices (rerun)
         self.stop_requested = False
@@ -275,7 +283,7 @@ class Daemon:
         the loop can take it."""
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
-        mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
+        mavlink_out = any(not url.startswith(("csv:", "mcap:")) for url in self.cfg.out)
         mavlink_in = isinstance(self.source, DriverSource) and bool(getattr(self.source.driver, "compiled", False))
         if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
@@ -287,6 +295,10 @@ class Daemon:
                 from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
 
                 self.csv_sinks.append(CsvSink(url[4:]))
+            elif url.startswith("mcap:"):
+                from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
+
+                self.csv_sinks.append(McapSink(url[5:]))
             else:
                 from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
 
@@ -526,7 +538,7 @@ class Daemon:
         for m in self.mav_sinks:
             steps.append((f"output {m.url}", partial(m.send_samples, out.t_us, out.rate_rad_s, out.temp_c, out.flags)))
         for c in self.csv_sinks:
-            steps.append((f"output csv:{c.path}", partial(c.write, out)))
+            steps.append((f"output {c.spec}", partial(c.write, out)))
         for d in self.diagnostics:
             steps.append((f"diagnostics {type(d).__name__}", partial(d.write, out, self)))
         return steps
@@ -543,7 +555,8 @@ class Daemon:
             self._send_diagnostics(now)
         for d in self.diagnostics:
             d.tick(self)  # health and state changes, also while no sample is output
-        files: list[CsvSink | Recorder | TlogRecorder] = [*self.csv_sinks, *([self.recorder] if self.recorder else [])]
+        files: list[CsvSink | McapSink | Recorder | TlogRecorder] = [*self.csv_sinks,
+                                                                     *([self.recorder] if self.recorder else [])]
         for f in files:
             f.flush_if_due()  # at most a second of rows in user space, even when input stops
         if self._status_on and now >= t.status:
