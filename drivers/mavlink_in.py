@@ -266,6 +266,86 @@ class MessageSorter:
         return block
 
 
+class MultiSorter:
+    """:class:`MessageSorter` for several IMU instances at once (``sources``, instance i at
+    position i): each message goes to the sorter of its type, instance and sender; ``counters``
+    the link's totals (messages, corrupt frames, other types), :attr:`instance_counters` each
+    instance's samples."""
+
+    def __init__(self, sources: list[ImuSource], counters: MavlinkCounters) -> None:
+        self.sources = list(sources)
+        self.counters = counters
+        self.instance_counters = [MavlinkCounters() for _ in self.sources]
+        self.sorters = [MessageSorter(s, c) for s, c in zip(self.sources, self.instance_counters, strict=True)]
+        self._types = {s.type_name for s in self.sources}
+
+    @property
+    def pending(self) -> int:
+        """Samples collected and not yet taken, over every instance."""
+        return sum(len(s.t) for s in self.sorters)
+
+    def add(self, msg: Any) -> None:
+        c = self.counters
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            c.bad_data += 1
+            return
+        c.messages += 1
+        if mtype not in self._types:
+            c.other_messages += 1
+            return
+        inst = int(getattr(msg, "id", 0))
+        for sorter in self.sorters:
+            if sorter.source.selects(mtype, inst, msg.get_srcSystem(), msg.get_srcComponent()):
+                sorter.add(msg)
+                return
+        c.wrong_source += 1
+
+    def take_blocks(self) -> list[SampleBlock]:
+        """Each instance's samples since the last call (an empty block where none came)."""
+        blocks = [s.take_block() for s in self.sorters]
+        c = self.counters
+        c.imu_samples = sum(x.imu_samples for x in self.instance_counters)
+        c.out_of_order = sum(x.out_of_order for x in self.instance_counters)
+        return blocks
+
+
+class MultiMavlinkDriver:
+    """Several IMU instances (``sources``) from one live MAVLink link: a
+    :class:`MavlinkDriver` on the pymavlink path (no compiled parser) whose messages go to a
+    :class:`MultiSorter`.  :meth:`read_blocks` returns one block per instance."""
+
+    def __init__(self, url: str, sources: list[ImuSource], **kwargs: Any) -> None:
+        kwargs["compiled"] = False
+        self.sources = list(sources)
+        self.driver = MavlinkDriver(url, self.sources[0], **kwargs)
+        self.multi = MultiSorter(self.sources, self.driver.counters)
+        self.driver._sorter = self.multi  # type: ignore[assignment]  # the same add(msg) contract
+
+    @property
+    def axes(self) -> tuple[int, ...]:
+        return self.sources[0].axes
+
+    @property
+    def counters(self) -> MavlinkCounters:
+        return self.driver.counters
+
+    def open(self) -> None:
+        self.driver.open()
+
+    def close(self) -> None:
+        self.driver.close()
+
+    def local_address(self) -> tuple[str, int]:
+        return self.driver.local_address()
+
+    def read_blocks(self, timeout_s: float) -> list[SampleBlock]:
+        """Wait up to ``timeout_s`` (heartbeats as :meth:`MavlinkDriver.read_block`), then one
+        block per instance of everything that arrived."""
+        self.driver.read_block(timeout_s)
+        return self.multi.take_blocks()
+
+
 class MavlinkDriver:
     """Gyro samples from a live MAVLink link.
 
@@ -571,7 +651,11 @@ class MavlinkDriver:
 
     def take_block(self) -> SampleBlock:
         """The samples :meth:`feed` parsed since the last :meth:`read_block` or call."""
-        return self._hot.take_block() if self._hot is not None else self._sorter.take_block()
+        if self._hot is not None:
+            return self._hot.take_block()
+        if isinstance(self._sorter, MultiSorter):  # MultiMavlinkDriver takes its blocks itself
+            return SampleBlock.empty()
+        return self._sorter.take_block()
 
 
 def _split_host(url: str) -> tuple[str, str, str] | None:
@@ -607,6 +691,8 @@ __all__ = [
     "MavlinkCounters",
     "MavlinkDriver",
     "MessageSorter",
+    "MultiMavlinkDriver",
+    "MultiSorter",
     "RawImuUnits",
     "imu_message_to_sample",
     "mark_out_of_order",

@@ -43,6 +43,8 @@ class DaemonConfig:
     raw_imu_units: str = _f("input", "RAW_IMU gyro units: mrad_s (ArduPilot) or counts", "mrad_s")
     raw_imu_counts_to_rad_s: float = _f("input", "rad/s per count when raw_imu_units = counts", 0.0)
     imu_instance: int = _f("input", "IMU instance (SCALED_IMU2 = 1, SCALED_IMU3 = 2; RAW_IMU id)", 0)
+    imus: str | None = _f("input", "fuse several IMU instances: all, or a list such as 0,1,2 (MAVLink input: "
+                          "RAW_IMU / SCALED_IMU2 / SCALED_IMU3 = 0 / 1 / 2, HIGHRES_IMU by id; see docs/fusion.md)")
     source_system: int = _f("input", "only read IMU messages from this system id (0 = any)", 0)
     source_component: int = _f("input", "only read IMU messages from this component id (0 = any)", 0)
     request_hz: float = _f("input", "ask the autopilot for the IMU message at this rate (0 = don't ask)", 0.0)
@@ -246,5 +248,12 @@ def validate(cfg: DaemonConfig) -> None:
         from gyrod.mavlink.signing import load_key  # noqa: PLC0415
 
         load_key(cfg.signing_key)  # ConfigError for a missing, empty or group/other-readable file
+    if cfg.imus is not None:
+        from gyrod.fusion_run import parse_imus  # noqa: PLC0415
+
+        try:
+            parse_imus(cfg.imus)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     if cfg.status not in ("auto", "on", "off"):
         raise ConfigError(f"status must be auto, on or off, got {cfg.status!r}")

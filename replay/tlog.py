@@ -193,3 +193,69 @@ def read_tlog(path: str | Path, source: ImuSource | None = None,
               block_size: int = 256) -> Iterator[SampleBlock]:
     """Blocks of the selected IMU message from a tlog (see :class:`TlogReader`)."""
     return iter(TlogReader(path, source, block_size))
+
+
+def imu_instances(s: TlogScan, source: str, want: tuple[int, ...] | None = None, system_id: int | None = None,
+                  component_id: int | None = None, raw_units: RawImuUnits = RawImuUnits.MRAD_S,
+                  counts_to_rad_s: float | None = None) -> list[tuple[int, ImuSource]]:
+    """(instance, source) of the IMU instances a tlog holds, as ArduPilot numbers them: instance 0 RAW_IMU (else
+    SCALED_IMU), 1 SCALED_IMU2, 2 SCALED_IMU3; a log without those, HIGHRES_IMU by its ``id``
+    (in id order).  ``want``: those instances only (None: every one).  :class:`InputError`
+    naming what the log holds when one asked for is absent or the log has none."""
+    kw: dict[str, Any] = {"system_id": system_id, "component_id": component_id, "raw_units": raw_units,
+                          "counts_to_rad_s": counts_to_rad_s}
+    found: dict[int, ImuSource] = {}
+    first = [ImuSource(ImuMessage.RAW_IMU, 0, **kw), ImuSource(ImuMessage.SCALED_IMU, 0, **kw)]
+    for cand in first:
+        if s.count(cand):
+            found[0] = cand
+            break
+    for inst in (1, 2):
+        cand = ImuSource(ImuMessage.SCALED_IMU, inst, **kw)
+        if s.count(cand):
+            found[inst] = cand
+    if not found:
+        ids = sorted({i for (t, i, _, _) in s.imu if t == "HIGHRES_IMU"})
+        for i in ids:
+            cand = ImuSource(ImuMessage.HIGHRES_IMU, i, **kw)
+            if s.count(cand):
+                found[i] = cand
+    if not found:
+        raise InputError(source, f"no gyro data: no RAW_IMU, SCALED_IMU/2/3 or HIGHRES_IMU message; found "
+                                 f"{s.describe()} ({s.bad_data} corrupt frames)")
+    if want is None:
+        return [(i, found[i]) for i in sorted(found)]
+    missing = [i for i in want if i not in found]
+    if missing:
+        raise InputError(source, f"no IMU instance {', '.join(map(str, missing))}; the log has instances "
+                                 f"{', '.join(map(str, sorted(found)))} (try --imus all)")
+    return [(i, found[i]) for i in want]
+
+
+class TlogMultiReader:
+    """A tlog's IMU instances (``sources``, e.g. from :func:`imu_instances`) as lists of
+    blocks, one per instance, each list covering about ``block_size`` samples in all; every
+    instance decoded as :class:`TlogReader` decodes one."""
+
+    def __init__(self, path: str | Path, sources: list[ImuSource], block_size: int = 256) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(str(path), "no such file")
+        self.sources = list(sources)
+        self.block_size = max(1, int(block_size))
+        self.counters = MavlinkCounters()
+
+    def __iter__(self) -> Iterator[list[SampleBlock]]:
+        from gyrod.drivers.mavlink_in import MultiSorter  # noqa: PLC0415
+
+        conn = _open(self.path)
+        sorter = MultiSorter(self.sources, self.counters)
+        try:
+            while (msg := conn.recv_msg()) is not None:
+                sorter.add(msg)
+                if sorter.pending >= self.block_size:
+                    yield sorter.take_blocks()
+            if sorter.pending:
+                yield sorter.take_blocks()
+        finally:
+            conn.close()

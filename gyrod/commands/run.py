@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         out(build_config(file_values, merged).to_toml())
         return 0
     cfg = build_config(file_values, flags)
+    if cfg.imus is not None:
+        return _run_fused(cfg, args)
     daemon = Daemon(cfg)
     try:
         daemon.open_endpoints()
@@ -122,4 +124,26 @@ def run(args: argparse.Namespace) -> int:
             err(f"gyrod: {w['reason']}")
         elif w["source"] == "saved":
             err("gyrod: the model came from the saved state and was not re-verified by a still stretch in this run")
+    return code
+
+
+def _run_fused(cfg: DaemonConfig, args: argparse.Namespace) -> int:
+    """The daemon with ``--imus`` (:mod:`gyrod.fusion_run`): several IMUs, one fused output."""
+    from gyrod.fusion_run import FusionDaemon  # noqa: PLC0415
+
+    daemon = FusionDaemon(cfg)
+    try:
+        daemon.open_endpoints()
+        code = daemon.run()
+    finally:
+        daemon.close()
+    summary = daemon.summary()
+    if args.summary_json:
+        out(json.dumps(summary))
+    else:
+        f = summary["fusion"]
+        err(f"gyrod: fused IMUs {summary['imus']} (axes {summary['axes']}): {summary['fused_out']} fused samples "
+            f"out; votes out {f.get('votes_out', 0)} (stuck {f.get('out_stuck', 0)}, railed {f.get('out_railed', 0)}, "
+            f"not finite {f.get('out_not_finite', 0)}, silent {f.get('out_silent', 0)}, disagree "
+            f"{f.get('out_disagree', 0)}), back in {f.get('votes_in', 0)}; {summary['wall_s']:.1f} s")
     return code

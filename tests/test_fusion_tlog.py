@@ -1,0 +1,151 @@
+"""Fusion on a replayed tlog: three IMU instances (RAW_IMU, SCALED_IMU2, SCALED_IMU3) written
+with pymavlink from three real ADIS16405 runs, as an autopilot sends them, replayed with
+``--imus all`` and compared with single-instance replays of the same log."""
+
+from __future__ import annotations
+
+import csv
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_file
+
+from gyrod.cli import main
+from gyrod.mavlink import dialect as mav
+from gyrod.samples import RAD_PER_DEG
+
+RUNS = ("adis16405/imu1_100hz.csv.gz", "adis16405/imu2_100hz.csv.gz", "adis16405/imu3_100hz.csv.gz")
+SECONDS = 75.0
+BOOT_US = 5_000_000  # the autopilot's clock at the first sample
+
+
+def write_three_imu_tlog(path: Path, seconds: float = SECONDS) -> list[np.ndarray]:
+    """RAW_IMU (instance 0, 100 Hz, time_usec), SCALED_IMU2 (1, 100 Hz, 3 ms later, time_boot_ms)
+    and SCALED_IMU3 (2, 50 Hz, time_boot_ms), gyro in mrad/s as ArduPilot sends them, from the
+    three ADIS16405 runs; returns each instance's rates as sent (rad/s, (n, 3))."""
+    from gyrod.replay import load_noise_dps
+
+    n = int(seconds * 100)
+    rates = []
+    for rel in RUNS:
+        r, _, _ = load_noise_dps(shared_file(rel))
+        rates.append(np.round(r[:n] * RAD_PER_DEG * 1000.0).astype(np.int64))  # mrad/s, int16 fields
+    enc = mav.common.MAVLink(None, srcSystem=1, srcComponent=1)
+    records: list[tuple[int, bytes]] = []
+    for k in range(n):
+        t0 = BOOT_US + k * 10_000
+        g = rates[0][k]
+        records.append((t0, enc.raw_imu_encode(t0, 0, 0, 0, int(g[0]), int(g[1]), int(g[2]), 0, 0, 0).pack(enc)))
+        t1 = t0 + 3_000
+        g = rates[1][k]
+        records.append((t1, enc.scaled_imu2_encode(t1 // 1000, 0, 0, 0, int(g[0]), int(g[1]), int(g[2]),
+                                                   0, 0, 0).pack(enc)))
+        if k % 2 == 0:
+            t2 = t0 + 6_000
+            g = rates[2][k]
+            records.append((t2, enc.scaled_imu3_encode(t2 // 1000, 0, 0, 0, int(g[0]), int(g[1]), int(g[2]),
+                                                       0, 0, 0).pack(enc)))
+    records.sort(key=lambda r: r[0])
+    with open(path, "wb") as f:
+        for t, buf in records:
+            f.write(struct.pack(">Q", 1_700_000_000_000_000 + t) + buf)
+    return [r * 1e-3 for r in rates]
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    return {h: np.array([float(r[i]) if r[i] != "" else np.nan for r in body]) for i, h in enumerate(head)}
+
+
+@pytest.fixture(scope="module")
+def three_imu(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[np.ndarray]]:
+    d = tmp_path_factory.mktemp("fusion_tlog")
+    tlog = d / "three.tlog"
+    sent = write_three_imu_tlog(tlog)
+    return tlog, sent
+
+
+def _replay(args: list[str], capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
+    assert main([*args, "--speed", "max", "--status", "off", "--summary-json", "--warmup-s", "30"]) == 0
+    out: dict[str, object] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    return out
+
+
+def test_replay_all_imus_fuses_three_instances(three_imu: tuple[Path, list[np.ndarray]], tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    tlog, sent = three_imu
+    fused_csv = tmp_path / "fused.csv"
+    s = _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--out", f"csv:{fused_csv}"], capsys)
+    assert s["imus"] == [0, 1, 2]
+    fz = s["fusion"]
+    assert isinstance(fz, dict) and fz["votes_in"] == 3 and fz["votes_out"] == 0
+    f = read_csv(fused_csv)
+    per = read_csv(Path(str(fused_csv) + ".imus.csv"))
+    t = f["t_us"].astype(np.int64)
+    assert t.size > 4000 and np.all(np.diff(t) > 0)
+    # the timeline is instance 0's (RAW_IMU time_usec)
+    assert np.all((t - BOOT_US) % 10_000 == 0)
+    assert np.array_equal(per["t_us"].astype(np.int64), t)
+    full = per["members"].astype(np.int64) == 7
+    assert full.mean() > 0.99
+    # fused = the weighted mean of the instances' aligned rates, weights summing to 1 (after the
+    # joins' offsets have decayed: 1 s)
+    full &= t > t[np.argmax(full)] + 1_000_000
+    for a in "xyz":
+        w = np.stack([per[f"imu{k}_w_{a}"] for k in range(3)])
+        y = np.stack([per[f"imu{k}_{a}_rad_s"] for k in range(3)])
+        np.testing.assert_allclose(w[:, full].sum(axis=0), 1.0, atol=1e-9)
+        np.testing.assert_allclose(np.where(w > 0, w * y, 0.0)[:, full].sum(axis=0), f[f"{a}_rad_s"][full],
+                                   atol=1e-9)
+    # white noise: method none removes the bias only; fused std against each instance's
+    std_f = np.nanstd(f["x_rad_s"][full])
+    std_1 = [np.nanstd(per[f"imu{k}_x_rad_s"][full]) for k in range(3)]
+    ratio = std_f / np.mean(std_1[:2])
+    assert ratio < 0.62, (std_f, std_1)  # 1/sqrt(3) = 0.577 (instance 2 at 50 Hz, interpolated)
+    assert ratio > 0.5
+
+
+def test_each_fused_instance_is_the_single_instance_pipeline(three_imu: tuple[Path, list[np.ndarray]],
+                                                            tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Instance 0's column in the fusion's per-sensor file is exactly what the single-IMU
+    daemon outputs for RAW_IMU (one pipeline per instance, unchanged), and instance 1's what it
+    outputs for SCALED_IMU2, on instance 0's timeline (interpolated 3 ms across)."""
+    tlog, _ = three_imu
+    fused_csv = tmp_path / "fused.csv"
+    _replay(["--replay", str(tlog), "--imus", "0,1", "--out", f"csv:{fused_csv}"], capsys)
+    per = read_csv(Path(str(fused_csv) + ".imus.csv"))
+    single0 = tmp_path / "single0.csv"
+    _replay(["--replay", str(tlog), "--message", "RAW_IMU", "--out", f"csv:{single0}"], capsys)
+    s0 = read_csv(single0)
+    single1 = tmp_path / "single1.csv"
+    _replay(["--replay", str(tlog), "--message", "SCALED_IMU", "--imu-instance", "1", "--out", f"csv:{single1}"],
+            capsys)
+    s1 = read_csv(single1)
+    t = per["t_us"].astype(np.int64)
+    idx = np.searchsorted(s0["t_us"].astype(np.int64), t)
+    assert np.array_equal(s0["t_us"].astype(np.int64)[idx], t)
+    for a in "xyz":
+        np.testing.assert_allclose(per[f"imu0_{a}_rad_s"], s0[f"{a}_rad_s"][idx], rtol=0, atol=1e-12)
+        ref = np.interp(t, s1["t_us"], s1[f"{a}_rad_s"])
+        ok = np.isfinite(per[f"imu1_{a}_rad_s"])
+        assert ok.mean() > 0.99
+        np.testing.assert_allclose(per[f"imu1_{a}_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
+
+
+def test_missing_instance_is_a_clear_error(three_imu: tuple[Path, list[np.ndarray]],
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    tlog, _ = three_imu
+    assert main(["--replay", str(tlog), "--imus", "0,5", "--speed", "max", "--status", "off"]) == 2
+    e = capsys.readouterr().err
+    assert "no IMU instance 5" in e and "0, 1, 2" in e and "Traceback" not in e
+
+
+def test_bad_imus_value_is_a_config_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--replay", "x.tlog", "--imus", "zero"]) == 2
+    assert "imus" in capsys.readouterr().err
