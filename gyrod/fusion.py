@@ -690,6 +690,9 @@ class Fusion:
                 del name
             bias[:, i] = np.where(ok[:, None], b.bias[near], np.nan)
             flags[:, i] = np.where(ok, b.flags[near], 0)
+            # a value that is there but not finite is a defect (not a missing sample)
+            nf = ok & ~np.isfinite(y[:, i][:, list(self.present)]).all(axis=1)
+            flags[nf, i] |= _NOT_FINITE
             stuck[:, i] = np.where(ok, b.stuck[near], 0)
             score[:, i] = np.where(ok, b.score[near], np.nan)
             temp[:, i] = np.where(ok, b.temp[near], np.nan)
