@@ -310,6 +310,10 @@ class MultiSorter:
         return blocks
 
 
+#: receive buffer asked for on a UDP link carrying several IMU instances, bytes
+MULTI_RCVBUF = 4 << 20
+
+
 class MultiMavlinkDriver:
     """Several IMU instances (``sources``) from one live MAVLink link: a
     :class:`MavlinkDriver` on the pymavlink path (no compiled parser) whose messages go to a
@@ -331,7 +335,15 @@ class MultiMavlinkDriver:
         return self.driver.counters
 
     def open(self) -> None:
+        """Open the link; a UDP socket gets a receive buffer of :data:`MULTI_RCVBUF` bytes
+        (several instances multiply the message rate, and bursts arrive while the pipelines
+        identify their models)."""
         self.driver.open()
+        port = getattr(self.driver.connection, "port", None)
+        if isinstance(self.driver.connection, mav.mavutil.mavudp) and port is not None:
+            import socket  # noqa: PLC0415
+
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, MULTI_RCVBUF)
 
     def close(self) -> None:
         self.driver.close()

@@ -66,6 +66,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.signal import lfilter
 
 from gyrod.pipeline import ModelSource, Notice, OutputBlock, Pipeline, PipelineSettings, Severity
 from gyrod.samples import ALL_AXES, DEG_PER_RAD, SATURATED_ANY, SampleBlock, SampleFlag, check_axes
@@ -350,8 +351,6 @@ def _fast_span(settings: FusionSettings, state: FusionState, al: Aligned, presen
     r = np.nan_to_num(y - med[:, None, :])
     sig_f = 1.0 / np.sqrt(np.sum(1.0 / np.square(sig), axis=0))
     thr, gate = _thresholds(settings, sig, np.broadcast_to(sig_f, med.shape), med, alpha)
-    from scipy.signal import lfilter  # noqa: PLC0415
-
     e0 = np.array([s.ewma_rad_s for s in state.sensors])  # (N, 3)
     ew = lfilter([alpha], [1.0, alpha - 1.0], r, axis=0, zi=((1.0 - alpha) * e0)[None, :, :])[0]
     over = (np.abs(ew) > thr)[:, :, cols].any(axis=(1, 2))

@@ -228,7 +228,17 @@ class FusionDaemon:
         self.fused_out = 0
 
     def open_endpoints(self) -> None:
+        """Input checked, the method's kernels compiled, sinks opened, then the input opened
+        (as the single-IMU daemon does: nothing arrives before the loop can take it)."""
+        from gyrod.estimators.methods import prepare  # noqa: PLC0415
+
         self.source.check()
+        prepare(self.cfg.method, **self.cfg.method_settings)
+        mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
+        if mavlink_out or self.cfg.method == "ms-rate":
+            from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
+
+            prepare_run(serial=False, mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate")
         n = len(self.source.instances)
         axes = self.source.axes
         ps = PipelineSettings(method=self.cfg.method, method_settings=self.cfg.method_settings,

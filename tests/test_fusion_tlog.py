@@ -149,3 +149,50 @@ def test_missing_instance_is_a_clear_error(three_imu: tuple[Path, list[np.ndarra
 def test_bad_imus_value_is_a_config_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--replay", "x.tlog", "--imus", "zero"]) == 2
     assert "imus" in capsys.readouterr().err
+
+
+def test_live_mavlink_fuses_what_gyrod_emulate_sends(three_imu: tuple[Path, list[np.ndarray]], tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """Live: ``gyrod emulate --imus all`` streams the tlog's three instances over real loopback
+    UDP as an autopilot does; the daemon with ``--mavlink ... --imus all`` sends one fused
+    HIGHRES_IMU stream, the same fused rates as the replay of the log (after the joins)."""
+    from e2e_util import Receiver, finish, free_udp_port, gyrod
+
+    tlog, _ = three_imu
+    replay_csv = tmp_path / "replay.csv"
+    _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--out", f"csv:{replay_csv}"], capsys)
+    ref = read_csv(replay_csv)
+    p_in, p_out = free_udp_port(), free_udp_port()
+    live_csv = tmp_path / "live.csv"
+    rx = Receiver(p_out)
+    rx.start()
+    daemon = gyrod("--mavlink", f"udpin:127.0.0.1:{p_in}", "--imus", "all", "--out", f"udpout:127.0.0.1:{p_out}",
+                   "--out", f"csv:{live_csv}", "--warmup-s", "30", "--method", "none", "--summary-json",
+                   "--status", "off")
+    try:
+        assert rx.wait_for(lambda g: len(g.heartbeats) >= 1, 30), "daemon sent no heartbeat"
+        emu = gyrod("emulate", str(tlog), "--mavlink", f"udpout:127.0.0.1:{p_in}", "--imus", "all", "--speed", "5")
+        emu_out, emu_err = finish(emu, timeout_s=120) if emu.wait(timeout=120) is not None else ("", "")
+        assert emu.returncode == 0, emu_err
+        assert "instances 0, 1, 2" in emu_err
+        n_ref = ref["t_us"].size
+        assert rx.wait_for(lambda g: len(g.highres) >= n_ref - 100, 30), (len(rx.got.highres), n_ref)
+    finally:
+        out, err = finish(daemon)
+        rx.stop()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["imus"] == [0, 1, 2], err
+    assert summary["fusion"]["votes_in"] == 3 and summary["fusion"]["votes_out"] == 0
+    got = np.array(rx.got.highres, dtype=np.float64)
+    live = read_csv(live_csv)
+    np.testing.assert_array_equal(got[:, 0].astype(np.int64), live["t_us"].astype(np.int64))
+    assert any("IMU 2 in" in text for _, text in rx.got.statustext)
+    # the same fused rates as the replay, 2 s after the first fused sample
+    t_ref = ref["t_us"].astype(np.int64)
+    t_live = live["t_us"].astype(np.int64)
+    common, i_ref, i_live = np.intersect1d(t_ref, t_live, return_indices=True)
+    assert common.size >= 0.97 * t_ref.size
+    late = common > max(t_ref[0], t_live[0]) + 2_000_000
+    for a in "xyz":
+        np.testing.assert_allclose(live[f"{a}_rad_s"][i_live][late], ref[f"{a}_rad_s"][i_ref][late], rtol=0,
+                                   atol=1e-9)

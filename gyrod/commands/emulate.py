@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --pty: play only once a program has opened the port, so that it gets the log "
                         "from its first sample (a real board streams from power-on, and what it sends before "
                         "the port is opened is lost; that is the default)")
+    p.add_argument("--imus", metavar="all|LIST",
+                   help="with --mavlink and a tlog: send every IMU instance of the log (or those listed, e.g. "
+                        "0,1,2) as an ArduPilot autopilot does: 0 as RAW_IMU, 1 and 2 as SCALED_IMU2 / SCALED_IMU3")
     add_log_options(p)
     return p
 
@@ -58,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--speed", f"not a number or max: {args.speed!r}") from None
     if speed is not None and speed <= 0:
         raise InputError("--speed", "must be positive")
+    if args.imus is not None:
+        return _run_imus(args, speed)
     select = log_select(args)
     first = open_log(args.log, select=select)  # opens (and checks) the log before any device is made
     if args.wait_reader and not args.pty:
@@ -90,4 +95,44 @@ def run(args: argparse.Namespace) -> int:
         target.close()
     c = target.counters
     err(f"gyrod emulate: {sent} samples sent; {c.bytes_written} bytes written, {c.bytes_dropped} dropped")
+    return 0
+
+
+def _run_imus(args: argparse.Namespace, speed: float | None) -> int:
+    """``--imus``: a tlog's IMU instances as a flight controller streams them."""
+    import time  # noqa: PLC0415
+
+    from gyrod.fusion_run import parse_imus  # noqa: PLC0415
+    from gyrod.replay import LogKind, sniff  # noqa: PLC0415
+    from gyrod.replay.tlog import TlogMultiReader, imu_instances, scan_tlog  # noqa: PLC0415
+
+    if not args.mavlink:
+        raise InputError("--imus", "needs --mavlink (several IMUs are sent as MAVLink messages)")
+    try:
+        want = parse_imus(args.imus)
+    except ValueError as e:
+        raise InputError("--imus", str(e)) from None
+    if sniff(args.log) is not LogKind.TLOG:
+        raise InputError(args.log, "--imus plays the IMU instances of a MAVLink tlog")
+    found = imu_instances(scan_tlog(args.log), args.log, want)
+    instances = tuple(i for i, _ in found)
+    target = MavlinkFlightController(args.mavlink)
+    out(args.mavlink)
+    sys.stdout.flush()
+    signal.signal(signal.SIGTERM, _stop)
+    wall0, t0 = time.monotonic(), None
+    try:
+        for blocks in TlogMultiReader(args.log, [s for _, s in found], block_size=16):
+            tmax = max((int(b.t_us.max()) for b in blocks if len(b)), default=None)
+            if speed is not None and tmax is not None:
+                t0 = tmax if t0 is None else t0
+                wait = wall0 + (tmax - t0) * 1e-6 / speed - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+            target.write_instances(blocks, instances)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        target.close()
+    err(f"gyrod emulate: {target.counters.samples} samples of IMU instances {', '.join(map(str, instances))} sent")
     return 0

@@ -172,6 +172,31 @@ class MavlinkFlightController:
         self.counters.samples += len(block)
         self.counters.messages += len(block)
 
+    def write_instances(self, blocks: list[SampleBlock], instances: tuple[int, ...]) -> None:
+        """Several IMU instances as ArduPilot streams them, in time order: instance 0 as
+        RAW_IMU (``time_usec``), 1 and 2 as SCALED_IMU2 / SCALED_IMU3 (``time_boot_ms``), gyro
+        in mrad/s."""
+        now = time.monotonic()
+        m = self.conn.mav
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            m.heartbeat_send(int(self._mav.MavType.QUADROTOR), int(self._mav.MavAutopilot.ARDUPILOTMEGA), 0, 0,
+                             int(self._mav.MavState.ACTIVE))
+        rows: list[tuple[int, int, list[int], int]] = []
+        for inst, block in zip(instances, blocks, strict=True):
+            g = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
+            tc = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
+            rows += [(t, inst, gg, c) for t, gg, c in zip(block.t_us.tolist(), g.tolist(), tc.tolist(), strict=True)]
+        rows.sort(key=lambda r: (r[0], r[1]))
+        for t, inst, g, c in rows:
+            if inst == 0:
+                m.raw_imu_send(t, 0, 0, 1000, g[0], g[1], g[2], 0, 0, 0, 0, c)
+            elif inst in (1, 2):
+                send = m.scaled_imu2_send if inst == 1 else m.scaled_imu3_send
+                send(t // 1000, 0, 0, 1000, g[0], g[1], g[2], 0, 0, 0, c)
+        self.counters.samples += len(rows)
+        self.counters.messages += len(rows)
+
     def close(self) -> None:
         self.conn.close()
 
