@@ -184,9 +184,9 @@ class MavlinkFlightController:
                              int(self._mav.MavState.ACTIVE))
         rows: list[tuple[int, int, list[int], int]] = []
         for inst, block in zip(instances, blocks, strict=True):
-            g = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
-            tc = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
-            rows += [(t, inst, gg, c) for t, gg, c in zip(block.t_us.tolist(), g.tolist(), tc.tolist(), strict=True)]
+            gm = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
+            tcd = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
+            rows += [(t, inst, gg, c) for t, gg, c in zip(block.t_us.tolist(), gm.tolist(), tcd.tolist(), strict=True)]
         rows.sort(key=lambda r: (r[0], r[1]))
         for t, inst, g, c in rows:
             if inst == 0:

@@ -277,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
                 a = int(round(STILL_S * fs))
                 ef = float(np.sqrt(np.nanmean(np.square(r.fused_dps[a:] - truth[a:]))))
                 es = [float(np.sqrt(np.nanmean(np.square(r.single_dps[i, a:] - truth[a:])))) for i in range(3)]
-                w(f"  {sc:14s} {ef:7.4f} {es[0]:8.4f} {es[1]:8.4f} {es[2]:8.4f} {ef / min(es):10.3f}\n")
+                ratio = f"{ef / min(es):10.3f}" if min(es) > 0 else f"{'-':>10s}"
+                w(f"  {sc:14s} {ef:7.4f} {es[0]:8.4f} {es[1]:8.4f} {es[2]:8.4f} {ratio}\n")
         if "faults" in parts:
             truth = np.stack([make_truth(args.fault_scenario, n, fs, seed=args.seed + ax) for ax in range(3)], axis=1)
             base = FusionSettings(3, range_rad_s=(RANGE_DPS * RAD_PER_DEG,) * 3)
