@@ -1,7 +1,9 @@
 """The daemon with ``--imus``: every IMU instance through its own pipeline, one fused output.
 
 Inputs: a tlog replay (``--replay LOG.tlog``: RAW_IMU / SCALED_IMU2 / SCALED_IMU3 as
-instances 0 / 1 / 2, or HIGHRES_IMU by ``id``; :func:`gyrod.replay.tlog.imu_instances`) and live
+instances 0 / 1 / 2, or HIGHRES_IMU by ``id``; :func:`gyrod.replay.tlog.imu_instances`), a
+DataFlash (``IMU`` instances) or ULog (``sensor_gyro`` instances) replay
+(:func:`gyrod.replay.logs.load_instances`, played in windows of 0.1 s of sensor time), and live
 MAVLink (``--mavlink URL``: the same messages from one autopilot,
 :class:`gyrod.drivers.mavlink_in.MultiMavlinkDriver`).  The per-instance pipelines and the
 fusion are :class:`gyrod.fusion.MultiImu`; the rule is in :mod:`gyrod.fusion` and
@@ -73,17 +75,33 @@ class MultiReplay:
         self._t0_us: int | None = None
 
     def check(self) -> None:
-        from gyrod.drivers.mavlink_in import RawImuUnits  # noqa: PLC0415
-        from gyrod.replay import LogKind, sniff  # noqa: PLC0415
-        from gyrod.replay.tlog import TlogMultiReader, imu_instances, scan_tlog  # noqa: PLC0415
+        """Open the log: InputError for a missing file, one that is no MAVLink tlog, DataFlash or
+        ULog log, or lacks an instance asked for."""
+        from gyrod.replay import LogKind, LogSelect, sniff  # noqa: PLC0415
 
         path = self.cfg.replay or ""
         if not Path(path).is_file():
             raise InputError(path, "no such file")
         kind = sniff(path)
-        if kind is not LogKind.TLOG:
-            raise InputError(path, f"--imus reads MAVLink tlogs; this is a {kind.value} log "
-                                   "(replay it without --imus)")
+        if kind is LogKind.TLOG:
+            self._check_tlog(path)
+            return
+        if kind not in (LogKind.DATAFLASH, LogKind.ULOG):
+            raise InputError(path, f"--imus reads MAVLink tlogs, DataFlash and ULog logs; this is a {kind.value} "
+                                   "log (replay it without --imus)")
+        from gyrod.replay.logs import instance_windows, load_instances  # noqa: PLC0415
+
+        logs = load_instances(path, self.want, LogSelect(axes=parse_axes(self.cfg.axes) if self.cfg.axes else None))
+        self.instances = tuple(i for i, _ in logs)
+        if not self.cfg.axes:
+            self.axes = logs[0][1].axis_indices
+        blocks = [g.samples.with_axes(self.axes) for _, g in logs]
+        self._reader = _Windows(blocks, instance_windows, {f"imu{i}_samples": len(g.samples) for i, g in logs})
+
+    def _check_tlog(self, path: str) -> None:
+        from gyrod.drivers.mavlink_in import RawImuUnits  # noqa: PLC0415
+        from gyrod.replay.tlog import TlogMultiReader, imu_instances, scan_tlog  # noqa: PLC0415
+
         scan = scan_tlog(path)
         sources = imu_instances(scan, path, self.want, self.cfg.source_system or None,
                                 self.cfg.source_component or None, RawImuUnits(self.cfg.raw_imu_units),
@@ -124,6 +142,22 @@ class MultiReplay:
 
     def counters_dict(self) -> dict[str, int]:
         return dict(vars(self._reader.counters)) if self._reader is not None else {}
+
+
+class _Windows:
+    """Whole instance records replayed as windows of sensor time (DataFlash, ULog)."""
+
+    def __init__(self, blocks: list[SampleBlock], windows: Any, counts: dict[str, int]) -> None:
+        self.blocks, self._windows = blocks, windows
+        self.counters = _Counts(counts)
+
+    def __iter__(self) -> Iterator[list[SampleBlock]]:
+        return iter(self._windows(self.blocks))
+
+
+class _Counts:
+    def __init__(self, counts: dict[str, int]) -> None:
+        self.__dict__.update(counts)
 
 
 class MultiLive:

@@ -412,3 +412,57 @@ def load_noise_dps(path: str | Path, select: LogSelect | None = None) -> tuple[n
     for a in log.axis_indices:
         rate[:, a] = log.axis_dps(a)
     return rate, log.rate_hz, log.source
+
+
+# ---------------------------------------------------------------------------- several instances
+
+#: highest IMU instance looked for in a DataFlash or ULog log by :func:`load_instances`
+MAX_INSTANCE = 7
+
+
+def load_instances(path: str | Path, want: tuple[int, ...] | None = None,
+                   select: LogSelect | None = None) -> list[tuple[int, GyroLog]]:
+    """(instance, whole log) of several IMU instances of a DataFlash (``IMU`` / ``GYR`` ``I``)
+    or ULog (``sensor_gyro`` multi-instance) log, each read exactly as :func:`load_log` reads
+    one; ``want`` None: every instance 0..:data:`MAX_INSTANCE` the log holds, all of the
+    message instance 0 (or the lowest) was read from.  :class:`InputError` naming what the log
+    holds for an instance asked for that it lacks, or when it has none."""
+    sel = select or LogSelect()
+    kind = sniff(path)
+    if kind not in (LogKind.DATAFLASH, LogKind.ULOG):
+        raise InputError(str(path), f"several IMU instances are read from DataFlash, ULog and tlog logs, "
+                                    f"not {kind.value} logs")
+    got: list[tuple[int, GyroLog]] = []
+    message = sel.message
+    for i in (want if want is not None else range(MAX_INSTANCE + 1)):
+        try:
+            log = load_log(path, dataclasses.replace(sel, instance=i, message=message))
+        except InputError:
+            if want is not None:
+                raise
+            continue
+        message = message or log.stream.split("[", 1)[0]
+        got.append((i, log))
+    if not got:
+        raise InputError(str(path), "no gyro data in any IMU instance 0-7")
+    return got
+
+
+def instance_windows(blocks: list[SampleBlock], span_us: int = 100_000) -> Iterator[list[SampleBlock]]:
+    """Several instances' whole records as lists of blocks, one per instance, each list
+    covering the next ``span_us`` of sensor time (what a live link delivers in that time)."""
+    starts = [int(b.t_us[0]) for b in blocks if len(b)]
+    ends = [int(b.t_us[-1]) for b in blocks if len(b)]
+    if not starts:
+        return
+    t = min(starts)
+    idx = [0] * len(blocks)
+    while t <= max(ends):
+        t_next = t + span_us
+        out = []
+        for k, b in enumerate(blocks):
+            j = int(np.searchsorted(b.t_us, t_next, side="left"))
+            out.append(b.slice(idx[k], j))
+            idx[k] = j
+        yield out
+        t = t_next

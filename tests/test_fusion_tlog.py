@@ -196,3 +196,44 @@ def test_live_mavlink_fuses_what_gyrod_emulate_sends(three_imu: tuple[Path, list
     for a in "xyz":
         np.testing.assert_allclose(live[f"{a}_rad_s"][i_live][late], ref[f"{a}_rad_s"][i_ref][late], rtol=0,
                                    atol=1e-9)
+
+
+def test_dataflash_imu_instances_replay_fused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A DataFlash log with IMU instances 0, 1, 2 (the three ADIS16405 runs, as ArduPilot logs
+    them: rad/s, TimeUS per instance) replays with --imus all; instance 2's column is what one
+    pipeline outputs for IMU[2] read alone (interpolated onto instance 0's times)."""
+    from logfiles import df_fmt, df_fmt_of_fmt, df_message
+
+    from gyrod.replay import load_noise_dps
+
+    n = 7000
+    codes = "QBffffffIIfBBHH"
+    raw = df_fmt_of_fmt() + df_fmt(150, "IMU", codes, "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz")
+    rates = [load_noise_dps(shared_file(rel))[0][:n] * RAD_PER_DEG for rel in RUNS]
+    parts = [raw]
+    for k in range(n):
+        t = BOOT_US + 10_000 * k
+        for inst in (0, 1, 2):
+            parts.append(df_message(150, codes, t + 700 * inst, inst, *rates[inst][k].astype(np.float32),
+                                    0.0, 0.0, -9.8, 0, 0, 30.0, 1, 1, 100, 100))
+    path = tmp_path / "three.BIN"
+    path.write_bytes(b"".join(parts))
+    fused = tmp_path / "fused.csv"
+    s = _replay(["--replay", str(path), "--imus", "all", "--method", "none", "--out", f"csv:{fused}"], capsys)
+    assert s["imus"] == [0, 1, 2]
+    per = read_csv(Path(str(fused) + ".imus.csv"))
+    from gyrod.pipeline import Pipeline, PipelineSettings
+    from gyrod.replay import LogSelect, load_log
+
+    p = Pipeline(PipelineSettings(method="none", warmup_s=30.0, refit_in_thread=False))
+    o2 = p.process(load_log(path, LogSelect(instance=2)).samples)
+    assert o2 is not None
+    t = per["t_us"].astype(np.int64)
+    assert t.size > 3900 and np.all((t - BOOT_US) % 10_000 == 0)
+    ref = np.interp(t, o2.t_us, o2.rate_rad_s[:, 0])
+    ok = np.isfinite(per["imu2_x_rad_s"])
+    assert ok.mean() > 0.99
+    np.testing.assert_allclose(per["imu2_x_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
+    f = read_csv(fused)
+    ratio = np.nanstd(f["x_rad_s"][100:]) / np.nanstd(per["imu0_x_rad_s"][100:])
+    assert 0.5 < ratio < 0.65
