@@ -244,6 +244,11 @@ class FusionDaemon:
         want = parse_imus(cfg.imus or "all")
         if cfg.state_file:
             raise ConfigError("state_file is not supported with --imus yet (each instance would need its own)")
+        if cfg.record:
+            raise ConfigError("record is not supported with --imus yet (record the log without --imus)")
+        if cfg.rerun != "off":
+            raise ConfigError("rerun is not supported with --imus yet (the per-sensor diagnostics are in the "
+                              "csv output's PATH.imus.csv)")
         if cfg.replay:
             self.source: MultiReplay | MultiLive = MultiReplay(cfg, want)
         elif cfg.mavlink:
