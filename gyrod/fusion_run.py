@@ -14,7 +14,8 @@ the 1 Hz HEARTBEAT (BOOT until the first fused sample, ACTIVE after, CRITICAL wh
 came for over a second) and every notice (each pipeline's, prefixed with its IMU, and the
 fusion's votes) as STATUSTEXT; ``csv:PATH`` the fused rate in the single-sensor columns, and
 beside it ``PATH.imus.csv``, per sample and instance: the instance's aligned compensated rate,
-its weight per axis and its :class:`gyrod.fusion.Vote` bits.
+its weight per axis and its :class:`gyrod.fusion.Vote` bits; ``--rerun save=FILE.rrd`` each
+instance and the fused rate (:class:`FusionRerun`).
 
 The single-IMU daemon (:mod:`gyrod.daemon`) is not involved: without ``--imus`` nothing here runs.
 """
@@ -236,6 +237,53 @@ class ImusCsv:
         self._w.close()
 
 
+class FusionRerun:
+    """``--rerun save=FILE.rrd`` with ``--imus``: on the sensor-time and wall timelines, deg/s,
+    ``fusion/fused/{x,y,z}`` (the fused rate), ``fusion/sigma/{x,y,z}`` (sigma_f), and per
+    instance K ``fusion/imuK/{x,y,z}`` (its aligned compensated rate), ``fusion/imuK/weight_{x,y,z}``
+    and ``fusion/imuK/votes`` (:class:`gyrod.fusion.Vote` bits)."""
+
+    def __init__(self, spec: str, instances: tuple[int, ...], axes: tuple[int, ...]) -> None:
+        import uuid  # noqa: PLC0415
+
+        import rerun as rr  # noqa: PLC0415
+
+        path = spec.split("=", 1)[1]
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "wb"):
+                pass
+        except OSError as e:
+            raise ConfigError(f"cannot write rerun recording {path}: {e.strerror}") from None
+        self.rec = rr.RecordingStream("gyrod", recording_id=str(uuid.uuid4()))
+        self.rec.save(path, write_footer=False)
+        self.instances, self.axes = instances, axes
+        self.rows = 0
+
+    def write(self, fb: FusedBlock) -> None:
+        from gyrod.outputs.rerun_layout import send_scalars, time_columns  # noqa: PLC0415
+        from gyrod.samples import AXES, DEG_PER_RAD  # noqa: PLC0415
+
+        wall = time.time() - (fb.t_us[-1] - fb.t_us) * 1e-6
+        times = time_columns(fb.t_us, wall)
+        for a in self.axes:
+            send_scalars(self.rec, f"fusion/fused/{AXES[a]}", times, fb.rate_rad_s[:, a] * DEG_PER_RAD)
+            send_scalars(self.rec, f"fusion/sigma/{AXES[a]}", times, fb.sigma_rad_s[:, a] * DEG_PER_RAD)
+            for i, k in enumerate(self.instances):
+                send_scalars(self.rec, f"fusion/imu{k}/{AXES[a]}", times, fb.sensor_rate_rad_s[:, i, a] * DEG_PER_RAD)
+                send_scalars(self.rec, f"fusion/imu{k}/weight_{AXES[a]}", times, fb.weights[:, i, a])
+        for i, k in enumerate(self.instances):
+            send_scalars(self.rec, f"fusion/imu{k}/votes", times, fb.votes[:, i].astype(np.float64))
+        self.rows += len(fb)
+
+    def flush_if_due(self) -> None:
+        return None
+
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=2.0)
+        self.rec.disconnect()
+
+
 class FusionDaemon:
     """One run over a validated config with ``imus`` set (see the module docstring)."""
 
@@ -246,9 +294,9 @@ class FusionDaemon:
             raise ConfigError("state_file is not supported with --imus yet (each instance would need its own)")
         if cfg.record:
             raise ConfigError("record is not supported with --imus yet (record the log without --imus)")
-        if cfg.rerun != "off":
-            raise ConfigError("rerun is not supported with --imus yet (the per-sensor diagnostics are in the "
-                              "csv output's PATH.imus.csv)")
+        if cfg.rerun != "off" and not cfg.rerun.startswith("save="):
+            raise ConfigError("with --imus, rerun takes save=FILE.rrd only so far (open the file in the viewer); "
+                              "the per-sensor diagnostics are also in the csv output's PATH.imus.csv")
         if cfg.replay:
             self.source: MultiReplay | MultiLive = MultiReplay(cfg, want)
         elif cfg.mavlink:
@@ -301,6 +349,8 @@ class FusionDaemon:
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
                                                   signing_key=signing_key(self.cfg)))
+        if self.cfg.rerun.startswith("save="):
+            self.csv_sinks.append(FusionRerun(self.cfg.rerun, self.source.instances, axes))
         self.source.open()
 
     def request_stop(self, signum: int, frame: FrameType | None) -> None:
@@ -317,7 +367,7 @@ class FusionDaemon:
         for m in self.mav_sinks:
             m.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
         for c in self.csv_sinks:
-            c.write(fb if isinstance(c, ImusCsv) else out)
+            c.write(fb if isinstance(c, ImusCsv | FusionRerun) else out)
 
     def _notices(self) -> None:
         assert self.multi is not None

@@ -237,3 +237,44 @@ def test_dataflash_imu_instances_replay_fused(tmp_path: Path, capsys: pytest.Cap
     f = read_csv(fused)
     ratio = np.nanstd(f["x_rad_s"][100:]) / np.nanstd(per["imu0_x_rad_s"][100:])
     assert 0.5 < ratio < 0.65
+
+
+def test_rerun_recording_shows_each_sensor_and_the_fused_rate(three_imu: tuple[Path, list[np.ndarray]],
+                                                              tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """``--rerun save=`` with --imus: a real recording read back holds the fused rate and each
+    instance's rate, weight and votes, the same values as the CSV outputs (deg/s)."""
+    import warnings
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    from rerun.chunk import RrdReader
+
+    tlog, _ = three_imu
+    rrd, fused = tmp_path / "fusion.rrd", tmp_path / "fused.csv"
+    _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--rerun", f"save={rrd}",
+             "--out", f"csv:{fused}"], capsys)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        store = RrdReader(rrd).stream().collect()
+    series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for chunk in store.stream():
+        if chunk.is_static:
+            continue
+        b = chunk.to_record_batch()
+        t = b.column("sensor_time").cast(pa.int64()).to_numpy() // 1000
+        v = pc.list_flatten(b.column("Scalars:scalars")).to_numpy()
+        old = series.get(chunk.entity_path)
+        series[chunk.entity_path] = (t, v) if old is None else (np.concatenate([old[0], t]),
+                                                                np.concatenate([old[1], v]))
+    for k in range(3):
+        assert {f"/fusion/imu{k}/x", f"/fusion/imu{k}/weight_z", f"/fusion/imu{k}/votes"} <= set(series)
+    f = read_csv(fused)
+    per = read_csv(Path(str(fused) + ".imus.csv"))
+    t, v = series["/fusion/fused/x"]
+    order = np.argsort(t, kind="stable")
+    np.testing.assert_array_equal(t[order], f["t_us"].astype(np.int64))
+    np.testing.assert_allclose(v[order], f["x_rad_s"] * 180.0 / np.pi, rtol=1e-12, atol=1e-12)
+    t1, v1 = series["/fusion/imu1/y"]
+    o1 = np.argsort(t1, kind="stable")
+    np.testing.assert_allclose(v1[o1], per["imu1_y_rad_s"] * 180.0 / np.pi, rtol=1e-12, atol=1e-12)
