@@ -114,28 +114,37 @@ def test_each_fused_instance_is_the_single_instance_pipeline(three_imu: tuple[Pa
                                                             tmp_path: Path,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     """Instance 0's column in the fusion's per-sensor file is exactly what the single-IMU
-    daemon outputs for RAW_IMU (one pipeline per instance, unchanged), and instance 1's what it
-    outputs for SCALED_IMU2, on instance 0's timeline (interpolated 3 ms across)."""
-    tlog, _ = three_imu
+    daemon outputs for the log (RAW_IMU), and instance 1's what one pipeline outputs for the
+    log's SCALED_IMU2 read alone, on instance 0's timeline (interpolated 3 ms across).
+    Method none, so that the outputs are the sensors' own noise (ms-rate outputs 0 at rest)."""
+    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource
+    from gyrod.pipeline import Pipeline, PipelineSettings
+    from gyrod.replay.tlog import TlogReader
+    from gyrod.samples import SampleBlock
+
+    tlog, sent = three_imu
     fused_csv = tmp_path / "fused.csv"
-    _replay(["--replay", str(tlog), "--imus", "0,1", "--out", f"csv:{fused_csv}"], capsys)
+    _replay(["--replay", str(tlog), "--imus", "0,1", "--method", "none", "--out", f"csv:{fused_csv}"], capsys)
     per = read_csv(Path(str(fused_csv) + ".imus.csv"))
     single0 = tmp_path / "single0.csv"
-    _replay(["--replay", str(tlog), "--message", "RAW_IMU", "--out", f"csv:{single0}"], capsys)
+    _replay(["--replay", str(tlog), "--method", "none", "--out", f"csv:{single0}"], capsys)
     s0 = read_csv(single0)
-    single1 = tmp_path / "single1.csv"
-    _replay(["--replay", str(tlog), "--message", "SCALED_IMU", "--imu-instance", "1", "--out", f"csv:{single1}"],
-            capsys)
-    s1 = read_csv(single1)
+    np.testing.assert_allclose(s0["raw_x_rad_s"][:10], sent[0][3000:3010, 0], atol=1e-12)  # RAW_IMU: run 1
+    p1 = Pipeline(PipelineSettings(method="none", warmup_s=30.0, refit_in_thread=False))
+    o1 = p1.process(SampleBlock.concat(list(TlogReader(tlog, ImuSource(ImuMessage.SCALED_IMU, 1)))))
+    assert o1 is not None
+    np.testing.assert_allclose(o1.raw_rad_s[:10, 0], sent[1][3000:3010, 0], atol=1e-12)  # SCALED_IMU2: run 2
     t = per["t_us"].astype(np.int64)
     idx = np.searchsorted(s0["t_us"].astype(np.int64), t)
     assert np.array_equal(s0["t_us"].astype(np.int64)[idx], t)
-    for a in "xyz":
+    for k, a in enumerate("xyz"):
+        assert np.nanstd(per[f"imu0_{a}_rad_s"]) > 1e-3  # noise, not zeros
         np.testing.assert_allclose(per[f"imu0_{a}_rad_s"], s0[f"{a}_rad_s"][idx], rtol=0, atol=1e-12)
-        ref = np.interp(t, s1["t_us"], s1[f"{a}_rad_s"])
+        ref = np.interp(t, o1.t_us, o1.rate_rad_s[:, k])
         ok = np.isfinite(per[f"imu1_{a}_rad_s"])
         assert ok.mean() > 0.99
         np.testing.assert_allclose(per[f"imu1_{a}_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
+        assert not np.allclose(per[f"imu1_{a}_rad_s"][ok], per[f"imu0_{a}_rad_s"][ok], atol=1e-4)
 
 
 def test_missing_instance_is_a_clear_error(three_imu: tuple[Path, list[np.ndarray]],
