@@ -287,3 +287,59 @@ def test_rerun_recording_shows_each_sensor_and_the_fused_rate(three_imu: tuple[P
     t1, v1 = series["/fusion/imu1/y"]
     o1 = np.argsort(t1, kind="stable")
     np.testing.assert_allclose(v1[o1], per["imu1_y_rad_s"] * 180.0 / np.pi, rtol=1e-12, atol=1e-12)
+
+
+def test_ulog_sensor_gyro_instances_replay_fused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A ULog with sensor_gyro instances 0, 1, 2 (the ADIS16405 runs at 100 Hz, sample times
+    1 ms apart per instance) replays with --imus all: three instances fused, the fused noise
+    about 1/sqrt(3) of one instance's (method none)."""
+    from logfiles import ulog_file
+
+    from gyrod.replay import load_noise_dps
+
+    n = 7000
+    fmt = ("sensor_gyro:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;float x;"
+           "float y;float z;float temperature;uint32_t error_count;uint8_t[4] _padding0;")
+    rates = [load_noise_dps(shared_file(rel))[0][:n] * RAD_PER_DEG for rel in RUNS]
+    data: list[tuple[int, bytes]] = []
+    for k in range(n):
+        t = BOOT_US + 10_000 * k
+        for inst in range(3):
+            data.append((inst, struct.pack("<QQIffffI", t + 200, t + 1000 * inst, 7 + inst,
+                                           *rates[inst][k].astype(np.float32), 40.0, 0)))
+    path = tmp_path / "three.ulg"
+    path.write_bytes(ulog_file([fmt], [(i, i, "sensor_gyro") for i in range(3)], data, info={"sys_name": "PX4"}))
+    fused = tmp_path / "fused.csv"
+    s = _replay(["--replay", str(path), "--imus", "all", "--method", "none", "--out", f"csv:{fused}"], capsys)
+    assert s["imus"] == [0, 1, 2]
+    assert s["fusion"]["votes_in"] == 3  # type: ignore[index]
+    f = read_csv(fused)
+    per = read_csv(Path(str(fused) + ".imus.csv"))
+    assert f["t_us"].size > 3900
+    ratio = np.nanstd(f["y_rad_s"][100:]) / np.mean([np.nanstd(per[f"imu{k}_y_rad_s"][100:]) for k in range(3)])
+    assert abs(ratio * np.sqrt(3) - 1.0) < 0.10, ratio
+
+
+def test_highres_imu_instances_by_id(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A tlog of HIGHRES_IMU with ids 0 and 1 (rad/s, time_usec): --imus all fuses the two."""
+    from gyrod.replay import load_noise_dps
+
+    n = 6000
+    rates = [load_noise_dps(shared_file(rel))[0][:n] * RAD_PER_DEG for rel in RUNS[:2]]
+    enc = mav.common.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "highres.tlog"
+    with open(path, "wb") as fh:
+        for k in range(n):
+            for i in range(2):
+                t = BOOT_US + 10_000 * k + 2_000 * i
+                g = rates[i][k]
+                msg = enc.highres_imu_encode(t, 0, 0, 0, float(g[0]), float(g[1]), float(g[2]), 0, 0, 0, 0, 0, 0, 0,
+                                             0x38, i)
+                fh.write(struct.pack(">Q", 1_700_000_000_000_000 + t) + msg.pack(enc))
+    fused = tmp_path / "fused.csv"
+    s = _replay(["--replay", str(path), "--imus", "all", "--method", "none", "--out", f"csv:{fused}"], capsys)
+    assert s["imus"] == [0, 1]
+    f = read_csv(fused)
+    per = read_csv(Path(str(fused) + ".imus.csv"))
+    ratio = np.nanstd(f["x_rad_s"][100:]) / np.mean([np.nanstd(per[f"imu{k}_x_rad_s"][100:]) for k in range(2)])
+    assert abs(ratio * np.sqrt(2) - 1.0) < 0.10, ratio
