@@ -85,7 +85,7 @@ def test_inverse_variance_matches_the_formula() -> None:
 
 
 def test_three_simulated_sensors_cut_noise_by_sqrt3() -> None:
-    """The issue's figure: three sensors of independent noise through their own pipelines
+    """The target: three sensors of independent noise through their own pipelines
     (method none: bias removal only, so the output noise is the sensor's); the fused noise
     density within 10 % of 1/sqrt(3) of one sensor's."""
     noise = fe.simulate(3, 180.0, seed=3)
@@ -122,7 +122,7 @@ def test_unequal_noise_is_weighted_by_inverse_variance() -> None:
 
 @pytest.mark.parametrize("kind", ["stuck", "railed", "railed-unknown-range"])
 def test_stuck_or_railed_sensor_mid_run(kind: str) -> None:
-    """The issue's fault figure (ms-rate, a 0.2 Hz 10 deg/s sine on every axis, simulated
+    """The fault target (ms-rate, a 0.2 Hz 10 deg/s sine on every axis, simulated
     ADIS16405-level sensors): the fused error (0.5 s rolling RMS) never exceeds twice the single
     healthy sensor's error during the fault, and the output is back at the other sensors'
     fused level within 2 s; the sensor is voted out and back in after the fault."""
