@@ -683,10 +683,9 @@ class Fusion:
                 f = np.where(inside & (span > 0), (t - b.t[jl]) / np.maximum(span, 1), 0.0)
             near = np.where(exact, jr, np.where(f < 0.5, jl, jr))
             lo = np.where(exact, jr, jl)
-            for name, src, dst in (("y", b.y, y), ("raw", b.raw, raw)):
+            for src, dst in ((b.y, y), (b.raw, raw)):  # linear interpolation between lo and jr
                 v = src[lo] + f[:, None] * (src[jr] - src[lo])
                 dst[:, i] = np.where(ok[:, None], v, np.nan)
-                del name
             bias[:, i] = np.where(ok[:, None], b.bias[near], np.nan)
             flags[:, i] = np.where(ok, b.flags[near], 0)
             # a value that is there but not finite is a defect (not a missing sample)
