@@ -70,6 +70,22 @@ DRIFT_SEGMENTS = 8
 NOISE_BOUND_K = 3.0
 #: the bias allowance is this many times the profile's bias instability
 BIAS_ALLOWANCE_K = 5.0
+#: the colour test (:func:`colour_index`): the shortest averaging time, s; its scales are
+#: COLOUR_TAU_S x 2^j, j = 0 .. COLOUR_SCALES - 1 (0.05, 0.1, 0.2 s)
+COLOUR_TAU_S = 0.05
+COLOUR_SCALES = 3
+#: ... over the stretch's last COLOUR_SEGMENTS segments, once it holds COLOUR_MIN_SEGMENTS
+COLOUR_SEGMENTS = 16
+COLOUR_MIN_SEGMENTS = 12
+#: a colour index above this is motion (set on the still ADIS16405 run 1 only: its largest
+#: index over the 625 disjoint 16 s windows of its 10,000 s is 2.15; see docs/stillness.md)
+COLOUR_MAX = 2.5
+#: the colour test needs this sample rate at least (below it the scales exceed a segment and
+#: motion aliases into white noise: 2 Hz telemetry rests on the other tests)
+COLOUR_MIN_RATE_HZ = 20.0
+#: samples of one segment kept for the colour test (a segment at a higher rate is tested on
+#: its first SEGMENT_BUFFER samples)
+SEGMENT_BUFFER = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +151,62 @@ def means_consistent(means: npt.ArrayLike, center: float, noise_std: float, n_pe
     return np.abs(np.asarray(means, np.float64) - center) <= MEAN_K * se + allowance_rad_s
 
 
+def colour_block(rate_hz: float) -> int:
+    """Samples per block of the colour test's shortest scale: round(COLOUR_TAU_S x rate), at
+    least 1."""
+    return max(1, int(round(COLOUR_TAU_S * rate_hz)))
+
+
+def colour_sums(x: npt.NDArray[np.float64], m: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Allan sums of a window ``x`` ((n, k), one column per axis, NaN = unusable) at the colour
+    test's scales: for scale j, the means of consecutive blocks of m 2^j samples, and over
+    consecutive pairs of them with both means finite, the sum of (difference)^2 / 2 and the
+    number of pairs.  Returns (sums, counts), both (COLOUR_SCALES, k).  A block holding a NaN
+    has a NaN mean, so a gap breaks the pairs instead of joining unrelated samples."""
+    x = np.asarray(x, np.float64)
+    k = x.shape[1]
+    sums = np.zeros((COLOUR_SCALES, k))
+    counts = np.zeros((COLOUR_SCALES, k))
+    for j in range(COLOUR_SCALES):
+        b = m << j
+        nb = x.shape[0] // b
+        if nb < 2:
+            break
+        means = x[: nb * b].reshape(nb, b, k).mean(axis=1)
+        d = np.diff(means, axis=0)
+        ok = np.isfinite(d)
+        sums[j] = 0.5 * np.where(ok, d * d, 0.0).sum(axis=0)
+        counts[j] = ok.sum(axis=0)
+    return sums, counts
+
+
+def colour_index(sums: npt.NDArray[np.float64], counts: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """How far a window is from white noise between COLOUR_TAU_S and 4 x COLOUR_TAU_S, per axis.
+
+    From :func:`colour_sums`: the Allan variance at scale j is AVAR_j = sums_j / counts_j, and
+    white noise has AVAR_j tau_j the same at every scale (AVAR = N^2 / tau).  The index is
+    max_j (AVAR_j 2^j) / min_j (AVAR_j 2^j): about 1 for a still gyro (white rate noise;
+    bias instability does not show below a second), large where motion adds power that rises
+    (hover wobble, a slow turn starting: red) or falls (vibration, a 2-5 Hz wobble: blue)
+    across 0.05-0.2 s.  NaN for an axis where some scale has fewer than 2 pairs."""
+    scale = (1 << np.arange(sums.shape[0]))[:, None].astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(counts >= 2, sums / np.maximum(counts, 1.0), np.nan) * scale
+        idx = np.max(v, axis=0) / np.min(v, axis=0)
+    return np.where(np.isfinite(idx), idx, np.nan)
+
+
+def window_colour_index(window_rad_s: npt.NDArray[np.float64], rate_hz: float) -> npt.NDArray[np.float64]:
+    """:func:`colour_index` of a whole window ((n,) or (n, k), NaN = unusable) sampled at
+    ``rate_hz``; NaN per axis where the rate is below COLOUR_MIN_RATE_HZ or the window too
+    short."""
+    x = np.asarray(window_rad_s, np.float64)
+    x2 = x[:, None] if x.ndim == 1 else x
+    if rate_hz < COLOUR_MIN_RATE_HZ:
+        return np.full(x2.shape[1], np.nan)
+    return colour_index(*colour_sums(x2, colour_block(rate_hz)))
+
+
 class Verdict(enum.Enum):
     """Why :meth:`WarmupGuard.scan` stopped."""
 
@@ -181,6 +253,8 @@ class WarmupGuard:
         self._seg_cnt = np.zeros(k)
         self._seg_sum = np.zeros(k)
         self._seg_sq = np.zeros(k)
+        self._seg_buf = np.full((SEGMENT_BUFFER, k), np.nan)  # the open segment's samples (colour test)
+        self._seg_len = 0
         # the current stretch
         self._st_t0: int | None = None
         self._st_cnt = np.zeros(k)
@@ -191,9 +265,14 @@ class WarmupGuard:
         self._win_t0 = np.zeros(DRIFT_SEGMENTS - 1, np.int64)
         self._win_cnt = np.zeros((DRIFT_SEGMENTS - 1, k))
         self._win_sum = np.zeros((DRIFT_SEGMENTS - 1, k))
+        # the stretch's last COLOUR_SEGMENTS - 1 segments' Allan sums (a ring; colour test)
+        self._col_sum = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
+        self._col_cnt = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
+        self._colour_failed = False  # the colour test called the current stretch moving
         # history (for the "cannot complete" message and the diagnostics)
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
+        self.colour_events = 0  #: motion events from the colour test (a stretch that was not white noise)
         self.longest_s = 0.0  #: longest verified still stretch so far, s
         self.longest_samples = 0  #: samples of that stretch (the fewest of its axes)
         self._longest_prev = (0.0, 0)  # the same over the stretches before the current one
@@ -215,6 +294,7 @@ class WarmupGuard:
         self._seg_t0 = None
         self._seg_n = 0
         self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        self._seg_len = 0
         self._drop_stretch()
 
     def _drop_stretch(self) -> None:
@@ -224,6 +304,8 @@ class WarmupGuard:
         self._stds[:] = np.nan
         self._n_segs = 0
         self._win_cnt[:] = self._win_sum[:] = 0.0
+        self._col_sum[:] = self._col_cnt[:] = 0.0
+        self._colour_failed = False
 
     # -- segments ---------------------------------------------------------------------------
     def _add(self, clean: npt.NDArray[np.float64]) -> None:
@@ -235,6 +317,10 @@ class WarmupGuard:
         self._seg_cnt += ok.sum(axis=0)
         self._seg_sum += x.sum(axis=0)
         self._seg_sq += (x * x).sum(axis=0)
+        take = min(clean.shape[0], SEGMENT_BUFFER - self._seg_len)
+        if take > 0:
+            self._seg_buf[self._seg_len : self._seg_len + take] = clean[:take]
+            self._seg_len += take
 
     def _typical(self) -> npt.NDArray[np.float64]:
         k = min(self._n_segs, TYPICAL_KEEP)
@@ -250,6 +336,12 @@ class WarmupGuard:
         cnt, s, sq = self._seg_cnt.copy(), self._seg_sum.copy(), self._seg_sq.copy()
         self._seg_t0, self._seg_n = t_close_us, 0
         self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        k = len(self.axes)
+        if rate_hz >= COLOUR_MIN_RATE_HZ:
+            c_sum, c_cnt = colour_sums(self._seg_buf[: self._seg_len], colour_block(rate_hz))
+        else:
+            c_sum, c_cnt = np.zeros((COLOUR_SCALES, k)), np.zeros((COLOUR_SCALES, k))
+        self._seg_len = 0
         has = cnt >= 2
         mean = np.where(has, s / np.maximum(cnt, 1), np.nan)
         var = np.where(has, (sq - cnt * mean * mean) / np.maximum(cnt - 1, 1), np.nan)
@@ -277,6 +369,12 @@ class WarmupGuard:
         if not moving and not quiet and self._st_t0 is not None:
             drift_t0 = self._drift(has, cnt, s)
             moving = drift_t0 is not None
+        if not moving and not quiet and self._st_t0 is not None and self._n_segs + 1 >= COLOUR_MIN_SEGMENTS:
+            idx = colour_index(self._col_sum.sum(axis=0) + c_sum, self._col_cnt.sum(axis=0) + c_cnt)
+            if bool((has & (idx > COLOUR_MAX)).any()):  # NaN (not enough pairs) compares False
+                moving = True
+                self._colour_failed = True
+                self.colour_events += 1
         if moving:
             self.motion_events += 1
             if drift_t0 is not None:  # the motion began with the drift window: take it out of the stretch
@@ -301,6 +399,9 @@ class WarmupGuard:
         self._win_t0[w] = seg_t0
         self._win_cnt[w] = cnt
         self._win_sum[w] = np.where(has, s, 0.0)
+        c = self._n_segs % (COLOUR_SEGMENTS - 1)
+        self._col_sum[c] = c_sum
+        self._col_cnt[c] = c_cnt
         self._n_segs += 1
         length_s = (t_close_us - self._st_t0) / 1e6
         if length_s >= self._longest_prev[0]:
@@ -385,7 +486,7 @@ class WarmupGuard:
                 if st_t0 is not None:
                     seg_start = self.last_motion_t_us if self.last_motion_t_us is not None else t_j
                     long_enough = seg_start - st_t0 >= self.warmup_min_us
-                    if allow_short and long_enough and self._enough():
+                    if allow_short and long_enough and self._enough() and not self._colour_failed:
                         result = self._stretch(seg_start, Verdict.MOTION)
                         self._drop_stretch()
                         self.last_t_us = int(t_us[j - 1])

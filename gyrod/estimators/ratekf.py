@@ -65,6 +65,7 @@ import numpy as np
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.estimators.jit import njit
 from gyrod.samples import RAD_PER_DEG
+from gyrod.warmup import COLOUR_MAX, window_colour_index
 
 #: number of dyadic detector scales: tau_j = 4**j samples, j = 0..N_SCALES-1
 N_SCALES = 7
@@ -146,6 +147,12 @@ class RateFilterSettings:
     ``rest_rate_dps``     motion ends once the filter is sure |omega| < rest_rate_dps (deg/s).
     ``rest_k``            ... sure meaning |omega_hat| + rest_k sqrt(P_omega) < rest_rate_dps.
     ``rest_hold_s``       ... continuously for rest_hold_s seconds.
+    ``still_noise_max_dps``  the largest standard deviation per sample a still sensor of this
+                          kind may have (deg/s; the sensor profile's plausibility bound,
+                          :meth:`gyrod.warmup.SensorProfile.noise_bound_rad_s`): R, the scale
+                          sigmas and the loud thresholds are identified no larger than that
+                          bound implies (eq. 8d), so a window whose noise came out larger
+                          (motion in it) cannot make wobble look like rest.  inf: no bound.
     """
 
     model: str = "band"
@@ -189,6 +196,7 @@ class RateFilterSettings:
     vib_drop: int = 3
     vib_bw_hz: float = 0.3
     vib_min_dps: float = 0.45
+    still_noise_max_dps: float = math.inf
 
 
 # ---- the compiled core -------------------------------------------------------------------
@@ -912,6 +920,21 @@ class RateFilter:
                 raise ValueError(f"{name} = {v:g} Hz must be above 0 and below the Nyquist frequency {0.5 * fs:g} Hz "
                                  f"of a {fs:g} Hz stream")
         r, sig = _scale_sigmas(w, fs, s)
+        # eq. 8d: a still sensor's noise is bounded; a window noisier than that is not the
+        # noise model (the scale sigmas shrink with R in proportion: the window's colour stays)
+        r_max = (s.still_noise_max_dps * RAD_PER_DEG) ** 2
+        if r > r_max:
+            sig = sig * math.sqrt(r_max / r)
+            r = r_max
+        # eq. 8e: a window that is not white noise between 0.05 and 0.2 s (the warm-up's colour
+        # test) held motion: the model is kept (gain 1 in motion) but never declares rest
+        colour = window_colour_index(w, fs)
+        no_rest = bool(np.isfinite(colour[0]) and colour[0] > COLOUR_MAX)
+        if no_rest:  # R from successive differences: the motion's variance is not the noise's
+            r_white = 0.5 * float(np.mean(np.diff(w) ** 2))
+            if 0 < r_white < r:
+                sig = sig * math.sqrt(r_white / r)
+                r = r_white
         p = np.zeros(PAR_LEN)
         p[P_T] = t
         p[P_R] = r
@@ -984,8 +1007,8 @@ class RateFilter:
         p[P_QLINE] = r * (2.0 * math.pi * s.vib_bw_hz / fs) ** 2
         mean_abs = math.sqrt(2.0 * r / math.pi)  # E|v| of the still window's noise
         p[P_ABSA] = min(1.0, t / s.loud_tau_s)
-        p[P_ABSON] = s.loud_on * mean_abs
-        p[P_ABSOFF] = s.loud_off * mean_abs
+        p[P_ABSON] = -1.0 if no_rest else s.loud_on * mean_abs  # -1: always loud, rest never starts
+        p[P_ABSOFF] = -1.0 if no_rest else s.loud_off * mean_abs
         p[P_PTN] = max(1.0, round(s.passthrough_s * fs))
         p[P_PTLAM] = s.lam_max - 0.5
         p[P_PTOFF] = s.lam_max - s.passthrough_exit_dec
