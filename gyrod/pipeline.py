@@ -94,7 +94,16 @@ from gyrod.samples import (
     axes_name,
     check_axes,
 )
-from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
+from gyrod.warmup import (
+    COLOUR_MAX,
+    DEFAULT_SENSOR,
+    Stretch,
+    Verdict,
+    WarmupGuard,
+    means_consistent,
+    sensor_profile,
+    window_colour_index,
+)
 
 log = logging.getLogger("gyrod.pipeline")
 _INT64_MIN = int(np.iinfo(np.int64).min)
@@ -285,10 +294,15 @@ def is_still(window_rad_s: npt.NDArray[np.float64], rate_hz: float, reference_st
     is at most 1.5 x the warm-up's (``reference_std``), and no 1-second segment mean
     departs from the window mean by more than 6 standard errors of a segment mean plus
     0.05 deg/s (what bias instability moves in a few minutes): the warm-up guard's mean
-    test, :func:`gyrod.warmup.means_consistent`.
+    test, :func:`gyrod.warmup.means_consistent`; and the window is white noise between 0.05
+    and 0.2 s (the guard's colour test, :func:`gyrod.warmup.window_colour_index` at most
+    ``COLOUR_MAX``; not applied below 20 Hz).
     """
     ok = np.isfinite(window_rad_s)
     if ok.mean() < 0.9:
+        return False
+    colour = window_colour_index(window_rad_s, rate_hz)[0]
+    if np.isfinite(colour) and colour > COLOUR_MAX:  # not white noise over 0.05-0.2 s: motion
         return False
     w = window_rad_s[ok]
     if np.std(w) > 1.5 * reference_std:

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--field", action="store_true",
                    help="the scenarios outside the lab protocol: knocks, vibration lines 5-45 Hz, vibration "
                         "from power-on, broadband vibration, and through the whole pipeline: motion inside the "
-                        "warm-up, a 25 s still start, an outage and a restart (saved state) in motion")
+                        "warm-up, a 25 s still start, an outage and a restart (saved state) in motion, always "
+                        "airborne (hover wobble from power-on), host arrival timestamps, 2 Hz telemetry")
     p.add_argument("--plot", metavar="DIR", default=None, help="write one PNG per scenario")
     return p
 
@@ -150,9 +151,10 @@ def _run_one(args: argparse.Namespace, log: str | None) -> dict[str, Any]:
     plots = _plot(results, summary, scenarios, Path(args.plot)) if args.plot else []
     field: dict[str, Any] = {}
     if args.field and not args.scenario:
-        with Progress("pipeline scenarios", len(fe.PIPELINE_SCENARIOS) * len(fe.PIPELINE_METHODS),
+        pipeline_scenarios = [*fe.PIPELINE_SCENARIOS, *fe.STREAM_SCENARIOS]
+        with Progress("pipeline scenarios", len(pipeline_scenarios) * len(fe.PIPELINE_METHODS),
                       enabled=not args.json) as bar:
-            field = fe.evaluate_field(noise, rate_hz, list(fe.PIPELINE_SCENARIOS), progress=bar.update)
+            field = fe.evaluate_field(noise, rate_hz, pipeline_scenarios, progress=bar.update)
     record = {"noise": source, "part": args.part, "axes": axes, "rate_hz": rate_hz, "scored_s": args.scored_s,
               "summary": summary, "slow_turn": floor, "pipeline": field, "plots": plots, "notes": notes}
     if args.json:
