@@ -87,10 +87,10 @@ class FieldTrial:
         return self.truth_dps if self.truth_dps.ndim == 1 else self.truth_dps[:, a]
 
 
-def hover_truth(n: int, rate_hz: float, seed: int) -> FloatArray:
+def hover_truth(n: int, rate_hz: float, seed: int, rms_dps: float | None = None) -> FloatArray:
     """(n, 3) deg/s of coloured hover motion (the ``airborne`` scenario): per axis 0.5-5 Hz
-    band-limited noise of an RMS drawn from 1-5 deg/s, its level modulated by +-50 % with a
-    0.02-0.1 Hz random envelope."""
+    band-limited noise of an RMS drawn from 1-5 deg/s (``rms_dps``: that RMS on every axis),
+    its level modulated by +-50 % with a random envelope below 0.05 Hz."""
     from scipy import signal
 
     rng = np.random.default_rng(3000 + seed)
@@ -104,7 +104,8 @@ def hover_truth(n: int, rate_hz: float, seed: int) -> FloatArray:
         env = signal.sosfilt(slow, rng.standard_normal(n + 4 * pad))[4 * pad :]
         env = 1.0 + 0.5 * np.tanh(env / max(float(np.std(env)), 1e-12))
         x = x * env
-        out[:, a] = x * rng.uniform(1.0, 5.0) / float(np.sqrt(np.mean(x**2)))
+        level = rng.uniform(1.0, 5.0)
+        out[:, a] = x * (level if rms_dps is None else rms_dps) / float(np.sqrt(np.mean(x**2)))
     return out
 
 
