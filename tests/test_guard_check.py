@@ -33,7 +33,7 @@ def test_no_false_alarm_on_still_data_and_a_slow_nudge_seen(still_log: Path, cap
     still = json.loads(capsys.readouterr().out)
     assert set(still) == {f"still.csv {p}" for p in ("adxrs300", "adis16405", "generic")}
     for r in still.values():
-        assert r == {"motion_events": 0, "stretches": 19}  # the 20th needs the sample after the end
+        assert r == {"motion_events": 0, "colour_events": 0, "stretches": 19}  # the 20th needs the sample after the end
     # a yaw turn from 30 s into the warm-up, going on
     assert guard_check.main([str(still_log), "--nudge", "0.2", "--json"]) == 0
     nudged = json.loads(capsys.readouterr().out)
