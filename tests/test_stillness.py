@@ -127,7 +127,12 @@ def test_ms_rate_from_a_window_that_held_motion_never_rests(runs: dict[str, np.n
         m = make_rate_filter(window, FS)
         o = m.process((z[n0 : n0 + n, a] + truth[n0:, a]) * RAD_PER_DEG, np.ones(n, np.bool_))
         assert o.moving.all()  # no STILL decision at all
-        assert _gain(o.rate_rad_s / RAD_PER_DEG, truth[n0:, a]) == pytest.approx(1.0, abs=0.03)
+        out = o.rate_rad_s / RAD_PER_DEG
+        assert _gain(out, truth[n0:, a]) == pytest.approx(1.0, abs=0.005)
+        # pass-through (eq. 8e): the measurement less the window's mean, never further from the
+        # truth than bias removal
+        raw = z[n0 : n0 + n, a] + truth[n0:, a] - float(np.mean(z[:n0, a] + truth[:n0, a]))
+        assert np.sqrt(np.mean((out - truth[n0:, a]) ** 2)) <= np.sqrt(np.mean((raw - truth[n0:, a]) ** 2)) + 1e-3
         # the same filter from a still window rests on still data (control)
         s = make_rate_filter(z[:n0, a] * RAD_PER_DEG, FS)
         assert not s.process(z[n0 : n0 + n, a] * RAD_PER_DEG, np.ones(n, np.bool_)).moving.all()

@@ -111,6 +111,8 @@ P_PTLAM = P_PTN + 1  # "at its cap": lambda >= this
 P_QCLAMP = P_PTLAM + 1  # scale memory kept within this many sigmas at a quiet end
 P_PTOFF = P_QCLAMP + 1  # pass-through ends when lambda falls below this
 PAR_LEN = P_PTOFF + 1
+#: eq. 8e: the pass-through thresholds of a model that never rests sit this far below any lambda
+NO_REST_LAM = 1e300
 
 
 @dataclass(frozen=True, slots=True)
@@ -1012,6 +1014,9 @@ class RateFilter:
         p[P_PTN] = max(1.0, round(s.passthrough_s * fs))
         p[P_PTLAM] = s.lam_max - 0.5
         p[P_PTOFF] = s.lam_max - s.passthrough_exit_dec
+        if no_rest:  # eq. 8e: pass-through from the first motion update on, for good: z - b
+            p[P_PTN] = 1.0
+            p[P_PTLAM] = p[P_PTOFF] = -NO_REST_LAM
         return p, float(np.mean(w)), psd, lines
 
     @property
