@@ -20,7 +20,14 @@ usable samples,
 (b) its mean departs from the stretch's running mean by at most ``MEAN_K`` (6) standard
     errors, 6 s_typ sqrt(1/n + 1/N) (n samples in the segment, N in the stretch), plus
     the profile's bias-instability allowance (:func:`means_consistent`, the same test
-    :func:`gyrod.pipeline.is_still` applies to refit windows).
+    :func:`gyrod.pipeline.is_still` applies to refit windows), and
+(c) from the stretch's ``COLOUR_MIN_SEGMENTS``-th (12th) segment on, the **colour test**: over
+    the stretch's last ``COLOUR_SEGMENTS`` (16) segments, this one included, the colour index
+    (:func:`colour_index`: max / min of AVAR(tau) tau over tau = 0.05, 0.1, 0.2 s, 1 for white
+    noise) is at most ``COLOUR_MAX`` (2.5).  A still gyro is white noise there; hover wobble,
+    handling and vibration are not.  A stretch the colour test fails is discarded whole, never
+    offered (it was not still); not applied below ``COLOUR_MIN_RATE_HZ`` (20 Hz).  Threshold,
+    false rejections and detection: docs/stillness.md.
 
 That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
 own noise) with a plausibility bound from the datasheet.  The **drift test** applies rule (b)
@@ -44,7 +51,8 @@ completes after ~64 samples, not never.
 Axes: "every axis" means every axis the input measures (``axes``, as the pipeline has it); the
 statistics are kept for those axes only, and an absent axis (NaN throughout) takes no part.
 
-Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md).
+Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md and
+docs/stillness.md).
 """
 
 from __future__ import annotations
