@@ -144,3 +144,26 @@ def test_ms_rate_noise_is_capped_by_the_still_bound(runs: dict[str, np.ndarray])
     capped = make_rate_filter(z, FS, still_noise_max_dps=0.1)
     assert free.r_current == pytest.approx(float(np.var(z)), rel=1e-6)
     assert capped.r_current == pytest.approx((0.1 * RAD_PER_DEG) ** 2)
+
+
+def _mpu6050(name: str) -> tuple[np.ndarray, np.ndarray]:
+    import gzip
+
+    with gzip.open(shared_file(f"mpu6050/set1_{name}.csv.gz"), "rt") as f:
+        d = np.genfromtxt(f, delimiter=",", names=True)
+    t_us = np.rint((d["t_s"] - d["t_s"][0]) * 1e6).astype(np.int64)
+    return t_us, np.c_[d["gx_rad_s"], d["gy_rad_s"], d["gz_rad_s"]]
+
+
+def test_a_real_host_stamped_still_log_passes_and_handling_fails() -> None:
+    # MPU6050 logged with host arrival stamps (bursts): the guard's segment rate is samples
+    # over sensor time, ~100 Hz, the true rate
+    t_us, z = _mpu6050("unmoved-x-pointing-forward")
+    g = WarmupGuard(sensor_profile("generic"), 60.0, 15.0, 64)
+    assert g.scan(t_us, z) is not None
+    assert g.motion_events == 0 and g.colour_events == 0
+    fs = t_us.size / (t_us[-1] / 1e6)
+    assert (window_colour_index(z, fs) <= COLOUR_MAX).all()
+    for name in ("rotate-360ccw-around-x-pointing-forward", "rotate-360ccw-around-z-pointing-up"):
+        t_us, z = _mpu6050(name)
+        assert (window_colour_index(z, t_us.size / (t_us[-1] / 1e6)) > COLOUR_MAX).all()  # turns by hand
