@@ -51,7 +51,9 @@ completes after ~64 samples, not never.
 Axes: "every axis" means every axis the input measures (``axes``, as the pipeline has it); the
 statistics are kept for those axes only, and an absent axis (NaN throughout) takes no part.
 
-Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md and
+The accelerometer, where the caller has one aligned with the gyro samples (``scan``'s
+``accel_m_s2``): a segment whose accelerometer shakes or steps (:func:`accel_moving`) is
+motion.  The pipeline does not pass it yet (``SampleBlock`` carries no accelerometer, see
 docs/stillness.md).
 """
 
@@ -91,6 +93,15 @@ COLOUR_MAX = 2.5
 #: the colour test needs this sample rate at least (below it the scales exceed a segment and
 #: motion aliases into white noise: 2 Hz telemetry rests on the other tests)
 COLOUR_MIN_RATE_HZ = 20.0
+#: the accelerometer test (where the input carries one, aligned with the gyro samples): a
+#: segment whose accelerometer standard deviation exceeds ACCEL_STD_MAX_M_S2 on an axis, or
+#: whose mean moved by more than ACCEL_STEP_MAX_M_S2 from the previous segment's, is motion.
+#: Still ADIS16405 run 1 (its first hour): 1 s standard deviation at most 0.14 m/s^2, mean
+#: step at most 0.036 m/s^2; a handled or flying vehicle shakes its accelerometer by metres
+#: per second squared.  0.2 m/s^2 is the accelerometer change ArduPilot's gyro calibration
+#: tolerates while it averages.
+ACCEL_STD_MAX_M_S2 = 0.5
+ACCEL_STEP_MAX_M_S2 = 0.2
 #: samples of one segment kept for the colour test (a segment at a higher rate is tested on
 #: its first SEGMENT_BUFFER samples)
 SEGMENT_BUFFER = 4096
@@ -215,6 +226,20 @@ def window_colour_index(window_rad_s: npt.NDArray[np.float64], rate_hz: float) -
     return colour_index(*colour_sums(x2, colour_block(rate_hz)))
 
 
+def accel_moving(std_m_s2: npt.NDArray[np.float64], mean_m_s2: npt.NDArray[np.float64],
+                 prev_mean_m_s2: npt.NDArray[np.float64] | None) -> bool:
+    """The accelerometer test of one segment: its per-axis standard deviation (m/s^2) above
+    ``ACCEL_STD_MAX_M_S2`` on some axis, or its mean (m/s^2) more than ``ACCEL_STEP_MAX_M_S2``
+    from the previous segment's (None: no previous).  NaN entries (no accelerometer sample on
+    that axis) take no part."""
+    with np.errstate(invalid="ignore"):
+        if bool((np.asarray(std_m_s2) > ACCEL_STD_MAX_M_S2).any()):
+            return True
+        if prev_mean_m_s2 is None:
+            return False
+        return bool((np.abs(np.asarray(mean_m_s2) - prev_mean_m_s2) > ACCEL_STEP_MAX_M_S2).any())
+
+
 class Verdict(enum.Enum):
     """Why :meth:`WarmupGuard.scan` stopped."""
 
@@ -277,10 +302,17 @@ class WarmupGuard:
         self._col_sum = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
         self._col_cnt = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
         self._colour_failed = False  # the colour test called the current stretch moving
+        # the open segment's accelerometer (count, sum, sum of squares per axis) and the last
+        # closed segment's mean (NaN: none)
+        self._acc_cnt = np.zeros(3)
+        self._acc_sum = np.zeros(3)
+        self._acc_sq = np.zeros(3)
+        self._acc_prev = np.full(3, np.nan)
         # history (for the "cannot complete" message and the diagnostics)
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
         self.colour_events = 0  #: motion events from the colour test (a stretch that was not white noise)
+        self.accel_events = 0  #: motion events from the accelerometer test
         self.longest_s = 0.0  #: longest verified still stretch so far, s
         self.longest_samples = 0  #: samples of that stretch (the fewest of its axes)
         self._longest_prev = (0.0, 0)  # the same over the stretches before the current one
@@ -303,6 +335,8 @@ class WarmupGuard:
         self._seg_n = 0
         self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
         self._seg_len = 0
+        self._acc_cnt[:] = self._acc_sum[:] = self._acc_sq[:] = 0.0
+        self._acc_prev[:] = np.nan
         self._drop_stretch()
 
     def _drop_stretch(self) -> None:
@@ -316,7 +350,13 @@ class WarmupGuard:
         self._colour_failed = False
 
     # -- segments ---------------------------------------------------------------------------
-    def _add(self, clean: npt.NDArray[np.float64]) -> None:
+    def _add(self, clean: npt.NDArray[np.float64], accel: npt.NDArray[np.float64] | None = None) -> None:
+        if accel is not None:
+            ok_a = np.isfinite(accel)
+            xa = np.where(ok_a, accel, 0.0)
+            self._acc_cnt += ok_a.sum(axis=0)
+            self._acc_sum += xa.sum(axis=0)
+            self._acc_sq += (xa * xa).sum(axis=0)
         if self._cols is not None:
             clean = clean[:, self._cols]
         ok = np.isfinite(clean)
@@ -350,12 +390,24 @@ class WarmupGuard:
         else:
             c_sum, c_cnt = np.zeros((COLOUR_SCALES, k)), np.zeros((COLOUR_SCALES, k))
         self._seg_len = 0
+        a_has = self._acc_cnt >= 2
+        a_mean = np.where(a_has, self._acc_sum / np.maximum(self._acc_cnt, 1), np.nan)
+        a_var = np.where(a_has, (self._acc_sq - self._acc_cnt * a_mean * a_mean) / np.maximum(self._acc_cnt - 1, 1),
+                         np.nan)
+        a_prev = self._acc_prev.copy()
+        self._acc_prev = a_mean
+        self._acc_cnt[:] = self._acc_sum[:] = self._acc_sq[:] = 0.0
+        shaken = bool(a_has.any()) and accel_moving(np.sqrt(np.maximum(a_var, 0.0)), a_mean,
+                                                    a_prev if np.isfinite(a_prev).any() else None)
         has = cnt >= 2
         mean = np.where(has, s / np.maximum(cnt, 1), np.nan)
         var = np.where(has, (sq - cnt * mean * mean) / np.maximum(cnt - 1, 1), np.nan)
         std = np.sqrt(np.maximum(var, 0.0))
         bound = self.profile.noise_bound_rad_s(rate_hz)
         moving = bool((has & (std > bound)).any())
+        if shaken and not moving:
+            moving = True
+            self.accel_events += 1
         quiet = False
         if not moving and self._st_t0 is not None and self._n_segs:
             typ = self._typical()
@@ -464,14 +516,17 @@ class WarmupGuard:
 
     # -- main entry -------------------------------------------------------------------------
     def scan(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64],
-             allow_short: bool = True) -> tuple[int, Stretch] | None:
+             allow_short: bool = True, accel_m_s2: npt.NDArray[np.float64] | None = None
+             ) -> tuple[int, Stretch] | None:
         """Feed consecutive samples (``clean``: (n, 3) rad/s, NaN = unusable; only the columns
         of ``axes`` are read) until a stretch
         is ready.  Returns ``(j, stretch)``: the stretch is ready at sample j of this call
         (samples 0..j-1 consumed; sample j, the first after the stretch, is not), or None
         when every sample was consumed.  ``allow_short``: offer a stretch of
         ``warmup_min_s`` that motion ends (warm-up); False while a model is in force (only
-        complete stretches matter then).
+        complete stretches matter then).  ``accel_m_s2``: the accelerometer (n, 3) m/s^2 at
+        the same samples (NaN = none), where the input carries one; each segment then also
+        passes :func:`accel_moving` (a flying or handled vehicle shakes its accelerometer).
         After a returned stretch the guard starts a new one at sample j."""
         n = t_us.shape[0]
         if n == 0:
@@ -485,9 +540,9 @@ class WarmupGuard:
             j = int(np.searchsorted(t_us, self._seg_t0 + self.segment_us, side="left"))
             j = max(j, pos + SEGMENT_MIN_SAMPLES - self._seg_n, pos)
             if j >= n:
-                self._add(clean[pos:])
+                self._add(clean[pos:], None if accel_m_s2 is None else accel_m_s2[pos:])
                 break
-            self._add(clean[pos:j])
+            self._add(clean[pos:j], None if accel_m_s2 is None else accel_m_s2[pos:j])
             t_j = int(t_us[j])
             st_t0 = self._st_t0
             if self._close_segment(t_j):

@@ -167,3 +167,38 @@ def test_a_real_host_stamped_still_log_passes_and_handling_fails() -> None:
     for name in ("rotate-360ccw-around-x-pointing-forward", "rotate-360ccw-around-z-pointing-up"):
         t_us, z = _mpu6050(name)
         assert (window_colour_index(z, t_us.size / (t_us[-1] / 1e6)) > COLOUR_MAX).all()  # turns by hand
+
+
+def _adis_with_accel(run: str, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    import gzip
+    import itertools
+
+    with gzip.open(shared_file(f"adis16405/{run}_100hz.csv.gz"), "rt") as f:
+        d = np.genfromtxt(itertools.islice(f, 0, int(seconds * FS) + 1), delimiter=",", names=True)
+    gyro = np.c_[d["gx_dps"], d["gy_dps"], d["gz_dps"]] * RAD_PER_DEG
+    accel = np.c_[d["ax_g"], d["ay_g"], d["az_g"]] * 9.80665
+    return gyro, accel
+
+
+def test_accelerometer_test_passes_a_still_vehicle_and_sees_a_shaken_one() -> None:
+    from gyrod.warmup import ACCEL_STD_MAX_M_S2, accel_moving
+
+    assert not accel_moving(np.array([0.1, 0.1, np.nan]), np.array([0.0, 0.0, 9.8]), None)
+    assert accel_moving(np.array([ACCEL_STD_MAX_M_S2 * 1.01, 0.0, 0.0]), np.zeros(3), None)
+    assert accel_moving(np.zeros(3), np.array([0.0, 0.0, 9.8]), np.array([0.0, 0.3, 9.8]))
+    gyro, accel = _adis_with_accel("imu2", 180.0)  # run 1 set the figures; run 2 scores them
+    n = gyro.shape[0]
+    t_us = np.rint(np.arange(n) * 1e6 / FS).astype(np.int64)
+    g = WarmupGuard(sensor_profile("generic"), 60.0, 15.0, 64)
+    assert g.scan(t_us, gyro, accel_m_s2=accel) is not None
+    assert g.motion_events == 0 and g.accel_events == 0
+    # the same still gyro on a vehicle whose accelerometer shakes (1 m/s^2 RMS of 20-45 Hz)
+    rng = np.random.default_rng(8)
+    from scipy import signal
+
+    sos = signal.butter(4, [20.0, 45.0], btype="band", fs=FS, output="sos")
+    shake = signal.sosfilt(sos, rng.standard_normal((n, 3)), axis=0)
+    shake *= 1.0 / shake.std(axis=0)
+    g = WarmupGuard(sensor_profile("generic"), 60.0, 15.0, 64)
+    assert g.scan(t_us, gyro, accel_m_s2=accel + shake) is None
+    assert g.accel_events > 0
