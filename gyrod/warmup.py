@@ -20,7 +20,14 @@ usable samples,
 (b) its mean departs from the stretch's running mean by at most ``MEAN_K`` (6) standard
     errors, 6 s_typ sqrt(1/n + 1/N) (n samples in the segment, N in the stretch), plus
     the profile's bias-instability allowance (:func:`means_consistent`, the same test
-    :func:`gyrod.pipeline.is_still` applies to refit windows).
+    :func:`gyrod.pipeline.is_still` applies to refit windows), and
+(c) from the stretch's ``COLOUR_MIN_SEGMENTS``-th (12th) segment on, the **colour test**: over
+    the stretch's last ``COLOUR_SEGMENTS`` (16) segments, this one included, the colour index
+    (:func:`colour_index`: max / min of AVAR(tau) tau over tau = 0.05, 0.1, 0.2 s, 1 for white
+    noise) is at most ``COLOUR_MAX`` (2.5).  A still gyro is white noise there; hover wobble,
+    handling and vibration are not.  A stretch the colour test fails is discarded whole, never
+    offered (it was not still); not applied below ``COLOUR_MIN_RATE_HZ`` (20 Hz).  Threshold,
+    false rejections and detection: docs/stillness.md.
 
 That is ArduPilot's gyro-calibration idea (sub-window means consistent with the window's
 own noise) with a plausibility bound from the datasheet.  The **drift test** applies rule (b)
@@ -44,7 +51,10 @@ completes after ~64 samples, not never.
 Axes: "every axis" means every axis the input measures (``axes``, as the pipeline has it); the
 statistics are kept for those axes only, and an absent axis (NaN throughout) takes no part.
 
-Not used: the accelerometer (``SampleBlock`` does not carry it, see docs/operations.md).
+The accelerometer, where the caller has one aligned with the gyro samples (``scan``'s
+``accel_m_s2``): a segment whose accelerometer shakes or steps (:func:`accel_moving`) is
+motion.  The pipeline does not pass it yet (``SampleBlock`` carries no accelerometer, see
+docs/stillness.md).
 """
 
 from __future__ import annotations
@@ -70,6 +80,31 @@ DRIFT_SEGMENTS = 8
 NOISE_BOUND_K = 3.0
 #: the bias allowance is this many times the profile's bias instability
 BIAS_ALLOWANCE_K = 5.0
+#: the colour test (:func:`colour_index`): the shortest averaging time, s; its scales are
+#: COLOUR_TAU_S x 2^j, j = 0 .. COLOUR_SCALES - 1 (0.05, 0.1, 0.2 s)
+COLOUR_TAU_S = 0.05
+COLOUR_SCALES = 3
+#: ... over the stretch's last COLOUR_SEGMENTS segments, once it holds COLOUR_MIN_SEGMENTS
+COLOUR_SEGMENTS = 16
+COLOUR_MIN_SEGMENTS = 12
+#: a colour index above this is motion (set on the still ADIS16405 run 1 only: its largest
+#: index over the 625 disjoint 16 s windows of its 10,000 s is 2.15; see docs/stillness.md)
+COLOUR_MAX = 2.5
+#: the colour test needs this sample rate at least (below it the scales exceed a segment and
+#: motion aliases into white noise: 2 Hz telemetry rests on the other tests)
+COLOUR_MIN_RATE_HZ = 20.0
+#: the accelerometer test (where the input carries one, aligned with the gyro samples): a
+#: segment whose accelerometer standard deviation exceeds ACCEL_STD_MAX_M_S2 on an axis, or
+#: whose mean moved by more than ACCEL_STEP_MAX_M_S2 from the previous segment's, is motion.
+#: Still ADIS16405 run 1 (its first hour): 1 s standard deviation at most 0.14 m/s^2, mean
+#: step at most 0.036 m/s^2; a handled or flying vehicle shakes its accelerometer by metres
+#: per second squared.  0.2 m/s^2 is the accelerometer change ArduPilot's gyro calibration
+#: tolerates while it averages.
+ACCEL_STD_MAX_M_S2 = 0.5
+ACCEL_STEP_MAX_M_S2 = 0.2
+#: samples of one segment kept for the colour test (a segment at a higher rate is tested on
+#: its first SEGMENT_BUFFER samples)
+SEGMENT_BUFFER = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +170,76 @@ def means_consistent(means: npt.ArrayLike, center: float, noise_std: float, n_pe
     return np.abs(np.asarray(means, np.float64) - center) <= MEAN_K * se + allowance_rad_s
 
 
+def colour_block(rate_hz: float) -> int:
+    """Samples per block of the colour test's shortest scale: round(COLOUR_TAU_S x rate), at
+    least 1."""
+    return max(1, int(round(COLOUR_TAU_S * rate_hz)))
+
+
+def colour_sums(x: npt.NDArray[np.float64], m: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Allan sums of a window ``x`` ((n, k), one column per axis, NaN = unusable) at the colour
+    test's scales: for scale j, the means of consecutive blocks of m 2^j samples, and over
+    consecutive pairs of them with both means finite, the sum of (difference)^2 / 2 and the
+    number of pairs.  Returns (sums, counts), both (COLOUR_SCALES, k).  A block holding a NaN
+    has a NaN mean, so a gap breaks the pairs instead of joining unrelated samples."""
+    x = np.asarray(x, np.float64)
+    k = x.shape[1]
+    sums = np.zeros((COLOUR_SCALES, k))
+    counts = np.zeros((COLOUR_SCALES, k))
+    for j in range(COLOUR_SCALES):
+        b = m << j
+        nb = x.shape[0] // b
+        if nb < 2:
+            break
+        means = x[: nb * b].reshape(nb, b, k).mean(axis=1)
+        d = np.diff(means, axis=0)
+        ok = np.isfinite(d)
+        sums[j] = 0.5 * np.where(ok, d * d, 0.0).sum(axis=0)
+        counts[j] = ok.sum(axis=0)
+    return sums, counts
+
+
+def colour_index(sums: npt.NDArray[np.float64], counts: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """How far a window is from white noise between COLOUR_TAU_S and 4 x COLOUR_TAU_S, per axis.
+
+    From :func:`colour_sums`: the Allan variance at scale j is AVAR_j = sums_j / counts_j, and
+    white noise has AVAR_j tau_j the same at every scale (AVAR = N^2 / tau).  The index is
+    max_j (AVAR_j 2^j) / min_j (AVAR_j 2^j): about 1 for a still gyro (white rate noise;
+    bias instability does not show below a second), large where motion adds power that rises
+    (hover wobble, a slow turn starting: red) or falls (vibration, a 2-5 Hz wobble: blue)
+    across 0.05-0.2 s.  NaN for an axis where some scale has fewer than 2 pairs."""
+    scale = (1 << np.arange(sums.shape[0]))[:, None].astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(counts >= 2, sums / np.maximum(counts, 1.0), np.nan) * scale
+        idx = np.max(v, axis=0) / np.min(v, axis=0)
+    return np.where(np.isfinite(idx), idx, np.nan)
+
+
+def window_colour_index(window_rad_s: npt.NDArray[np.float64], rate_hz: float) -> npt.NDArray[np.float64]:
+    """:func:`colour_index` of a whole window ((n,) or (n, k), NaN = unusable) sampled at
+    ``rate_hz``; NaN per axis where the rate is below COLOUR_MIN_RATE_HZ or the window too
+    short."""
+    x = np.asarray(window_rad_s, np.float64)
+    x2 = x[:, None] if x.ndim == 1 else x
+    if rate_hz < COLOUR_MIN_RATE_HZ:
+        return np.full(x2.shape[1], np.nan)
+    return colour_index(*colour_sums(x2, colour_block(rate_hz)))
+
+
+def accel_moving(std_m_s2: npt.NDArray[np.float64], mean_m_s2: npt.NDArray[np.float64],
+                 prev_mean_m_s2: npt.NDArray[np.float64] | None) -> bool:
+    """The accelerometer test of one segment: its per-axis standard deviation (m/s^2) above
+    ``ACCEL_STD_MAX_M_S2`` on some axis, or its mean (m/s^2) more than ``ACCEL_STEP_MAX_M_S2``
+    from the previous segment's (None: no previous).  NaN entries (no accelerometer sample on
+    that axis) take no part."""
+    with np.errstate(invalid="ignore"):
+        if bool((np.asarray(std_m_s2) > ACCEL_STD_MAX_M_S2).any()):
+            return True
+        if prev_mean_m_s2 is None:
+            return False
+        return bool((np.abs(np.asarray(mean_m_s2) - prev_mean_m_s2) > ACCEL_STEP_MAX_M_S2).any())
+
+
 class Verdict(enum.Enum):
     """Why :meth:`WarmupGuard.scan` stopped."""
 
@@ -181,6 +286,8 @@ class WarmupGuard:
         self._seg_cnt = np.zeros(k)
         self._seg_sum = np.zeros(k)
         self._seg_sq = np.zeros(k)
+        self._seg_buf = np.full((SEGMENT_BUFFER, k), np.nan)  # the open segment's samples (colour test)
+        self._seg_len = 0
         # the current stretch
         self._st_t0: int | None = None
         self._st_cnt = np.zeros(k)
@@ -191,9 +298,21 @@ class WarmupGuard:
         self._win_t0 = np.zeros(DRIFT_SEGMENTS - 1, np.int64)
         self._win_cnt = np.zeros((DRIFT_SEGMENTS - 1, k))
         self._win_sum = np.zeros((DRIFT_SEGMENTS - 1, k))
+        # the stretch's last COLOUR_SEGMENTS - 1 segments' Allan sums (a ring; colour test)
+        self._col_sum = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
+        self._col_cnt = np.zeros((COLOUR_SEGMENTS - 1, COLOUR_SCALES, k))
+        self._colour_failed = False  # the colour test called the current stretch moving
+        # the open segment's accelerometer (count, sum, sum of squares per axis) and the last
+        # closed segment's mean (NaN: none)
+        self._acc_cnt = np.zeros(3)
+        self._acc_sum = np.zeros(3)
+        self._acc_sq = np.zeros(3)
+        self._acc_prev = np.full(3, np.nan)
         # history (for the "cannot complete" message and the diagnostics)
         self.motion_events = 0  #: segments judged moving (each ended or discarded a stretch)
         self.stretches_discarded = 0  #: stretches shorter than warmup_min_s ended by motion
+        self.colour_events = 0  #: motion events from the colour test (a stretch that was not white noise)
+        self.accel_events = 0  #: motion events from the accelerometer test
         self.longest_s = 0.0  #: longest verified still stretch so far, s
         self.longest_samples = 0  #: samples of that stretch (the fewest of its axes)
         self._longest_prev = (0.0, 0)  # the same over the stretches before the current one
@@ -215,6 +334,9 @@ class WarmupGuard:
         self._seg_t0 = None
         self._seg_n = 0
         self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        self._seg_len = 0
+        self._acc_cnt[:] = self._acc_sum[:] = self._acc_sq[:] = 0.0
+        self._acc_prev[:] = np.nan
         self._drop_stretch()
 
     def _drop_stretch(self) -> None:
@@ -224,9 +346,17 @@ class WarmupGuard:
         self._stds[:] = np.nan
         self._n_segs = 0
         self._win_cnt[:] = self._win_sum[:] = 0.0
+        self._col_sum[:] = self._col_cnt[:] = 0.0
+        self._colour_failed = False
 
     # -- segments ---------------------------------------------------------------------------
-    def _add(self, clean: npt.NDArray[np.float64]) -> None:
+    def _add(self, clean: npt.NDArray[np.float64], accel: npt.NDArray[np.float64] | None = None) -> None:
+        if accel is not None:
+            ok_a = np.isfinite(accel)
+            xa = np.where(ok_a, accel, 0.0)
+            self._acc_cnt += ok_a.sum(axis=0)
+            self._acc_sum += xa.sum(axis=0)
+            self._acc_sq += (xa * xa).sum(axis=0)
         if self._cols is not None:
             clean = clean[:, self._cols]
         ok = np.isfinite(clean)
@@ -235,6 +365,10 @@ class WarmupGuard:
         self._seg_cnt += ok.sum(axis=0)
         self._seg_sum += x.sum(axis=0)
         self._seg_sq += (x * x).sum(axis=0)
+        take = min(clean.shape[0], SEGMENT_BUFFER - self._seg_len)
+        if take > 0:
+            self._seg_buf[self._seg_len : self._seg_len + take] = clean[:take]
+            self._seg_len += take
 
     def _typical(self) -> npt.NDArray[np.float64]:
         k = min(self._n_segs, TYPICAL_KEEP)
@@ -250,12 +384,30 @@ class WarmupGuard:
         cnt, s, sq = self._seg_cnt.copy(), self._seg_sum.copy(), self._seg_sq.copy()
         self._seg_t0, self._seg_n = t_close_us, 0
         self._seg_cnt[:] = self._seg_sum[:] = self._seg_sq[:] = 0.0
+        k = len(self.axes)
+        if rate_hz >= COLOUR_MIN_RATE_HZ:
+            c_sum, c_cnt = colour_sums(self._seg_buf[: self._seg_len], colour_block(rate_hz))
+        else:
+            c_sum, c_cnt = np.zeros((COLOUR_SCALES, k)), np.zeros((COLOUR_SCALES, k))
+        self._seg_len = 0
+        a_has = self._acc_cnt >= 2
+        a_mean = np.where(a_has, self._acc_sum / np.maximum(self._acc_cnt, 1), np.nan)
+        a_var = np.where(a_has, (self._acc_sq - self._acc_cnt * a_mean * a_mean) / np.maximum(self._acc_cnt - 1, 1),
+                         np.nan)
+        a_prev = self._acc_prev.copy()
+        self._acc_prev = a_mean
+        self._acc_cnt[:] = self._acc_sum[:] = self._acc_sq[:] = 0.0
+        shaken = bool(a_has.any()) and accel_moving(np.sqrt(np.maximum(a_var, 0.0)), a_mean,
+                                                    a_prev if np.isfinite(a_prev).any() else None)
         has = cnt >= 2
         mean = np.where(has, s / np.maximum(cnt, 1), np.nan)
         var = np.where(has, (sq - cnt * mean * mean) / np.maximum(cnt - 1, 1), np.nan)
         std = np.sqrt(np.maximum(var, 0.0))
         bound = self.profile.noise_bound_rad_s(rate_hz)
         moving = bool((has & (std > bound)).any())
+        if shaken and not moving:
+            moving = True
+            self.accel_events += 1
         quiet = False
         if not moving and self._st_t0 is not None and self._n_segs:
             typ = self._typical()
@@ -277,6 +429,12 @@ class WarmupGuard:
         if not moving and not quiet and self._st_t0 is not None:
             drift_t0 = self._drift(has, cnt, s)
             moving = drift_t0 is not None
+        if not moving and not quiet and self._st_t0 is not None and self._n_segs + 1 >= COLOUR_MIN_SEGMENTS:
+            idx = colour_index(self._col_sum.sum(axis=0) + c_sum, self._col_cnt.sum(axis=0) + c_cnt)
+            if bool((has & (idx > COLOUR_MAX)).any()):  # NaN (not enough pairs) compares False
+                moving = True
+                self._colour_failed = True
+                self.colour_events += 1
         if moving:
             self.motion_events += 1
             if drift_t0 is not None:  # the motion began with the drift window: take it out of the stretch
@@ -301,6 +459,9 @@ class WarmupGuard:
         self._win_t0[w] = seg_t0
         self._win_cnt[w] = cnt
         self._win_sum[w] = np.where(has, s, 0.0)
+        c = self._n_segs % (COLOUR_SEGMENTS - 1)
+        self._col_sum[c] = c_sum
+        self._col_cnt[c] = c_cnt
         self._n_segs += 1
         length_s = (t_close_us - self._st_t0) / 1e6
         if length_s >= self._longest_prev[0]:
@@ -355,14 +516,17 @@ class WarmupGuard:
 
     # -- main entry -------------------------------------------------------------------------
     def scan(self, t_us: npt.NDArray[np.int64], clean: npt.NDArray[np.float64],
-             allow_short: bool = True) -> tuple[int, Stretch] | None:
+             allow_short: bool = True, accel_m_s2: npt.NDArray[np.float64] | None = None
+             ) -> tuple[int, Stretch] | None:
         """Feed consecutive samples (``clean``: (n, 3) rad/s, NaN = unusable; only the columns
         of ``axes`` are read) until a stretch
         is ready.  Returns ``(j, stretch)``: the stretch is ready at sample j of this call
         (samples 0..j-1 consumed; sample j, the first after the stretch, is not), or None
         when every sample was consumed.  ``allow_short``: offer a stretch of
         ``warmup_min_s`` that motion ends (warm-up); False while a model is in force (only
-        complete stretches matter then).
+        complete stretches matter then).  ``accel_m_s2``: the accelerometer (n, 3) m/s^2 at
+        the same samples (NaN = none), where the input carries one; each segment then also
+        passes :func:`accel_moving` (a flying or handled vehicle shakes its accelerometer).
         After a returned stretch the guard starts a new one at sample j."""
         n = t_us.shape[0]
         if n == 0:
@@ -376,16 +540,16 @@ class WarmupGuard:
             j = int(np.searchsorted(t_us, self._seg_t0 + self.segment_us, side="left"))
             j = max(j, pos + SEGMENT_MIN_SAMPLES - self._seg_n, pos)
             if j >= n:
-                self._add(clean[pos:])
+                self._add(clean[pos:], None if accel_m_s2 is None else accel_m_s2[pos:])
                 break
-            self._add(clean[pos:j])
+            self._add(clean[pos:j], None if accel_m_s2 is None else accel_m_s2[pos:j])
             t_j = int(t_us[j])
             st_t0 = self._st_t0
             if self._close_segment(t_j):
                 if st_t0 is not None:
                     seg_start = self.last_motion_t_us if self.last_motion_t_us is not None else t_j
                     long_enough = seg_start - st_t0 >= self.warmup_min_us
-                    if allow_short and long_enough and self._enough():
+                    if allow_short and long_enough and self._enough() and not self._colour_failed:
                         result = self._stretch(seg_start, Verdict.MOTION)
                         self._drop_stretch()
                         self.last_t_us = int(t_us[j - 1])
