@@ -1,4 +1,4 @@
-"""Compiled building blocks of the per-wake-up hot path (issue 10; ``docs/hotpath.md``).
+"""Compiled building blocks of the per-wake-up hot path (``docs/hotpath.md``).
 
 Each kernel is a numba ``@njit(cache=True)`` function over fixed, preallocated arrays, with
 all state in explicit arrays the caller owns, and a Python reference it must match bit for

@@ -1,6 +1,6 @@
 """Cost per frame of the compiled hot-path kernels (``gyrod.hotpath``) next to the Python
 code they replace, measured in the same run, plus a fuzz agreement run larger than the
-tests' (issue 10).
+tests'.
 
 Cases, each at several frames per wake-up (what one read or one block hands over):
 
