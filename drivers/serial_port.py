@@ -33,6 +33,7 @@ import errno
 import logging
 import os
 import select
+import stat
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -51,7 +52,7 @@ from gyrod.drivers.adxrs300 import (
     TempModel,
     WireFormat,
 )
-from gyrod.errors import DeviceError
+from gyrod.errors import ConfigError, DeviceError
 from gyrod.hotpath.serial_kernel import CompiledStreamDecoder
 from gyrod.samples import SampleBlock, SampleFlag, axes_name, check_axes
 
@@ -69,11 +70,26 @@ class DeviceLost(DeviceError):
     (re)opened.  ``port`` names it, ``reason`` says why in one line, ``errno`` is the OS
     error number when there is one."""
 
-    def __init__(self, port: str, reason: str, errno_: int | None = None) -> None:
+    def __init__(self, port: str, reason: str, errno_: int | None = None, *, was_open: bool = True) -> None:
         self.port = port
         self.reason = reason
         self.errno = errno_
-        super().__init__(f"{port}: device lost: {reason}")
+        # a port that never opened was not lost: say what failed instead
+        super().__init__(f"{port}: {'device lost' if was_open else 'serial device'}: {reason}")
+
+
+def check_serial_path(path: str) -> None:
+    """ConfigError (exit 2) when ``path`` exists and is not a character device (a regular
+    file, a directory): no serial port can be opened there.  A missing path is left to the
+    driver (a USB adapter may appear later)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if not stat.S_ISCHR(mode):
+        what = "a regular file" if stat.S_ISREG(mode) else "a directory" if stat.S_ISDIR(mode) else "not a device"
+        hint = f"; to play a recorded log use --replay {path}" if stat.S_ISREG(mode) else ""
+        raise ConfigError(f"port {path} is {what}, not a serial device (e.g. /dev/ttyUSB0){hint}")
 
 
 class ByteSource(Protocol):
@@ -192,10 +208,11 @@ class SerialDriver:
         already open port."""
         if self.is_open:
             return
+        check_serial_path(self.port_path)
         try:
             self._port = serial.Serial(self.port_path, self.baud, timeout=0.0)
         except OSError as e:  # serial.SerialException is an OSError
-            raise DeviceLost(self.port_path, f"cannot open: {e}", _errno_of(e)) from e
+            raise DeviceLost(self.port_path, f"cannot open: {e}", _errno_of(e), was_open=self.opens > 0) from e
         self._fd = self._port.fileno()
         self.opens += 1
         if self._last_seq is not None:  # a reopen after samples: fresh decoder, re-anchored

@@ -17,7 +17,6 @@ from gyrod.estimators.methods import method_names
 from gyrod.samples import parse_axes
 from gyrod.warmup import SENSOR_PROFILES
 
-RERUN_MODES = ("off", "spawn", "connect", "save", "serve")
 
 
 def _f(section: str, help_text: str, default: Any = None, **kw: Any) -> Any:
@@ -81,7 +80,11 @@ class DaemonConfig:
                                  "sign what we send, reject unsigned/badly signed/replayed input")
     allow_unsigned: bool = _f("security", "with a signing key, still accept unsigned input (counted)", False)
     # diagnostics
-    rerun: str = _f("diagnostics", "rerun logging: off, spawn, connect[=URL], save=FILE.rrd, serve[=PORT]", "off")
+    rerun: str = _f("diagnostics", "rerun logging: off, spawn, connect[:URL], save:FILE.rrd, serve[:PORT] (web "
+                    "viewer on PORT, gRPC on PORT + 1, bound to rerun_bind)", "off")
+    rerun_bind: str = _f("diagnostics", "address rerun serve listens on: 127.0.0.1 (loopback only) unless you "
+                         "mean every interface (0.0.0.0; no authentication: anyone in reach sees the diagnostics)",
+                         "127.0.0.1")
     status: str = _f("diagnostics", "live status line on stderr: auto (when a TTY), on, off", "auto")
 
     @property
@@ -102,7 +105,9 @@ class DaemonConfig:
         """Replay speed factor, None for ``max``."""
         return None if self.speed == "max" else float(self.speed)
 
-    def to_toml(self) -> str:
+    def to_toml(self, commented: tuple[str, ...] = ()) -> str:
+        """The configuration as TOML, each key with its help; keys in ``commented`` (a
+        placeholder value) are written as comments."""
         lines: list[str] = []
         section = ""
         for f in fields(self):
@@ -114,7 +119,8 @@ class DaemonConfig:
             if v is None:
                 lines.append(f"# {f.name} =   # {f.metadata['help']}")
                 continue
-            lines.append(f"{f.name} = {_toml_value(v)}  # {f.metadata['help']}")
+            lead = "# " if f.name in commented else ""
+            lines.append(f"{lead}{f.name} = {_toml_value(v)}  # {f.metadata['help']}")
         return "\n".join(lines)
 
 
@@ -227,6 +233,9 @@ def validate(cfg: DaemonConfig) -> None:
     for key, v in positive.items():
         if v <= 0:
             raise ConfigError(f"{key} must be positive, got {v}")
+    if cfg.warmup_min_s > cfg.warmup_s:
+        raise ConfigError(f"warmup_min_s ({cfg.warmup_min_s:g} s) must be at most warmup_s ({cfg.warmup_s:g} s): "
+                          "lower --warmup-min-s or raise --warmup-s")
     if not 64 <= cfg.ring_capacity <= 1 << 24:
         raise ConfigError(f"ring_capacity must be 64..16777216 samples, got {cfg.ring_capacity}")
     if not 4 <= cfg.adc_bits <= 16:
@@ -236,12 +245,11 @@ def validate(cfg: DaemonConfig) -> None:
     for o in cfg.out:
         if not (o.startswith(("udpout:", "udp:", "csv:"))):
             raise ConfigError(f"out {o!r}: use udpout:HOST:PORT or csv:PATH")
-    mode = cfg.rerun.split("=", 1)[0]
-    if mode not in RERUN_MODES:
-        raise ConfigError(f"rerun must be one of {', '.join(RERUN_MODES)} (save=FILE.rrd, connect=URL), "
-                          f"got {cfg.rerun!r}")
-    if mode == "save" and "=" not in cfg.rerun:
-        raise ConfigError("rerun save needs a file: --rerun save=FILE.rrd")
+    from gyrod.outputs.rerun_spec import parse_spec  # noqa: PLC0415
+
+    parse_spec(cfg.rerun)  # ConfigError naming the value and the forms
+    if not cfg.rerun_bind.strip():
+        raise ConfigError("rerun_bind must be an address, e.g. 127.0.0.1")
     if cfg.signing_key:
         from gyrod.mavlink.signing import load_key  # noqa: PLC0415
 

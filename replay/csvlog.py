@@ -1,12 +1,15 @@
 """CSV gyro logs: the format ``gyrod simulate`` writes and ``--replay``/``analyze`` read.
 
-Format: a header line, then one row per sample, comma separated.  Optional ``.gz``.
+Format: a header line, then one row per sample, comma separated.  Optional ``.gz``.  Lines
+before the header that start with ``#`` (a logger's export notes) are skipped.
 
 * a time column: ``t_us`` / ``timestamp_us`` (integer microseconds) or ``t_s`` (seconds);
 * gyro columns whose names carry their unit: ``gx_dps gy_dps gz_dps`` (deg/s) or
   ``gx_rad_s gy_rad_s gz_rad_s`` (rad/s), for **any non-empty subset of the axes** (a
   single-axis gyro logs ``t_s,gz_dps``).  Units are converted, never guessed: a column
-  named ``gx`` with no unit is an error.  An axis is present when its column is there and
+  named ``gx`` with no unit is an error, and so is a gyro-like column whose unit suffix is
+  not one of these (``gy_dsp``): refused with the columns found, unless the caller names the
+  axes to use (``--axes``).  An axis is present when its column is there and
   holds at least one number: a column that is empty (or ``nan``) throughout, as the
   recorder writes for an axis the input did not measure, is an absent axis;
 * optional ``temp_c``, ``seq``, ``flags``;
@@ -65,9 +68,12 @@ def _open_text(path: Path) -> io.TextIOBase:
     return open(path, encoding="utf-8", newline="")  # noqa: SIM115
 
 
-def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], float, dict[str, int]]:
+def _map_columns(source: str, header: list[str], line: int = 1,
+                 explicit_axes: bool = False) -> tuple[int, int, list[int], float, dict[str, int]]:
     """Column indexes: time, its scale, the gyro columns x, y, z (-1 for an axis with none),
-    the rate factor to rad/s and the optional columns."""
+    the rate factor to rad/s and the optional columns.  ``line``: the header's line number;
+    ``explicit_axes``: the caller names the axes, so a gyro-like column of unknown unit is
+    left out rather than refused."""
     names = [h.strip().lower() for h in header]
     time_idx, time_scale = -1, 0
     for name, scale in TIME_COLUMNS.items():
@@ -75,7 +81,8 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
             time_idx, time_scale = names.index(name), scale
             break
     if time_idx < 0:
-        raise InputError(source, f"no time column (want one of {', '.join(TIME_COLUMNS)})", 1)
+        raise InputError(source, f"no time column (want one of {', '.join(TIME_COLUMNS)}; "
+                                 f"columns found: {', '.join(h.strip() for h in header)})", line)
     rate_idx: list[int] = []
     factor = 0.0
     for axis in "xyz":
@@ -87,17 +94,24 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
             unitless = [n for n in names if n in (f"g{axis}", f"gyro_{axis}", f"{axis}gyro")]
             if unitless:
                 raise InputError(source, f"gyro column '{unitless[0]}' names no unit "
-                                         f"(rename it g{axis}_dps or g{axis}_rad_s)", 1)
+                                         f"(rename it g{axis}_dps or g{axis}_rad_s)", line)
+            unknown = [h.strip() for h, n in zip(header, names, strict=True) if n.startswith(f"g{axis}_")]
+            if unknown and not explicit_axes:
+                want = ", ".join(f"g{axis}_{u}" for u in RATE_UNITS)
+                raise InputError(source, f"column '{unknown[0]}' looks like the {axis} gyro but its unit is not "
+                                         f"one gyrod reads (want {want}; columns found: "
+                                         f"{', '.join(h.strip() for h in header)}): rename it, or name the axes "
+                                         "to use with --axes", line)
             rate_idx.append(-1)  # no gyro on this axis
             continue
         idx, f = found[0]
         if factor and f != factor:
-            raise InputError(source, "gyro columns mix units", 1)
+            raise InputError(source, "gyro columns mix units", line)
         rate_idx.append(idx)
         factor = f
     if all(i < 0 for i in rate_idx):
         raise InputError(source, "no gyro column (want one or more of gx_dps, gy_dps, gz_dps, "
-                                 "or gx_rad_s, gy_rad_s, gz_rad_s)", 1)
+                                 "or gx_rad_s, gy_rad_s, gz_rad_s)", line)
     extra: dict[str, int] = {n: names.index(n) for n in ("temp_c", "seq", "flags") if n in names}
     for unit in ACCEL_UNITS:
         cols = [f"a{axis}_{unit}" for axis in "xyz"]
@@ -109,9 +123,9 @@ def _map_columns(source: str, header: list[str]) -> tuple[int, int, list[int], f
     return time_idx, time_scale, rate_idx, factor, extra
 
 
-def _first_bad_line(source: str, lines: list[str], ncols: int) -> InputError:
-    """Scan text rows to name the first row loadtxt refused."""
-    for i, line in enumerate(lines, start=2):
+def _first_bad_line(source: str, lines: list[str], ncols: int, first_line: int = 2) -> InputError:
+    """Scan text rows (the first is line ``first_line``) to name the first row loadtxt refused."""
+    for i, line in enumerate(lines, start=first_line):
         cells = line.strip().split(",")
         if not line.strip():
             continue
@@ -125,13 +139,13 @@ def _first_bad_line(source: str, lines: list[str], ncols: int) -> InputError:
     return InputError(source, "could not parse the rows")
 
 
-def _read_fast(p: Path, names: list[str]) -> np.ndarray | None:
+def _read_fast(p: Path, names: list[str], skip: int = 0) -> np.ndarray | None:
     """The selected columns as float64 (n, k) via pyarrow's C++ reader (NaN for 'nan'
-    and empty cells); None when pyarrow refuses the file, so that the checked reader
-    can name the offending line."""
+    and empty cells), after ``skip`` comment lines; None when pyarrow refuses the file, so
+    that the checked reader can name the offending line."""
     try:
         table = pacsv.read_csv(
-            p, convert_options=pacsv.ConvertOptions(
+            p, read_options=pacsv.ReadOptions(skip_rows=skip), convert_options=pacsv.ConvertOptions(
                 include_columns=names, column_types=dict.fromkeys(names, pa.float64())))
     except (pa.ArrowInvalid, pa.ArrowKeyError, OSError, EOFError, gzip.BadGzipFile):
         return None
@@ -145,60 +159,69 @@ def _read_fast(p: Path, names: list[str]) -> np.ndarray | None:
     return out
 
 
-def _read_checked(p: Path, source: str, usecols: list[int]) -> np.ndarray:
-    """The slow reader: line by line, with the line number of the first bad row."""
+def _read_checked(p: Path, source: str, usecols: list[int], skip: int = 0) -> np.ndarray:
+    """The slow reader: line by line, with the line number of the first bad row (after
+    ``skip`` comment lines and the header)."""
     try:
         with _open_text(p) as f:
-            body = f.read().splitlines()[1:]
+            body = f.read().splitlines()[skip + 1:]
     except (OSError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as e:
         raise InputError(source, f"cannot read: {e}") from None
     while body and not body[-1].strip():
         body.pop()
     if len(body) < MIN_SAMPLES:
-        raise InputError(source, f"only {len(body)} samples; at least {MIN_SAMPLES} are needed", len(body) + 1)
+        raise InputError(source, f"only {len(body)} samples; at least {MIN_SAMPLES} are needed",
+                         skip + len(body) + 1)
     try:
         return np.loadtxt(io.StringIO("\n".join(body)), delimiter=",", usecols=usecols, ndmin=2, dtype=np.float64)
     except ValueError:
-        raise _first_bad_line(source, body, max(usecols) + 1) from None
+        raise _first_bad_line(source, body, max(usecols) + 1, skip + 2) from None
 
 
-def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
+def load_csv_log(path: str | Path, *, strict: bool = True, explicit_axes: bool = False) -> CsvLog:
     """Read a CSV gyro log.
 
     ``strict`` (analysis): a NaN or inf rate is an :class:`InputError` naming its line.
     Not strict (replay): such rows are kept and flagged ``NOT_FINITE`` for the daemon
-    to count and drop.  Raises :class:`InputError` for a missing, empty or too short
-    file, a row that is not numbers, or unknown / unit-less columns.
+    to count and drop.  ``explicit_axes``: the caller names the axes to use (``--axes``), so
+    a gyro-like column of unknown unit is left out instead of refused.  Raises
+    :class:`InputError` for a missing, empty or too short file, a row that is not numbers,
+    or unknown / unit-less columns.
     """
     p = Path(path)
     source = str(path)
     if not p.is_file():
         raise InputError(source, "no such file")
+    skip = 0  # comment lines before the header
     try:
         with _open_text(p) as f:
             first = f.readline()
+            while first.startswith("#"):
+                skip += 1
+                first = f.readline()
     except (OSError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as e:
         raise InputError(source, f"cannot read: {e}") from None
     if not first.strip():
-        raise InputError(source, "empty file")
+        raise InputError(source, "empty file" if not skip else f"no header line after {skip} comment lines",
+                         skip + 1 if skip else None)
     header = first.rstrip("\r\n").split(",")
-    time_idx, time_scale, rate_map, factor, extra = _map_columns(source, header)
+    time_idx, time_scale, rate_map, factor, extra = _map_columns(source, header, skip + 1, explicit_axes)
     accel_unit = next((k[len("accel_unit_"):] for k in extra if k.startswith("accel_unit_")), None)
     extra = {k: v for k, v in extra.items() if not k.startswith("accel_unit_")}
     have = [a for a in ALL_AXES if rate_map[a] >= 0]  # axes with a gyro column
     rate_idx = [rate_map[a] for a in have]
     k_rate = len(rate_idx)
     usecols = [time_idx, *rate_idx, *extra.values()]
-    data = _read_fast(p, [header[i] for i in usecols])
+    data = _read_fast(p, [header[i] for i in usecols], skip)
     if data is None:
-        data = _read_checked(p, source, usecols)
+        data = _read_checked(p, source, usecols, skip)
     if data.shape[0] < MIN_SAMPLES:
         raise InputError(source, f"only {data.shape[0]} samples; at least {MIN_SAMPLES} are needed",
-                         data.shape[0] + 1)
+                         skip + data.shape[0] + 1)
     t_raw = data[:, 0]
     if not np.isfinite(t_raw).all():
         bad = int(np.flatnonzero(~np.isfinite(t_raw))[0])
-        raise InputError(source, "time is not a finite number", bad + 2)
+        raise InputError(source, "time is not a finite number", skip + bad + 2)
     t_us = np.rint(t_raw * time_scale).astype(np.int64)
     rate = np.full((data.shape[0], 3), np.nan)
     rate[:, have] = data[:, 1:1 + k_rate] * factor
@@ -211,7 +234,7 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     if strict and not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
         col = header[rate_map[axes[int(np.flatnonzero(~np.isfinite(rate[bad, list(axes)]))[0])]]].strip()
-        raise InputError(source, f"{col} is not finite (NaN or inf)", bad + 2)
+        raise InputError(source, f"{col} is not finite (NaN or inf)", skip + bad + 2)
     cols = {name: data[:, 1 + k_rate + k] for k, name in enumerate(extra)}
     temp = cols.get("temp_c")
     seq = cols["seq"].astype(np.int64) if "seq" in cols else None

@@ -258,7 +258,7 @@ def _load_block(kind: LogKind, p: Path, sel: LogSelect) -> SampleBlock:
     if kind is LogKind.CSV:
         from .csvlog import load_csv_log  # noqa: PLC0415
 
-        return load_csv_log(p, strict=False).samples
+        return load_csv_log(p, strict=False, explicit_axes=sel.axes is not None).samples
     return _load_binary(kind, p, sel).samples
 
 
@@ -311,7 +311,7 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
     if kind is LogKind.CSV:
         from .csvlog import load_csv_log  # noqa: PLC0415
 
-        c = load_csv_log(p, strict=False)
+        c = load_csv_log(p, strict=False, explicit_axes=sel.axes is not None)
         block, stream, names = c.samples, ",".join(n for n in c.rate_columns if n), c.rate_columns
         counters = {"rows": len(block)}
         if c.accel_m_s2 is not None:

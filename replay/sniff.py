@@ -81,7 +81,8 @@ def _text_kind(head: bytes) -> str | None:
         if e.start < len(head) - 3:
             return "binary data"
         text = head[: e.start].decode("utf-8")
-    first = text.splitlines()[0] if text.strip() else ""
+    # the first line that is not a comment (loggers' exports often start with '# ...' notes)
+    first = next((line for line in text.splitlines() if not line.startswith("#")), "")
     if "," not in first:
         return "text without comma-separated columns"
     return None

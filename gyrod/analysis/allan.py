@@ -10,7 +10,8 @@ cluster time ``tau = m tau0``, computed overlapping (every start index) from the
 
     AVAR(tau) = 1 / (2 tau^2 (M - 2m)) * sum_k (theta_{k+2m} - 2 theta_{k+m} + theta_k)^2
 
-with ``M = n + 1`` angle samples (``allantools.oadev`` with ``data_type="freq"``).
+with ``M = n + 1`` angle samples (:func:`overlapping_adev`; the same estimator as
+``allantools.oadev`` with ``data_type="freq"``, which the tests compare it against).
 ``ADEV = sqrt(AVAR)`` is in deg/s.
 
 Five-term model (IEEE 952 C.1-C.5), every coefficient non-negative::
@@ -47,7 +48,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import allantools
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import nnls
@@ -134,14 +134,46 @@ class AllanDeviation:
         return self.n_samples / self.rate_hz
 
 
+def overlapping_adev(rate: FloatArray, rate_hz: float,
+                     taus: str | FloatArray = "octave") -> tuple[FloatArray, FloatArray, IntArray]:
+    """Overlapping Allan deviation of a finite rate record (the module docstring's AVAR).
+
+    ``rate`` (any unit; ADEV comes out in the same unit) sampled at ``rate_hz``.  The angle is
+    ``theta = [0, cumsum(rate - mean(rate)) / rate_hz]`` (``M = n + 1`` samples; the mean is
+    removed first for precision, which changes no second difference).  ``taus``: ``"octave"``,
+    cluster sizes ``m = 1, 2, 4, ... <= 2^floor(log2 M)``, or cluster times in s rounded to
+    ``m = round(tau rate_hz)``; sizes outside ``1 <= m < M`` are dropped, duplicates merged.
+    Returns ``(tau_s, adev, n)`` for the sizes with ``n = M - 2m > 1`` second differences
+    (allantools' ``oadev`` convention, so the two agree to rounding)."""
+    y = np.asarray(rate, np.float64).reshape(-1)
+    theta = np.empty(y.size + 1)
+    theta[0] = 0.0
+    np.cumsum(y - y.mean(), out=theta[1:])
+    theta /= rate_hz
+    n_angle = theta.size
+    if isinstance(taus, str):
+        if taus != "octave":
+            raise ValueError(f"taus must be 'octave' or cluster times in s, got {taus!r}")
+        m_all = 2.0 ** np.arange(int(math.floor(math.log2(n_angle))) + 1)
+    else:
+        m_all = np.round(np.asarray(taus, np.float64).reshape(-1) * rate_hz)
+    m_ok = np.unique(m_all[(m_all > 0) & (m_all < n_angle)]).astype(np.int64)
+    m_ok = m_ok[n_angle - 2 * m_ok > 1]
+    adev = np.empty(m_ok.size)
+    for i, m in enumerate(m_ok.tolist()):
+        d = theta[2 * m :] - 2.0 * theta[m : n_angle - m] + theta[: n_angle - 2 * m]
+        adev[i] = math.sqrt(float(np.dot(d, d)) / (2.0 * d.size)) * rate_hz / m
+    return m_ok / float(rate_hz), adev, (n_angle - 2 * m_ok).astype(np.int64)
+
+
 def allan_deviation(
     rate_dps: npt.ArrayLike, rate_hz: float, taus: str | Sequence[float] | FloatArray = "octave"
 ) -> AllanDeviation:
     """Overlapping ADEV of a rate record in deg/s sampled at ``rate_hz``.
 
-    ``taus``: ``"octave"`` (tau0 * 2^k up to the longest tau allantools allows) or
-    explicit cluster times in s, rounded by allantools to multiples of 1/rate_hz (taus
-    that are not achievable are dropped).  Raises ValueError for a non-finite sample,
+    ``taus``: ``"octave"`` (tau0 * 2^k, see :func:`overlapping_adev`) or explicit cluster
+    times in s, rounded to multiples of 1/rate_hz (taus that are not achievable are
+    dropped).  Raises ValueError for a non-finite sample,
     fewer than 3 samples or a non-positive rate.
     """
     y = np.asarray(rate_dps, dtype=np.float64).reshape(-1)
@@ -152,10 +184,7 @@ def allan_deviation(
     if not np.isfinite(y).all():
         raise ValueError("rate record holds NaN or inf")
     tau_arg: str | FloatArray = taus if isinstance(taus, str) else np.asarray(taus, np.float64)
-    tau, adev, _naive_err, n = allantools.oadev(y, rate=rate_hz, data_type="freq", taus=tau_arg)
-    tau = np.asarray(tau, np.float64)
-    adev = np.asarray(adev, np.float64)
-    n_arr = np.asarray(n).astype(np.int64)
+    tau, adev, n_arr = overlapping_adev(y, rate_hz, tau_arg)
     keep = np.isfinite(adev) & (n_arr > 0)
     tau, adev, n_arr = tau[keep], adev[keep], n_arr[keep]
     m = np.rint(tau * rate_hz).astype(np.int64)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -46,13 +47,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _cached_default_ok(path: Path, n_expected: int) -> str:
+    """"" when the cached default log at ``path`` holds the ``n_expected`` samples it was
+    written with, else why not (absent, unreadable, cut short, other content)."""
+    if not path.is_file():
+        return "absent"
+    from gyrod.replay.csvlog import load_csv_log  # noqa: PLC0415
+
+    try:
+        n = len(load_csv_log(path).samples)
+    except InputError as e:
+        return f"unreadable ({e.problem})"
+    return "" if n == n_expected else f"{n} samples instead of {n_expected}"
+
+
 def _default_log() -> Path:
+    """The simulated default log, cached in the temp folder; a cached file that does not hold
+    exactly the expected samples (cut short by a killed run, say) is written again."""
     from gyrod.lab.simulate import simulate_adxrs300  # noqa: PLC0415
 
     path = Path(tempfile.gettempdir()) / "gyrod-default-adxrs300-10hz-40min.csv"
-    if not path.exists():
+    n_expected = int(round(DEFAULT_SIM["duration_s"] * DEFAULT_SIM["rate_hz"]))
+    why = _cached_default_ok(path, n_expected)
+    if why:
+        if why != "absent":
+            err(f"gyrod compare: the cached default log {path} is {why}: writing it again")
         samples = simulate_adxrs300(DEFAULT_SIM["duration_s"], DEFAULT_SIM["rate_hz"], int(DEFAULT_SIM["seed"]))
-        write_csv_log(path, samples)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".csv", dir=path.parent)
+        os.close(fd)
+        try:
+            write_csv_log(tmp, samples)
+            os.replace(tmp, path)  # whole or not at all, for a concurrent or killed run
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
     return path
 
 

@@ -92,9 +92,13 @@ def run(args: argparse.Namespace) -> int:
         flags["out"] = tuple(flags["out"])
     if args.print_config:
         merged = {**file_values, **{k: v for k, v in flags.items() if v is not None}}
+        placeholder: tuple[str, ...] = ()
         if not any(merged.get(k) for k in ("port", "mavlink", "replay")):
-            merged["replay"] = "LOG.csv"
-        out(build_config(file_values, merged).to_toml())
+            merged["replay"] = "LOG.csv"  # to validate the rest; printed as a comment: the file names no input
+            placeholder = ("replay",)
+        out(build_config(file_values, merged).to_toml(commented=placeholder))
+        if placeholder:
+            err("gyrod: no input given: set one of port, mavlink or replay in [input] before using this file")
         return 0
     cfg = build_config(file_values, flags)
     daemon = Daemon(cfg)

@@ -102,11 +102,21 @@ def _kernel_sources_digest() -> bytes:
     return h.digest()
 
 
+#: file in the kernel directory naming the numba version its libraries were built with
+BUILT_WITH_FILE = "numba-version"
+
+
 def _numba_version() -> str:
+    """The installed numba's version; without numba (a vehicle install that ships libraries
+    built elsewhere, docs/install.md) the version the kernel directory's libraries were built
+    with (:data:`BUILT_WITH_FILE`), so that they still match; "none" when neither is there."""
     try:
         return importlib.metadata.version("numba")
     except importlib.metadata.PackageNotFoundError:
-        return "none"
+        try:
+            return (kernel_dir() / BUILT_WITH_FILE).read_text(encoding="ascii").strip() or "none"
+        except (OSError, UnicodeDecodeError):
+            return "none"
 
 
 def library_name(module_name: str, key: str) -> str:

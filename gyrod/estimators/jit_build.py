@@ -17,6 +17,7 @@ builder must move (e.g. to numba's successor tool); the run-time side only loads
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import os
 import shutil
 import tempfile
@@ -63,6 +64,8 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
     prepare_rows()
     out = jit.kernel_dir() if directory is None else directory
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
+    # lets an install without numba find these libraries (jit._numba_version)
+    (out / jit.BUILT_WITH_FILE).write_text(importlib.metadata.version("numba"), encoding="ascii")
     written = []
     for modname in modules:
         mod = importlib.import_module(modname)

@@ -35,10 +35,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import allantools
 import numpy as np
 from scipy import signal
 
+from gyrod.analysis.allan import overlapping_adev
 from gyrod.errors import InputError
 from gyrod.estimators.filtering import AxisMethod, AxisOutput, BoolArray, FloatArray
 from gyrod.samples import AXES, DEG_PER_RAD, RAD_PER_DEG
@@ -197,7 +197,7 @@ def score(out_dps: FloatArray, truth_dps: FloatArray, rate_hz: float) -> dict[st
     taus_ok = taus[taus * rate_hz * 3 < e0.size]
     ad = {float(t): math.nan for t in taus}
     if taus_ok.size:
-        t2, dev, _, _ = allantools.oadev(e0, rate=rate_hz, data_type="freq", taus=taus_ok)
+        t2, dev, _ = overlapping_adev(e0, rate_hz, taus_ok)
         for tt, d in zip(t2, dev, strict=False):
             ad[float(round(tt / (1.0 / rate_hz)) / rate_hz)] = float(d)
     for t in taus:

@@ -104,6 +104,32 @@ class HighresImuUpdated(enum.IntFlag):
         return cls.XGYRO | cls.YGYRO | cls.ZGYRO
 
 
+#: pymavlink connection kinds that take HOST:PORT
+HOST_PORT_KINDS = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+#: other kinds pymavlink reads, passed through as they are
+OTHER_KINDS = ("mcast", "ws", "wss", "wsserver")
+
+
+def check_connection_string(url: str) -> None:
+    """ConfigError (one line, with the forms that work) for a connection string pymavlink
+    would refuse with a Python error: an unknown ``KIND:`` prefix, or a HOST:PORT kind whose
+    host is empty or whose port is not 1..65535.  A path (serial device, tlog) is left to the
+    open, which names the file."""
+    kind, sep, rest = url.partition(":")
+    if not sep or url.startswith(("/", ".")):
+        return
+    forms = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial device path"
+    if kind in OTHER_KINDS:
+        return
+    if kind not in HOST_PORT_KINDS:
+        raise ConfigError(f"MAVLink link {url!r}: unknown kind {kind!r}; use {forms} (e.g. udpin:127.0.0.1:14551)")
+    host, sep, port = rest.rpartition(":")
+    listens = kind in ("udpin", "udp", "tcpin")  # an empty host there binds every interface, as pymavlink does
+    if not sep or not (host or listens) or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"MAVLink link {url!r}: want {kind}:HOST:PORT with a port 1..65535 "
+                          "(e.g. udpin:127.0.0.1:14551)")
+
+
 def open_connection(
     url: str,
     *,
@@ -124,6 +150,7 @@ def open_connection(
             f"mavlink ids out of range: system {source_system} (1..255), "
             f"component {source_component} (0..255)"
         )
+    check_connection_string(url)
     try:
         return mavutil.mavlink_connection(
             url,

@@ -3,7 +3,7 @@ plot (octave ADEV at a bounded cost, the IEEE Std 952 fit, log-log geometry in a
 and the band reconstructions of the identification window.
 
 Imported with :mod:`gyrod.outputs.rerun_sink` (so with ``--rerun`` only): it pulls in
-:mod:`gyrod.analysis.allan` (allantools, scipy.optimize, ~50 MB resident, measured) at
+:mod:`gyrod.analysis.allan` (scipy.optimize) at
 start-up, not mid-run on the worker.  Every function here logs only to the recording it is
 given, at the paths of :mod:`gyrod.outputs.rerun_layout`.
 """

@@ -1,19 +1,23 @@
 """Live diagnostics in rerun (``--rerun``): the daemon's sink for a viewer a gyro engineer keeps open.
 
-Modes (``cfg.rerun``, see :mod:`gyrod.config`):
+Modes (``cfg.rerun``, parsed by :mod:`gyrod.outputs.rerun_spec`: ``KIND:TARGET`` as for ``--out``):
 
 * ``spawn``: start the native viewer (``rerun``) with ``SPAWN_MEMORY_LIMIT`` and stream to it.
-* ``connect[=URL]``: stream to a viewer that is already running (default
+* ``connect[:URL]``: stream to a viewer that is already running (default
   ``rerun+http://127.0.0.1:9876/proxy``).  The viewer's TCP port is probed on a background
   thread (``PROBE_TIMEOUT_S``, every ``PROBE_PERIOD_S``); nothing is handed to rerun while it
   is absent (the SDK would block ~5 s and then buffer without bound), the daemon says so once,
   counts the rows it dropped, and starts streaming when a viewer appears.
-* ``save=FILE.rrd``: write a recording (no footer, so memory stays bounded; a killed daemon
+* ``save:FILE.rrd``: write a recording (no footer, so memory stays bounded; a killed daemon
   leaves a readable file).
-* ``serve[=PORT]``: a gRPC server plus the web viewer (URL on 127.0.0.1; rerun 0.46, as 0.41,
-  binds both on 0.0.0.0 with no option to narrow it) (web viewer on PORT,
-  default 9090; gRPC on PORT + 1, default 9876 when PORT is not given); the URL to open is
-  printed.  The server keeps at most ``SERVE_MEMORY_LIMIT`` for late viewers.
+* ``serve[:PORT]``: a gRPC server plus the web viewer (web viewer on PORT, default 9090; gRPC
+  on PORT + 1, default 9876 when PORT is not given), the URL to open printed.  The SDK's own
+  ``serve_grpc`` / ``serve_web_viewer`` (rerun 0.46) bind every interface with no option to
+  narrow it, so the server is the rerun CLI's (``rerun --serve-web --bind ADDR``) in a child
+  process bound to ``cfg.rerun_bind`` (default 127.0.0.1: nothing beyond loopback; any other
+  address is said with a warning, the server has no authentication), and the sink streams to
+  it as in ``connect``; the child is stopped at close.  The server keeps at most
+  ``SERVE_MEMORY_LIMIT`` for late viewers.
 
 What is logged, and the decimation, are documented with the entity paths in ``docs/rerun.md``;
 the path constants of :mod:`gyrod.outputs.rerun_layout` are that interface.  This module holds
@@ -34,7 +38,11 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import socket
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -43,7 +51,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
+from urllib.parse import quote
 
 import numpy as np
 import numpy.typing as npt
@@ -51,11 +59,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from gyrod.console import err
-from gyrod.errors import ConfigError
+from gyrod.errors import ConfigError, DeviceError
 
 # imported here, not on the worker at the first refresh: rerun_analysis pulls in gyrod.analysis.allan
-# (allantools and scipy.optimize, ~50 MB resident, measured), which must be paid at start-up, not mid-run
+# (scipy.optimize), which must be paid at start-up, not mid-run
 from gyrod.outputs.rerun_analysis import ALLAN_MIN_SAMPLES, AllanPlot, log_bands
+from gyrod.outputs.rerun_spec import DEFAULT_CONNECT_URL, DEFAULT_GRPC_PORT, LOOPBACK_BINDS, RerunSpec, host_port, parse_spec
 from gyrod.outputs.rerun_layout import (
     AXES,
     BAND_NAMES,
@@ -95,62 +104,51 @@ ALLAN_MAX_SAMPLES = 65_536  #: newest samples used (fixed-size buffer of compens
 HEALTH_PERIOD_S = 1.0  #: wall time between two health/... rows
 SPAWN_MEMORY_LIMIT = "1GB"  #: native viewer: drops the oldest data beyond this
 SERVE_MEMORY_LIMIT = "512MiB"  #: gRPC server: buffer kept for late viewers
-DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
 PROBE_TIMEOUT_S = 0.3
 PROBE_PERIOD_S = 5.0
 
 
-# -- spec ------------------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class RerunSpec:
-    """A parsed ``--rerun`` value: ``mode`` and its argument (URL, file or port)."""
-
-    mode: str
-    url: str = DEFAULT_CONNECT_URL
-    path: str = ""
-    web_port: int = DEFAULT_WEB_PORT
-    grpc_port: int = DEFAULT_GRPC_PORT
+SERVER_START_S = 15.0  #: serve: longest wait for the rerun CLI's gRPC port to accept
 
 
-def parse_spec(spec: str) -> RerunSpec:
-    """``spawn`` | ``connect[=URL]`` | ``save=FILE.rrd`` | ``serve[=PORT]``; ConfigError otherwise."""
-    mode, _, arg = spec.partition("=")
-    if mode == "spawn":
-        return RerunSpec("spawn")
-    if mode == "connect":
-        url = arg or DEFAULT_CONNECT_URL
-        if "://" not in url:  # host:port shorthand
-            url = f"rerun+http://{url}/proxy"
-        _host_port(url)
-        return RerunSpec("connect", url=url)
-    if mode == "save":
-        if not arg:
-            raise ConfigError("rerun save needs a file: --rerun save=FILE.rrd")
-        return RerunSpec("save", path=arg)
-    if mode == "serve":
-        if not arg:
-            return RerunSpec("serve")
+def server_command(s: RerunSpec, bind: str) -> list[str]:
+    """The rerun CLI command of serve mode: gRPC server and web viewer bound to ``bind``."""
+    return [sys.executable, "-m", "rerun_cli", "--serve-web", "--bind", bind, "--port", str(s.grpc_port),
+            "--web-viewer-port", str(s.web_port), "--server-memory-limit", SERVE_MEMORY_LIMIT]
+
+
+def start_server(s: RerunSpec, bind: str) -> subprocess.Popen[bytes]:
+    """Start serve mode's server (:func:`server_command`) and wait until its gRPC port accepts;
+    DeviceError with the CLI's last output when it does not within ``SERVER_START_S``."""
+    if bind not in LOOPBACK_BINDS:
+        log.warning("rerun serve listens on %s: anyone who can reach this host on ports %d and %d sees the "
+                    "diagnostics (no authentication)", bind, s.web_port, s.grpc_port)
+    with tempfile.TemporaryFile() as log_file:  # the CLI's own log: read back only when it fails
+        proc = subprocess.Popen(server_command(s, bind), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=log_file, env={**os.environ, "CI": "true"})
+        probe = "127.0.0.1" if bind in (*LOOPBACK_BINDS, "0.0.0.0", "::") else bind
+        deadline = time.monotonic() + SERVER_START_S
+        while time.monotonic() < deadline and proc.poll() is None:
+            if probe_tcp(probe, s.grpc_port):
+                return proc
+            time.sleep(0.1)
+        stop_server(proc)
+        log_file.seek(0)
+        tail = log_file.read().decode("utf-8", "replace").strip().splitlines()
+    why = tail[-1] if tail else f"its gRPC port {s.grpc_port} did not open within {SERVER_START_S:g} s"
+    raise DeviceError(f"rerun serve: the server did not start ({why}); is port {s.grpc_port} or {s.web_port} "
+                      "in use? pick others with --rerun serve:PORT")
+
+
+def stop_server(proc: subprocess.Popen[bytes]) -> None:
+    """Stop serve mode's server (terminate, then kill after 3 s)."""
+    if proc.poll() is None:
+        proc.terminate()
         try:
-            port = int(arg)
-        except ValueError:
-            raise ConfigError(f"rerun serve=PORT needs a port number, got {arg!r}") from None
-        if not 1 <= port <= 65534:
-            raise ConfigError(f"rerun serve port must be 1..65534, got {port}")
-        return RerunSpec("serve", web_port=port, grpc_port=port + 1)
-    raise ConfigError(f"rerun must be spawn, connect[=URL], save=FILE.rrd or serve[=PORT], got {spec!r}")
-
-
-def _host_port(url: str) -> tuple[str, int]:
-    u = urlparse(url)
-    if not u.hostname:
-        raise ConfigError(f"rerun connect URL has no host: {url!r}")
-    try:
-        port = u.port or DEFAULT_GRPC_PORT
-    except ValueError:
-        raise ConfigError(f"rerun connect URL has a bad port: {url!r}") from None
-    return u.hostname, port
+            proc.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=3.0)
 
 
 def probe_tcp(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
@@ -202,6 +200,7 @@ class RerunSink:
         self._allan_plot = AllanPlot()
         self._stop = threading.Event()
         self._connector: threading.Thread | None = None
+        self._server: subprocess.Popen[bytes] | None = None  # serve mode's rerun CLI
         self.rows_sent = 0
         self.rows_dropped = 0
         self.allan_refreshes = 0
@@ -215,6 +214,8 @@ class RerunSink:
         """Open the sink ``spec`` names (see the module docstring); ``cfg`` a DaemonConfig (its
         ``ring_capacity`` sizes the compensated-rate buffer of the Allan plot)."""
         s = parse_spec(spec)
+        if s.notice:
+            log.warning("%s", s.notice)
         ring = int(getattr(cfg, "ring_capacity", ALLAN_MAX_SAMPLES))
         rec = rr.RecordingStream("gyrod", recording_id=str(uuid.uuid4()))
         bp = make_blueprint()
@@ -229,10 +230,15 @@ class RerunSink:
             log.info("rerun: recording to %s", s.path)
             return cls(rec, ring_capacity=ring)
         if s.mode == "serve":
-            url = rec.serve_grpc(grpc_port=s.grpc_port, default_blueprint=bp, server_memory_limit=SERVE_MEMORY_LIMIT)
-            rr.serve_web_viewer(web_port=s.web_port, open_browser=False, connect_to=url)
-            err(f"gyrod: rerun web viewer: http://127.0.0.1:{s.web_port}/?url={url}")
-            return cls(rec, ring_capacity=ring)
+            bind = str(getattr(cfg, "rerun_bind", LOOPBACK_BINDS[0]))
+            server = start_server(s, bind)
+            url = f"rerun+http://127.0.0.1:{s.grpc_port}/proxy"
+            where = "127.0.0.1" if bind in LOOPBACK_BINDS else bind
+            err(f"gyrod: rerun web viewer: http://{where}:{s.web_port}/?url={quote(url, safe='')}")
+            sink = cls(rec, live=False, ring_capacity=ring)
+            sink._server = server
+            sink._start_connector(url, bp)
+            return sink
         if s.mode == "spawn":
             rr.spawn(port=DEFAULT_GRPC_PORT, connect=False, memory_limit=SPAWN_MEMORY_LIMIT,
                      server_memory_limit=SERVE_MEMORY_LIMIT, hide_welcome_screen=True)
@@ -242,7 +248,7 @@ class RerunSink:
         return sink
 
     def _start_connector(self, url: str, bp: rrb.Blueprint) -> None:
-        host, port = _host_port(url)
+        host, port = host_port(url)
 
         def run() -> None:
             said_absent = False
@@ -528,6 +534,9 @@ class RerunSink:
             except RuntimeError as e:  # rerun raises when a viewer went away mid-flush
                 log.warning("rerun: flush at exit: %s", e)
         self.rec.disconnect()
+        if self._server is not None:
+            stop_server(self._server)
+            self._server = None
         if self.rows_dropped:
             log.warning("rerun: %d samples were not sent (no viewer)", self.rows_dropped)
 
