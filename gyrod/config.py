@@ -18,7 +18,6 @@ from gyrod.samples import parse_axes
 from gyrod.warmup import SENSOR_PROFILES
 
 
-
 def _f(section: str, help_text: str, default: Any = None, **kw: Any) -> Any:
     meta = {"section": section, "help": help_text}
     if "default_factory" in kw:

@@ -6,6 +6,7 @@ mode, so pipes and CI logs stay clean.
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from types import TracebackType
@@ -60,3 +61,49 @@ class Progress:
             self.update(self.total)
             sys.stderr.write("\n")
             sys.stderr.flush()
+
+
+class StatusLine(logging.Filter):
+    """A live status line rewritten in place (``\\r``) on ``stream``.  Anything logged while it
+    shows first ends it (on a terminal the line is cleared and redrawn at the next tick; on a
+    file it is ended with a newline), so no message is printed onto its end.  As a
+    :class:`logging.Filter` it is attached to the root logger's handlers while in use."""
+
+    def __init__(self, stream: TextIO) -> None:
+        super().__init__()
+        self.stream = stream
+        self.shown = False
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def show(self, text: str) -> None:
+        """Draw ``text`` (one line, no newline) over the previous status line."""
+        self.stream.write("\r" + text + ("\x1b[K" if self._tty else ""))
+        self.stream.flush()
+        self.shown = True
+
+    def end(self) -> None:
+        """Leave the status line's row, if it shows: cleared on a terminal, a newline elsewhere."""
+        if self.shown:
+            self.stream.write("\r\x1b[K" if self._tty else "\n")
+            self.stream.flush()
+            self.shown = False
+
+    def finish(self) -> None:
+        """Keep the last status line on screen and move below it (at exit)."""
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.shown = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        del record
+        self.end()
+        return True
+
+    def attach(self) -> None:
+        for h in logging.getLogger().handlers:
+            h.addFilter(self)
+
+    def detach(self) -> None:
+        for h in logging.getLogger().handlers:
+            h.removeFilter(self)

@@ -41,6 +41,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from gyrod.config import DaemonConfig
+from gyrod.console import StatusLine
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
@@ -267,6 +268,7 @@ class Daemon:
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
+        self._status: StatusLine | None = None  # made at the first draw (the stream may be set late)
 
     # -- endpoints ------------------------------------------------------------------------
     def open_endpoints(self) -> None:
@@ -392,7 +394,14 @@ class Daemon:
 
     def request_stop(self, signum: int, frame: FrameType | None) -> None:
         del frame
-        log.info("signal %d: stopping", signum)
+        try:
+            name = signal.Signals(signum).name
+        except ValueError:
+            name = f"signal {signum}"
+        if self.stop_requested:
+            log.info("%s again: still stopping (finishing the refit and flushing the outputs)", name)
+        else:
+            log.info("%s: stopping", name)
         self.stop_requested = True
 
     # -- loop ------------------------------------------------------------------------------
@@ -612,9 +621,10 @@ class Daemon:
                 f"crc {crc} reconnects {self.reconnects}")
         if self.pipeline.warmup_reason:
             line += f" | {self.pipeline.warmup_reason}"
-        stream = self._status_stream or sys.stderr
-        stream.write(line)
-        stream.flush()
+        if self._status is None:
+            self._status = StatusLine(self._status_stream or sys.stderr)
+            self._status.attach()
+        self._status.show(line[1:])
 
     def summary(self) -> dict[str, Any]:
         p = self.pipeline
@@ -684,5 +694,7 @@ class Daemon:
         self._guard("notices", self._send_notices, None)
         if self._status_on:
             self._status_line()
-            (self._status_stream or sys.stderr).write("\n")
+            assert self._status is not None
+            self._status.finish()
+            self._status.detach()
         return EXIT_OK

@@ -13,6 +13,11 @@ Input is any log :func:`gyrod.replay.load_log` reads (CSV, tlog, ULog, DataFlash
 ``log selection`` options pick the stream, ``--axes`` its axes); NaN/inf rates are refused
 for every analysed axis; an axis the log does not have (a one-gyro CSV ``t_s,gz_dps``, or a
 column NaN throughout) is skipped with a note under ``--axis all`` and an error when asked for.
+
+A log that moves (:mod:`gyrod.analysis.motion`) is not analysed whole: the spans that move
+are named and the longest still stretch is analysed (refused when it is shorter than
+``MIN_STILL_S``); ``--with-motion`` analyses the whole record anyway.  A fit whose rms
+relative residual exceeds ``POOR_FIT`` is said to be no measurement.
 """
 
 from __future__ import annotations
@@ -32,11 +37,17 @@ from gyrod.analysis.allan import (
     fit_noise_terms,
 )
 from gyrod.analysis.kalibr import accel_values, gyro_values, kalibr_yaml
+from gyrod.analysis.motion import MotionReport, find_motion
 from gyrod.commands.logopts import LOG_TYPES_HELP, add_log_options, log_select
 from gyrod.console import Progress, err, out
 from gyrod.errors import InputError
 from gyrod.replay import GyroLog, load_log
-from gyrod.samples import AXES
+from gyrod.samples import AXES, DEG_PER_RAD
+
+#: shortest still stretch analysed when the log moves, s
+MIN_STILL_S = 10.0
+#: rms relative AVAR residual above which the five-term fit is said to be no measurement
+POOR_FIT = 0.3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "gyroscope_random_walk rad/s^2/sqrt(Hz) from K, accelerometer keys where the log "
                         "has an accelerometer, update_rate, rostopic)")
     p.add_argument("--rostopic", default="/imu0", help="rostopic written with --kalibr (default /imu0)")
+    p.add_argument("--with-motion", action="store_true",
+                   help="analyse the whole log even where it moves (default: the longest still stretch)")
     add_log_options(p)
     return p
 
@@ -99,6 +112,30 @@ def _write_kalibr(path: str, log: GyroLog, results: dict[str, tuple[AllanDeviati
     doc.update({v.key: v.value for v in values})
     doc["upper_bounds"] = [v.key for v in values if v.bound]
     return doc
+
+
+def _still_slice(log: GyroLog, with_motion: bool) -> tuple[slice, MotionReport | None]:
+    """The samples to analyse: the longest still stretch of a log that moves (said on stderr),
+    else all; InputError when the still stretch is shorter than ``MIN_STILL_S``."""
+    rate = log.samples.rate_rad_s[:, list(log.axis_indices)] * DEG_PER_RAD
+    if not np.isfinite(rate).all():
+        return slice(None), None  # refused per axis below, with the line
+    motion = find_motion(rate, log.rate_hz)
+    if not motion.moves:
+        return slice(None), motion
+    if with_motion:
+        err(f"gyrod analyze: {log.source} {motion.describe()}: analysed whole (--with-motion); the terms "
+            "then include the motion")
+        return slice(None), motion
+    a, b = motion.still
+    if (b - a) / log.rate_hz < MIN_STILL_S:
+        raise InputError(log.source, f"the log {motion.describe()} and its longest still stretch is "
+                                     f"{(b - a) / log.rate_hz:.1f} s (at least {MIN_STILL_S:g} s needed): give a log "
+                                     "recorded at rest, or --with-motion to analyse it whole anyway")
+    t0, t1 = motion.still_s
+    err(f"gyrod analyze: {log.source} {motion.describe()}: analysing its longest still stretch, "
+        f"{t0:.1f}-{t1:.1f} s ({t1 - t0:.1f} of {motion.duration_s:.1f} s; --with-motion analyses it whole)")
+    return slice(a, b), motion
 
 
 def _jnum(x: float) -> float | None:
@@ -219,6 +256,7 @@ def _plot(path: str, source: str, results: dict[str, tuple[AllanDeviation, Noise
 def run(args: argparse.Namespace) -> int:
     with Progress("analyze", 1.0, enabled=not args.json) as prog:
         log = load_log(args.log, log_select(args), with_accel=bool(args.kalibr))
+        part, motion = _still_slice(log, args.with_motion)
         prog.update(0.3)
         wanted = list(range(3)) if args.axis == "all" else [AXES.index(args.axis)]
         results: dict[str, tuple[AllanDeviation, NoiseFit]] = {}
@@ -229,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
                 skipped.append(AXES[axis])
                 continue
             try:
-                ad = allan_deviation(y, log.rate_hz)
+                ad = allan_deviation(y[part], log.rate_hz)
                 fit = fit_noise_terms(ad)
             except ValueError as e:
                 raise InputError(log.source, f"axis {AXES[axis]}: {e}") from None
@@ -241,13 +279,21 @@ def run(args: argparse.Namespace) -> int:
         err(f"gyrod analyze: {log.source} has gyro axes {', '.join(log.axes)} only: {', '.join(skipped)} skipped")
     for note in log.notes:
         err(f"gyrod analyze: {log.source}: {note}")
+    for name, (_, fit) in results.items():
+        if fit.rms_rel_residual > POOR_FIT:
+            err(f"gyrod analyze: axis {name}: the five-term model fits the curve poorly (rms relative residual "
+                f"{100 * fit.rms_rel_residual:.1f} %): its figures are no measurement of this gyro")
     if args.plot:
         _plot(args.plot, log.source, results)
     kalibr = _write_kalibr(args.kalibr, log, results, args.rostopic) if args.kalibr else None
     if args.json:
         reports = {name: axis_report(ad, fit) for name, (ad, fit) in results.items()}
         doc: dict[str, Any] = {"source": log.source, "log_type": log.kind.value, "stream": log.stream,
-                               "rate_hz": log.rate_hz, "notes": list(log.notes)}
+                               "rate_hz": log.rate_hz, "notes": list(log.notes),
+                               "motion": None if motion is None else {
+                                   "moving_s": [list(span) for span in motion.moving_s],
+                                   "analysed_s": (list(motion.still_s) if motion.moves and not args.with_motion
+                                                  else [0.0, motion.duration_s])}}
         if kalibr is not None:
             doc["kalibr"] = kalibr
         if args.axis == "all":

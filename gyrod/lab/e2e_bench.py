@@ -354,7 +354,7 @@ def _verdict(value: float | None, target: float | None, strict: bool = False) ->
 def judge(row: dict[str, Any], rate_hz: int) -> dict[str, Any]:
     """Add the ratios and the verdicts to one rate's row (keys of ``bench_e2e``).
 
-    Targets (the hot path's CPU budget, docs/hotpath.md): gyrod CPU per 3-axis sample <= ``TARGET_FORWARDER_RATIO`` x the
+    Targets (docs/hotpath.md): gyrod CPU per 3-axis sample <= ``TARGET_FORWARDER_RATIO`` x the
     forwarder's per message and <= ``TARGET_MAVPROXY_RATIO`` x MAVProxy's, both at the rates in
     ``CPU_TARGET_RATES_HZ`` (elsewhere the ratio is shown, verdict "n/a"); latency p99 <
     ``TARGET_P99_US`` at every rate."""

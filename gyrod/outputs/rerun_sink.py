@@ -48,7 +48,6 @@ import time
 import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -64,7 +63,6 @@ from gyrod.errors import ConfigError, DeviceError
 # imported here, not on the worker at the first refresh: rerun_analysis pulls in gyrod.analysis.allan
 # (scipy.optimize), which must be paid at start-up, not mid-run
 from gyrod.outputs.rerun_analysis import ALLAN_MIN_SAMPLES, AllanPlot, log_bands
-from gyrod.outputs.rerun_spec import DEFAULT_CONNECT_URL, DEFAULT_GRPC_PORT, LOOPBACK_BINDS, RerunSpec, host_port, parse_spec
 from gyrod.outputs.rerun_layout import (
     AXES,
     BAND_NAMES,
@@ -87,6 +85,14 @@ from gyrod.outputs.rerun_layout import (
     make_blueprint,
     send_scalars,
     time_columns,
+)
+from gyrod.outputs.rerun_spec import (  # noqa: F401 (parse_spec: the sink's spec parser, re-exported)
+    DEFAULT_CONNECT_URL,
+    DEFAULT_GRPC_PORT,
+    LOOPBACK_BINDS,
+    RerunSpec,
+    host_port,
+    parse_spec,
 )
 from gyrod.pipeline import Notice, OutputBlock, Severity
 from gyrod.ring import RingBuffer
