@@ -36,12 +36,12 @@ plus the ``--rerun`` spec it is built from.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import math
 import os
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -117,9 +117,24 @@ PROBE_PERIOD_S = 5.0
 SERVER_START_S = 15.0  #: serve: longest wait for the rerun CLI's gRPC port to accept
 
 
+def rerun_binary() -> str:
+    """The rerun CLI binary rerun-sdk ships (``$RERUN_CLI_PATH`` first, as ``python -m rerun_cli``
+    does).  Run directly, not through that wrapper: stopping the wrapper would leave the server
+    running.  ConfigError when it is not there."""
+    path = os.environ.get("RERUN_CLI_PATH")
+    if not path:
+        spec = importlib.util.find_spec("rerun_cli")
+        if spec is None or spec.origin is None:
+            raise ConfigError("rerun serve needs the rerun CLI of rerun-sdk: pip install 'gyrod[viewer]'")
+        path = str(Path(spec.origin).parent / "rerun")
+    if not os.access(path, os.X_OK):
+        raise ConfigError(f"rerun serve needs the rerun CLI binary, not found at {path}")
+    return path
+
+
 def server_command(s: RerunSpec, bind: str) -> list[str]:
     """The rerun CLI command of serve mode: gRPC server and web viewer bound to ``bind``."""
-    return [sys.executable, "-m", "rerun_cli", "--serve-web", "--bind", bind, "--port", str(s.grpc_port),
+    return [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(s.grpc_port),
             "--web-viewer-port", str(s.web_port), "--server-memory-limit", SERVE_MEMORY_LIMIT]
 
 
