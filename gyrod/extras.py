@@ -17,8 +17,9 @@ OPTIONAL: dict[str, tuple[str, str]] = {
     "rerun": ("rerun-sdk", "viewer"),
     "scipy": ("scipy", "analysis"),
     "matplotlib": ("matplotlib", "analysis"),
-    "numba": ("numba", "jit"),
-    "llvmlite": ("numba", "jit"),
+    # in the daemon's install; "" marks a vehicle install that removed it (docs/install.md)
+    "numba": ("numba", ""),
+    "llvmlite": ("numba", ""),
     "imufusion": ("imufusion", "lab"),
 }
 
@@ -33,12 +34,13 @@ def missing_extra(module_name: str | None) -> tuple[str, str] | None:
 def needs_message(module_name: str, what: str = "this") -> str:
     """The one-line message for ``module_name`` missing (it must be in :data:`OPTIONAL`)."""
     dist, extra = OPTIONAL[module_name.split(".", 1)[0]]
-    if extra == "jit":
+    if extra == "":
         from gyrod.estimators.jit import kernel_dir  # noqa: PLC0415
 
         return (f"{what} needs its kernels: none built ahead of time for this source in {kernel_dir()} "
-                f"and numba is not installed: pip install 'gyrod[jit]', or build them (gyrod kernels --build) "
-                "on a machine with numba, the same Python, numpy and CPU, and copy that directory here")
+                "and numba is not installed: reinstall it (pip install 'numba>=0.68,<0.69'), or build them "
+                "(gyrod kernels --build) where numba is installed with the same Python, numpy and CPU, and "
+                "copy that directory here (docs/install.md)")
     return f"{what} needs {dist}, which is not installed: pip install 'gyrod[{extra}]' (or 'gyrod[all]')"
 
 
