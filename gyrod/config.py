@@ -244,7 +244,7 @@ def validate(cfg: DaemonConfig) -> None:
     for o in cfg.out:
         if not (o.startswith(("udpout:", "udp:", "csv:"))):
             raise ConfigError(f"out {o!r}: use udpout:HOST:PORT or csv:PATH")
-    from gyrod.outputs.rerun_spec import parse_spec  # noqa: PLC0415
+    from gyrod.rerun_spec import parse_spec  # noqa: PLC0415
 
     parse_spec(cfg.rerun)  # ConfigError naming the value and the forms
     if not cfg.rerun_bind.strip():

@@ -119,7 +119,7 @@ def test_every_optional_module_is_imported_lazily() -> None:
     all with the extras hidden works."""
     modules = ["gyrod.cli", "gyrod.commands.run", "gyrod.daemon", "gyrod.config", "gyrod.pipeline",
                "gyrod.drivers.serial_port", "gyrod.drivers.mavlink_in", "gyrod.outputs.mavout",
-               "gyrod.outputs.files", "gyrod.outputs.rerun_spec", "gyrod.replay", "gyrod.replay.csvlog",
+               "gyrod.outputs.files", "gyrod.rerun_spec", "gyrod.replay", "gyrod.replay.csvlog",
                "gyrod.replay.ulog", "gyrod.replay.tlog", "gyrod.replay.dataflash", "gyrod.state_file",
                "gyrod.commands.kernels", "gyrod.commands.emulate"]
     code = ("import importlib\n" + _RUNNER.split("from gyrod.cli")[0]

@@ -24,10 +24,10 @@ from gyrod.cli import main
 from gyrod.config import DaemonConfig, build_config, load_toml
 from gyrod.console import StatusLine
 from gyrod.errors import ConfigError, InputError
-from gyrod.outputs.rerun_spec import parse_spec
 from gyrod.replay import LogSelect, load_log
 from gyrod.replay.csvlog import load_csv_log
 from gyrod.replay.sniff import LogKind, sniff
+from gyrod.rerun_spec import parse_spec
 
 PX4 = "px4_ulog/sample.ulg"
 

@@ -1,6 +1,6 @@
 """Live diagnostics in rerun (``--rerun``): the daemon's sink for a viewer a gyro engineer keeps open.
 
-Modes (``cfg.rerun``, parsed by :mod:`gyrod.outputs.rerun_spec`: ``KIND:TARGET`` as for ``--out``):
+Modes (``cfg.rerun``, parsed by :mod:`gyrod.rerun_spec`: ``KIND:TARGET`` as for ``--out``):
 
 * ``spawn``: start the native viewer (``rerun``) with ``SPAWN_MEMORY_LIMIT`` and stream to it.
 * ``connect[:URL]``: stream to a viewer that is already running (default
@@ -86,7 +86,8 @@ from gyrod.outputs.rerun_layout import (
     send_scalars,
     time_columns,
 )
-from gyrod.outputs.rerun_spec import (  # noqa: F401 (parse_spec: the sink's spec parser, re-exported)
+from gyrod.pipeline import Notice, OutputBlock, Severity
+from gyrod.rerun_spec import (  # noqa: F401 (parse_spec: the sink's spec parser, re-exported)
     DEFAULT_CONNECT_URL,
     DEFAULT_GRPC_PORT,
     LOOPBACK_BINDS,
@@ -94,7 +95,6 @@ from gyrod.outputs.rerun_spec import (  # noqa: F401 (parse_spec: the sink's spe
     host_port,
     parse_spec,
 )
-from gyrod.pipeline import Notice, OutputBlock, Severity
 from gyrod.ring import RingBuffer
 
 log = logging.getLogger("gyrod.rerun")
