@@ -55,7 +55,7 @@ class DaemonConfig:
     warmup_s: float = _f("filter", "still time the drift model is identified from, s of sensor time; segments "
                          "that move are never taken as noise", 60.0)
     warmup_min_s: float = _f("filter", "shortest still stretch identified on when motion ends it before warmup_s, "
-                             "s (at most warmup_s)", 15.0)
+                             "s (at most warmup_s; the default is clamped to a shorter warmup_s)", 15.0)
     sensor: str = _f("filter", f"gyro profile for the warm-up's noise bound: {', '.join(SENSOR_PROFILES)} "
                      "(datasheet noise density and bias stability; generic is permissive)", "generic")
     state_file: str | None = _f("filter", "save the identified model and the tracked bias here (JSON, written "
@@ -187,6 +187,10 @@ def build_config(file_values: dict[str, Any], flag_values: dict[str, Any]) -> Da
     checked = {k: _check_type(k, v) for k, v in merged.items()}
     cfg = replace(DaemonConfig(), **checked)
     validate(cfg)
+    # the default warmup_min_s is clamped to a shorter warmup_s; one that was asked for is not
+    if "warmup_min_s" in checked and cfg.warmup_min_s > cfg.warmup_s:
+        raise ConfigError(f"warmup_min_s ({cfg.warmup_min_s:g} s) must be at most warmup_s ({cfg.warmup_s:g} s): "
+                          "lower --warmup-min-s or raise --warmup-s")
     return cfg
 
 
@@ -232,9 +236,6 @@ def validate(cfg: DaemonConfig) -> None:
     for key, v in positive.items():
         if v <= 0:
             raise ConfigError(f"{key} must be positive, got {v}")
-    if cfg.warmup_min_s > cfg.warmup_s:
-        raise ConfigError(f"warmup_min_s ({cfg.warmup_min_s:g} s) must be at most warmup_s ({cfg.warmup_s:g} s): "
-                          "lower --warmup-min-s or raise --warmup-s")
     if not 64 <= cfg.ring_capacity <= 1 << 24:
         raise ConfigError(f"ring_capacity must be 64..16777216 samples, got {cfg.ring_capacity}")
     if not 4 <= cfg.adc_bits <= 16:

@@ -80,7 +80,8 @@ LOG_TYPES = ["ulog", "tlog", "bin"]
 def test_analyze_reads_every_log_type(kind: str, real_logs: dict[str, tuple[Path, int]],
                                       capsys: pytest.CaptureFixture[str]) -> None:
     path, n = real_logs[kind]
-    code, out, err = run(capsys, "analyze", str(path), "--axis", "z", "--json")
+    # --with-motion: every sample read (the PX4 sample moves; analyze would take its still part)
+    code, out, err = run(capsys, "analyze", str(path), "--axis", "z", "--json", "--with-motion")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["n_samples"] == n
@@ -183,7 +184,7 @@ def _load_noise_uses_the_layer() -> bool:
 
 
 COMMANDS = {
-    "analyze": lambda p: ["analyze", p],
+    "analyze": lambda p: ["analyze", p, "--with-motion"],  # small.BIN has bumps: its records are the point here
     "compare": lambda p: ["compare", p],
     "evaluate": lambda p: ["evaluate", "--noise", p],
     "emulate": lambda p: ["emulate", p, "--mavlink", "udpout:127.0.0.1:9", "--speed", "max"],
@@ -284,7 +285,7 @@ def test_kalibr_from_a_short_bin_bounds_what_it_cannot_measure(tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     path = shared_file("ardusub/small.BIN")
     out_yaml = tmp_path / "imu.yaml"
-    code, out, err = run(capsys, "analyze", str(path), "--kalibr", str(out_yaml), "--json")
+    code, out, err = run(capsys, "analyze", str(path), "--kalibr", str(out_yaml), "--json", "--with-motion")
     assert code == 0, err
     rep = json.loads(out)
     doc = _yaml(out_yaml)

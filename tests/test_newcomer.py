@@ -273,6 +273,10 @@ def test_warmup_min_longer_than_warmup_is_refused() -> None:
         build_config({}, {"replay": "x.csv", "warmup_s": 10.0, "warmup_min_s": 20.0})
     assert "warmup_min_s" in str(e.value) and "warmup_s" in str(e.value)
     assert build_config({}, {"replay": "x.csv", "warmup_s": 20.0, "warmup_min_s": 20.0}).warmup_min_s == 20.0
+    assert build_config({}, {"replay": "x.csv", "warmup_s": 5.0}).warmup_s == 5.0  # the default 15 s is clamped
+    assert build_config({"warmup_min_s": 30.0}, {"replay": "x.csv"}).warmup_min_s == 30.0  # default warmup_s 60
+    with pytest.raises(ConfigError, match="warmup_min_s"):
+        build_config({"warmup_min_s": 30.0}, {"replay": "x.csv", "warmup_s": 20.0})  # file and flag disagree
 
 
 # -- status line and signals --------------------------------------------------------------------
