@@ -208,6 +208,14 @@ def test_port_on_a_regular_file_is_refused_before_any_open(tmp_path: Path) -> No
         os.close(slave)
 
 
+def test_port_on_a_regular_file_exits_2_from_the_daemon(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "log.csv"
+    f.write_text("t_us,gx_dps\n", encoding="utf-8")
+    assert main(["--port", str(f), "--status", "off"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a serial device" in err[0] and "Inappropriate ioctl" not in err[0]
+
+
 def test_port_that_never_opened_does_not_say_lost(tmp_path: Path) -> None:
     from gyrod.drivers.serial_port import DeviceLost, SerialDriver
 
