@@ -227,9 +227,10 @@ def test_port_that_never_opened_does_not_say_lost(tmp_path: Path) -> None:
 # -- MAVLink connection strings -----------------------------------------------------------------
 @pytest.mark.parametrize(("url", "words"), [
     ("garbage:foo", "unknown kind 'garbage'"),
-    ("udpin:127.0.0.1:abc", "port 1..65535"),
+    ("udpin:127.0.0.1:abc", "port 0..65535"),
     ("udpout::14550", "HOST:PORT"),
     ("tcp:127.0.0.1:70000", "port 1..65535"),
+    ("udpout:127.0.0.1:0", "port 1..65535"),
 ])
 def test_bad_mavlink_strings_get_one_line_with_the_forms(url: str, words: str,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
@@ -241,8 +242,8 @@ def test_bad_mavlink_strings_get_one_line_with_the_forms(url: str, words: str,
 def test_good_mavlink_strings_pass_the_check() -> None:
     from gyrod.mavlink.dialect import check_connection_string
 
-    for url in ("udpin:127.0.0.1:14551", "udpin::14550", "udpout:localhost:14550", "tcp:127.0.0.1:5760",
-                "/dev/ttyACM0", "./flight.tlog", "mcast:"):
+    for url in ("udpin:127.0.0.1:14551", "udpin::14550", "udpin:127.0.0.1:0", "udpout:localhost:14550",
+                "tcp:127.0.0.1:5760", "/dev/ttyACM0", "./flight.tlog", "mcast:"):
         check_connection_string(url)
 
 

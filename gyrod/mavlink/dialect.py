@@ -124,9 +124,11 @@ def check_connection_string(url: str) -> None:
     if kind not in HOST_PORT_KINDS:
         raise ConfigError(f"MAVLink link {url!r}: unknown kind {kind!r}; use {forms} (e.g. udpin:127.0.0.1:14551)")
     host, sep, port = rest.rpartition(":")
-    listens = kind in ("udpin", "udp", "tcpin")  # an empty host there binds every interface, as pymavlink does
-    if not sep or not (host or listens) or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ConfigError(f"MAVLink link {url!r}: want {kind}:HOST:PORT with a port 1..65535 "
+    # where it listens, an empty host binds every interface and port 0 picks a free one, as in pymavlink
+    listens = kind in ("udpin", "udp", "tcpin")
+    low = 0 if listens else 1
+    if not sep or not (host or listens) or not port.isdigit() or not low <= int(port) < 65536:
+        raise ConfigError(f"MAVLink link {url!r}: want {kind}:HOST:PORT with a port {low}..65535 "
                           "(e.g. udpin:127.0.0.1:14551)")
 
 
