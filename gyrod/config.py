@@ -17,8 +17,6 @@ from gyrod.estimators.methods import method_names
 from gyrod.samples import parse_axes
 from gyrod.warmup import SENSOR_PROFILES
 
-RERUN_MODES = ("off", "spawn", "connect", "save", "serve")
-
 
 def _f(section: str, help_text: str, default: Any = None, **kw: Any) -> Any:
     meta = {"section": section, "help": help_text}
@@ -63,7 +61,7 @@ class DaemonConfig:
     warmup_s: float = _f("filter", "still time the drift model is identified from, s of sensor time; segments "
                          "that move are never taken as noise", 60.0)
     warmup_min_s: float = _f("filter", "shortest still stretch identified on when motion ends it before warmup_s, "
-                             "s (at most warmup_s)", 15.0)
+                             "s (at most warmup_s; the default is clamped to a shorter warmup_s)", 15.0)
     sensor: str = _f("filter", f"gyro profile for the warm-up's noise bound: {', '.join(SENSOR_PROFILES)} "
                      "(datasheet noise density and bias stability; generic is permissive)", "generic")
     state_file: str | None = _f("filter", "save the identified model and the tracked bias here (JSON, written "
@@ -87,7 +85,11 @@ class DaemonConfig:
                                  "sign what we send, reject unsigned/badly signed/replayed input")
     allow_unsigned: bool = _f("security", "with a signing key, still accept unsigned input (counted)", False)
     # diagnostics
-    rerun: str = _f("diagnostics", "rerun logging: off, spawn, connect[=URL], save=FILE.rrd, serve[=PORT]", "off")
+    rerun: str = _f("diagnostics", "rerun logging: off, spawn, connect[:URL], save:FILE.rrd, serve[:PORT] (web "
+                    "viewer on PORT, gRPC on PORT + 1, bound to rerun_bind)", "off")
+    rerun_bind: str = _f("diagnostics", "address rerun serve listens on: 127.0.0.1 (loopback only) unless you "
+                         "mean every interface (0.0.0.0; no authentication: anyone in reach sees the diagnostics)",
+                         "127.0.0.1")
     status: str = _f("diagnostics", "live status line on stderr: auto (when a TTY), on, off", "auto")
 
     @property
@@ -108,7 +110,9 @@ class DaemonConfig:
         """Replay speed factor, None for ``max``."""
         return None if self.speed == "max" else float(self.speed)
 
-    def to_toml(self) -> str:
+    def to_toml(self, commented: tuple[str, ...] = ()) -> str:
+        """The configuration as TOML, each key with its help; keys in ``commented`` (a
+        placeholder value) are written as comments."""
         lines: list[str] = []
         section = ""
         for f in fields(self):
@@ -120,7 +124,8 @@ class DaemonConfig:
             if v is None:
                 lines.append(f"# {f.name} =   # {f.metadata['help']}")
                 continue
-            lines.append(f"{f.name} = {_toml_value(v)}  # {f.metadata['help']}")
+            lead = "# " if f.name in commented else ""
+            lines.append(f"{lead}{f.name} = {_toml_value(v)}  # {f.metadata['help']}")
         return "\n".join(lines)
 
 
@@ -188,6 +193,10 @@ def build_config(file_values: dict[str, Any], flag_values: dict[str, Any]) -> Da
     checked = {k: _check_type(k, v) for k, v in merged.items()}
     cfg = replace(DaemonConfig(), **checked)
     validate(cfg)
+    # the default warmup_min_s is clamped to a shorter warmup_s; one that was asked for is not
+    if "warmup_min_s" in checked and cfg.warmup_min_s > cfg.warmup_s:
+        raise ConfigError(f"warmup_min_s ({cfg.warmup_min_s:g} s) must be at most warmup_s ({cfg.warmup_s:g} s): "
+                          "lower --warmup-min-s or raise --warmup-s")
     return cfg
 
 
@@ -242,12 +251,11 @@ def validate(cfg: DaemonConfig) -> None:
     for o in cfg.out:
         if not (o.startswith(("udpout:", "udp:", "csv:", "mcap:"))):
             raise ConfigError(f"out {o!r}: use udpout:HOST:PORT, csv:PATH or mcap:PATH")
-    mode = cfg.rerun.split("=", 1)[0]
-    if mode not in RERUN_MODES:
-        raise ConfigError(f"rerun must be one of {', '.join(RERUN_MODES)} (save=FILE.rrd, connect=URL), "
-                          f"got {cfg.rerun!r}")
-    if mode == "save" and "=" not in cfg.rerun:
-        raise ConfigError("rerun save needs a file: --rerun save=FILE.rrd")
+    from gyrod.rerun_spec import parse_spec  # noqa: PLC0415
+
+    parse_spec(cfg.rerun)  # ConfigError naming the value and the forms
+    if not cfg.rerun_bind.strip():
+        raise ConfigError("rerun_bind must be an address, e.g. 127.0.0.1")
     if cfg.signing_key:
         from gyrod.mavlink.signing import load_key  # noqa: PLC0415
 
