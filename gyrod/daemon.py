@@ -622,6 +622,9 @@ class Daemon:
         return {
             "axes": None if p.axes is None else axes_name(p.axes),
             "pipeline": p.counters.as_dict(),
+            "timing": None if p.timing is None else {
+                "kind": p.timing.kind.value, "rate_hz": p.timing.rate_hz, "jitter_p99_us": p.timing.jitter_p99_us,
+                "text": p.timing.describe()},
             "warmup": {
                 "state": p.state.value, "source": p.model_source.value, "reason": p.warmup_reason,
                 "stretch_t0_us": None if stretch is None else stretch.t0_us,

@@ -94,6 +94,16 @@ from gyrod.samples import (
     axes_name,
     check_axes,
 )
+from gyrod.timing import (
+    HOLD_MIN_US,
+    ClockState,
+    Timing,
+    TimingKind,
+    arrival_gaps,
+    estimate_timing,
+    interval_gaps,
+    within_rate,
+)
 from gyrod.warmup import DEFAULT_SENSOR, Stretch, Verdict, WarmupGuard, means_consistent, sensor_profile
 
 log = logging.getLogger("gyrod.pipeline")
@@ -120,6 +130,10 @@ RATE_TOLERANCE = 0.02
 MAX_SAVED_PERIOD_US = 3_600_000_000
 #: intervals of the input the rate check of a saved state looks at
 RATE_CHECK_INTERVALS = 8
+#: a state from arrival-timed input (host timestamps) is checked by count over this span, s
+RATE_CHECK_ARRIVAL_S = 10.0
+#: how late a host-stamped sample may arrive, s: the count check's tolerance grows by this / span
+ARRIVAL_LATENESS_S = 0.5
 #: a live warm-up that has not completed after this many warmup_s says why
 STALL_WARMUPS = 3.0
 #: notices kept for the daemon to send (STATUSTEXT) and log (rerun's health/events); older ones are dropped
@@ -301,6 +315,26 @@ def is_still(window_rad_s: npt.NDArray[np.float64], rate_hz: float, reference_st
     return bool(means_consistent(means, float(w.mean()), reference_std, seg, REFIT_BIAS_ALLOWANCE_RAD_S).all())
 
 
+def _timing_dict(t: Timing) -> dict[str, Any]:
+    """A :class:`~gyrod.timing.Timing` as the saved state's ``timing`` object."""
+    return {"kind": t.kind.value, "rate_hz": t.rate_hz, "period_us": t.period_us, "span_s": t.span_s,
+            "samples": t.samples, "jitter_p99_us": t.jitter_p99_us, "hold_us": t.hold_us}
+
+
+def _timing_from(saved: Any, rate_hz: float, period_us: int) -> Timing:
+    """The timing of a saved state (its ``timing`` object; a state without one is from
+    device-timed input).  ValueError / TypeError / KeyError when it is malformed."""
+    if saved is None:
+        return Timing(rate_hz, period_us, TimingKind.DEVICE, 0.0, 0, 0.0, HOLD_MIN_US)
+    if not isinstance(saved, dict):
+        raise TypeError("its timing is not an object")
+    t = Timing(float(saved["rate_hz"]), int(saved["period_us"]), TimingKind(saved["kind"]), float(saved["span_s"]),
+               int(saved["samples"]), float(saved["jitter_p99_us"]), int(saved["hold_us"]))
+    if t.period_us != period_us or not 0 < t.hold_us <= MAX_SAVED_PERIOD_US:
+        raise ValueError("its timing does not match its sample period")
+    return t
+
+
 class Pipeline:
     """Feed :meth:`process` consecutive :class:`SampleBlock` s; see the module docstring.
 
@@ -323,6 +357,10 @@ class Pipeline:
         self._vib_axes: tuple[int, ...] = ()
         self.rate_hz = 0.0
         self.period_us = 0
+        #: the input's timing, from the identification window or the saved state (None before)
+        self.timing: Timing | None = None
+        self._clock: ClockState | None = None  # the count clock (arrival timing), None = anchor anew
+        self._clock_next: ClockState | None = None  # the clock after the block _gaps looked at
         self.reference_std = np.zeros(3)
         self.last_t_us: int | None = None
         self.warmup_start_us: int | None = None
@@ -499,6 +537,7 @@ class Pipeline:
             "method": self.settings.method, "sensor": self.settings.sensor,
             "gyro_axes": axes_name(self._axes),
             "rate_hz": self.rate_hz, "period_us": self.period_us,
+            "timing": None if self.timing is None else _timing_dict(self.timing),
             "model_version": self.model_version, "t_us": self.last_t_us,
             "model_source": self.model_source.value,
             "reference_std_rad_s": [float(x) for x in self.reference_std],
@@ -529,6 +568,7 @@ class Pipeline:
                                           f"{axes_name(present)}")
             rate_hz = float(saved["rate_hz"])
             period_us = int(saved["period_us"])
+            timing = _timing_from(saved.get("timing"), rate_hz, period_us)
             ref = np.array(saved["reference_std_rad_s"], np.float64)
             axes = saved["axes"]
             if not (bool(np.isfinite(rate_hz)) and 0 < period_us <= MAX_SAVED_PERIOD_US
@@ -543,6 +583,7 @@ class Pipeline:
             return self._reject_saved(f"it does not load ({type(e).__name__}: {e})")
         self._set_methods(methods)
         self.rate_hz, self.period_us, self.reference_std = rate_hz, period_us, ref
+        self.timing, self._clock = timing, None
         self._restart_filters()
         self._rehearse_refit()  # a restart from a saved state refits minutes later like any run
         self.state = PipelineState.ACTIVE
@@ -552,14 +593,19 @@ class Pipeline:
         self.counters.saved_state_loaded = 1
         self._rate_probe = []
         self._rate_checked = False
+        check = (f"the count over the first {RATE_CHECK_ARRIVAL_S:g} s shows that rate (host timestamps)"
+                 if timing.kind is TimingKind.ARRIVAL else
+                 f"the first {RATE_CHECK_INTERVALS} intervals show that rate")
         self._notice(Severity.INFO, f"loaded a saved state ({s.method}, {s.sensor}, {rate_hz:.3g} Hz): filtering "
-                     f"from the first sample once the first {RATE_CHECK_INTERVALS} intervals show that rate; the "
-                     "next verified still stretch replaces the model")
+                     f"from the first sample once {check}; the next verified still stretch replaces the model")
         return None
 
     def _check_saved_rate(self, t_us: npt.NDArray[np.int64]) -> bool:
         """Collect the first intervals; False (and a fresh warm-up) when they say the rate
-        differs from the saved state's by more than ``RATE_TOLERANCE``."""
+        differs from the saved state's by more than ``RATE_TOLERANCE``.  A state from
+        arrival-timed input is checked by count instead (:meth:`_check_saved_count`)."""
+        if self.timing is not None and self.timing.kind is TimingKind.ARRIVAL:
+            return self._check_saved_count(t_us)
         probe = self._rate_probe
         prev = self.last_t_us
         for t in t_us[: RATE_CHECK_INTERVALS + 1].tolist():
@@ -573,10 +619,36 @@ class Pipeline:
         self._rate_checked = True
         if abs(measured_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
             return True
+        return self._saved_rate_wrong(f"the input runs at {measured_hz:.4g} Hz")
+
+    def _saved_rate_wrong(self, measured: str) -> bool:
         self.counters.saved_state_loaded = 0  # loaded, then rejected: the run did not start from it
-        self._reject_saved(f"it is for {self.rate_hz:.4g} Hz, the input runs at {measured_hz:.4g} Hz")
+        self._reject_saved(f"it is for {self.rate_hz:.4g} Hz, {measured}")
         self._restart_warmup()
         return False
+
+    def _check_saved_count(self, t_us: npt.NDArray[np.int64]) -> bool:
+        """The rate check of a state from host-stamped input: samples counted over the first
+        ``RATE_CHECK_ARRIVAL_S`` seconds, (n - 1) / span, within ``RATE_TOLERANCE`` plus
+        ``ARRIVAL_LATENESS_S`` / span (the first and last samples may each arrive that late);
+        intervals say nothing about the rate of such input.  Until the span is covered the
+        saved rate is used."""
+        probe = self._rate_probe  # [first time, samples counted, last time counted], us
+        if not probe:
+            probe.extend((int(t_us[0]), 0, int(t_us[0]) - 1))
+        new = t_us[t_us > probe[2]]  # a block split and looked at again is not counted twice
+        if new.size:
+            probe[1] += int(new.size)
+            probe[2] = int(new[-1])
+        span_s = (probe[2] - probe[0]) / 1e6
+        if span_s < RATE_CHECK_ARRIVAL_S or probe[1] < 2:
+            return True
+        measured_hz = (probe[1] - 1) / span_s
+        self._rate_probe = []
+        self._rate_checked = True
+        if within_rate(measured_hz, self.rate_hz, RATE_TOLERANCE + ARRIVAL_LATENESS_S / span_s):
+            return True
+        return self._saved_rate_wrong(f"the input runs at {measured_hz:.4g} Hz (counted over {span_s:.1f} s)")
 
     # -- input checks -------------------------------------------------------------------
     def _reject(self, block: SampleBlock) -> npt.NDArray[np.uint32]:
@@ -648,7 +720,8 @@ class Pipeline:
     def _fast_ready(self) -> bool:
         """True when the steady state may run compiled (:meth:`_fast_block`, :meth:`process_rows`)."""
         return (self._fast is not None and self.state is PipelineState.ACTIVE and not self.provisional
-                and self._rate_checked and self.last_t_us is not None)
+                and self._rate_checked and self.last_t_us is not None
+                and (self.timing is None or self.timing.kind is TimingKind.DEVICE))  # the kernel's gap rule
 
     def _fast_block(self, block: SampleBlock) -> OutputBlock | None:
         """The steady state in one compiled call (:mod:`gyrod.hotpath.active_kernel`): the
@@ -754,6 +827,7 @@ class Pipeline:
         self.counters.time_resets += 1
         self._ooo_run = 0
         self.last_t_us = None
+        self._clock = None
         self.ring.clear()
         self.guard.reset()
         if self.state is PipelineState.WARMUP:
@@ -838,8 +912,8 @@ class Pipeline:
         present = self._axes
         if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in present) < MIN_WINDOW:
             return False
-        dt = np.diff(t)
-        period_us = int(np.median(dt[dt > 0]))
+        timing = estimate_timing(t)  # device timing: the median interval, as always
+        period_us = timing.period_us
         rate_hz = 1e6 / period_us
         windows = [w[np.isfinite(w[:, a]), a] for a in present]
         try:
@@ -851,6 +925,7 @@ class Pipeline:
                 self._notice(Severity.WARNING, f"cannot build {self.settings.method} at {rate_hz:.4g} Hz: {e}")
             return False
         self.period_us, self.rate_hz = period_us, rate_hz
+        self.timing, self._clock = timing, None
         self.last_window = (t, w)
         self.last_stretch = stretch
         self.reference_std = np.zeros(3)  # 0 for an absent axis
@@ -876,26 +951,15 @@ class Pipeline:
         return True
 
     def _gaps(self, t_us: npt.NDArray[np.int64]) -> npt.NDArray[np.int64] | None:
-        """Samples missing before each sample (0 = none), from the time steps; None when
-        nothing is missing (the common case)."""
+        """Samples missing before each sample (0 = none); None when nothing is missing (the
+        common case).  Device timing: from the time steps (:func:`gyrod.timing.interval_gaps`);
+        arrival timing: from the count clock (:func:`gyrod.timing.arrival_gaps`), whose state
+        after the block is kept in ``_clock_next`` until :meth:`_active` has taken the block."""
         assert self.last_t_us is not None
-        n = t_us.shape[0]
-        if n <= 8:  # a few samples (one wake-up at 1 kHz): plain Python beats numpy here
-            prev, limit2 = self.last_t_us, 3 * self.period_us
-            for t in t_us.tolist():
-                if 2 * (t - prev) > limit2:
-                    break
-                prev = t
-            else:
-                return None
-        dt = np.empty(n, np.int64)
-        dt[0] = t_us[0] - self.last_t_us
-        dt[1:] = t_us[1:] - t_us[:-1]
-        late = np.flatnonzero(dt * 2 > 3 * self.period_us)
-        if not late.size:
-            return None
-        missing = np.zeros(dt.shape[0], np.int64)
-        missing[late] = np.rint(dt[late] / self.period_us).astype(np.int64) - 1
+        if self.timing is None or self.timing.kind is TimingKind.DEVICE:
+            return interval_gaps(t_us, self.last_t_us, self.period_us)
+        clock = self._clock if self._clock is not None else ClockState.anchor(self.last_t_us)
+        missing, self._clock_next = arrival_gaps(t_us, clock, self.period_us, self.timing.hold_us)
         return missing
 
     def _active(self, b: SampleBlock, usable: npt.NDArray[np.bool_],
@@ -950,6 +1014,7 @@ class Pipeline:
         axes = tuple(p[0] if len(p) == 1 else AxisOutput.concat(p) for p in per_axis)  # present axes only
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
+        self._clock = self._clock_next
         self.counters.samples_out += len(b)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
@@ -1015,6 +1080,7 @@ class Pipeline:
         gap_s = (int(b.t_us[i]) - (self.last_t_us if self.last_t_us is not None else int(b.t_us[i]))) / 1e6
         log.info("a %.1f s gap in the input: the model stays in force, the filters restart", gap_s)
         self.last_t_us = int(b.t_us[i]) - self.period_us
+        self._clock = None  # the count clock re-anchors on sample i
         fl = b.flags[i:].copy()
         fl[0] |= _GAP_BEFORE
         rest = SampleBlock(b.t_us[i:], b.rate_rad_s[i:], b.temp_c[i:], b.seq[i:], fl)

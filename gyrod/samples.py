@@ -202,13 +202,3 @@ class SampleBlock:
         bad = np.uint32(SampleFlag.saturated(axis) | REJECT_MASK)
         return np.isfinite(self.rate_rad_s[:, axis]) & ((self.flags & bad) == 0)
 
-
-def median_rate_hz(t_us: npt.NDArray[np.int64]) -> float:
-    """Sample rate in Hz from the median interval of a time column (us)."""
-    if t_us.shape[0] < 2:
-        raise ValueError("need at least two samples to measure a sample rate")
-    dt = np.diff(t_us)
-    dt = dt[dt > 0]
-    if dt.size == 0:
-        raise ValueError("time column never advances")
-    return 1e6 / float(np.median(dt))

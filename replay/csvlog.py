@@ -31,7 +31,8 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from gyrod.errors import InputError
-from gyrod.samples import ALL_AXES, AXES, RAD_PER_DEG, SampleBlock, median_rate_hz
+from gyrod.samples import ALL_AXES, AXES, RAD_PER_DEG, SampleBlock
+from gyrod.timing import Timing, estimate_timing
 
 from .logs import G0_M_S2
 
@@ -57,6 +58,8 @@ class CsvLog:
     #: (n, 3) acceleration in m/s^2 at the same times, when the log has accelerometer columns
     accel_m_s2: np.ndarray | None = None
     axes: tuple[int, ...] = ALL_AXES
+    #: the time column's timing (:func:`gyrod.timing.estimate_timing`; ``rate_hz`` is its rate)
+    timing: Timing | None = None
 
 
 def _open_text(path: Path) -> io.TextIOBase:
@@ -221,13 +224,14 @@ def load_csv_log(path: str | Path, *, strict: bool = True) -> CsvLog:
     if accel_unit is not None:
         accel = np.column_stack([cols[f"accel_{a}"] for a in "xyz"]) * ACCEL_UNITS[accel_unit]
     try:
-        rate_hz = median_rate_hz(t_us)
+        timing = estimate_timing(t_us)
     except ValueError as e:
         raise InputError(source, str(e)) from None
+    rate_hz = timing.rate_hz
     if not math.isfinite(rate_hz):
         raise InputError(source, "cannot measure the sample rate from the time column")
     names = tuple(header[rate_map[a]].strip() if a in axes else "" for a in ALL_AXES)
-    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]), accel, axes)
+    return CsvLog(source, block, rate_hz, (names[0], names[1], names[2]), accel, axes, timing)
 
 
 def write_csv_log(path: str | Path, samples: SampleBlock, *, unit: str = "dps",

@@ -57,8 +57,8 @@ from gyrod.samples import (
     SampleFlag,
     axes_name,
     check_axes,
-    median_rate_hz,
 )
+from gyrod.timing import Timing, TimingKind, estimate_timing, rate_hz
 
 from .binstream import LoadedGyro, TruncationPolicy
 from .sniff import LogKind, sniff
@@ -148,7 +148,9 @@ class GyroLog:
     ``stream``         what was read, e.g. ``sensor_combined[0]``, ``IMU[0]``,
                        ``RAW_IMU id 0 (mrad/s)``, ``gx_dps,gy_dps,gz_dps``.
     ``samples``        the samples in file order (out-of-order ones removed, see ``notes``).
-    ``rate_hz``        median sample rate.
+    ``rate_hz``        the sample rate (``timing.rate_hz``: the median interval's for device
+                       timestamps, the count clock's for host arrival timestamps).
+    ``timing``         the time column's timing (:func:`gyrod.timing.estimate_timing`).
     ``axes``           the axes present (names, a non-empty subset of ``x y z``): selected
                        (:attr:`LogSelect.axes`) and holding any finite rate; the others are
                        NaN throughout.
@@ -170,6 +172,7 @@ class GyroLog:
     accel_note: str = ""
     counters: dict[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    timing: Timing | None = None
 
     def where(self, index: int) -> tuple[str, int | None]:
         """(problem suffix, line) locating sample ``index``: a CSV line number, else the
@@ -270,7 +273,7 @@ def _accel_series(t: npt.NDArray[np.int64] | None, a: npt.NDArray[np.float64] | 
     keep[1:] &= t[1:] > np.maximum.accumulate(t)[:-1]
     t, a = t[keep], a[keep]
     try:
-        return AccelSeries(t, a, median_rate_hz(t), stream)
+        return AccelSeries(t, a, rate_hz(t), stream)
     except ValueError:
         return None
 
@@ -343,9 +346,11 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
     if len(block) < min_samples:
         raise InputError(source, f"only {len(block)} gyro samples in {stream}; at least {min_samples} are needed")
     try:
-        rate_hz = median_rate_hz(block.t_us)
+        timing = estimate_timing(block.t_us)
     except ValueError as e:
         raise InputError(source, f"{stream}: {e}") from None
+    if timing.kind is TimingKind.ARRIVAL:
+        notes.append(f"host arrival timestamps (bursty): {timing.describe()}")
     gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
     if gaps:
         notes.append(f"{gaps} gap{'s' if gaps > 1 else ''} in the sample times (analysed as if contiguous)")
@@ -360,8 +365,8 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
                       else f"the {kind.value} log has no accelerometer samples in {stream}"
                       if kind is not LogKind.CSV else "the CSV log has no accelerometer columns "
                       "(ax_g, ax_mg or ax_m_s2)")
-    return GyroLog(source, kind, stream, block, rate_hz, axes, (names[0], names[1], names[2]),
-                   acc, accel_note, counters, tuple(notes))
+    return GyroLog(source, kind, stream, block, timing.rate_hz, axes, (names[0], names[1], names[2]),
+                   acc, accel_note, counters, tuple(notes), timing)
 
 
 class LogBlocks(Iterator[SampleBlock]):

@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
             f"({p['refits_skipped_motion']} skipped while moving, {p['refits_skipped_busy']} while one ran); "
             f"{summary['reconnects']} reconnects; {summary['wall_s']:.1f} s")
         w = summary["warmup"]
+        if summary["timing"] is not None:
+            whose = " (the saved state's)" if w["source"] == "saved" else ""
+            err(f"gyrod: timing{whose}: {summary['timing']['text']}")
         if w["reason"]:
             err(f"gyrod: {w['reason']}")
         elif w["source"] == "saved":
