@@ -14,10 +14,13 @@ Two kinds of time column reach gyrod (:class:`TimingKind`):
   timed *by count*: the samples are taken as consecutive on a nominal clock, and only a count
   that falls persistently behind that clock is a gap (:func:`arrival_gaps`).
 
-Classification (:func:`estimate_timing`): the input is device-timed when at least
-``DEVICE_FRACTION`` of its intervals lie within ``NEAR_MULTIPLE`` periods of a whole number of
-median intervals (or when it has fewer than ``MIN_CLASSIFY_INTERVALS`` intervals); otherwise it
-is arrival-timed.  For arrival timing the period is the slope of the arrival times' lower
+Classification (:func:`estimate_timing`): the input is device-timed when intervals that lie
+within ``NEAR_MULTIPLE`` periods of a whole number of median intervals cover at least
+``DEVICE_FRACTION`` of its time span (bursts 1.5 ms apart are most of the intervals of a
+host-stamped log but a small part of its time) and fewer than half of its steps over 1.5 periods are made up by the next
+interval (a 760 ms step then a 240 ms one at 2 Hz: a late sample, not a lost one), or when it
+has fewer than ``MIN_CLASSIFY_INTERVALS`` intervals; otherwise it is arrival-timed (host
+arrival times, or a telemetry stream's send times).  For arrival timing the period is the slope of the arrival times' lower
 envelope: the line ``t_k >= a + P k`` below every sample that is closest to them on average
 (the edge of the lower convex hull of (k, t_k) over the middle sample, the solution of that
 linear programme).  A sample can arrive late but never before it was measured, so the lower
@@ -33,15 +36,17 @@ The count clock (:class:`ClockState`, :func:`arrival_gaps`), per sample at arriv
    window (the *floor*);
 3. a window closes at the first sample at least ``hold_us`` after the window's first sample,
    or at once after an interval longer than ``hold_us`` (a pause no input of this timing has
-   shown): if the floor is over half a period, ``rint(floor / P)`` samples are missing before
-   this sample (a gap) and the clock advances by that many periods; a smaller positive floor
-   moves the clock up by the floor (a period estimate a little short, or a host delay that
-   grew: neither is a lost sample).
+   shown; the floor is then that sample's lag): a floor over half a period is *behind*.  The
+   second window in a row that is behind is a gap: ``rint(floor / P)`` samples are missing
+   before the sample that closes it, and the clock advances by that many periods.  A window
+   behind once is left as it is (one window whose host delays all happened to be long is
+   not a loss); a floor of up to half a period moves the clock up by the floor (a period
+   estimate a little short, or a host delay that grew: neither is a lost sample).
 
 ``hold_us`` is ``HOLD_INTERVALS`` times the longest interval of the window the timing was
 estimated on, at least ``HOLD_MIN_US``: every window then holds a sample that arrived with
-the smallest delay, unless samples were really lost.  A gap is thus reported up to two
-windows after it happened, at the sample that closes the window; a loss is told from a late
+the smallest delay, unless samples were really lost.  A gap is thus reported two to three
+windows after it happened, at the sample that closes the confirming window; a loss is told from a late
 burst only once the count stays behind, and a loss of less than half a period's worth of
 lag cannot be told from arrival jitter at all.
 
@@ -59,12 +64,12 @@ import numpy.typing as npt
 
 #: an interval within this many periods of a whole number of median intervals is device-like
 NEAR_MULTIPLE = 0.25
-#: the fraction of device-like intervals that makes an input device-timed
+#: the share of the time span in device-like intervals that makes an input device-timed
 DEVICE_FRACTION = 0.9
 #: fewer intervals than this are taken as device-timed (too few to tell)
 MIN_CLASSIFY_INTERVALS = 16
 #: shortest window of the count clock's gap rule, us
-HOLD_MIN_US = 1_000_000
+HOLD_MIN_US = 2_000_000
 #: the window is this many times the longest interval seen when the timing was estimated
 HOLD_INTERVALS = 4
 
@@ -103,10 +108,10 @@ class Timing:
 
     def describe(self) -> str:
         """One line for a summary, e.g. ``99.99 Hz from counts over 63.6 s; arrival jitter
-        p99 67.8 ms: host timestamps, timed by count``."""
+        p99 67.8 ms: host/telemetry timestamps, timed by count``."""
         if self.kind is TimingKind.ARRIVAL:
             return (f"{self.rate_hz:.4g} Hz from counts over {self.span_s:.1f} s; arrival jitter p99 "
-                    f"{self.jitter_p99_us / 1e3:.3g} ms: host timestamps, timed by count")
+                    f"{self.jitter_p99_us / 1e3:.3g} ms: host/telemetry timestamps, timed by count")
         return (f"{self.rate_hz:.4g} Hz from the median interval over {self.span_s:.1f} s; interval jitter p99 "
                 f"{self.jitter_p99_us / 1e3:.3g} ms: device timestamps")
 
@@ -136,6 +141,19 @@ def _lower_envelope_period_us(t_us: npt.NDArray[np.int64]) -> tuple[float, float
     return p, 0.0
 
 
+def _made_up_steps(dt: npt.NDArray[np.int64], period: float) -> bool:
+    """True when at least half the steps over 1.5 periods are made up by the next interval
+    (the two together span two periods: a late sample, not a lost one): the times are when
+    the samples were sent or stamped, not when they were measured (telemetry's ~2 Hz
+    RAW_IMU: 760 ms then 240 ms)."""
+    late = dt * 2 > 3 * period
+    n_late = int(np.count_nonzero(late))
+    if not n_late:
+        return False
+    made_up = late[:-1] & (np.rint((dt[:-1] + dt[1:]) / period) == 2)
+    return 2 * int(np.count_nonzero(made_up)) >= n_late
+
+
 def estimate_timing(t_us: npt.NDArray[np.int64]) -> Timing:
     """The timing of a time column (us, increasing; intervals that do not advance are left
     out).  ValueError with fewer than two samples or a time that never advances."""
@@ -151,7 +169,8 @@ def estimate_timing(t_us: npt.NDArray[np.int64]) -> Timing:
     off = np.abs(ratio - np.rint(ratio))
     span_s = float(t[-1] - t[0]) / 1e6
     hold_us = max(HOLD_MIN_US, HOLD_INTERVALS * int(dt.max()))
-    device = dt.size < MIN_CLASSIFY_INTERVALS or float(np.mean(off <= NEAR_MULTIPLE)) >= DEVICE_FRACTION
+    near_share = float(dt[off <= NEAR_MULTIPLE].sum()) / float(dt.sum())  # of the time, not of the intervals
+    device = dt.size < MIN_CLASSIFY_INTERVALS or (near_share >= DEVICE_FRACTION and not _made_up_steps(dt, med))
     if device:
         return Timing(1e6 / med, int(med), TimingKind.DEVICE, span_s, int(t.shape[0]),
                       float(np.percentile(off * med, 99)), hold_us)
@@ -201,12 +220,14 @@ class ClockState:
     ``last_us``          the arrival time of the last sample.
     ``window_start_us``  the arrival time of the current window's first sample.
     ``floor_us``         the smallest lag (arrival - slot) in the current window.
+    ``behind``           the last window closed over half a period behind (not yet confirmed).
     """
 
     slot_us: float
     last_us: int
     window_start_us: int
     floor_us: float
+    behind: bool = False
 
     @staticmethod
     def anchor(t_us: int) -> ClockState:
@@ -221,7 +242,7 @@ def arrival_gaps(t_us: npt.NDArray[np.int64], clock: ClockState, period_us: floa
     the last sample).  Pure: ``clock`` is not changed."""
     p = float(period_us)
     half = 0.5 * p
-    slot, last, ws, floor = clock.slot_us, clock.last_us, clock.window_start_us, clock.floor_us
+    slot, last, ws, floor, behind = clock.slot_us, clock.last_us, clock.window_start_us, clock.floor_us, clock.behind
     gaps: list[tuple[int, int]] = []
     for i, a in enumerate(t_us.tolist()):
         slot += p
@@ -230,18 +251,23 @@ def arrival_gaps(t_us: npt.NDArray[np.int64], clock: ClockState, period_us: floa
         lag = a - slot
         if a - last > hold_us or a - ws >= hold_us:
             f = lag if a - last > hold_us else min(floor, lag)
-            if f > half:
+            if f > half and behind:  # the second window in a row behind: samples were lost
                 m = int(np.rint(f / p))
                 gaps.append((i, m))
                 slot += m * p
-            elif f > 0.0:
-                slot += f
+                behind = False
+            elif f > half:  # behind: confirmed, or not, by the next window
+                behind = True
+            else:
+                behind = False
+                if f > 0.0:
+                    slot += f
             ws = a
             floor = a - slot
         elif lag < floor:
             floor = lag
         last = a
-    out = ClockState(slot, last, ws, floor)
+    out = ClockState(slot, last, ws, floor, behind)
     if not gaps:
         return None, out
     missing = np.zeros(t_us.shape[0], np.int64)
