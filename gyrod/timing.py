@@ -17,13 +17,15 @@ Two kinds of time column reach gyrod (:class:`TimingKind`):
 Classification (:func:`estimate_timing`): the input is device-timed when intervals that lie
 within ``NEAR_MULTIPLE`` periods of a whole number of median intervals cover at least
 ``DEVICE_FRACTION`` of its time span (bursts 1.5 ms apart are most of the intervals of a
-host-stamped log but a small part of its time) and fewer than half of its steps over 1.5 periods are made up by the next
-interval (a 760 ms step then a 240 ms one at 2 Hz: a late sample, not a lost one), or when it
-has fewer than ``MIN_CLASSIFY_INTERVALS`` intervals; otherwise it is arrival-timed (host
-arrival times, or a telemetry stream's send times).  For arrival timing the period is the slope of the arrival times' lower
-envelope: the line ``t_k >= a + P k`` below every sample that is closest to them on average
-(the edge of the lower convex hull of (k, t_k) over the middle sample, the solution of that
-linear programme).  A sample can arrive late but never before it was measured, so the lower
+host-stamped log but a small part of its time) and fewer than half of its steps over 1.5
+periods are made up by the next interval (a 760 ms step then a 240 ms one at 2 Hz: a late
+sample, not a lost one), or when it has fewer than ``MIN_CLASSIFY_INTERVALS`` intervals;
+otherwise it is arrival-timed (host arrival times, or a telemetry stream's send times).
+
+For arrival timing the period is the slope of the arrival times' lower envelope: the line
+``t_k >= a + P k`` below every sample that is closest to them on average (the edge of the
+lower convex hull of (k, t_k) over the middle sample index, the solution of that linear
+programme).  A sample can arrive late but never before it was measured, so the lower
 envelope is the sensor's own clock as seen by the host (plus the smallest delay); a mean
 rate (n - 1) / span is off by the first and last samples' delays (0.3 % over the 64 s still
 MPU6050 log).

@@ -7,12 +7,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import shared_file
+
 from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
 from gyrod.replay.logs import load_log
 from gyrod.samples import SampleBlock, SampleFlag
@@ -106,7 +105,7 @@ def test_still_state_accepted_on_the_next_log_and_gaps_are_the_count_deficit() -
         deficit = count_deficit(block.t_us, state["period_us"])
         settled = count_deficit(block.t_us, state["period_us"],
                                 int((block.t_us[-1] - block.t_us[0]) / 1e6 - 3 * state["timing"]["hold_us"] / 1e6))
-        assert c.gaps < 20 and settled - 3 <= c.samples_missing <= deficit + 3, (rel, c.samples_missing, deficit, settled)
+        assert c.gaps < 20 and settled - 3 <= c.samples_missing <= deficit + 3, (rel, c.samples_missing, settled)
 
 
 def test_compiled_and_python_paths_agree_on_host_stamped_input() -> None:
