@@ -16,7 +16,9 @@ two paths on the real recordings, with faults, vibration lines and refits.
 What the call does, for samples 0..n-1 of the block and the present axes:
 
 1. checks ``t_us`` strictly increasing from ``ints[LAST_T]``, no time step over 1.5 nominal
-   periods (``Pipeline._gaps``), no flag in ``bad_mask`` (out of order, duplicate, not
+   periods (the device-timing gap rule, :func:`gyrod.timing.interval_gaps`; input timed by
+   count, :class:`gyrod.timing.TimingKind` ``ARRIVAL``, never reaches this call: the
+   pipeline keeps it on the Python path), no flag in ``bad_mask`` (out of order, duplicate, not
    finite, saturated) and every present axis finite;
 2. filters each axis (``_run_block`` over the block, as ``RateFilter.process``), writes the
    vibration line frequency (``vib0``: what ``LineSearch.lines_hz`` gives at the block start),
