@@ -350,7 +350,7 @@ def load_log(path: str | Path, select: LogSelect | None = None, *, with_accel: b
     except ValueError as e:
         raise InputError(source, f"{stream}: {e}") from None
     if timing.kind is TimingKind.ARRIVAL:
-        notes.append(f"irregular timestamps (host arrival or telemetry send times): {timing.describe()}")
+        notes.append(f"timing: {timing.describe()}")
     gaps = int(np.count_nonzero(block.flags & np.uint32(SampleFlag.GAP_BEFORE)))
     if gaps:
         notes.append(f"{gaps} gap{'s' if gaps > 1 else ''} in the sample times (analysed as if contiguous)")
