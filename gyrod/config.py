@@ -200,6 +200,21 @@ def build_config(file_values: dict[str, Any], flag_values: dict[str, Any]) -> Da
     return cfg
 
 
+def parse_imus(text: str) -> tuple[int, ...] | None:
+    """``all`` -> None (every instance the input carries); ``0,1,2`` -> (0, 1, 2).
+    ValueError naming what is wrong otherwise."""
+    t = text.strip().lower()
+    if t == "all":
+        return None
+    try:
+        got = tuple(int(x) for x in t.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"imus {text!r}: want all or a list of instance numbers such as 0,1,2") from None
+    if not got or len(set(got)) != len(got) or min(got) < 0 or max(got) > 255:
+        raise ValueError(f"imus {text!r}: want all or distinct instance numbers 0..255 such as 0,1,2")
+    return got
+
+
 def validate(cfg: DaemonConfig) -> None:
     """Raise ConfigError naming the key of the first invalid setting."""
     inputs = [k for k in ("port", "mavlink", "replay") if getattr(cfg, k)]
@@ -261,7 +276,6 @@ def validate(cfg: DaemonConfig) -> None:
 
         load_key(cfg.signing_key)  # ConfigError for a missing, empty or group/other-readable file
     if cfg.imus is not None:
-        from gyrod.fusion_run import parse_imus  # noqa: PLC0415
 
         try:
             parse_imus(cfg.imus)

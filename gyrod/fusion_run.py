@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from gyrod.config import DaemonConfig
+from gyrod.config import DaemonConfig, parse_imus
 from gyrod.errors import EXIT_OK, ConfigError, DeviceError, InputError
 from gyrod.fusion import FusedBlock, FusionSettings, MultiImu
 from gyrod.pipeline import Notice, PipelineSettings
@@ -44,21 +44,6 @@ HEARTBEAT_PERIOD_S = 1.0
 STALL_S = 1.0
 #: instances ``--imus all`` listens for on a live link (ArduPilot streams at most three)
 LIVE_ALL = (0, 1, 2)
-
-
-def parse_imus(text: str) -> tuple[int, ...] | None:
-    """``all`` -> None (every instance the input carries); ``0,1,2`` -> (0, 1, 2).
-    ValueError naming what is wrong otherwise."""
-    t = text.strip().lower()
-    if t == "all":
-        return None
-    try:
-        got = tuple(int(x) for x in t.split(",") if x.strip())
-    except ValueError:
-        raise ValueError(f"imus {text!r}: want all or a list of instance numbers such as 0,1,2") from None
-    if not got or len(set(got)) != len(got) or min(got) < 0 or max(got) > 255:
-        raise ValueError(f"imus {text!r}: want all or distinct instance numbers 0..255 such as 0,1,2")
-    return got
 
 
 class MultiReplay:

@@ -37,7 +37,7 @@ from gyrod.errors import InputError
 from gyrod.samples import ALL_AXES, AXES, RAD_PER_DEG, SampleBlock
 from gyrod.timing import Timing, estimate_timing
 
-from .logs import G0_M_S2
+from .units import G0_M_S2
 
 #: unit suffix of a gyro column -> factor to rad/s
 RATE_UNITS = {"dps": RAD_PER_DEG, "rad_s": 1.0, "mrad_s": 1e-3}

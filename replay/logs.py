@@ -73,9 +73,6 @@ log = logging.getLogger("gyrod")
 
 #: fewest samples a log needs for analysis: a depth-4 wavelet decomposition and an AR(2) fit
 MIN_SAMPLES = 64
-#: standard gravity, m/s^2 per g: every reader's accelerometer unit conversion (CSV ``ax_g`` /
-#: ``ax_mg``, MAVLink's mG)
-G0_M_S2 = 9.80665
 DEFAULT_BLOCK_SIZE = 256
 
 #: the message or topic names each log type accepts in :attr:`LogSelect.message`

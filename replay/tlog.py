@@ -40,7 +40,7 @@ from gyrod.errors import InputError
 from gyrod.mavlink import dialect as mav
 from gyrod.samples import SampleBlock
 
-from .logs import G0_M_S2
+from .units import G0_M_S2
 
 _IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
 _ACC_BITS = (0x1, 0x2, 0x4)

@@ -102,7 +102,7 @@ def _run_imus(args: argparse.Namespace, speed: float | None) -> int:
     """``--imus``: a tlog's IMU instances as a flight controller streams them."""
     import time  # noqa: PLC0415
 
-    from gyrod.fusion_run import parse_imus  # noqa: PLC0415
+    from gyrod.config import parse_imus  # noqa: PLC0415
     from gyrod.replay import LogKind, sniff  # noqa: PLC0415
     from gyrod.replay.tlog import TlogMultiReader, imu_instances, scan_tlog  # noqa: PLC0415
 

@@ -27,9 +27,7 @@ from typing import Any
 import numpy as np
 
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
-
-PAPER_METHODS = ("ar-skf", "ms-skf", "ms-fakf")
-DEFAULT_METHOD = "ms-rate"
+from gyrod.estimators.names import DEFAULT_METHOD, PAPER_METHODS
 
 
 class BiasRemoval:

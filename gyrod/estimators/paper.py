@@ -16,7 +16,7 @@ import numpy as np
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.estimators.identify import MultiscaleModel, identify, identify_single, stationary_p
 from gyrod.estimators.kalman import AlphaMode, predict_n, run_block
-from gyrod.estimators.methods import PAPER_METHODS
+from gyrod.estimators.names import PAPER_METHODS
 
 #: longest gap propagated sample by sample; beyond it the state relaxes to the prior
 MAX_GAP_PREDICT = 10_000

@@ -208,7 +208,7 @@ def named_float_names(names: Sequence[str]) -> npt.NDArray[np.uint8]:
 
 def source_array(source: Any) -> tuple[I64Array, float]:
     """``src`` and ``scale`` of the parser for a RAW_IMU :class:`gyrod.drivers.mavlink_in.ImuSource`."""
-    from gyrod.drivers.mavlink_in import ImuMessage  # noqa: PLC0415
+    from gyrod.mavlink.imu import ImuMessage  # noqa: PLC0415
 
     if source.message is not ImuMessage.RAW_IMU:
         raise ValueError(f"the compiled parser reads RAW_IMU, not {source.type_name}")
@@ -350,7 +350,7 @@ def prepare_encoder() -> None:
 def prepare_parser() -> bytes:
     """Compile (or load) the RAW_IMU parser (``MavlinkDriver``'s, by default); returns the
     frames it parsed (four HIGHRES_IMU, skipped)."""
-    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+    from gyrod.mavlink.imu import ImuMessage, ImuSource  # noqa: PLC0415
 
     frames, _ = HighresImuEncoder().encode(np.arange(4, dtype=np.int64), np.zeros((4, 3)))
     parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
@@ -363,7 +363,7 @@ def prepare() -> None:
     """Compile (or load) every MAVLink kernel the daemon and the host classes call from
     Python, for the argument types they pass: the ahead-of-time build
     (:mod:`gyrod.estimators.jit_build`) exports exactly what this compiled."""
-    from gyrod.drivers.mavlink_in import ImuMessage, ImuSource  # noqa: PLC0415
+    from gyrod.mavlink.imu import ImuMessage, ImuSource  # noqa: PLC0415
 
     prepare_encoder()
     frames = prepare_parser()
