@@ -7,16 +7,21 @@ arrived and hands the :class:`OutputBlock` to its sinks.
 Life cycle (sensor time):
 
 * **WARMUP**: samples go into the ring buffer and through the warm-up guard
-  (:class:`gyrod.warmup.WarmupGuard`); nothing is output.  The guard tests every segment
+  (:class:`gyrod.warmup.WarmupGuard`), and every one is output *unmodelled*: the measurement
+  minus the best bias known (:mod:`gyrod.estimators.runtime_bias`: Fusion's run-time estimate,
+  started at a saved state's bias where one exists that is not usable as a model, else at 0),
+  flagged ``UNMODELLED`` (plus ``RUNTIME_BIAS`` once this run's stillness has taught the
+  estimate, ``SAVED_BIAS`` while it is still the saved state's).  The guard tests every segment
   (>= 1 s and >= 8 samples) for stillness; motion is never identified as noise.  The
   warm-up completes at the first sample at which a verified still stretch covers
   ``warmup_s`` with at least ``MIN_WINDOW`` usable samples per axis, or, when motion (or a
   long gap) ends a stretch of at least ``warmup_min_s``, at the sample where that is seen:
   each axis's method is built from the stretch (:func:`gyrod.estimators.methods.make_method`)
-  at that exact sample, whatever the block boundaries, and the state becomes ACTIVE.  A
-  warm-up that cannot complete (the replay ended, or a live input has not completed after
+  at that exact sample, whatever the block boundaries, and the state becomes ACTIVE (the
+  output changes there by the change of the bias removed, and the method's own smoothing).
+  A warm-up that cannot complete (the replay ended, or a live input has not completed after
   ``STALL_WARMUPS`` x ``warmup_s``) says why once (:attr:`Pipeline.warmup_reason`, a log
-  line, a :class:`Notice`).
+  line, a :class:`Notice`) and goes on outputting unmodelled samples.
 * **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds (counted from
   the identification, or from the first sample after a saved-state load or a clock
   restart) the newest ``refit_window`` samples of the ring buffer are tested for stillness
@@ -54,7 +59,9 @@ into a pipeline with the same ones.
 
 Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decision judged
 the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
-``VIBRATION`` where some axis tracks a vibration line.
+``VIBRATION`` where some axis tracks a vibration line; before a model, ``UNMODELLED``,
+``RUNTIME_BIAS``, ``SAVED_BIAS`` (above).  :attr:`Pipeline.mode` is the output's mode now
+(:class:`OutputMode`); the counters count the samples output in each.
 
 Size (~1,090 lines; the compiled steady state's entry points added ~100), kept in one module
 for now: the warm-up, active, long-gap, saved-state and
@@ -81,6 +88,8 @@ import numpy.typing as npt
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_state
+from gyrod.estimators.runtime_bias import RuntimeBiasSettings, RuntimeBiasState
+from gyrod.estimators.runtime_bias import update as runtime_bias_update
 from gyrod.ring import RingBuffer
 from gyrod.samples import (
     ALL_AXES,
@@ -110,6 +119,9 @@ _STILL = tuple(np.uint32(SampleFlag.still(a)) for a in range(3))
 _SATURATED_AXIS = tuple(np.uint32(SampleFlag.saturated(a)) for a in range(3))
 _SAVED_MODEL = np.uint32(SampleFlag.SAVED_MODEL)
 _VIBRATION = np.uint32(SampleFlag.VIBRATION)
+_UNMODELLED = np.uint32(SampleFlag.UNMODELLED)
+_RUNTIME_BIAS = np.uint32(SampleFlag.RUNTIME_BIAS)
+_SAVED_BIAS = np.uint32(SampleFlag.SAVED_BIAS)
 
 #: the saved-state format this pipeline writes and reads
 STATE_FORMAT = "gyrod-state"
@@ -146,6 +158,23 @@ class ModelSource(enum.Enum):
     NONE = "none"  #: no model yet (warm-up)
     FRESH = "fresh"  #: identified on a still stretch of this run
     SAVED = "saved"  #: loaded from a saved state, not yet re-verified in this run
+
+
+class OutputMode(enum.Enum):
+    """What the output is now (the status line, the summary's share of samples per mode,
+    NAMED_VALUE_FLOAT ``out_mode``: the value in brackets)."""
+
+    UNMODELLED = "unmodelled"  #: (2) no model yet: measured minus the best bias known (flag UNMODELLED)
+    SAVED_MODEL = "saved model"  #: (1) filtered with a saved state's model, not yet re-verified (SAVED_MODEL)
+    FILTERED = "filtered"  #: (0) filtered with a model identified in this run
+
+
+class BiasSource(enum.Enum):
+    """Where the bias the unmodelled output removes comes from."""
+
+    NONE = "none"  #: nothing known yet: the output is the measurement
+    SAVED = "saved state"  #: a saved state's bias (the state is not usable as a model here)
+    RUNTIME = "run-time estimate"  #: learned from this run's stillness (flag RUNTIME_BIAS)
 
 
 class Severity(enum.IntEnum):
@@ -189,6 +218,8 @@ class PipelineSettings:
     #: the axes the input measures (ascending indices, (0,) = x only); None: the source tells
     #: them later, through :meth:`Pipeline.set_axes` before the first block
     axes: tuple[int, ...] | None = ALL_AXES
+    #: the run-time bias estimate behind the output before a model exists
+    runtime_bias: RuntimeBiasSettings = field(default_factory=RuntimeBiasSettings)
 
 
 @dataclass(slots=True)
@@ -197,6 +228,8 @@ class PipelineCounters:
 
     samples_in: int = 0
     samples_out: int = 0
+    unmodelled_out: int = 0  # of samples_out: output before a model existed (OutputMode.UNMODELLED)
+    saved_model_out: int = 0  # of samples_out: filtered with a saved state's model (OutputMode.SAVED_MODEL)
     warmup_samples: int = 0
     not_finite: int = 0
     saturated: int = 0
@@ -236,12 +269,15 @@ class _Refit:
 
 @dataclass(frozen=True, slots=True)
 class OutputBlock:
-    """Filtered samples (ACTIVE only), column-wise, length n.
+    """Output samples, column-wise, length n: filtered (ACTIVE) or unmodelled (WARMUP,
+    flagged ``UNMODELLED``).
 
     ``raw_rad_s`` / ``rate_rad_s`` (n, 3): input and compensated rates (NaN throughout for an
     axis the input does not measure); ``flags`` the input flags plus ``DROPPED`` where any
-    present axis did not enter its filter; ``axes`` the per-axis method diagnostics
-    (:class:`~gyrod.estimators.filtering.AxisOutput`), x, y, z, ``None`` for an absent axis."""
+    present axis did not enter its filter (or, unmodelled, the run-time bias estimate); ``axes``
+    the per-axis method diagnostics (:class:`~gyrod.estimators.filtering.AxisOutput`; unmodelled:
+    the bias removed, alpha 1, no innovation, no rest decision), x, y, z, ``None`` for an absent
+    axis."""
 
     t_us: npt.NDArray[np.int64]
     seq: npt.NDArray[np.int64]
@@ -354,6 +390,11 @@ class Pipeline:
         #: a verified stretch's window waiting for the busy worker (submitted by _poll_refit)
         self._waiting: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
         self._saved_switch_interval = sys.getswitchinterval()
+        #: the run-time bias estimate of the unmodelled output (created with the first warm-up sample)
+        self.runtime_bias: RuntimeBiasState | None = None
+        #: a saved state's bias per present axis, where that state is not usable as a model (rejected
+        #: for its sensor or its rate): where the run-time estimate starts
+        self.saved_bias_rad_s: npt.NDArray[np.float64] | None = None
         self._saved_pending: dict[str, Any] | None = None
         if saved is not None and self.axes is None:
             self._saved_pending = saved  # loaded by set_axes
@@ -420,7 +461,24 @@ class Pipeline:
         self.notices.clear()
         return out
 
+    @property
+    def mode(self) -> OutputMode:
+        """What the output is now."""
+        if self.state is PipelineState.WARMUP:
+            return OutputMode.UNMODELLED
+        return OutputMode.SAVED_MODEL if self.model_source is ModelSource.SAVED else OutputMode.FILTERED
+
+    @property
+    def bias_source(self) -> BiasSource:
+        """Where the bias the unmodelled output removes comes from (meaningful in warm-up)."""
+        rb = self.runtime_bias
+        if rb is not None and rb.learned:
+            return BiasSource.RUNTIME
+        return BiasSource.SAVED if self.saved_bias_rad_s is not None else BiasSource.NONE
+
     def _restart_warmup(self) -> None:
+        if self.model_source is ModelSource.SAVED and self.runtime_bias is None:
+            self._keep_saved_bias(self.methods)  # the state's rate did not match: its bias is still the best known
         self.state = PipelineState.WARMUP
         self._set_methods([])
         self.model_source = ModelSource.NONE
@@ -482,7 +540,8 @@ class Pipeline:
             why = (f"never still for {need}: the longest still stretch was {g.longest_s:.1f} s with "
                    f"{g.longest_samples} samples ({g.motion_events} moving segments; a stretch that motion "
                    f"ends is used from {short:g} s with {MIN_WINDOW} samples per axis)")
-        self.warmup_reason = f"warm-up did not complete{' (input ended)' if ended else ''}: {why}; no output"
+        self.warmup_reason = (f"warm-up did not complete{' (input ended)' if ended else ''}: {why}; output goes on "
+                              "unmodelled (measured minus the best bias known)")
         self._notice(Severity.WARNING, self.warmup_reason, g.last_t_us)
 
     # -- saved state ----------------------------------------------------------------------
@@ -520,13 +579,14 @@ class Pipeline:
                 return self._reject_saved(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
             if saved.get("method") != s.method:
                 return self._reject_saved(f"it is for method {saved.get('method')!r}, this run uses {s.method!r}")
-            if saved.get("sensor") != s.sensor:
-                return self._reject_saved(f"it is for sensor {saved.get('sensor')!r}, this run uses {s.sensor!r}")
             present = self._axes
             saved_axes = saved.get("gyro_axes", "xyz")  # states written before the axes key: three axes
             if saved_axes != axes_name(present):
                 return self._reject_saved(f"it is for gyro axes {saved_axes}, this input measures "
                                           f"{axes_name(present)}")
+            if saved.get("sensor") != s.sensor:
+                self._saved_bias_from(saved.get("axes"))
+                return self._reject_saved(f"it is for sensor {saved.get('sensor')!r}, this run uses {s.sensor!r}")
             rate_hz = float(saved["rate_hz"])
             period_us = int(saved["period_us"])
             ref = np.array(saved["reference_std_rad_s"], np.float64)
@@ -556,6 +616,24 @@ class Pipeline:
                      f"from the first sample once the first {RATE_CHECK_INTERVALS} intervals show that rate; the "
                      "next verified still stretch replaces the model")
         return None
+
+    def _saved_bias_from(self, axes: Any) -> None:
+        """:meth:`_keep_saved_bias` of a saved state's axis states (this run's method), when
+        they load; nothing otherwise."""
+        if not (isinstance(axes, list) and len(axes) == len(self._axes) and all(isinstance(x, dict) for x in axes)):
+            return
+        try:
+            methods = [method_from_state(self.settings.method, x) for x in axes]
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError):
+            return
+        self._keep_saved_bias(methods)
+
+    def _keep_saved_bias(self, methods: list[Any]) -> None:
+        """A saved state's methods (one per present axis) that are not used as a model: their
+        biases, where every one has a finite one, start the run-time estimate."""
+        biases = [getattr(m, "bias_rad_s", None) for m in methods]
+        if biases and all(b is not None and bool(np.isfinite(b)) for b in biases):
+            self.saved_bias_rad_s = np.array(biases, np.float64)
 
     def _check_saved_rate(self, t_us: npt.NDArray[np.int64]) -> bool:
         """Collect the first intervals; False (and a fresh warm-up) when they say the rate
@@ -602,8 +680,9 @@ class Pipeline:
 
     # -- main entry ---------------------------------------------------------------------
     def process(self, block: SampleBlock) -> OutputBlock | None:
-        """Validate, buffer and filter one block; returns the filtered samples (None in
-        warm-up or for an empty block)."""
+        """Validate, buffer and filter one block; returns the output samples (unmodelled in
+        warm-up, filtered once a model is in force; None for an empty block or when every
+        sample was rejected)."""
         n = len(block)
         if n == 0:
             return None
@@ -743,6 +822,8 @@ class Pipeline:
         c = self.counters
         c.samples_in += n
         c.samples_out += n
+        if self.model_source is ModelSource.SAVED:  # a verified refit not landed yet
+            c.saved_model_out += n
         self._ooo_run = 0
         self.last_t_us = last_t_us
         if last_t_us >= self.next_refit_us:
@@ -756,6 +837,8 @@ class Pipeline:
         self.last_t_us = None
         self.ring.clear()
         self.guard.reset()
+        if self.runtime_bias is not None:
+            self.runtime_bias = self.runtime_bias.restarted()
         if self.state is PipelineState.WARMUP:
             self.warmup_start_us = None
             return
@@ -775,25 +858,86 @@ class Pipeline:
             dt = np.diff(t, prepend=prev)
             stops = [*np.flatnonzero(dt > self.settings.long_gap_s * 1e6).tolist(), n]
         pos = 0
+        parts: list[OutputBlock] = []
         for stop in stops:
             while pos < stop:
                 motion0, discarded0 = self.guard.motion_events, self.guard.stretches_discarded
                 ev = self.guard.scan(t[pos:stop], clean[pos:stop])
                 end = stop if ev is None else pos + ev[0]
                 self._warm(b, clean, pos, end)
+                if end > pos:
+                    parts.append(self._unmodelled(b, clean, pos, end))
                 self._note_motion(motion0, discarded0)
                 pos = end
                 if ev is not None and self._identify(ev[1]):
-                    return self._active_rest(b, clean, end)
+                    return self._joined(parts, self._active_rest(b, clean, end))
             if stop < n:  # a long gap before sample `stop`
                 self.counters.gaps += 1
                 stretch = self.guard.interrupt()
                 if stretch is not None and self._identify(stretch):
-                    return self._active_rest(b, clean, stop)
+                    return self._joined(parts, self._active_rest(b, clean, stop))
         if (self.state is PipelineState.WARMUP and self.last_t_us is not None
                 and self.last_t_us - self.warmup_start_us >= STALL_WARMUPS * self.settings.warmup_s * 1e6):
             self._cannot_complete(ended=False)
-        return None
+        return self._joined(parts, None)
+
+    @staticmethod
+    def _joined(parts: list[OutputBlock], rest: OutputBlock | None) -> OutputBlock | None:
+        """The unmodelled ``parts`` and the filtered ``rest`` of a block as one output block."""
+        if rest is not None:
+            parts = [*parts, rest]
+        return OutputBlock.concat(parts) if parts else None
+
+    def _unmodelled(self, b: SampleBlock, clean: npt.NDArray[np.float64], i0: int, i1: int) -> OutputBlock:
+        """Samples i0..i1-1 of a warm-up block as output: measured minus the run-time bias
+        estimate (:mod:`gyrod.estimators.runtime_bias`, which they also teach), flagged
+        ``UNMODELLED`` and, as the bias removed came from this run's stillness or a saved state,
+        ``RUNTIME_BIAS`` or ``SAVED_BIAS``; an unusable axis as :meth:`_measured_where_unusable`
+        says, ``DROPPED`` where a present axis is unusable."""
+        present = self._present
+        cols = list(present)
+        t = b.t_us[i0:i1]
+        n = t.shape[0]
+        raw = b.rate_rad_s[i0:i1]
+        usable = np.isfinite(clean[i0:i1])
+        rb = self.runtime_bias
+        if rb is None:
+            init = self.saved_bias_rad_s if self.saved_bias_rad_s is not None else np.zeros(len(cols))
+            rb = RuntimeBiasState.start(init)
+        learned0 = rb.learned
+        est, self.runtime_bias = runtime_bias_update(self.settings.runtime_bias, rb, t, raw[:, cols], usable[:, cols])
+        rate = np.full((n, 3), np.nan)
+        rate[:, cols] = est.rate_rad_s
+        flags = b.flags[i0:i1] | _UNMODELLED
+        taught = learned0 + np.cumsum(est.learning) - est.learning > 0  # the bias before the sample was learned
+        flags[taught] |= _RUNTIME_BIAS
+        if self.saved_bias_rad_s is not None:
+            flags[~taught] |= _SAVED_BIAS
+        all_ok = self._all_usable(usable)
+        if not all_ok.all():
+            flags[~all_ok] |= _DROPPED
+            self._measured_where_unusable(rate, raw, b.flags[i0:i1], usable)
+        nan, ones, still = np.full(n, np.nan), np.ones(n), np.zeros(n, np.bool_)
+        got: list[AxisOutput | None] = [None, None, None]
+        for k, a in enumerate(present):
+            got[a] = AxisOutput(rate[:, a], est.bias_rad_s[:, k], ones, nan, nan, still)
+        self.counters.samples_out += n
+        self.counters.unmodelled_out += n
+        return OutputBlock(t, b.seq[i0:i1], raw, rate, b.temp_c[i0:i1], flags, (got[0], got[1], got[2]))
+
+    def _measured_where_unusable(self, rate: npt.NDArray[np.float64], raw: npt.NDArray[np.float64],
+                                 flags: npt.NDArray[np.uint32], usable: npt.NDArray[np.bool_]) -> None:
+        """Where an axis's sample did not enter the filter (or the run-time estimate) the output
+        is what was measured, not a prediction (a band model's runs off over a stretch of them:
+        -1466 deg/s in a 2 s saturation), which HIGHRES_IMU would send as measured: a saturated
+        axis carries the sensor's railed reading (the rate is at least that), a value that is not
+        finite NaN (HIGHRES_IMU clears the axis's bit); DROPPED and the defect bits say which.
+        Changes ``rate`` (n, 3) in place."""
+        for a in self._present:
+            bad = ~usable[:, a]
+            railed = bad & ((flags & _SATURATED_AXIS[a]) != 0) & np.isfinite(raw[:, a])
+            rate[bad, a] = np.nan
+            rate[railed, a] = raw[railed, a]
 
     def _warm(self, b: SampleBlock, clean: npt.NDArray[np.float64], i0: int, i1: int) -> None:
         """Samples i0..i1-1 of the block into the ring buffer as warm-up samples."""
@@ -951,6 +1095,8 @@ class Pipeline:
         self.ring.extend(b.t_us, clean)
         self.last_t_us = int(b.t_us[-1])
         self.counters.samples_out += len(b)
+        if self.model_source is ModelSource.SAVED:
+            self.counters.saved_model_out += len(b)
         if self.last_t_us >= self.next_refit_us:
             self._start_refit()
         if self._full:
@@ -966,17 +1112,7 @@ class Pipeline:
                 got[a] = ax
             by_axis = (got[0], got[1], got[2])
         if not all_ok:
-            # where an axis's sample did not enter the filter the output is what was measured,
-            # not the method's open-loop prediction (a band model's runs off over a stretch of
-            # them: -1466 deg/s in a 2 s saturation), which HIGHRES_IMU would send as measured:
-            # a saturated axis carries the sensor's railed reading (the rate is at least that),
-            # a value that is not finite NaN (HIGHRES_IMU clears the axis's bit); DROPPED and
-            # the defect bits say which
-            for a in present:
-                bad = ~usable[:, a]
-                railed = bad & ((b.flags & _SATURATED_AXIS[a]) != 0) & np.isfinite(b.rate_rad_s[:, a])
-                rate[bad, a] = np.nan
-                rate[railed, a] = b.rate_rad_s[railed, a]
+            self._measured_where_unusable(rate, b.rate_rad_s, b.flags, usable)
         flags = self._output_flags(flags, b.flags, axes, None if all_ok else usable)
         return OutputBlock(b.t_us, b.seq, b.rate_rad_s, rate, b.temp_c, flags, by_axis)
 

@@ -56,6 +56,10 @@ class SampleFlag(enum.IntFlag):
     STILL_Z = 1 << 12
     SAVED_MODEL = 1 << 13  # the model in force came from a saved state, not yet re-verified in this run
     VIBRATION = 1 << 14  # a vibration line is tracked on some axis (``AxisOutput.vib_hz`` > 0)
+    # what the output is before a model exists (set by the pipeline on warm-up samples only):
+    UNMODELLED = 1 << 15  # no model in force: the output is the measurement minus the best bias known
+    RUNTIME_BIAS = 1 << 16  # ... that bias is this run's run-time estimate (learned while still)
+    SAVED_BIAS = 1 << 17  # ... that bias is a saved state's (one not usable as a model here)
 
     @staticmethod
     def saturated(axis: int) -> SampleFlag:
