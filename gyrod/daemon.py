@@ -8,7 +8,11 @@ logged with the component it came from and, where that is safe, the loop carries
 
 Heartbeat ``system_status``: BOOT during warm-up (also one that cannot complete), ACTIVE
 while filtering (with a model from a saved state too), CRITICAL when no sample has arrived
-for over ``STALL_S`` (or the input is being reconnected).
+for over ``STALL_S`` (or the input is being reconnected).  HIGHRES_IMU goes out in every
+state: in BOOT the samples are unmodelled (measured minus the best bias known, flagged
+``UNMODELLED``), and NAMED_VALUE_FLOAT ``out_mode`` says which (0 filtered, 1 saved model,
+2 unmodelled; :class:`gyrod.pipeline.OutputMode`); the summary gives the share of samples
+output in each mode (``modes``).
 
 Axes: the pipeline filters the gyro axes the input measures (``axes`` restricts them: a log's
 columns, the sampler board's fitted channels, xyz for MAVLink).  Each source says which
@@ -43,7 +47,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 from gyrod.config import DaemonConfig
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
-from gyrod.pipeline import ModelSource, OutputBlock, Pipeline, PipelineSettings, PipelineState
+from gyrod.pipeline import ModelSource, OutputBlock, OutputMode, Pipeline, PipelineSettings, PipelineState
 from gyrod.samples import ALL_AXES, SampleBlock, SampleFlag, axes_name, parse_axes
 from gyrod.state_file import read_state, write_state
 
@@ -64,6 +68,8 @@ READ_TIMEOUT_S = 0.05  #: longest wait for input per iteration (the timers run b
 ROWS_SLOW_PERIOD_S = 0.1
 #: consecutive unexpected errors after which the supervisor gives up
 MAX_CONSECUTIVE_ERRORS = 20
+#: NAMED_VALUE_FLOAT ``out_mode`` per output mode
+OUT_MODE_VALUE = {OutputMode.FILTERED: 0.0, OutputMode.SAVED_MODEL: 1.0, OutputMode.UNMODELLED: 2.0}
 
 
 class Source(Protocol):
@@ -538,7 +544,7 @@ class Daemon:
             state = self.heartbeat_state
             for m in self.mav_sinks:
                 m.send_heartbeat(state)
-        if now >= t.diag and self.pipeline.state is PipelineState.ACTIVE:
+        if now >= t.diag:  # in every mode: the output flows in every mode
             t.diag = now + DIAG_PERIOD_S
             self._send_diagnostics(now)
         for d in self.diagnostics:
@@ -558,6 +564,7 @@ class Daemon:
         values: dict[str, float] = {"in_errors": float(c.not_finite + c.saturated + c.out_of_order
                                                        + c.duplicates + c.samples_missing)}
         values["model_src"] = 1.0 if self.pipeline.model_source is ModelSource.SAVED else 0.0
+        values["out_mode"] = OUT_MODE_VALUE[self.pipeline.mode]
         last = self._last_axes()
         if last is not None:
             flags, axes = last
@@ -594,20 +601,24 @@ class Daemon:
     def _status_line(self) -> None:
         c = self.pipeline.counters
         elapsed = max(time.monotonic() - self.started, 1e-9)
-        state = self.pipeline.state.value
-        if self.pipeline.state is PipelineState.WARMUP:
-            state += f" {100 * self.pipeline.warmup_progress:3.0f}%"
-            if self.pipeline.warmup_reason:
+        p = self.pipeline
+        state = p.state.value
+        if p.state is PipelineState.WARMUP:
+            state += f" {100 * p.warmup_progress:3.0f}%"
+            if p.warmup_reason:
                 state = "warmup FAILED"
-        elif self.pipeline.model_source is ModelSource.SAVED:
+        elif p.model_source is ModelSource.SAVED:
             state += " (saved)"
         if self.input_down:
             state = "INPUT LOST"
+        mode = p.mode.value
+        if p.mode is OutputMode.UNMODELLED:
+            mode += f" (bias: {p.bias_source.value})"
         src = self.source.counters_dict()
         crc = src.get("crc_errors", 0) + src.get("checksum_errors", 0)
         axes = axes_name(self.pipeline.axes) if self.pipeline.axes is not None else "?"
         line = (f"\rgyrod {state:12s} axes {axes:3s} in {c.samples_in / elapsed:7.1f}/s "
-                f"out {c.samples_out / elapsed:7.1f}/s "
+                f"out {c.samples_out / elapsed:7.1f}/s {mode} "
                 f"dropped {c.not_finite + c.saturated + c.out_of_order + c.duplicates} gaps {c.gaps} "
                 f"crc {crc} reconnects {self.reconnects}")
         if self.pipeline.warmup_reason:
@@ -629,6 +640,7 @@ class Daemon:
                 "longest_still_s": p.guard.longest_s,
                 "longest_still_samples": p.guard.longest_samples,
             },
+            "modes": self.mode_shares(),
             "state_file": {"path": self.cfg.state_file, "writes": self.state_writes,
                            "write_errors": self.state_write_errors},
             "input": self.source.counters_dict(),
@@ -637,6 +649,16 @@ class Daemon:
             "internal_errors": self.internal_errors,
             "wall_s": time.monotonic() - self.started,
         }
+
+    def mode_shares(self) -> dict[str, Any]:
+        """Samples output in each mode (:class:`OutputMode`), and each one's share of all
+        samples output (0 before any), with where the unmodelled output's bias came from now."""
+        c = self.pipeline.counters
+        counts = {OutputMode.UNMODELLED.value: c.unmodelled_out, OutputMode.SAVED_MODEL.value: c.saved_model_out,
+                  OutputMode.FILTERED.value: c.samples_out - c.unmodelled_out - c.saved_model_out}
+        total = max(c.samples_out, 1)
+        return {"samples": counts, "share": {k: v / total for k, v in counts.items()},
+                "now": self.pipeline.mode.value, "unmodelled_bias": self.pipeline.bias_source.value}
 
     def _guard(self, component: str, step: Callable[[], T], fallback: T) -> T:
         """Run one component's step; the one broad ``except`` of the code base.  An

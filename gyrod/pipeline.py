@@ -165,7 +165,7 @@ class OutputMode(enum.Enum):
     NAMED_VALUE_FLOAT ``out_mode``: the value in brackets)."""
 
     UNMODELLED = "unmodelled"  #: (2) no model yet: measured minus the best bias known (flag UNMODELLED)
-    SAVED_MODEL = "saved model"  #: (1) filtered with a saved state's model, not yet re-verified (SAVED_MODEL)
+    SAVED_MODEL = "saved_model"  #: (1) filtered with a saved state's model, not yet re-verified (SAVED_MODEL)
     FILTERED = "filtered"  #: (0) filtered with a model identified in this run
 
 
@@ -173,8 +173,8 @@ class BiasSource(enum.Enum):
     """Where the bias the unmodelled output removes comes from."""
 
     NONE = "none"  #: nothing known yet: the output is the measurement
-    SAVED = "saved state"  #: a saved state's bias (the state is not usable as a model here)
-    RUNTIME = "run-time estimate"  #: learned from this run's stillness (flag RUNTIME_BIAS)
+    SAVED = "saved_state"  #: a saved state's bias (the state is not usable as a model here)
+    RUNTIME = "runtime"  #: learned from this run's stillness (flag RUNTIME_BIAS)
 
 
 class Severity(enum.IntEnum):
@@ -294,6 +294,17 @@ class OutputBlock:
     def present(self) -> tuple[int, ...]:
         """The axes this block carries (indices 0..2 whose ``axes`` entry is not None)."""
         return tuple(a for a in ALL_AXES if self.axes[a] is not None)
+
+    def take(self, index: npt.NDArray[Any]) -> OutputBlock:
+        """The samples at ``index`` (a boolean mask or integer indices), diagnostics too."""
+        axes = tuple(None if ax is None else AxisOutput(*(getattr(ax, f)[index] for f in AxisOutput.__slots__))
+                     for ax in self.axes)
+        return OutputBlock(self.t_us[index], self.seq[index], self.raw_rad_s[index], self.rate_rad_s[index],
+                           self.temp_c[index], self.flags[index], (axes[0], axes[1], axes[2]))
+
+    def filtered(self) -> OutputBlock:
+        """The samples a model filtered (those not flagged ``UNMODELLED``)."""
+        return self.take((self.flags & _UNMODELLED) == 0)
 
     @staticmethod
     def concat(parts: list[OutputBlock]) -> OutputBlock:

@@ -24,9 +24,12 @@ def static_block(n: int, seed: int, t0_us: int = 0, bias: float = 0.007) -> Samp
     return SampleBlock.build(t, bias + rng.normal(0, 0.006, (n, 3)), seq=np.arange(n))
 
 
-def run(p: Pipeline, block: SampleBlock, chunk: int = 500) -> OutputBlock:
-    """Feed ``block`` in chunks; the filtered output joined (an empty block when none)."""
-    outs = [o for i in range(0, len(block), chunk) if (o := p.process(block.slice(i, i + chunk))) is not None]
+def run(p: Pipeline, block: SampleBlock, chunk: int = 500, unmodelled: bool = False) -> OutputBlock:
+    """Feed ``block`` in chunks; the filtered output joined (an empty block when none); with
+    ``unmodelled`` the warm-up's unmodelled output too (tests/test_never_dark.py checks it)."""
+    outs = [o if unmodelled else o.filtered() for i in range(0, len(block), chunk)
+            if (o := p.process(block.slice(i, i + chunk))) is not None]
+    outs = [o for o in outs if len(o)]
     if not outs:
         e = np.zeros(0)
         axis = AxisOutput(e, e, e, e, e, np.zeros(0, np.bool_))
@@ -48,7 +51,9 @@ def test_warmup_then_every_sample_filtered_like_the_method_alone() -> None:
     n_warm = 1000  # 10 s at 100 Hz
     assert p.state is PipelineState.ACTIVE
     assert p.counters.warmup_samples == n_warm
-    assert len(out) == p.counters.samples_out == 5000 - n_warm
+    # every sample goes out: the warm-up's unmodelled, the rest filtered
+    assert p.counters.samples_out == 5000 and p.counters.unmodelled_out == n_warm
+    assert len(out) == p.counters.samples_out - p.counters.unmodelled_out == 5000 - n_warm
     np.testing.assert_array_equal(out.t_us, block.t_us[n_warm:])
     # the same method built on the same window and fed directly gives the same numbers
     ref = make_method("ms-fakf", block.rate_rad_s[:n_warm, 1], RATE_HZ)
@@ -73,7 +78,8 @@ def test_each_defect_counted_by_name_and_kept_out_of_the_filter() -> None:
     out = run(p, bad)
     c = p.counters
     assert (c.not_finite, c.saturated, c.out_of_order, c.duplicates) == (2, 1, 2, 1)
-    assert c.samples_out == 3000 - 1000 - 3  # out-of-order and duplicates are dropped
+    assert c.samples_out == 3000 - 3  # out-of-order and duplicates are dropped; the warm-up goes out unmodelled
+    assert c.samples_out - c.unmodelled_out == 3000 - 1000 - 3
     assert not np.isin([1700, 1800, 1900], out.seq).any()
     dropped = out.flags & np.uint32(SampleFlag.DROPPED)
     assert np.count_nonzero(dropped) == 3  # NaN, inf, saturated: kept out of the filter, flagged
