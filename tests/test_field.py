@@ -47,8 +47,12 @@ def block_of(t_s: npt.NDArray[np.float64], rate_dps: npt.NDArray[np.float64]) ->
     return SampleBlock.build(np.rint(t_s * 1e6).astype(np.int64), np.deg2rad(rate_dps))
 
 
-def feed(p: Pipeline, b: SampleBlock, size: int = 256) -> OutputBlock | None:
-    outs = [o for i in range(0, len(b), size) if (o := p.process(b.slice(i, i + size))) is not None]
+def feed(p: Pipeline, b: SampleBlock, size: int = 256, unmodelled: bool = False) -> OutputBlock | None:
+    """The filtered output of ``b`` fed in blocks of ``size`` (None when there is none); with
+    ``unmodelled`` the warm-up's unmodelled output too (tests/test_never_dark.py checks it)."""
+    outs = [o if unmodelled else o.filtered() for i in range(0, len(b), size)
+            if (o := p.process(b.slice(i, i + size))) is not None]
+    outs = [o for o in outs if len(o)]
     return OutputBlock.concat(outs) if outs else None
 
 
@@ -80,15 +84,18 @@ def test_motion_inside_the_warmup_is_not_identified_as_noise(adis_noise_dps: npt
     rate = adis_noise_dps[:n].copy()
     rate[:, 0] += truth
     p = Pipeline(PipelineSettings())
-    out = feed(p, block_of(t, rate), size=4096)
-    assert out is not None
+    everything = feed(p, block_of(t, rate), size=4096, unmodelled=True)
+    assert everything is not None
+    out = everything.filtered()
     # the turn at 300 s comes through at gain 1 (before issue 9: 0.00, the warm-up took the first turn as noise)
     g = gain(out, truth, 295.0, 335.0, 0)
     assert abs(g - 1.0) <= 0.05, g
     assert p.counters.warmup_motion >= 1
     assert p.last_stretch is not None and p.last_stretch.t1_us <= 20_000_000
-    # and the output before the identification is nothing: no sample before 20 s is output
+    # and the filtered output starts at the identification: no sample before 20 s is filtered; they
+    # go out unmodelled, from the first one
     assert int(out.t_us[0]) >= 20_000_000
+    assert int(everything.t_us[0]) == 0 and len(everything) == n
 
 
 def test_a_slow_nudge_inside_the_warmup_does_not_zero_the_later_slow_turns(
@@ -350,7 +357,7 @@ def test_a_low_rate_irregular_log_gives_output_from_the_end_of_its_warmup(
     out = feed(p, block_of(t, rate), size=block)
     assert out is not None, p.finish()
     c = p.counters
-    assert c.warmup_samples + c.samples_out == len(t)
+    assert c.samples_out == len(t) and c.unmodelled_out == c.warmup_samples  # the warm-up's go out unmodelled
     # the warm-up ends at the first sample where the still stretch covers 60 s AND holds 64
     # samples (within one 8-sample segment), not at the end of the block
     ready = int(max(np.flatnonzero(t - t[0] >= 60.0)[0], 64))
@@ -365,13 +372,14 @@ def test_a_low_rate_log_too_short_to_warm_up_says_so_in_one_line(
     t, rate = irregular_low_rate(adis_noise_dps, 100.0, seed=4)  # ~45 samples: fewer than 64
     p = Pipeline(PipelineSettings())
     with caplog.at_level(logging.INFO, logger="gyrod.pipeline"):
-        assert feed(p, block_of(t, rate), size=4096) is None
+        assert feed(p, block_of(t, rate), size=4096) is None  # nothing filtered ...
         reason = p.finish()
         p.finish()  # said once only
     assert reason is not None and "too few samples" in reason and f"{len(t)} in" in reason
     lines = [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert [r.getMessage() for r in lines] == [reason]
     assert p.state is PipelineState.WARMUP and p.counters.warmup_samples == len(t)
+    assert p.counters.unmodelled_out == len(t)  # ... and every sample out unmodelled
 
 
 # -- 6. identification at the exact sample -------------------------------------------------------------
@@ -421,7 +429,8 @@ def test_a_never_still_replay_says_why_once_and_in_the_summary(tmp_path: Path, c
     w = s["warmup"]
     assert w["state"] == "warmup" and w["source"] == "none"
     assert w["reason"] is not None and "never still" in w["reason"] and "longest still stretch" in w["reason"]
-    assert s["pipeline"]["samples_out"] == 0 and s["pipeline"]["warmup_samples"] == n
+    # nothing filtered, every sample out unmodelled
+    assert s["pipeline"]["samples_out"] == s["pipeline"]["unmodelled_out"] == s["pipeline"]["warmup_samples"] == n
     said = [r.getMessage() for r in caplog.records if "did not complete" in r.getMessage()]
     assert said == [w["reason"]]
 
@@ -537,7 +546,10 @@ def test_csv_round_trip_of_the_flags(tmp_path: Path, adis_noise_dps: npt.NDArray
                  "--out", f"csv:{out_csv}"])
     capsys.readouterr()
     assert code == 0
-    got = np.genfromtxt(out_csv, delimiter=",", names=True)
+    everything = np.genfromtxt(out_csv, delimiter=",", names=True)
+    unmodelled = (everything["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) != 0
+    assert len(everything) == n and unmodelled[:2000].all()  # the 20 s warm-up goes out unmodelled
+    got = everything[~unmodelled]
     flags = got["flags"].astype(np.int64)
     for a, axis in enumerate("xyz"):
         still = (flags & int(SampleFlag.still(a))) != 0
