@@ -16,6 +16,7 @@ from gyrod.cli import main
 from gyrod.estimators.methods import make_method
 from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
+from gyrod.samples import SampleFlag
 
 
 def daemon_summary(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
@@ -40,8 +41,12 @@ def test_replay_csv_output_equals_offline_method(sim_log: Path, tmp_path: Path,
                        "--out", f"csv:{out_csv}", "--record", str(rec))
     p = s["pipeline"]
     assert p["samples_in"] == 12000
-    assert p["warmup_samples"] == 3000 and p["samples_out"] == 9000
-    got = np.genfromtxt(out_csv, delimiter=",", names=True)
+    # every sample goes out: the 30 s warm-up unmodelled (tests/test_never_dark.py), the rest filtered
+    assert p["warmup_samples"] == p["unmodelled_out"] == 3000 and p["samples_out"] == 12000
+    everything = np.genfromtxt(out_csv, delimiter=",", names=True)
+    unmodelled = (everything["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) != 0
+    assert unmodelled[:3000].all() and not unmodelled[3000:].any()
+    got = everything[3000:]
     log = load_csv_log(sim_log)
     z = log.samples.rate_rad_s[:, 2]
     ref = make_method("ms-fakf", z[:3000], 100.0).process(z[3000:], np.ones(9000, np.bool_))
@@ -60,7 +65,8 @@ def test_replay_tlog_uses_every_raw_imu(name: str, raw_imu: int, capsys: pytest.
     s = daemon_summary(capsys, "--replay", str(path), "--warmup-s", "60", "--out", f"csv:{tmp_path / 'o.csv'}")
     p = s["pipeline"]
     assert p["samples_in"] == raw_imu
-    assert p["warmup_samples"] + p["samples_out"] + p["out_of_order"] + p["duplicates"] == raw_imu
+    assert p["samples_out"] + p["out_of_order"] + p["duplicates"] == raw_imu  # the warm-up's too, unmodelled
+    assert p["unmodelled_out"] == p["warmup_samples"]
     assert p["out_of_order"] == 0
 
 

@@ -239,7 +239,8 @@ def test_daemon_replay_of_low_rate_telemetry_outputs_every_sample(capsys: pytest
         s = json.loads(captured.out.strip().splitlines()[-1])
         p = s["pipeline"]
         rows = np.genfromtxt(out_csv, delimiter=",", names=True)
-        assert len(rows) >= want and len(rows) == p["samples_out"] == p["samples_in"] - p["out_of_order"] - p["duplicates"]
+        assert len(rows) >= want
+        assert len(rows) == p["samples_out"] == p["samples_in"] - p["out_of_order"] - p["duplicates"]
         flags = rows["flags"].astype(np.int64)
         assert flags[0] & UNMODELLED  # from the first sample, marked
         m = s["modes"]

@@ -115,7 +115,11 @@ def test_serial_unplug_replug_20_cycles(tmp_path: Path) -> None:
     rng = np.random.default_rng(20)
     resumes: list[float] = []
     try:
-        assert gs.first_imu_at_or_after(0, 60) is not None, "no filtered output before the first unplug"
+        assert gs.first_imu_at_or_after(0, 60) is not None, "no output"
+        # HIGHRES_IMU flows from the first sample (unmodelled in the warm-up): wait for the model
+        # (heartbeat ACTIVE, MAV_STATE_ACTIVE = 4) before the first unplug
+        active = gs.wait(lambda: any(st == 4 for _, st in gs.heartbeats), 60)
+        assert active, "no filtered output before the first unplug"
         time.sleep(0.5)
         fds_before = fd_count(daemon.pid)
         for _ in range(20):
@@ -260,6 +264,11 @@ def test_bad_samples_through_the_daemon_are_counted_flagged_and_kept_from_the_fi
     # (up to 0.5 s before the clock restart: the pipeline drops the block a time reset is
     # detected in, whose extent depends on how the reads fell)
     sa_, sb_ = a[a["t_us"] < info["back_at"] - 500_000], b[b["t_us"] < info["back_at"] - 500_000]
+    # the 1 s warm-up goes out unmodelled (k = 0..499, tests/test_never_dark.py); the filtered rows follow
+    unmodelled = int(SampleFlag.UNMODELLED)
+    assert ((sa_["flags"].astype(np.int64)[:500] & unmodelled) != 0).all()
+    sa_ = sa_[(sa_["flags"].astype(np.int64) & unmodelled) == 0]
+    sb_ = sb_[(sb_["flags"].astype(np.int64) & unmodelled) == 0]
     np.testing.assert_array_equal(sa_["t_us"], sb_["t_us"])
     assert len(sa_) == 1000  # k = 500..1499: every good sample after the 1 s warm-up up to the 0.3 s jump
     n_railed = 0

@@ -165,7 +165,7 @@ def update(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDA
     thr = settings.stationary_threshold_dps * RAD_PER_DEG
     period_us = int(round(settings.stationary_period_s * 1e6))
     z = np.where(usable, z_rad_s, 0.0)
-    ok = usable.all(axis=1)
+    ok = np.asarray(usable.all(axis=1), np.bool_)
     dt_us = np.empty(n, np.int64)
     brk = np.empty(n, np.bool_)
     if n:
@@ -184,7 +184,7 @@ def update(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDA
         zs, ts = z[pos:], t_us[pos:]
         base: npt.NDArray[np.float64] = np.broadcast_to(o, zs.shape)
         for _ in range(_PASSES):  # decide along a guessed path, compute the path, check the decisions
-            still = ok[pos:] & (np.abs(zs - base) <= thr).all(axis=1)
+            still = ok[pos:] & np.asarray((np.abs(zs - base) <= thr).all(axis=1), np.bool_)
             starts = _run_starts(still, brk[pos:], ts, since)
             learn = (starts >= 0) & (ts - starts >= period_us)
             path = _offset_path(o, zs, np.where(learn, coef[pos:], 0.0))
