@@ -229,14 +229,17 @@ def test_identification_on_recorded_adis16405_jumps_by_the_bias_change() -> None
 
 def test_daemon_replay_of_low_rate_telemetry_outputs_every_sample(capsys: pytest.CaptureFixture[str],
                                                                    tmp_path: Path) -> None:
-    for name, want in (("ardusub/corrupt_2023-04-18.tlog", 600), ("ardusub/small.tlog", 500)):
+    for name, want, last_mode in (("ardusub/corrupt_2023-04-18.tlog", 600, "unmodelled (bias: runtime)"),
+                                  ("ardusub/small.tlog", 500, "filtered")):
         path = shared_file(name)
         out_csv = tmp_path / "o.csv"
-        code = main(["--replay", str(path), "--speed", "max", "--summary-json", "--status", "off",
+        code = main(["--replay", str(path), "--speed", "max", "--summary-json", "--status", "on",
                      "--out", f"csv:{out_csv}"])
         captured = capsys.readouterr()
         assert code == 0, captured.err
         s = json.loads(captured.out.strip().splitlines()[-1])
+        status = [x for x in captured.err.split("\r") if x.startswith("gyrod ")]
+        assert status and f" {last_mode} " in status[-1], status[-1:]
         p = s["pipeline"]
         rows = np.genfromtxt(out_csv, delimiter=",", names=True)
         assert len(rows) >= want
@@ -247,6 +250,7 @@ def test_daemon_replay_of_low_rate_telemetry_outputs_every_sample(capsys: pytest
         assert m["samples"]["unmodelled"] == int(np.count_nonzero(flags & UNMODELLED))
         assert sum(m["samples"].values()) == len(rows)
         assert abs(sum(m["share"].values()) - 1.0) < 1e-12
+        assert m["now"] == last_mode.split()[0]
 
 
 def test_highres_imu_and_out_mode_go_out_before_a_model(tmp_path: Path) -> None:
