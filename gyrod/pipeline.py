@@ -63,8 +63,9 @@ the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re
 ``RUNTIME_BIAS``, ``SAVED_BIAS`` (above).  :attr:`Pipeline.mode` is the output's mode now
 (:class:`OutputMode`); the counters count the samples output in each.
 
-Size (~1,090 lines; the compiled steady state's entry points added ~100), kept in one module
-for now: the warm-up, active, long-gap, saved-state and
+Size (~1,340 lines; the compiled steady state's entry points added ~100, the unmodelled
+output and the output modes ~130), kept in one module for now: the warm-up, active, long-gap,
+saved-state and
 refit paths share one state (ring, guard, methods, axes, ``last_t_us``, model source) and hand a
 block to each other at sample-exact split points.  The seam to split along, when it grows
 again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module

@@ -13,7 +13,7 @@ from e2e_util import Receiver, finish, free_udp_port, gyrod
 from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.replay.csvlog import load_csv_log, write_csv_log
 from gyrod.replay.tlog import TlogReader
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
 
 MAV_STATE_BOOT, MAV_STATE_ACTIVE = 1, 4
 N = 3000  # 30 s at 100 Hz
@@ -40,7 +40,7 @@ def test_flight_controller_to_ground_station(log: Path, tmp_path: Path) -> None:
         emu = gyrod("emulate", str(log), "--mavlink", f"udpout:127.0.0.1:{p_in}", "--speed", "5")
         _, emu_err = finish(emu, timeout_s=60) if emu.wait(timeout=60) is not None else ("", "")
         assert emu.returncode == 0, emu_err
-        assert rx.wait_for(lambda g: len(g.highres) >= N - 500, 20)
+        assert rx.wait_for(lambda g: len(g.highres) >= N, 20)
     finally:
         out, err = finish(daemon)
         rx.stop()
@@ -48,16 +48,19 @@ def test_flight_controller_to_ground_station(log: Path, tmp_path: Path) -> None:
     p = summary["pipeline"]
     assert p["samples_in"] == N, err
     assert p["warmup_samples"] == 500
-    # every filtered sample arrived, with the CSV sink's values (HIGHRES_IMU carries float32)
+    # every sample arrived (the 500 of the warm-up unmodelled, the rest filtered), with the CSV
+    # sink's values (HIGHRES_IMU carries float32)
     rows = np.genfromtxt(out_csv, delimiter=",", names=True)
     got = np.array(rx.got.highres, dtype=np.float64)
-    assert got.shape[0] == rows.shape[0] == N - 500
+    assert got.shape[0] == rows.shape[0] == N
+    unmodelled = (rows["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) != 0
+    assert unmodelled[:500].all() and not unmodelled[500:].any()
     np.testing.assert_array_equal(got[:, 0].astype(np.int64), rows["t_us"].astype(np.int64))
     for k, axis in enumerate("xyz", start=1):
         np.testing.assert_allclose(got[:, k], rows[f"{axis}_rad_s"], rtol=1e-6, atol=1e-9)
     assert (got[:, 4].astype(int) & 0x38 == 0x38).all()
     # the input was RAW_IMU in mrad/s: raw values are the log's rates quantised to 1 mrad/s
-    src = load_csv_log(log).samples.rate_rad_s[500:]
+    src = load_csv_log(log).samples.rate_rad_s
     np.testing.assert_allclose(rows["raw_x_rad_s"], np.round(src[:, 0] * 1e3) / 1e3, atol=1e-12)
     hb = rx.got.heartbeats
     assert MAV_STATE_BOOT in hb and MAV_STATE_ACTIVE in hb

@@ -181,13 +181,15 @@ def test_built_library_runs_without_numba_and_matches_the_jit(built: Path, tmp_p
             res = _gyrod(["--replay", str(log), "--speed", "max", "--warmup-s", "10", "--method", "ms-fakf", "--out",
                           f"csv:{tmp_path / mode}.csv", "--out", f"udpout:127.0.0.1:{port}", "--summary-json",
                           "--status", "off"], env, tmp_path)
-            assert rx.wait_for(lambda g: len(g.highres) >= 2000, 20), "HIGHRES_IMU missing"
+            assert rx.wait_for(lambda g: len(g.highres) >= 3000, 20), "HIGHRES_IMU missing"
         finally:
             rx.stop()
         assert res.returncode == 0, res.stderr[-2000:]
         summaries[mode] = json.loads(res.stdout.strip().splitlines()[-1])
         highres[mode] = rx.got.highres
-    assert summaries["auto"]["pipeline"]["samples_out"] == 2000
+    # every sample: the 10 s warm-up's 1000 unmodelled, 2000 filtered
+    assert summaries["auto"]["pipeline"]["samples_out"] == 3000
+    assert summaries["auto"]["pipeline"]["unmodelled_out"] == 1000
     assert highres["auto"] == highres["jit"]  # the compiled HIGHRES_IMU encoder too
     assert {"numba", "llvmlite"} <= set(summaries["jit"]["heavy_modules"])
     assert not {"numba", "llvmlite", "scipy"} & set(summaries["auto"]["heavy_modules"])

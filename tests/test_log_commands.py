@@ -111,7 +111,7 @@ def test_replay_reads_every_log_type(kind: str, real_logs: dict[str, tuple[Path,
     assert p["samples_in"] == n
 
 
-def test_replay_bin_writes_one_row_per_first_imu_sample_after_warmup(tmp_path: Path,
+def test_replay_bin_writes_one_row_per_first_imu_sample(tmp_path: Path,
                                                                      capsys: pytest.CaptureFixture[str]) -> None:
     path = shared_file("ardusub/small.BIN")
     ref = dataflash_imu0(path)
@@ -123,10 +123,10 @@ def test_replay_bin_writes_one_row_per_first_imu_sample_after_warmup(tmp_path: P
     assert p["samples_in"] == ref.shape[0]
     rows = np.genfromtxt(out_csv, delimiter=",", names=True)
     assert p["samples_out"] > 0
-    assert rows.shape[0] == p["samples_out"] == ref.shape[0] - p["warmup_samples"]
-    # the rows are the first IMU's samples after the warm-up, in order, with their raw rates
-    np.testing.assert_array_equal(rows["t_us"].astype(np.int64), ref[p["warmup_samples"]:, 0].astype(np.int64))
-    np.testing.assert_allclose(rows["raw_z_rad_s"], ref[p["warmup_samples"]:, 3], rtol=1e-6, atol=1e-9)
+    # every sample goes out (the warm-up's unmodelled): the first IMU's samples, in order, with their raw rates
+    assert rows.shape[0] == p["samples_out"] == ref.shape[0] and p["unmodelled_out"] == p["warmup_samples"]
+    np.testing.assert_array_equal(rows["t_us"].astype(np.int64), ref[:, 0].astype(np.int64))
+    np.testing.assert_allclose(rows["raw_z_rad_s"], ref[:, 3], rtol=1e-6, atol=1e-9)
 
 
 def test_emulate_plays_a_bin_as_raw_imu(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ def test_bench_soak_small_run_reports_segments_and_keeps_every_output_row() -> N
     assert r["samples"] == 40_000 and len(r["segments"]) == 4
     assert sum(s["samples"] for s in r["segments"]) == 40_000
     p = r["pipeline"]
-    assert p["samples_in"] == 40_000 and p["samples_out"] + p["warmup_samples"] == 40_000
+    # every sample goes out, the warm-up's unmodelled
+    assert p["samples_in"] == p["samples_out"] == 40_000 and p["unmodelled_out"] == p["warmup_samples"] > 0
     assert r["csv_rows"] == p["samples_out"] > 0
     assert r["rss_end_mb"] > 0 and r["rate_per_s"] > 0

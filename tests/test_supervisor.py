@@ -118,7 +118,7 @@ def test_a_failing_sink_is_named_counted_and_the_others_keep_getting_blocks(
     c = d.pipeline.counters
     assert c.samples_in == N
     out_t = read_t(tmp_path / "out.csv")
-    assert out_t.size == c.samples_out == N - c.warmup_samples
+    assert out_t.size == c.samples_out == N and c.unmodelled_out == c.warmup_samples  # the warm-up's unmodelled
     assert read_t(tmp_path / "rec.csv").size == N
     assert flaky.calls > max(fail_at) + 5
     assert len(flaky.taken) == flaky.calls - len(fail_at)
