@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Drift-compensated gyro rates from an ADXRS300 sampler board (--port), a MAVLink IMU "
             "(--mavlink) or a recorded log (--replay), republished as MAVLink HIGHRES_IMU in rad/s.\n\n"
             "Warm-up: the drift model is identified from the first still stretch of --warmup-s seconds "
-            "(heartbeat BOOT); segments that move are never taken as noise (--sensor sets the noise bound). "
+            "(heartbeat BOOT; meanwhile every sample goes out unmodelled: measured minus the best bias known, "
+            "flagged UNMODELLED); segments that move are never taken as noise (--sensor sets the noise bound). "
             "Motion after a still stretch of --warmup-min-s seconds identifies on that stretch. Then every "
             "sample is filtered (ACTIVE). With --state-file the model survives restarts: a matching saved "
             "state makes the daemon ACTIVE from its first sample.\n\n"
@@ -111,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         p = summary["pipeline"]
         axes = summary["axes"] or "unknown (no sample came)"
-        err(f"gyrod: gyro axes {axes}: {p['samples_in']} samples in, {p['samples_out']} filtered out, "
+        err(f"gyrod: gyro axes {axes}: {p['samples_in']} samples in, {p['samples_out']} out "
+            f"({p['samples_out'] - p['unmodelled_out']} filtered, {p['unmodelled_out']} unmodelled), "
             f"{p['warmup_samples']} in warm-up; dropped: {p['not_finite']} not finite, "
             f"{p['out_of_order']} out of order, {p['duplicates']} duplicates; {p['saturated']} saturated; "
             f"{p['gaps']} gaps ({p['samples_missing']} samples missing); {p['refits']} refits "
