@@ -78,6 +78,18 @@ def test_runtime_bias_is_fusions_rule(chunk: int) -> None:
     assert np.abs(off[-1] - BIAS_DPS).max() < 0.05  # both converged on the bias
 
 
+def test_runtime_bias_gives_the_same_numbers_whatever_the_block_size() -> None:
+    n = 12_000
+    z = moving_then_still(n, 2)
+    t = np.arange(n, dtype=np.int64) * 10_000
+    ref_bias, ref_rate, ref_st = run_estimator(z, t, 4096)
+    for chunk in (1, 5, 16, 17, 250):  # the plain loop (<= 16) and the vectorised path
+        bias, rate, st = run_estimator(z, t, chunk)
+        np.testing.assert_allclose(bias, ref_bias, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rate, ref_rate, rtol=0, atol=1e-12)
+        assert st.learned == ref_st.learned and st.still_since_us == ref_st.still_since_us
+
+
 def test_runtime_bias_matches_fusion_on_recorded_adis16405() -> None:
     path = shared_file("adis16405/imu1_gyro_first60min_100hz.csv")
     blocks = open_log(str(path), block_size=4096)

@@ -28,7 +28,9 @@ pure function (:func:`update`), vectorised over a block with numpy: the stillnes
 are made assuming the block start's offset, the offset path follows in closed form, and the
 decisions are checked against that path; the first sample whose decision differs (rare: the
 offset moves by at most 2 pi f_c dt x threshold per sample) commits the block up to it and
-the rest is done again.  Units: rad/s at the boundary, deg/s in the settings (as Fusion's).
+the rest is done again (up to ``_SMALL`` samples, a wake-up of a fast serial input, a plain
+loop of the same recursion).  Block boundaries change the result by rounding only.  Units:
+rad/s at the boundary, deg/s in the settings (as Fusion's).
 """
 
 from __future__ import annotations
@@ -147,6 +149,47 @@ def _offset_path(o0: npt.NDArray[np.float64], z: npt.NDArray[np.float64],
 
 #: guessed offset paths tried per stretch before the agreeing prefix is committed
 _PASSES = 3
+#: up to this many samples a plain Python loop beats numpy's per-call overhead (one wake-up of a
+#: 1 kHz serial input); the same recursion, so the same numbers up to rounding
+_SMALL = 16
+
+
+def _update_small(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDArray[np.int64],
+                  z_rad_s: npt.NDArray[np.float64], usable: npt.NDArray[np.bool_]
+                  ) -> tuple[RuntimeBiasOutput, RuntimeBiasState]:
+    """:func:`update` sample by sample (a few samples)."""
+    n, k = z_rad_s.shape
+    thr = settings.stationary_threshold_dps * RAD_PER_DEG
+    period_us = int(round(settings.stationary_period_s * 1e6))
+    bound = settings.max_offset_dps * RAD_PER_DEG
+    gain = 2.0 * math.pi * settings.cutoff_hz * 1e-6
+    init = state.initial_rad_s.tolist()
+    lo = [b - bound for b in init]
+    hi = [b + bound for b in init]
+    o = state.offset_rad_s.tolist()
+    since, last = state.still_since_us, state.last_t_us
+    bias = np.empty((n, k))
+    learning = np.zeros(n, np.bool_)
+    zs, us, ts = z_rad_s.tolist(), usable.tolist(), t_us.tolist()
+    for i in range(n):
+        ti, zi = ts[i], zs[i]
+        bias[i] = [min(max(o[a], lo[a]), hi[a]) for a in range(k)]
+        brk = last is None or ti - last > period_us
+        dt = 0 if last is None else ti - last
+        last = ti
+        if not (all(us[i]) and all(abs(zi[a] - o[a]) <= thr for a in range(k))):
+            since = None
+            continue
+        if brk or since is None:
+            since = ti
+        if ti - since >= period_us:
+            c = min(gain * dt, 0.5)
+            o = [o[a] + c * (zi[a] - o[a]) for a in range(k)]
+            learning[i] = True
+    rate = np.where(usable, z_rad_s - bias, np.nan)
+    new_state = RuntimeBiasState(np.array(o, np.float64), state.initial_rad_s, since, last,
+                                 state.learned + int(np.count_nonzero(learning)))
+    return RuntimeBiasOutput(rate, bias, learning), new_state
 
 
 def update(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDArray[np.int64],
@@ -162,6 +205,8 @@ def update(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDA
     k = state.offset_rad_s.shape[0]
     if z_rad_s.shape != (n, k) or usable.shape != (n, k):
         raise ValueError(f"runtime bias: want ({n}, {k}) rates and usable flags, got {z_rad_s.shape}, {usable.shape}")
+    if 0 < n <= _SMALL:
+        return _update_small(settings, state, t_us, z_rad_s, usable)
     thr = settings.stationary_threshold_dps * RAD_PER_DEG
     period_us = int(round(settings.stationary_period_s * 1e6))
     z = np.where(usable, z_rad_s, 0.0)
