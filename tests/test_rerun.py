@@ -22,7 +22,7 @@ from gyrod.outputs.rerun_analysis import ALLAN_SHORT_SAMPLES, cheap_allan, envel
 from gyrod.outputs.rerun_layout import HEALTH, HEALTH_NAMES, entity_paths
 from gyrod.outputs.rerun_sink import FILTER_MAX_HZ, GYRO_MAX_HZ, parse_spec
 from gyrod.replay.csvlog import write_csv_log
-from gyrod.samples import SampleBlock
+from gyrod.samples import SampleBlock, SampleFlag
 
 RATE_HZ = 100.0
 DURATION_S = 180.0
@@ -91,8 +91,10 @@ def test_every_documented_entity_path_is_recorded(saved_run: Run) -> None:
 
 def test_compensated_samples_equal_the_csv_sink(saved_run: Run) -> None:
     batches, csv = saved_run
-    n_out = int(DURATION_S * RATE_HZ - WARMUP_S * RATE_HZ)
+    n_out = int(DURATION_S * RATE_HZ)  # every sample: the warm-up's unmodelled, then filtered
+    n_warm = int(WARMUP_S * RATE_HZ)
     assert csv.shape[0] == n_out
+    assert ((csv["flags"].astype(np.int64)[:n_warm] & int(SampleFlag.UNMODELLED)) != 0).all()
     assert RATE_HZ <= GYRO_MAX_HZ and RATE_HZ <= FILTER_MAX_HZ  # so no decimation at this rate
     for axis in "xyz":
         t, comp = _series(batches[f"/gyro/{axis}/compensated"])
@@ -105,8 +107,9 @@ def test_compensated_samples_equal_the_csv_sink(saved_run: Run) -> None:
         # both timelines on every gyro row
         assert all("wall_time" in b.schema.names for b in batches[f"/gyro/{axis}/compensated"])
         # filter internals: every sample at 100 Hz, bounds symmetric and positive
-        t_in, _ = _series(batches[f"/filter/{axis}/innovation"])
+        t_in, innov = _series(batches[f"/filter/{axis}/innovation"])
         assert t_in.shape[0] == n_out
+        assert np.isnan(innov[:n_warm]).all()  # no filter in the warm-up: no innovation
         _, hi = _series(batches[f"/filter/{axis}/innovation/plus_3sigma"])
         _, lo = _series(batches[f"/filter/{axis}/innovation/minus_3sigma"])
         np.testing.assert_array_equal(hi, -lo)
