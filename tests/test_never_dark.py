@@ -90,6 +90,21 @@ def test_runtime_bias_gives_the_same_numbers_whatever_the_block_size() -> None:
         assert st.learned == ref_st.learned and st.still_since_us == ref_st.still_since_us
 
 
+def test_runtime_bias_plain_loop_fallback_is_the_same_recursion(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fallback that takes over where decisions keep flipping, forced on every stretch."""
+    import gyrod.estimators.runtime_bias as rb
+
+    n = 8_000
+    z = moving_then_still(n, 3)
+    t = np.arange(n, dtype=np.int64) * 10_000
+    off, out = fusion_reference(z, 100.0)
+    monkeypatch.setattr(rb, "_MIN_STEP", 10**9)
+    bias, rate, st = run_estimator(z, t, 1000)
+    np.testing.assert_allclose(bias, off, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(rate, out, rtol=0, atol=2e-5)
+    assert st.learned > 0
+
+
 def test_runtime_bias_matches_fusion_on_recorded_adis16405() -> None:
     path = shared_file("adis16405/imu1_gyro_first60min_100hz.csv")
     blocks = open_log(str(path), block_size=4096)

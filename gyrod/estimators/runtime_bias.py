@@ -152,28 +152,26 @@ _PASSES = 3
 #: up to this many samples a plain Python loop beats numpy's per-call overhead (one wake-up of a
 #: 1 kHz serial input); the same recursion, so the same numbers up to rounding
 _SMALL = 16
+#: a vectorised stretch that commits fewer samples than this hands the next 4 x ``_SMALL`` to the
+#: plain loop: decisions that keep flipping cost a bounded amount, not a pass per sample
+_MIN_STEP = _SMALL
 
 
-def _update_small(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDArray[np.int64],
-                  z_rad_s: npt.NDArray[np.float64], usable: npt.NDArray[np.bool_]
-                  ) -> tuple[RuntimeBiasOutput, RuntimeBiasState]:
-    """:func:`update` sample by sample (a few samples)."""
+def _loop(settings: RuntimeBiasSettings, o: list[float], since: int | None, last: int | None,
+          t_us: npt.NDArray[np.int64], z_rad_s: npt.NDArray[np.float64], usable: npt.NDArray[np.bool_]
+          ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], list[float], int | None, int | None]:
+    """The recursion sample by sample: (the offset before each sample (n, k), where it learned,
+    and the offset, still-run start and last time after them)."""
     n, k = z_rad_s.shape
     thr = settings.stationary_threshold_dps * RAD_PER_DEG
     period_us = int(round(settings.stationary_period_s * 1e6))
-    bound = settings.max_offset_dps * RAD_PER_DEG
     gain = 2.0 * math.pi * settings.cutoff_hz * 1e-6
-    init = state.initial_rad_s.tolist()
-    lo = [b - bound for b in init]
-    hi = [b + bound for b in init]
-    o = state.offset_rad_s.tolist()
-    since, last = state.still_since_us, state.last_t_us
-    bias = np.empty((n, k))
+    before = np.empty((n, k))
     learning = np.zeros(n, np.bool_)
     zs, us, ts = z_rad_s.tolist(), usable.tolist(), t_us.tolist()
     for i in range(n):
         ti, zi = ts[i], zs[i]
-        bias[i] = [min(max(o[a], lo[a]), hi[a]) for a in range(k)]
+        before[i] = o
         brk = last is None or ti - last > period_us
         dt = 0 if last is None else ti - last
         last = ti
@@ -186,6 +184,17 @@ def _update_small(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: 
             c = min(gain * dt, 0.5)
             o = [o[a] + c * (zi[a] - o[a]) for a in range(k)]
             learning[i] = True
+    return before, learning, o, since, last
+
+
+def _update_small(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDArray[np.int64],
+                  z_rad_s: npt.NDArray[np.float64], usable: npt.NDArray[np.bool_]
+                  ) -> tuple[RuntimeBiasOutput, RuntimeBiasState]:
+    """:func:`update` sample by sample (a few samples)."""
+    before, learning, o, since, last = _loop(settings, state.offset_rad_s.tolist(), state.still_since_us,
+                                             state.last_t_us, t_us, z_rad_s, usable)
+    bound = settings.max_offset_dps * RAD_PER_DEG
+    bias = np.clip(before, state.initial_rad_s - bound, state.initial_rad_s + bound)
     rate = np.where(usable, z_rad_s - bias, np.nan)
     new_state = RuntimeBiasState(np.array(o, np.float64), state.initial_rad_s, since, last,
                                  state.learned + int(np.count_nonzero(learning)))
@@ -240,6 +249,17 @@ def update(settings: RuntimeBiasSettings, state: RuntimeBiasState, t_us: npt.NDA
         # the decisions before the first contradicted one made the path up to it: commit those
         # (at least one: the first sample is decided with the true offset)
         m = int(bad[0]) if bad.size else zs.shape[0]
+        if m < _MIN_STEP and zs.shape[0] > _SMALL:  # decisions that keep flipping: the next few one by one
+            j = min(pos + 4 * _SMALL, n)
+            last = int(t_us[pos - 1]) if pos else state.last_t_us
+            before, learned, o_list, since, _ = _loop(settings, o.tolist(), since, last, t_us[pos:j], z[pos:j],
+                                                      usable[pos:j])
+            offsets[pos + 1 : j] = before[1:]
+            o = np.array(o_list, np.float64)
+            offsets[j] = o
+            learning[pos:j] = learned
+            pos = j
+            continue
         offsets[pos + 1 : pos + m + 1] = path[1 : m + 1]
         learning[pos : pos + m] = learn[:m]
         since = int(starts[m - 1]) if starts[m - 1] >= 0 else None
