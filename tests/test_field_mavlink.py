@@ -49,12 +49,17 @@ def test_flags_and_named_values_reach_a_ground_station(tmp_path: Path) -> None:
     assert {0.0, 1.0} <= set(got.named_all["still_z"])
     assert set(got.named_all["still_x"]) <= {0.0, 1.0} and 1.0 in got.named_all["still_x"]
     assert set(got.named_all["model_src"]) == {0.0}  # fresh, no saved state
+    modes = got.named_all["out_mode"]  # 2 unmodelled (warm-up), then 0 filtered
+    assert set(modes) == {0.0, 2.0} and modes.index(2.0) < modes.index(0.0) and modes[-1] == 0.0
     assert {"vib_hz_x", "vib_hz_y", "vib_hz_z"} <= set(got.named_all)
     assert all(np.isfinite(v) and v >= 0 for v in got.named_all["vib_hz_z"])
     hb = got.heartbeats
     assert MAV_STATE_BOOT in hb and MAV_STATE_ACTIVE in hb and hb.index(MAV_STATE_BOOT) < hb.index(MAV_STATE_ACTIVE)
     # the same decision in the CSV: STILL_Z set where z is exactly 0, clear inside the turn
-    rows = np.genfromtxt(out_csv, delimiter=",", names=True)
+    everything = np.genfromtxt(out_csv, delimiter=",", names=True)
+    unmodelled = (everything["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) != 0
+    assert len(everything) == n and unmodelled[0]  # every sample; the warm-up's unmodelled (no STILL decision)
+    rows = everything[~unmodelled]
     flags = rows["flags"].astype(np.int64)
     still_z = (flags & int(SampleFlag.STILL_Z)) != 0
     assert (rows["z_rad_s"][still_z] == 0.0).all()
