@@ -344,7 +344,7 @@ def test_unreachable_and_unread_outputs_drop_and_count_without_holding_input_up(
     p, o = s["pipeline"], s["outputs"]
     # input rate unaffected: every sample the flight controller sent came in and went out
     assert p["samples_in"] == fc.sent >= 5 * RATE_HZ - 50, (p, fc.sent)
-    assert p["samples_out"] == p["samples_in"] - p["warmup_samples"]
+    assert p["samples_out"] == p["samples_in"] and p["unmodelled_out"] == p["warmup_samples"]  # the warm-up's too
     assert sum(1 for _, t in gs.imu) == p["samples_out"]
     # every output was offered the same messages; each is sent, dropped or rate-limited (counted)
     offered = {k: o[u]["sent"] + o[u]["dropped"] + o[u]["rate_limited"] for k, u in outs.items()}
