@@ -1,9 +1,12 @@
 """``--rerun serve`` in a real browser: headless Chromium renders the web viewer, driven over its
 DevTools protocol on a pipe (``--remote-debugging-pipe``: JSON messages separated by NUL on fds
-3 and 4, stdlib only).  The screenshot must not be blank inside the plot area, must show the x
-axis' compensated-rate colour, and is kept under ``artifacts/`` (copied to
-``docs/rerun-layout.png``, the README's picture, when ``GYROD_UPDATE_SCREENSHOT=1``).  Skips
-with the reason when Chromium is absent (``.ci/install-chromium.sh`` installs it)."""
+3 and 4, stdlib only).  The daemon runs the default method on a log with motion and rests
+(:func:`moving_log`); after ``RENDER_MIN_S`` the daemon is paused (SIGSTOP, resumed before it
+is stopped) so that the viewer, no longer receiving data, can render a frame to capture.  The
+screenshot must not be blank inside the plot area, must show the x axis' compensated-rate
+colour, and is kept under ``artifacts/`` (copied to ``docs/rerun-layout.png``, the README's
+picture, when ``GYROD_UPDATE_SCREENSHOT=1``).  Skips with the reason when Chromium is absent
+(``.ci/install-chromium.sh`` installs it)."""
 
 from __future__ import annotations
 
@@ -26,14 +29,19 @@ import pytest
 from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.outputs.rerun_layout import COLOURS
 from gyrod.replay.csvlog import write_csv_log
+from gyrod.samples import SampleBlock
 
 ROOT = Path(__file__).parent.parent
 ARTIFACTS = ROOT / "artifacts"
 CHROME_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
                 "--no-first-run", "--hide-scrollbars", "--window-size=1600,1000"]
-RENDER_MIN_S = 14.0  # the web viewer needs ~6 s before plots show; the first Allan refresh comes later
-RENDER_MAX_S = 60.0
+RENDER_MIN_S = 12.0  # the web viewer needs ~6 s before plots show; the first Allan refresh comes later
+RENDER_MAX_S = 420.0  # seconds of trying: on a loaded machine the viewer can take minutes to catch up
+SHOT_TIMEOUT_S = 60.0  # a software-rendered screenshot can take over 30 s on a loaded 2-core machine
+STILL_S = 8.0  # moving_log: still at first (the daemon's --warmup-s 5 completes in it)
+PERIOD_S = 12.0  # moving_log: a bout and a rest every PERIOD_S
+BOUT_S = 4.0
 
 
 def _chromium() -> str | None:
@@ -113,6 +121,23 @@ class Cdp:
             self.proc.wait()
 
 
+def moving_log(duration_s: float = 600.0, rate_hz: float = 50.0, seed: int = 21) -> SampleBlock:
+    """Simulated ADXRS300 noise (:func:`simulate_adxrs300`) plus a true rate of motion and rests:
+    still for the first ``STILL_S`` seconds (the warm-up), then every ``PERIOD_S`` seconds a
+    ``BOUT_S`` bout of smooth turns (x up to 40 deg/s, y 25, z 15, in different shapes) and a
+    rest.  Time in us, rates in rad/s."""
+    block = simulate_adxrs300(duration_s=duration_s, rate_hz=rate_hz, seed=seed)
+    t_s = block.t_us * 1e-6
+    phase = np.mod(t_s - STILL_S, PERIOD_S)
+    bout = (t_s >= STILL_S) & (phase < BOUT_S)
+    envelope = np.where(bout, np.sin(np.pi * phase / BOUT_S) ** 2, 0.0)
+    truth_dps = np.column_stack([40.0 * envelope * np.sin(2 * np.pi * 0.5 * phase),
+                                 25.0 * envelope,
+                                 15.0 * envelope * np.cos(2 * np.pi * 0.25 * phase)])
+    rate = block.rate_rad_s + truth_dps * (np.pi / 180.0)
+    return SampleBlock.build(block.t_us, rate, block.temp_c, axes=(0, 1, 2))
+
+
 def _decode_png(data: bytes) -> np.ndarray:
     from PIL import Image  # Pillow comes with matplotlib, a gyrod dependency
 
@@ -141,11 +166,11 @@ def test_serve_renders_in_headless_chromium(tmp_path: Path) -> None:
     exe = _chromium()
     assert exe is not None
     log = tmp_path / "log.csv"
-    write_csv_log(log, simulate_adxrs300(duration_s=600.0, rate_hz=100.0, seed=21))
+    write_csv_log(log, moving_log())
     port = _free_port_pair()
     env = {**os.environ, "CI": "true"}
     daemon = subprocess.Popen(
-        [sys.executable, "-m", "gyrod", "--replay", str(log), "--speed", "4", "--warmup-s", "5", "--method", "ms-fakf",
+        [sys.executable, "-m", "gyrod", "--replay", str(log), "--speed", "2", "--warmup-s", "5",
          "--rerun", f"serve={port}", "--out", f"csv:{tmp_path / 'out.csv'}", "--status", "off"],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
     cdp: Cdp | None = None
@@ -172,11 +197,22 @@ def test_serve_renders_in_headless_chromium(tmp_path: Path) -> None:
         t0 = time.monotonic()
         best: tuple[float, bytes, np.ndarray] | None = None
         ARTIFACTS.mkdir(exist_ok=True)
+        paused = False
         while time.monotonic() - t0 < RENDER_MAX_S:
             time.sleep(2.0)
             if time.monotonic() - t0 < RENDER_MIN_S:
                 continue
-            png = base64.b64decode(cdp.call("Page.captureScreenshot", {"format": "png"}, session=session)["data"])
+            if not paused:
+                # the data stops here (the daemon is paused): a viewer that keeps receiving data
+                # keeps re-rendering, and a software-rendered frame on a loaded 2-core machine can
+                # take longer than a screenshot waits
+                daemon.send_signal(signal.SIGSTOP)
+                paused = True
+            try:
+                png = base64.b64decode(cdp.call("Page.captureScreenshot", {"format": "png"}, session=session,
+                                                timeout_s=SHOT_TIMEOUT_S)["data"])
+            except TimeoutError:
+                continue  # the viewer is still catching up; a late reply is skipped by its id
             img = _decode_png(png)
             area = _plot_area(img)
             score = float(area.astype(np.float64).std())
@@ -199,6 +235,7 @@ def test_serve_renders_in_headless_chromium(tmp_path: Path) -> None:
     finally:
         if cdp is not None:
             cdp.close()
+        daemon.send_signal(signal.SIGCONT)
         daemon.send_signal(signal.SIGTERM)
         try:
             daemon.wait(timeout=20)

@@ -45,6 +45,8 @@ BAND_POINTS = 1000  #: bands/...: at most this many min/max pairs per band and w
 ALLAN_MIN_SAMPLES = 256
 ALLAN_SHORT_SAMPLES = 4096  #: taus below ALLAN_AVERAGE periods: from the newest samples at the full rate
 ALLAN_AVERAGE = 16  #: longer taus: from ALLAN_AVERAGE-sample averages of the whole buffer
+GRID_LABEL_GREY = (140, 140, 140)
+FIT_YELLOW = (240, 200, 60)
 
 
 # -- Allan plot geometry (log-log in a 2D view) -------------------------------------------------
@@ -55,21 +57,33 @@ def _loglog(tau_s: npt.NDArray[np.float64], adev_dps: npt.NDArray[np.float64]) -
     return np.column_stack([np.log10(tau_s[ok]), -np.log10(adev_dps[ok])])
 
 
-def _grid(x0: int, x1: int, y0: int, y1: int) -> tuple[list[npt.NDArray[np.float64]], npt.NDArray[np.float64],
-                                                         list[str]]:
-    """Decade grid lines and their labels for decades x0..x1 (tau) and y0..y1 (adev)."""
+GridLabels = tuple[list[npt.NDArray[np.float64]], npt.NDArray[np.float64], list[str], npt.NDArray[np.uint8]]
+
+
+def _grid(x0: int, x1: int, y0: int, y1: int, comp_colour: tuple[int, int, int]) -> GridLabels:
+    """Decade grid lines for decades x0..x1 (tau) and y0..y1 (adev), their labels (outside the
+    grid: tau below it, adev left of it, so the two never meet at a corner) and a legend of the
+    three curves right of the grid's top, where no curve is (the curves span x0..x1); the labels'
+    colours (RGB rows) in the same order."""
     strips: list[npt.NDArray[np.float64]] = []
     pos: list[tuple[float, float]] = []
     labels: list[str] = []
     for d in range(x0, x1 + 1):
         strips.append(np.array([[d, -y1], [d, -y0]], np.float64))
-        pos.append((d, -y0 + 0.08))
+        pos.append((d, -y0 + 0.15))
         labels.append(f"tau 1e{d} s")
     for d in range(y0, y1 + 1):
         strips.append(np.array([[x0, -d], [x1, -d]], np.float64))
-        pos.append((x0 - 0.05, -d))
+        pos.append((x0 - 0.45, -d))
         labels.append(f"1e{d} deg/s")
-    return strips, np.array(pos, np.float64), labels
+    colours = [GRID_LABEL_GREY] * len(labels)
+    legend = (("raw", RAW_GREY), ("compensated", comp_colour), ("fit (compensated)", FIT_YELLOW))
+    for k, (name, colour) in enumerate(legend):
+        pos.append((x1 + 0.75, -y1 + 0.25 * k))
+        labels.append(name)
+        colours.append(colour)
+    return strips, np.array(pos, np.float64), labels, np.array(colours, np.uint8)
+
 
 class AllanPlot:
     """The Allan deviation plot of one recording.  Remembers each axis's decade grid, which
@@ -117,25 +131,22 @@ class AllanPlot:
             y0, y1 = math.floor(-pts[:, 1].max()), math.ceil(-pts[:, 1].min())
             if self._grids.get(axis) != (x0, x1, y0, y1):  # the decade grid only when its range changes
                 self._grids[axis] = (x0, x1, y0, y1)
-                strips, lpos, labels = _grid(x0, x1, y0, y1)
+                strips, lpos, labels, lcolours = _grid(x0, x1, y0, y1, COLOURS[axis])
                 rec.log(ALLAN_GRID.format(axis=axis), rr.LineStrips2D(strips, colors=(70, 70, 70),
                                                                       radii=rr.Radius.ui_points(0.5)))
                 rec.log(ALLAN_GRID_LABELS.format(axis=axis),
-                        rr.Points2D(lpos, labels=labels, radii=rr.Radius.ui_points(0.1), colors=(140, 140, 140)))
-            for path, pts_c, name, colour in ((ALLAN_RAW, rr_raw, "raw", RAW_GREY),
-                                              (ALLAN_COMP, rr_comp, "compensated", COLOURS[axis])):
-                label = name
-                if name in fits:
-                    f = fits[name]
-                    label += f": N={f.term('N').conventional:.3g} B={f.term('B').conventional:.3g}"
-                rec.log(path.format(axis=axis), rr.LineStrips2D([pts_c], colors=colour, labels=label,
+                        rr.Points2D(lpos, labels=labels, radii=rr.Radius.ui_points(0.1), colors=lcolours))
+            # no label on the curves: rerun draws a strip's label at its middle, where the raw and
+            # compensated curves meet; the grid's legend names them, the N, B, K table gives the terms
+            for path, pts_c, colour in ((ALLAN_RAW, rr_raw, RAW_GREY), (ALLAN_COMP, rr_comp, COLOURS[axis])):
+                rec.log(path.format(axis=axis), rr.LineStrips2D([pts_c], colors=colour,
                                                                 radii=rr.Radius.ui_points(1.5)))
             if "compensated" in fits:
                 ad = curves["compensated"]
                 tau = np.logspace(math.log10(ad.tau_s[0]), math.log10(ad.tau_s[-1]), 50)
                 rec.log(ALLAN_FIT.format(axis=axis), rr.LineStrips2D(
-                    [_loglog(tau, fits["compensated"].model_adev(tau))], colors=(240, 200, 60),
-                    labels="fit (compensated)", radii=rr.Radius.ui_points(0.8)))
+                    [_loglog(tau, fits["compensated"].model_adev(tau))], colors=FIT_YELLOW,
+                    radii=rr.Radius.ui_points(0.8)))
                 f = fits["compensated"]
                 for sym, term in (("N", "N_deg_rt_h"), ("B", "B_deg_h"), ("K", "K_deg_h15")):
                     send_scalars(rec, ALLAN_TERM.format(axis=axis, term=term), times,
