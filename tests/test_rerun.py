@@ -224,3 +224,25 @@ def test_the_pipelines_notices_reach_the_event_log(tmp_path: Path) -> None:
                                        pa.compute.list_flatten(b.column("TextLog:level")).to_pylist(), strict=True)]
     motion = [r for r in rows if r[1].startswith("motion during warm-up at 8.0 s")]
     assert motion == [(8_000_000, motion[0][1], "INFO")], rows
+
+
+def test_allan_grid_labels_never_meet_the_curves_or_each_other() -> None:
+    """Decade labels lie outside the grid (tau below it, adev left of it) and the curves'
+    legend right of it, in the curves' colours; a curve lies inside x0..x1, -y1..-y0."""
+    from gyrod.outputs.rerun_analysis import FIT_YELLOW, _grid
+    from gyrod.outputs.rerun_layout import COLOURS, RAW_GREY
+
+    x0, x1, y0, y1 = -2, 1, -2, 1
+    strips, pos, labels, colours = _grid(x0, x1, y0, y1, COLOURS["x"])
+    assert len(strips) == (x1 - x0 + 1) + (y1 - y0 + 1)
+    assert len(labels) == pos.shape[0] == colours.shape[0]
+    for (px, py), label in zip(pos, labels, strict=True):
+        if label.startswith("tau"):
+            assert py > -y0, label  # below the grid (the 2D view's y points down)
+        elif label.endswith("deg/s"):
+            assert px < x0 - 0.3, label  # left of the grid, clear of the tau labels
+        else:
+            assert px > x1 + 0.5 and -y1 <= py <= -y0, label  # the legend: right of the grid
+    legend = {lab: tuple(int(c) for c in col) for lab, col in zip(labels, colours, strict=True)
+              if not lab.startswith("tau") and not lab.endswith("deg/s")}
+    assert legend == {"raw": RAW_GREY, "compensated": COLOURS["x"], "fit (compensated)": FIT_YELLOW}
