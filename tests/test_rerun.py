@@ -240,7 +240,7 @@ def test_allan_grid_labels_never_meet_the_curves_or_each_other() -> None:
         if label.startswith("tau"):
             assert py > -y0, label  # below the grid (the 2D view's y points down)
         elif label.endswith("deg/s"):
-            assert px < x0 - 0.3, label  # left of the grid, clear of the tau labels
+            assert px < x0 - 0.5, label  # left of the grid, clear of the tau labels
         else:
             assert px > x1 + 0.5 and -y1 <= py <= -y0, label  # the legend: right of the grid
     legend = {lab: tuple(int(c) for c in col) for lab, col in zip(labels, colours, strict=True)

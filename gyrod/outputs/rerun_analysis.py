@@ -70,11 +70,11 @@ def _grid(x0: int, x1: int, y0: int, y1: int, comp_colour: tuple[int, int, int])
     labels: list[str] = []
     for d in range(x0, x1 + 1):
         strips.append(np.array([[d, -y1], [d, -y0]], np.float64))
-        pos.append((d, -y0 + 0.15))
+        pos.append((d, -y0 + 0.22))
         labels.append(f"tau 1e{d} s")
     for d in range(y0, y1 + 1):
         strips.append(np.array([[x0, -d], [x1, -d]], np.float64))
-        pos.append((x0 - 0.45, -d))
+        pos.append((x0 - 0.7, -d))
         labels.append(f"1e{d} deg/s")
     colours = [GRID_LABEL_GREY] * len(labels)
     legend = (("raw", RAW_GREY), ("compensated", comp_colour), ("fit (compensated)", FIT_YELLOW))
