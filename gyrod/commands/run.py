@@ -14,7 +14,7 @@ from gyrod.console import err, out
 from gyrod.daemon import Daemon
 
 FLAG_NAMES = {"port": "--port", "mavlink": "--mavlink", "replay": "--replay"}
-#: the large third-party modules a run may or may not load (README, "Sizing a small board"):
+#: the large third-party modules a run may or may not load (docs/sizing.md):
 #: the summary's ``heavy_modules`` lists those this run loaded
 HEAVY_MODULES = ("scipy", "scipy.linalg", "scipy.signal", "scipy.special", "scipy.optimize", "pandas", "matplotlib",
                  "pyarrow", "pywt", "numba", "llvmlite", "rerun", "allantools", "pyulog")
