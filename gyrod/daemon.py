@@ -44,7 +44,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-from gyrod.config import DaemonConfig
+from gyrod.config import FIELDS, DaemonConfig
 from gyrod.console import StatusLine
 from gyrod.errors import EXIT_INTERNAL, EXIT_OK, DeviceError, GyrodError, InputError
 from gyrod.estimators.methods import prepare
@@ -97,8 +97,9 @@ class ReplaySource:
     use (None: every axis the log has)."""
 
     def __init__(self, path: str, speed: float | None, loop: bool, want_axes: tuple[int, ...] | None = None,
-                 topic: str = "", bag_time: str = "header") -> None:
+                 topic: str = "", bag_time: str = "header", message: str | None = None, instance: int = 0) -> None:
         self.path, self.speed, self.loop = path, speed, loop
+        self.message, self.instance = message, instance
         self.want_axes = want_axes
         self.topic, self.bag_time = topic or None, bag_time
         self.finished = False
@@ -119,7 +120,8 @@ class ReplaySource:
         except ValueError:
             raise InputError("bag_time", f"must be header or receive, not {self.bag_time!r}") from None
         return open_log(self.path, block_size=self._block_size,
-                        select=LogSelect(axes=self.want_axes, topic=self.topic, bag_time=bag_time))
+                        select=LogSelect(message=self.message, instance=self.instance, axes=self.want_axes,
+                                         topic=self.topic, bag_time=bag_time))
 
     def check(self) -> None:
         """InputError for a log that is missing, no log, or lacks an axis asked for, before
@@ -210,7 +212,11 @@ def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
     want = parse_axes(cfg.axes) if cfg.axes else None
     if cfg.replay:
-        return ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want, cfg.topic, cfg.bag_time), DeviceError
+        # --message and --imu-instance choose the stream of a log too; the default message
+        # (RAW_IMU) leaves the choice to the log's own order (its first IMU stream)
+        message = None if cfg.message == FIELDS["message"].default else cfg.message
+        return (ReplaySource(cfg.replay, cfg.speed_factor, cfg.loop, want, cfg.topic, cfg.bag_time,
+                             message, cfg.imu_instance), DeviceError)
     if cfg.port:
         from gyrod.drivers.adxrs300 import AdcModel  # noqa: PLC0415
         from gyrod.drivers.serial_port import DeviceLost, SerialDriver  # noqa: PLC0415

@@ -1086,9 +1086,14 @@ class Pipeline:
         period_us = timing.period_us
         rate_hz = 1e6 / period_us
         windows = [w[np.isfinite(w[:, a]), a] for a in present]
+        extra = dict(self.settings.method_settings)
+        if self.settings.method == DEFAULT_METHOD:
+            # eq. 8d: no noise model above what a still sensor of this profile can show, so a
+            # model whose window held wobble cannot call that wobble rest
+            bound_dps = sensor_profile(self.settings.sensor).noise_bound_rad_s(rate_hz) * DEG_PER_RAD
+            extra.setdefault("still_noise_max_dps", bound_dps)
         try:
-            methods = [make_method(self.settings.method, x, rate_hz, **self.settings.method_settings)
-                       for x in windows]
+            methods = [make_method(self.settings.method, x, rate_hz, **extra) for x in windows]
         except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
             if not self._said_identify_error:
                 self._said_identify_error = True

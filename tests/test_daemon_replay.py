@@ -148,3 +148,23 @@ def test_request_hz_asks_the_autopilot_for_the_message(tmp_path: Path) -> None:
     assert got.command == 511  # MAV_CMD_SET_MESSAGE_INTERVAL
     assert int(got.param1) == 27  # RAW_IMU
     assert got.param2 == pytest.approx(20_000)  # us between messages at 50 Hz
+
+
+def test_replay_reads_the_message_and_instance_asked_for(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """--message / --imu-instance choose a tlog's stream in replay as they do live: SCALED_IMU2
+    is not RAW_IMU, and a message the log lacks is refused, not replaced by another."""
+    def load(p: Path) -> np.ndarray:
+        return np.genfromtxt(p, delimiter=",", names=True)
+
+    path = shared_file("ardusub/small.tlog")
+    daemon_summary(capsys, "--replay", str(path), "--out", f"csv:{tmp_path / 'raw.csv'}")
+    daemon_summary(capsys, "--replay", str(path), "--message", "SCALED_IMU", "--imu-instance", "1",
+                   "--out", f"csv:{tmp_path / 'scaled2.csv'}")
+    raw, scaled2 = load(tmp_path / "raw.csv"), load(tmp_path / "scaled2.csv")
+    assert len(raw) == len(scaled2) == 528
+    assert not np.array_equal(raw["raw_z_rad_s"], scaled2["raw_z_rad_s"])
+    code = main(["--speed", "max", "--status", "off", "--replay", str(path), "--message", "HIGHRES_IMU",
+                 "--out", f"csv:{tmp_path / 'h.csv'}"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "HIGHRES_IMU" in err and "RAW_IMU" in err  # says what the log has instead
