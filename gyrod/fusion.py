@@ -66,7 +66,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
 
 from gyrod.pipeline import ModelSource, Notice, OutputBlock, Pipeline, PipelineSettings, Severity
 from gyrod.samples import ALL_AXES, DEG_PER_RAD, SATURATED_ANY, SampleBlock, SampleFlag, check_axes
@@ -218,6 +217,28 @@ class FusedBlock:
         return int(self.t_us.shape[0])
 
 
+def ewma(r: FloatArray, alpha: float, e0: FloatArray) -> FloatArray:
+    """The EWMA ``e_k = (1 - alpha) e_(k-1) + alpha r_k`` along axis 0 of ``r`` from ``e0``
+    (the value before ``r[0]``), vectorised: in chunks short enough that ``(1 - alpha)^k``
+    stays above e^-20, ``e_k = d^(k+1) (e + alpha sum_(j<=k) r_j / d^(j+1))``, d = 1 - alpha
+    (numpy only: the daemon's install has no scipy)."""
+    out = np.empty_like(r)
+    d = 1.0 - alpha
+    if d <= 0.0:
+        out[:] = r
+        return out
+    step = max(1, int(20.0 / -math.log(d))) if d < 1.0 else r.shape[0]
+    e = np.asarray(e0, np.float64)
+    shape = (-1,) + (1,) * (r.ndim - 1)
+    for c0 in range(0, r.shape[0], step):
+        rc = r[c0:c0 + step]
+        pw = (d ** np.arange(1, rc.shape[0] + 1, dtype=np.float64)).reshape(shape)
+        ec = pw * (e + alpha * np.cumsum(rc / pw, axis=0))
+        out[c0:c0 + rc.shape[0]] = ec
+        e = ec[-1]
+    return out
+
+
 def inverse_variance(y: FloatArray, sigma: FloatArray, use: npt.NDArray[np.bool_]) -> tuple[FloatArray, FloatArray,
                                                                                            FloatArray]:
     """(F1) per axis: y, sigma, use (N, 3) -> (fused (3,), sigma_f (3,), weights (N, 3)
@@ -352,7 +373,7 @@ def _fast_span(settings: FusionSettings, state: FusionState, al: Aligned, presen
     sig_f = 1.0 / np.sqrt(np.sum(1.0 / np.square(sig), axis=0))
     thr, gate = _thresholds(settings, sig, np.broadcast_to(sig_f, med.shape), med, alpha)
     e0 = np.array([s.ewma_rad_s for s in state.sensors])  # (N, 3)
-    ew = lfilter([alpha], [1.0, alpha - 1.0], r, axis=0, zi=((1.0 - alpha) * e0)[None, :, :])[0]
+    ew = ewma(r, alpha, e0)
     over = (np.abs(ew) > thr)[:, :, cols].any(axis=(1, 2))
     if n >= 3:
         over |= (np.abs(r) > gate)[:, :, cols].any(axis=(1, 2))
@@ -722,6 +743,30 @@ def fused_output_block(fb: FusedBlock, present: tuple[int, ...], seq0: int = 0) 
                        fb.flags, (axes[0], axes[1], axes[2]))
 
 
+_INT64_MIN_US = int(np.iinfo(np.int64).min)
+
+
+def unmodelled_block(out: OutputBlock, i: int, n: int, keep: npt.NDArray[np.bool_]) -> FusedBlock:
+    """Sensor i's output (the samples where ``keep``) as the fused block of ``n`` sensors
+    while no sensor has a model: its rate (measured minus its best bias, flagged UNMODELLED by
+    its pipeline), sigma unknown (NaN), sensor i the only member, weight 1 on every axis."""
+    m = int(np.count_nonzero(keep))
+    rate = out.rate_rad_s[keep]
+    bias = np.full((m, 3), np.nan)
+    for a in range(3):
+        ax = out.axes[a]
+        if ax is not None:
+            bias[:, a] = np.asarray(ax.bias_rad_s)[keep]
+    sensor_rate = np.full((m, n, 3), np.nan)
+    sensor_rate[:, i] = rate
+    weights = np.zeros((m, n, 3))
+    weights[:, i] = np.where(np.isfinite(rate), 1.0, 0.0)
+    votes = np.full((m, n), np.uint32(Vote.NO_MODEL), np.uint32)
+    return FusedBlock(out.t_us[keep], rate, out.raw_rad_s[keep], np.full((m, 3), np.nan), bias,
+                      out.temp_c[keep], out.flags[keep], sensor_rate, weights, votes,
+                      np.full(m, np.uint32(1 << i), np.uint32))
+
+
 def pipeline_noise_rad_s(pipeline: Any) -> FloatArray | None:
     """The identified noise per axis (rad/s, (3,), NaN on an absent axis) of a pipeline that
     has a model, None before: the standard deviation of its still window (``reference_std``)."""
@@ -755,6 +800,8 @@ class MultiImu:
         self._versions = [-1] * n
         self.last_outputs: list[OutputBlock | None] = [None] * n
         self._seq = 0
+        #: the last sample output before any sensor had a model (None: none, or fused since)
+        self._unmodelled_t_us: int | None = None
 
     def set_axes(self, axes: tuple[int, ...]) -> None:
         """The axes every instance measures (before the first block)."""
@@ -774,7 +821,40 @@ class MultiImu:
                     self._versions[i] = p.model_version
             if out is not None and len(out) and self._versions[i] >= 0:
                 self.fusion.push(i, out)
-        return self.fusion.pull()
+        fused = self.fusion.pull()
+        if max(self._versions) < 0:  # no sensor has a model yet: never dark
+            return self._unmodelled()
+        return self._after_unmodelled(fused)
+
+    def _unmodelled(self) -> FusedBlock | None:
+        """Before any sensor has a model: the primary instance's output (the lowest-index one
+        that gave output in this call), flagged UNMODELLED by its pipeline, as the fused rate,
+        that instance alone a member (weight 1).  Output in time order only: a sample at or
+        before the last one out is dropped (another instance taking over after a silence)."""
+        for i, out in enumerate(self.last_outputs):
+            if out is not None and len(out):
+                keep = out.t_us > (self._unmodelled_t_us if self._unmodelled_t_us is not None else _INT64_MIN_US)
+                if not keep.any():
+                    return None
+                fb = unmodelled_block(out, i, len(self.pipelines), keep)
+                self._unmodelled_t_us = int(fb.t_us[-1])
+                return fb
+        return None
+
+    def _after_unmodelled(self, fused: FusedBlock | None) -> FusedBlock | None:
+        """The fusion's first samples once a model exists, after those already output
+        unmodelled (the fusion's timeline starts at the model's first sample, which may be
+        before the last unmodelled one by up to a block)."""
+        if fused is None or self._unmodelled_t_us is None:
+            return fused
+        keep = fused.t_us > self._unmodelled_t_us
+        if keep.all():
+            self._unmodelled_t_us = None
+            return fused
+        if not keep.any():
+            return None
+        self._unmodelled_t_us = None
+        return FusedBlock(*(getattr(fused, f.name)[keep] for f in fields(FusedBlock)))
 
     def finish(self) -> FusedBlock | None:
         """End of input: every pipeline's refit waited for and finished; the rest of the fusion."""

@@ -242,3 +242,17 @@ def test_vectorised_span_equals_the_per_sample_rule(fault: bool) -> None:
     assert na == nb and ca == cb
     if fault:
         assert ca["out_disagree"] >= 1 and ca["out_stuck"] == 1
+
+
+def test_vectorised_ewma_equals_scipy_lfilter() -> None:
+    """The disagreement EWMA (numpy, chunked) against scipy's lfilter of the same recursion."""
+    from scipy.signal import lfilter
+
+    from gyrod.fusion import ewma
+
+    rng = np.random.default_rng(7)
+    for alpha in (1e-4, 0.04, 0.5, 0.999):
+        r = rng.normal(size=(5000, 3, 3))
+        e0 = rng.normal(size=(3, 3))
+        ref = lfilter([alpha], [1.0, alpha - 1.0], r, axis=0, zi=((1.0 - alpha) * e0)[None])[0]
+        np.testing.assert_allclose(ewma(r, alpha, e0), ref, rtol=0, atol=1e-12)

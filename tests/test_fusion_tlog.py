@@ -15,7 +15,7 @@ from conftest import shared_file
 
 from gyrod.cli import main
 from gyrod.mavlink import dialect as mav
-from gyrod.samples import RAD_PER_DEG
+from gyrod.samples import RAD_PER_DEG, SampleFlag
 
 RUNS = ("adis16405/imu1_100hz.csv.gz", "adis16405/imu2_100hz.csv.gz", "adis16405/imu3_100hz.csv.gz")
 SECONDS = 75.0
@@ -62,6 +62,13 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {h: np.array([float(r[i]) if r[i] != "" else np.nan for r in body]) for i, h in enumerate(head)}
 
 
+def first_fused(f: dict[str, np.ndarray]) -> int:
+    """Index of the first fused row of a fused CSV (before it: one instance's unmodelled output)."""
+    fused = (f["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) == 0
+    assert fused.any()
+    return int(np.argmax(fused))
+
+
 @pytest.fixture(scope="module")
 def three_imu(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[np.ndarray]]:
     d = tmp_path_factory.mktemp("fusion_tlog")
@@ -91,8 +98,16 @@ def test_replay_all_imus_fuses_three_instances(three_imu: tuple[Path, list[np.nd
     # the timeline is instance 0's (RAW_IMU time_usec)
     assert np.all((t - BOOT_US) % 10_000 == 0)
     assert np.array_equal(per["t_us"].astype(np.int64), t)
+    # never dark: before any instance has a model the fused rate is instance 0's unmodelled
+    # output (members: instance 0 alone), from the first sample on, in time order
+    unmod = (f["flags"].astype(np.int64) & int(SampleFlag.UNMODELLED)) != 0
+    assert t[0] == BOOT_US and unmod[0]
+    k = int(np.argmin(unmod))  # the first fused sample
+    assert k > 0 and not unmod[k:].any()
+    assert np.all(per["members"][:k].astype(np.int64) == 1)
+    assert np.array_equal(t[:k], BOOT_US + 10_000 * np.arange(k))  # every sample of instance 0
     full = per["members"].astype(np.int64) == 7
-    assert full.mean() > 0.99
+    assert full[k:].mean() > 0.99
     # fused = the weighted mean of the instances' aligned rates, weights summing to 1 (after the
     # joins' offsets have decayed: 1 s)
     full &= t > t[np.argmax(full)] + 1_000_000
@@ -129,11 +144,12 @@ def test_each_fused_instance_is_the_single_instance_pipeline(three_imu: tuple[Pa
     single0 = tmp_path / "single0.csv"
     _replay(["--replay", str(tlog), "--method", "none", "--out", f"csv:{single0}"], capsys)
     s0 = read_csv(single0)
-    np.testing.assert_allclose(s0["raw_x_rad_s"][:10], sent[0][3000:3010, 0], atol=1e-12)  # RAW_IMU: run 1
+    np.testing.assert_allclose(s0["raw_x_rad_s"][:10], sent[0][:10, 0], atol=1e-12)  # RAW_IMU: run 1
     p1 = Pipeline(PipelineSettings(method="none", warmup_s=30.0, refit_in_thread=False))
     o1 = p1.process(SampleBlock.concat(list(TlogReader(tlog, ImuSource(ImuMessage.SCALED_IMU, 1)))))
     assert o1 is not None
-    np.testing.assert_allclose(o1.raw_rad_s[:10, 0], sent[1][3000:3010, 0], atol=1e-12)  # SCALED_IMU2: run 2
+    np.testing.assert_allclose(o1.raw_rad_s[:10, 0], sent[1][:10, 0], atol=1e-12)  # SCALED_IMU2: run 2
+    fused = per["members"].astype(np.int64) != 1  # after the unmodelled start (instance 0 alone)
     t = per["t_us"].astype(np.int64)
     idx = np.searchsorted(s0["t_us"].astype(np.int64), t)
     assert np.array_equal(s0["t_us"].astype(np.int64)[idx], t)
@@ -142,7 +158,7 @@ def test_each_fused_instance_is_the_single_instance_pipeline(three_imu: tuple[Pa
         np.testing.assert_allclose(per[f"imu0_{a}_rad_s"], s0[f"{a}_rad_s"][idx], rtol=0, atol=1e-12)
         ref = np.interp(t, o1.t_us, o1.rate_rad_s[:, k])
         ok = np.isfinite(per[f"imu1_{a}_rad_s"])
-        assert ok.mean() > 0.99
+        assert ok[fused].mean() > 0.99 and not ok[~fused].any()
         np.testing.assert_allclose(per[f"imu1_{a}_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
         assert not np.allclose(per[f"imu1_{a}_rad_s"][ok], per[f"imu0_{a}_rad_s"][ok], atol=1e-4)
 
@@ -201,7 +217,7 @@ def test_live_mavlink_fuses_what_gyrod_emulate_sends(three_imu: tuple[Path, list
     t_live = live["t_us"].astype(np.int64)
     common, i_ref, i_live = np.intersect1d(t_ref, t_live, return_indices=True)
     assert common.size >= 0.97 * t_ref.size
-    late = common > max(t_ref[0], t_live[0]) + 2_000_000
+    late = common > max(int(t_ref[first_fused(ref)]), int(t_live[first_fused(live)])) + 2_000_000
     for a in "xyz":
         np.testing.assert_allclose(live[f"{a}_rad_s"][i_live][late], ref[f"{a}_rad_s"][i_ref][late], rtol=0,
                                    atol=1e-9)
@@ -240,11 +256,12 @@ def test_dataflash_imu_instances_replay_fused(tmp_path: Path, capsys: pytest.Cap
     t = per["t_us"].astype(np.int64)
     assert t.size > 3900 and np.all((t - BOOT_US) % 10_000 == 0)
     ref = np.interp(t, o2.t_us, o2.rate_rad_s[:, 0])
-    ok = np.isfinite(per["imu2_x_rad_s"])
-    assert ok.mean() > 0.99
-    np.testing.assert_allclose(per["imu2_x_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
     f = read_csv(fused)
-    ratio = np.nanstd(f["x_rad_s"][100:]) / np.nanstd(per["imu0_x_rad_s"][100:])
+    k = first_fused(f)
+    ok = np.isfinite(per["imu2_x_rad_s"])
+    assert ok[k:].mean() > 0.99
+    np.testing.assert_allclose(per["imu2_x_rad_s"][ok], ref[ok], rtol=0, atol=1e-9)
+    ratio = np.nanstd(f["x_rad_s"][k + 100:]) / np.nanstd(per["imu0_x_rad_s"][k + 100:])
     assert 0.5 < ratio < 0.65
 
 
@@ -316,7 +333,8 @@ def test_ulog_sensor_gyro_instances_replay_fused(tmp_path: Path, capsys: pytest.
     f = read_csv(fused)
     per = read_csv(Path(str(fused) + ".imus.csv"))
     assert f["t_us"].size > 3900
-    ratio = np.nanstd(f["y_rad_s"][100:]) / np.mean([np.nanstd(per[f"imu{k}_y_rad_s"][100:]) for k in range(3)])
+    j = first_fused(f) + 100
+    ratio = np.nanstd(f["y_rad_s"][j:]) / np.mean([np.nanstd(per[f"imu{k}_y_rad_s"][j:]) for k in range(3)])
     assert abs(ratio * np.sqrt(3) - 1.0) < 0.10, ratio
 
 
@@ -341,5 +359,6 @@ def test_highres_imu_instances_by_id(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert s["imus"] == [0, 1]
     f = read_csv(fused)
     per = read_csv(Path(str(fused) + ".imus.csv"))
-    ratio = np.nanstd(f["x_rad_s"][100:]) / np.mean([np.nanstd(per[f"imu{k}_x_rad_s"][100:]) for k in range(2)])
+    j = first_fused(f) + 100
+    ratio = np.nanstd(f["x_rad_s"][j:]) / np.mean([np.nanstd(per[f"imu{k}_x_rad_s"][j:]) for k in range(2)])
     assert abs(ratio * np.sqrt(2) - 1.0) < 0.10, ratio
