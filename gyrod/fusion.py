@@ -803,6 +803,11 @@ class MultiImu:
         #: the last sample output before any sensor had a model (None: none, or fused since)
         self._unmodelled_t_us: int | None = None
 
+    @property
+    def has_model(self) -> bool:
+        """True once some instance's pipeline has a model (the output is fused, not unmodelled)."""
+        return max(self._versions) >= 0
+
     def set_axes(self, axes: tuple[int, ...]) -> None:
         """The axes every instance measures (before the first block)."""
         for p in self.pipelines:

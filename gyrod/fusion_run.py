@@ -14,7 +14,7 @@ the 1 Hz HEARTBEAT (BOOT until the first fused sample, ACTIVE after, CRITICAL wh
 came for over a second) and every notice (each pipeline's, prefixed with its IMU, and the
 fusion's votes) as STATUSTEXT; ``csv:PATH`` the fused rate in the single-sensor columns, and
 beside it ``PATH.imus.csv``, per sample and instance: the instance's aligned compensated rate,
-its weight per axis and its :class:`gyrod.fusion.Vote` bits; ``--rerun save=FILE.rrd`` each
+its weight per axis and its :class:`gyrod.fusion.Vote` bits; ``--rerun save:FILE.rrd`` each
 instance and the fused rate (:class:`FusionRerun`).
 
 The single-IMU daemon (:mod:`gyrod.daemon`) is not involved: without ``--imus`` nothing here runs.
@@ -223,17 +223,16 @@ class ImusCsv:
 
 
 class FusionRerun:
-    """``--rerun save=FILE.rrd`` with ``--imus``: on the sensor-time and wall timelines, deg/s,
+    """``--rerun save:FILE.rrd`` with ``--imus``: on the sensor-time and wall timelines, deg/s,
     ``fusion/fused/{x,y,z}`` (the fused rate), ``fusion/sigma/{x,y,z}`` (sigma_f), and per
     instance K ``fusion/imuK/{x,y,z}`` (its aligned compensated rate), ``fusion/imuK/weight_{x,y,z}``
     and ``fusion/imuK/votes`` (:class:`gyrod.fusion.Vote` bits)."""
 
-    def __init__(self, spec: str, instances: tuple[int, ...], axes: tuple[int, ...]) -> None:
+    def __init__(self, path: str, instances: tuple[int, ...], axes: tuple[int, ...]) -> None:
         import uuid  # noqa: PLC0415
 
         import rerun as rr  # noqa: PLC0415
 
-        path = spec.split("=", 1)[1]
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb"):
@@ -279,8 +278,11 @@ class FusionDaemon:
             raise ConfigError("state_file is not supported with --imus yet (each instance would need its own)")
         if cfg.record:
             raise ConfigError("record is not supported with --imus yet (record the log without --imus)")
-        if cfg.rerun != "off" and not cfg.rerun.startswith("save="):
-            raise ConfigError("with --imus, rerun takes save=FILE.rrd only so far (open the file in the viewer); "
+        from gyrod.rerun_spec import parse_spec  # noqa: PLC0415
+
+        self.rerun = parse_spec(cfg.rerun)
+        if self.rerun.mode not in ("off", "save"):
+            raise ConfigError("with --imus, rerun takes save:FILE.rrd only so far (open the file in the viewer); "
                               "the per-sensor diagnostics are also in the csv output's PATH.imus.csv")
         if cfg.replay:
             self.source: MultiReplay | MultiLive = MultiReplay(cfg, want)
@@ -306,7 +308,7 @@ class FusionDaemon:
 
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
-        mavlink_out = any(not url.startswith("csv:") for url in self.cfg.out)
+        mavlink_out = any(not url.startswith(("csv:", "mcap:")) for url in self.cfg.out)
         if mavlink_out or self.cfg.method == "ms-rate":
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
 
@@ -327,6 +329,10 @@ class FusionDaemon:
 
                 self.csv_sinks.append(CsvSink(url[4:]))
                 self.csv_sinks.append(ImusCsv(url[4:] + ".imus.csv", self.source.instances))
+            elif url.startswith("mcap:"):
+                from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
+
+                self.csv_sinks.append(McapSink(url[5:]))
             else:
                 from gyrod.daemon import signing_key  # noqa: PLC0415
                 from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415
@@ -334,8 +340,8 @@ class FusionDaemon:
                 self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
                                                   component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
                                                   signing_key=signing_key(self.cfg)))
-        if self.cfg.rerun.startswith("save="):
-            self.csv_sinks.append(FusionRerun(self.cfg.rerun, self.source.instances, axes))
+        if self.rerun.mode == "save":
+            self.csv_sinks.append(FusionRerun(self.rerun.path, self.source.instances, axes))
         self.source.open()
 
     def request_stop(self, signum: int, frame: FrameType | None) -> None:
@@ -368,7 +374,7 @@ class FusionDaemon:
 
             self._next_heartbeat = now + HEARTBEAT_PERIOD_S
             state = SinkState.CRITICAL if now - self.last_sample_wall > STALL_S else (
-                SinkState.ACTIVE if self.fused_out else SinkState.BOOT)
+                SinkState.ACTIVE if self.multi is not None and self.multi.has_model else SinkState.BOOT)
             for m in self.mav_sinks:
                 m.send_heartbeat(state)
         for c in self.csv_sinks:

@@ -268,7 +268,7 @@ def test_dataflash_imu_instances_replay_fused(tmp_path: Path, capsys: pytest.Cap
 def test_rerun_recording_shows_each_sensor_and_the_fused_rate(three_imu: tuple[Path, list[np.ndarray]],
                                                               tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
-    """``--rerun save=`` with --imus: a real recording read back holds the fused rate and each
+    """``--rerun save:`` with --imus: a real recording read back holds the fused rate and each
     instance's rate, weight and votes, the same values as the CSV outputs (deg/s)."""
     import warnings
 
@@ -278,7 +278,7 @@ def test_rerun_recording_shows_each_sensor_and_the_fused_rate(three_imu: tuple[P
 
     tlog, _ = three_imu
     rrd, fused = tmp_path / "fusion.rrd", tmp_path / "fused.csv"
-    _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--rerun", f"save={rrd}",
+    _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--rerun", f"save:{rrd}",
              "--out", f"csv:{fused}"], capsys)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -362,3 +362,24 @@ def test_highres_imu_instances_by_id(tmp_path: Path, capsys: pytest.CaptureFixtu
     j = first_fused(f) + 100
     ratio = np.nanstd(f["x_rad_s"][j:]) / np.mean([np.nanstd(per[f"imu{k}_x_rad_s"][j:]) for k in range(2)])
     assert abs(ratio * np.sqrt(2) - 1.0) < 0.10, ratio
+
+
+def test_fused_mcap_holds_every_fused_row(three_imu: tuple[Path, list[np.ndarray]], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """``--out mcap:`` with --imus: the fused rate as sensor_msgs/msg/Imu, one message per row of
+    the CSV sink of the same run (unmodelled start included), read back by Foxglove's reader."""
+    pytest.importorskip("mcap_ros2", reason="the ros extra (mcap-ros2-support) is not installed")
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    tlog, _ = three_imu
+    csv_path, mcap_path = tmp_path / "fused.csv", tmp_path / "fused.mcap"
+    _replay(["--replay", str(tlog), "--imus", "all", "--method", "none", "--out", f"csv:{csv_path}",
+             "--out", f"mcap:{mcap_path}"], capsys)
+    f = read_csv(csv_path)
+    with open(mcap_path, "rb") as fh:
+        got = [(m.log_time, d.angular_velocity.x) for _, _, m, d in
+               make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/gyrod/imu"])]
+    assert len(got) == f["t_us"].size > 4000
+    np.testing.assert_array_equal(np.array([g[0] for g in got]), f["t_us"].astype(np.int64) * 1000)
+    np.testing.assert_allclose(np.array([g[1] for g in got]), f["x_rad_s"], rtol=0, atol=1e-12)
