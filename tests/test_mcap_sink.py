@@ -176,7 +176,9 @@ def test_axis_not_measured_is_nan(tmp_path: Path) -> None:
     msgs = _decoded(out, [IMU_TOPIC, DIAG_TOPIC])
     imu = [m for topic, _, _, m in msgs if topic == IMU_TOPIC]
     diag: list[Any] = [m for topic, _, _, m in msgs if topic == DIAG_TOPIC]
-    assert len(imu) == len(diag) == 1000
+    assert len(imu) == len(diag) == 7000  # every sample: the 60 s warm-up's 6000 unmodelled
+    unmodelled = [bool(m.flags & int(SampleFlag.UNMODELLED)) for m in diag]
+    assert all(unmodelled[:6000]) and not any(unmodelled[6000:])
     assert all(np.isfinite(m.angular_velocity.x) and np.isnan(m.angular_velocity.y) and np.isnan(m.angular_velocity.z)
                for m in imu)
     assert all(np.isnan(m.bias_rad_s[1]) and not m.still[1] and np.isfinite(m.bias_rad_s[0]) for m in diag)
