@@ -136,7 +136,9 @@ def test_compiled_steady_state_from_a_saved_state_equals_the_python_path() -> No
     rest = blocks[len(blocks) // 2 :]
     ref = _run(rest, replace(base, compiled_steady_state=False), saved)
     got = _run(rest, base, saved)
-    assert got[0]._fast is not None and got[0]._fast.blocks > 0.5 * len(rest)
+    # the saved model is re-verified on the first still stretch after the 8 Hz line (320-420 s)
+    # and the knocks (470, 530 s), which are not white noise: from 591 s on, the compiled path
+    assert got[0]._fast is not None and got[0]._fast.blocks > 0.25 * len(rest)
     assert (OutputBlock.concat(got[1]).flags & SampleFlag.SAVED_MODEL).any()
     _assert_same(ref, got)
 

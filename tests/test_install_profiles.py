@@ -63,7 +63,9 @@ def test_the_daemon_runs_with_every_optional_package_hidden(tmp_path: Path) -> N
                                "--status", "off"], tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     summary = json.loads(res.stdout.strip().splitlines()[-1])
-    assert summary["pipeline"]["samples_out"] == 2000
+    p = summary["pipeline"]
+    # every sample out: the 20 s warm-up's 2000 unmodelled, then 2000 filtered
+    assert p["samples_out"] == 4000 and p["unmodelled_out"] == 2000
     assert not set(NOT_IN_DAEMON) & set(summary["heavy_modules"])
     assert out.stat().st_size > 0 and json.loads(state.read_text(encoding="utf-8"))
 
