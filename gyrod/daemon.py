@@ -208,6 +208,29 @@ def signing_key(cfg: DaemonConfig) -> bytes | None:
     return load_key(cfg.signing_key)
 
 
+#: ``--out`` kinds that are files (the others are MAVLink URLs)
+FILE_SINKS = ("csv:", "mcap:")
+
+
+def open_sink(cfg: DaemonConfig, url: str) -> Any:
+    """The output of one ``--out`` value: ``csv:PATH`` (:class:`~gyrod.outputs.files.CsvSink`),
+    ``mcap:PATH`` (:class:`~gyrod.outputs.mcap_sink.McapSink`), else a MAVLink URL
+    (:class:`~gyrod.outputs.mavout.MavlinkSink` with the configured ids and signing key); each
+    package imported only when its output is asked for."""
+    if url.startswith("csv:"):
+        from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
+
+        return CsvSink(url[4:])
+    if url.startswith("mcap:"):
+        from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
+
+        return McapSink(url[5:])
+    from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
+
+    return MavlinkSink(url, system_id=cfg.system_id, component_id=cfg.component_id, imu_id=cfg.imu_id,
+                       signing_key=signing_key(cfg))
+
+
 def make_source(cfg: DaemonConfig) -> tuple[Source, type[BaseException]]:
     """The configured input and the exception class it raises when its device goes away."""
     want = parse_axes(cfg.axes) if cfg.axes else None
@@ -297,7 +320,7 @@ class Daemon:
         the loop can take it."""
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
-        mavlink_out = any(not url.startswith(("csv:", "mcap:")) for url in self.cfg.out)
+        mavlink_out = any(not url.startswith(FILE_SINKS) for url in self.cfg.out)
         mavlink_in = isinstance(self.source, DriverSource) and bool(getattr(self.source.driver, "compiled", False))
         if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
@@ -305,20 +328,8 @@ class Daemon:
             prepare_run(serial=bool(self.cfg.port), mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate",
                         mavlink_in=mavlink_in)
         for url in self.cfg.out:
-            if url.startswith("csv:"):
-                from gyrod.outputs.files import CsvSink  # noqa: PLC0415 (pyarrow only when a CSV is written)
-
-                self.csv_sinks.append(CsvSink(url[4:]))
-            elif url.startswith("mcap:"):
-                from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
-
-                self.csv_sinks.append(McapSink(url[5:]))
-            else:
-                from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415 (pymavlink only when needed)
-
-                self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
-                                                  component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
-                                                  signing_key=signing_key(self.cfg)))
+            sink = open_sink(self.cfg, url)
+            (self.csv_sinks if url.startswith(FILE_SINKS) else self.mav_sinks).append(sink)
         if self.cfg.record and isinstance(self.source, DriverSource) and self.cfg.mavlink:
             from gyrod.outputs.files import TlogRecorder  # noqa: PLC0415
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from gyrod.config import DaemonConfig, parse_imus
+from gyrod.daemon import FILE_SINKS, open_sink, signing_key
 from gyrod.errors import EXIT_OK, ConfigError, DeviceError, InputError
 from gyrod.fusion import FusedBlock, FusionSettings, MultiImu
 from gyrod.pipeline import Notice, PipelineSettings
@@ -287,8 +288,6 @@ class FusionDaemon:
         if cfg.replay:
             self.source: MultiReplay | MultiLive = MultiReplay(cfg, want)
         elif cfg.mavlink:
-            from gyrod.daemon import signing_key  # noqa: PLC0415
-
             self.source = MultiLive(cfg, want, signing_key(cfg))
         else:
             raise ConfigError("--imus needs a MAVLink input: --replay LOG.tlog or --mavlink URL")
@@ -308,7 +307,7 @@ class FusionDaemon:
 
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
-        mavlink_out = any(not url.startswith(("csv:", "mcap:")) for url in self.cfg.out)
+        mavlink_out = any(not url.startswith(FILE_SINKS) for url in self.cfg.out)
         if mavlink_out or self.cfg.method == "ms-rate":
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
 
@@ -324,22 +323,10 @@ class FusionDaemon:
         log.info("fusing IMU instances %s, gyro axes %s", ", ".join(map(str, self.source.instances)),
                  axes_name(axes))
         for url in self.cfg.out:
-            if url.startswith("csv:"):
-                from gyrod.outputs.files import CsvSink  # noqa: PLC0415
-
-                self.csv_sinks.append(CsvSink(url[4:]))
+            sink = open_sink(self.cfg, url)
+            (self.csv_sinks if url.startswith(FILE_SINKS) else self.mav_sinks).append(sink)
+            if url.startswith("csv:"):  # each instance's rate, weight and votes beside the fused rate
                 self.csv_sinks.append(ImusCsv(url[4:] + ".imus.csv", self.source.instances))
-            elif url.startswith("mcap:"):
-                from gyrod.outputs.mcap_sink import McapSink  # noqa: PLC0415 (mcap only when an MCAP is written)
-
-                self.csv_sinks.append(McapSink(url[5:]))
-            else:
-                from gyrod.daemon import signing_key  # noqa: PLC0415
-                from gyrod.outputs.mavout import MavlinkSink  # noqa: PLC0415
-
-                self.mav_sinks.append(MavlinkSink(url, system_id=self.cfg.system_id,
-                                                  component_id=self.cfg.component_id, imu_id=self.cfg.imu_id,
-                                                  signing_key=signing_key(self.cfg)))
         if self.rerun.mode == "save":
             self.csv_sinks.append(FusionRerun(self.rerun.path, self.source.instances, axes))
         self.source.open()

@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from dataclasses import fields
+from typing import Any
 
 from gyrod.commands import COMMAND_HELP
 from gyrod.config import DaemonConfig, build_config, load_toml
@@ -105,13 +106,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = build_config(file_values, flags)
     if cfg.imus is not None:
         return _run_fused(cfg, args)
-    daemon = Daemon(cfg)
-    try:
-        daemon.open_endpoints()
-        code = daemon.run()
-    finally:
-        daemon.close()
-    summary = daemon.summary()
+    code, summary = _serve(Daemon(cfg))
     summary["heavy_modules"] = heavy_modules_loaded()
     summary["peak_rss_mb"] = peak_rss_mb()
     if args.summary_json:
@@ -137,17 +132,22 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def _run_fused(cfg: DaemonConfig, args: argparse.Namespace) -> int:
-    """The daemon with ``--imus`` (:mod:`gyrod.fusion_run`): several IMUs, one fused output."""
-    from gyrod.fusion_run import FusionDaemon  # noqa: PLC0415
-
-    daemon = FusionDaemon(cfg)
+def _serve(daemon: Any) -> tuple[int, dict[str, Any]]:
+    """config -> endpoints -> loop -> close, the same for both daemons: the exit code and the
+    summary (read after the endpoints are closed, so it counts everything they did)."""
     try:
         daemon.open_endpoints()
         code = daemon.run()
     finally:
         daemon.close()
-    summary = daemon.summary()
+    return code, daemon.summary()
+
+
+def _run_fused(cfg: DaemonConfig, args: argparse.Namespace) -> int:
+    """The daemon with ``--imus`` (:mod:`gyrod.fusion_run`): several IMUs, one fused output."""
+    from gyrod.fusion_run import FusionDaemon  # noqa: PLC0415
+
+    code, summary = _serve(FusionDaemon(cfg))
     if args.summary_json:
         out(json.dumps(summary))
     else:
