@@ -40,7 +40,7 @@ import logging
 import math
 import select
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -149,6 +149,21 @@ _PARSER_COUNTED = ("messages", "imu_samples", "bad_data", "other_messages", "wro
                    "bytes_received", "unsigned", "bad_signature", "replayed", "time_overflow", "streams_full")
 
 
+def counted_type(msg: Any, c: MavlinkCounters, wanted: Collection[str]) -> str | None:
+    """``msg``'s type when it is one of ``wanted``, else None, counted either way: a corrupt
+    frame (pymavlink's BAD_DATA) under ``bad_data``, every other message under ``messages``
+    and, when not wanted, ``other_messages``."""
+    mtype = str(msg.get_type())
+    if mtype == "BAD_DATA":
+        c.bad_data += 1
+        return None
+    c.messages += 1
+    if mtype not in wanted:
+        c.other_messages += 1
+        return None
+    return mtype
+
+
 class MessageSorter:
     """Counts messages and collects the selected IMU samples (shared with the tlog reader)."""
 
@@ -162,13 +177,7 @@ class MessageSorter:
 
     def add(self, msg: Any) -> None:
         c = self.counters
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            c.bad_data += 1
-            return
-        c.messages += 1
-        if mtype != self.source.type_name:
-            c.other_messages += 1
+        if counted_type(msg, c, (self.source.type_name,)) is None:
             return
         s = imu_message_to_sample(msg, self.source)
         if s is None:
@@ -211,13 +220,8 @@ class MultiSorter:
 
     def add(self, msg: Any) -> None:
         c = self.counters
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            c.bad_data += 1
-            return
-        c.messages += 1
-        if mtype not in self._types:
-            c.other_messages += 1
+        mtype = counted_type(msg, c, self._types)
+        if mtype is None:
             return
         inst = int(getattr(msg, "id", 0))
         for sorter in self.sorters:
