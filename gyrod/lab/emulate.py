@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from gyrod.drivers.adxrs300 import (
     DEFAULT_TEMP_MODEL,
@@ -33,6 +34,14 @@ from gyrod.drivers.adxrs300 import (
     encode_binary_many,
 )
 from gyrod.samples import ALL_AXES, SampleBlock
+
+
+def raw_imu_fields(block: SampleBlock) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """A block's gyro as ArduPilot's RAW_IMU / SCALED_IMU fields (mrad/s, int16, NaN sent as 0)
+    and its temperature (centidegrees, 0 = none)."""
+    gyro_mrad = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(np.int64)
+    temp_cdeg = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(np.int64)
+    return gyro_mrad, temp_cdeg
 
 
 @dataclass(slots=True)
@@ -158,15 +167,18 @@ class MavlinkFlightController:
         self.counters = EmulatorCounters()
         self._next_hb = 0.0
 
-    def write_block(self, block: SampleBlock) -> None:
+    def _heartbeat_if_due(self) -> None:
+        """A flight controller's HEARTBEAT at 1 Hz (wall clock: the emulator paces a link)."""
         now = time.monotonic()
-        m = self.conn.mav
         if now >= self._next_hb:
             self._next_hb = now + 1.0
-            m.heartbeat_send(int(self._mav.MavType.QUADROTOR), int(self._mav.MavAutopilot.ARDUPILOTMEGA), 0, 0,
-                             int(self._mav.MavState.ACTIVE))
-        gyro_mrad = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
-        temp_cdeg = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
+            self.conn.mav.heartbeat_send(int(self._mav.MavType.QUADROTOR), int(self._mav.MavAutopilot.ARDUPILOTMEGA),
+                                         0, 0, int(self._mav.MavState.ACTIVE))
+
+    def write_block(self, block: SampleBlock) -> None:
+        m = self.conn.mav
+        self._heartbeat_if_due()
+        gyro_mrad, temp_cdeg = raw_imu_fields(block)
         for t, g, tc in zip(block.t_us.tolist(), gyro_mrad.tolist(), temp_cdeg.tolist(), strict=True):
             m.raw_imu_send(t, 0, 0, 1000, g[0], g[1], g[2], 0, 0, 0, 0, tc)
         self.counters.samples += len(block)
@@ -176,16 +188,11 @@ class MavlinkFlightController:
         """Several IMU instances as ArduPilot streams them, in time order: instance 0 as
         RAW_IMU (``time_usec``), 1 and 2 as SCALED_IMU2 / SCALED_IMU3 (``time_boot_ms``), gyro
         in mrad/s."""
-        now = time.monotonic()
         m = self.conn.mav
-        if now >= self._next_hb:
-            self._next_hb = now + 1.0
-            m.heartbeat_send(int(self._mav.MavType.QUADROTOR), int(self._mav.MavAutopilot.ARDUPILOTMEGA), 0, 0,
-                             int(self._mav.MavState.ACTIVE))
+        self._heartbeat_if_due()
         rows: list[tuple[int, int, list[int], int]] = []
         for inst, block in zip(instances, blocks, strict=True):
-            gm = np.clip(np.rint(np.nan_to_num(block.rate_rad_s) * 1e3), -32768, 32767).astype(int)
-            tcd = np.where(np.isfinite(block.temp_c), np.rint(block.temp_c * 100), 0).astype(int)
+            gm, tcd = raw_imu_fields(block)
             rows += [(t, inst, gg, c) for t, gg, c in zip(block.t_us.tolist(), gm.tolist(), tcd.tolist(), strict=True)]
         rows.sort(key=lambda r: (r[0], r[1]))
         for t, inst, g, c in rows:
