@@ -1,6 +1,14 @@
-"""A fixed-capacity ring buffer of recent samples (three axes), allocated once."""
+"""A fixed-capacity ring buffer of recent samples (three axes), allocated once.
+
+The append is :func:`gyrod.hotpath.ring_kernel.ring_extend`, the compiled writer the pipeline's
+steady state uses too; it is imported on the first append, so importing this module loads no
+compiler (``tests/test_layout.py``: the daemon's start-up import closure).
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -16,30 +24,33 @@ class RingBuffer:
         self.capacity = capacity
         self.t_us = np.zeros(capacity, np.int64)
         self.rate_rad_s = np.full((capacity, 3), np.nan)
-        self._pos = 0
-        self._count = 0
+        self._pc = np.zeros(2, np.int64)  # write position, samples held (ring_extend's state)
+        self._extend: Callable[..., Any] | None = None
 
     def __len__(self) -> int:
-        return self._count
+        return int(self._pc[1])
+
+    @property
+    def _pos(self) -> int:
+        return int(self._pc[0])
+
+    @property
+    def _count(self) -> int:
+        return int(self._pc[1])
 
     def clear(self) -> None:
-        self._pos = 0
-        self._count = 0
+        self._pc[:] = 0
 
     def extend(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64]) -> None:
-        """Append a block (oldest samples fall out when the buffer is full)."""
-        n = t_us.shape[0]
-        if n >= self.capacity:
-            t_us, rate_rad_s, n = t_us[-self.capacity:], rate_rad_s[-self.capacity:], self.capacity
-        first = min(n, self.capacity - self._pos)
-        self.t_us[self._pos:self._pos + first] = t_us[:first]
-        self.rate_rad_s[self._pos:self._pos + first] = rate_rad_s[:first]
-        rest = n - first
-        if rest:
-            self.t_us[:rest] = t_us[first:]
-            self.rate_rad_s[:rest] = rate_rad_s[first:]
-        self._pos = (self._pos + n) % self.capacity
-        self._count = min(self._count + n, self.capacity)
+        """Append a block: ``t_us`` int64[n], ``rate_rad_s`` float64[n, 3] (oldest samples fall
+        out when the buffer is full; a rate that is not finite is held as NaN)."""
+        if self._extend is None:
+            from gyrod.hotpath.ring_kernel import ring_extend  # noqa: PLC0415 (the compiler: on first use)
+
+            self._extend = ring_extend
+        t = np.require(t_us, np.int64, ("C", "W"))
+        r = np.require(rate_rad_s, np.float64, ("C", "W"))
+        self._extend(self.t_us, self.rate_rad_s, t, r, t.shape[0], self._pc, 0)
 
     def position(self) -> tuple[int, int]:
         """(write position, samples held): the state a compiled writer of :attr:`t_us` and
@@ -50,8 +61,8 @@ class RingBuffer:
         """Take over the state a compiled writer left (see :meth:`position`)."""
         if not (0 <= pos < self.capacity and 0 <= count <= self.capacity):
             raise ValueError(f"ring position {pos} / count {count} out of range for capacity {self.capacity}")
-        self._pos = pos
-        self._count = count
+        self._pc[0] = pos
+        self._pc[1] = count
 
     def latest(self, n: int | None = None) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
         """Copies of the newest ``n`` samples (all held when None), oldest first."""

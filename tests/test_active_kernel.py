@@ -169,6 +169,31 @@ def test_the_line_search_ring_holds_the_last_window_in_order() -> None:
     assert restored.window().tobytes() == ref.tobytes() and restored.pos == 0
 
 
+def test_the_sample_ring_holds_the_last_samples_in_order() -> None:
+    """RingBuffer keeps the last ``capacity`` samples, oldest first, in any block sizes (a block
+    longer than the ring too); a rate that is not finite is held as NaN."""
+    from gyrod.ring import RingBuffer
+
+    rng = np.random.default_rng(8)
+    ring = RingBuffer(64)
+    ref_t = np.zeros(0, np.int64)
+    ref_r = np.zeros((0, 3))
+    t0 = 0
+    for m in rng.choice([0, 1, 2, 5, 63, 64, 65, 200], size=300):
+        t = np.arange(t0, t0 + int(m), dtype=np.int64)
+        t0 += int(m)
+        r = rng.normal(size=(int(m), 3))
+        r[rng.random(r.shape) < 0.05] = np.inf
+        ring.extend(t, r)
+        ref_t = np.concatenate([ref_t, t])[-64:]
+        ref_r = np.concatenate([ref_r, np.where(np.isfinite(r), r, np.nan)])[-64:]
+        got_t, got_r = ring.latest()
+        assert len(ring) == ref_t.shape[0]
+        assert got_t.tobytes() == ref_t.tobytes() and got_r.tobytes() == ref_r.tobytes()
+    tail_t, _ = ring.latest(5)
+    assert tail_t.tolist() == ref_t[-5:].tolist()
+
+
 @pytest.mark.parametrize("axes", [(0, 1, 2), (1, 2)])
 def test_the_rows_last_diagnostics_are_the_last_outputs_of_the_python_path(axes: tuple[int, ...]) -> None:
     """What the daemon's diagnostics read straight from the compiled rows (``last_diagnostics``:

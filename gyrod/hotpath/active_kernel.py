@@ -41,6 +41,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.jit import njit
 from gyrod.estimators.ratekf import _run_block
+from gyrod.hotpath.ring_kernel import ring_extend
 from gyrod.samples import SampleFlag
 
 F64Array = npt.NDArray[np.float64]
@@ -61,6 +62,7 @@ class ActiveInt(enum.IntEnum):
 
 
 N_ACTIVE_INTS = len(ActiveInt)
+assert ActiveInt.RING_COUNT == ActiveInt.RING_POS + 1  # ring_extend's (position, count) pair
 
 
 class LineInt(enum.IntEnum):
@@ -82,7 +84,6 @@ _LAST_T = int(ActiveInt.LAST_T)
 _PERIOD = int(ActiveInt.PERIOD)
 _SAVED = int(ActiveInt.SAVED)
 _RING_POS = int(ActiveInt.RING_POS)
-_RING_COUNT = int(ActiveInt.RING_COUNT)
 _DUE = int(ActiveInt.DUE)
 _HAS = int(LineInt.HAS)
 _COUNT = int(LineInt.COUNT)
@@ -191,18 +192,5 @@ def ms_rate_active(t_us: I64Array, rate_rad_s: F64Array, flags_in: U32Array, sta
     if end < n:
         return m
     # ---- 4. the block is done: the ring buffer (RingBuffer.extend of the whole block)
-    cap = ring_t_us.shape[0]
-    pos = ints[_RING_POS]
-    i0 = n - cap if n >= cap else 0
-    p = pos
-    for i in range(i0, n):
-        ring_t_us[p] = t_us[i]
-        for a in range(3):
-            r = rate_rad_s[i, a]
-            ring_rate_rad_s[p, a] = r if math.isfinite(r) else np.nan
-        p += 1
-        if p == cap:
-            p = 0
-    ints[_RING_POS] = pos if n >= cap else p
-    ints[_RING_COUNT] = min(ints[_RING_COUNT] + n, cap)
+    ring_extend(ring_t_us, ring_rate_rad_s, t_us, rate_rad_s, n, ints, _RING_POS)
     return m

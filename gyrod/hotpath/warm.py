@@ -8,7 +8,11 @@ from __future__ import annotations
 def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: bool = False) -> None:
     """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
     ``ms_rate``: the pipeline's compiled steady state; all three: the fused call of
-    :mod:`gyrod.hotpath.rows_kernel` too; ``mavlink_in``: the RAW_IMU parser."""
+    :mod:`gyrod.hotpath.rows_kernel` too; ``mavlink_in``: the RAW_IMU parser.  Always: the
+    ring writers (:mod:`gyrod.hotpath.ring_kernel`), which every pipeline calls."""
+    from gyrod.hotpath.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
+
+    prepare_ring()
     if mavlink_in:
         from gyrod.hotpath.mavlink_host import prepare_parser  # noqa: PLC0415
 
