@@ -64,6 +64,7 @@ import numpy as np
 
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.estimators.jit import njit
+from gyrod.hotpath.ring_kernel import line_push
 from gyrod.samples import RAD_PER_DEG
 from gyrod.warmup import COLOUR_MAX, window_colour_index
 
@@ -780,17 +781,11 @@ class LineSearch:
         return self.hop - self.count % self.hop
 
     def push(self, v: FloatArray) -> bool:
-        """Append samples; True when a search is due (at most one per call: see until_next)."""
+        """Append samples (a value that is not finite as 0.0: :func:`~gyrod.hotpath.ring_kernel.line_push`);
+        True when a search is due (at most one per call: see until_next)."""
         m = v.shape[0]
-        n = self.n_fft
-        if m >= n:
-            self.buf[:] = v[-n:]
-            self.pos = 0
-        else:  # into the ring (no shift of the whole window per sample: 128 kB at 1 kHz)
-            first = min(m, n - self.pos)
-            self.buf[self.pos : self.pos + first] = v[:first]
-            self.buf[: m - first] = v[first:]
-            self.pos = (self.pos + m) % n
+        # into the ring (no shift of the whole window per sample: 128 kB at 1 kHz)
+        self.pos = line_push(self.buf, np.require(v, np.float64, ("C", "W")), m, self.pos)
         self.count += m
         return self.count % self.hop == 0 and self.count >= self.n_fft
 
@@ -1045,7 +1040,7 @@ class RateFilter:
                            out[3, i:j], out[4, i:j], om[i:j], out[5, i:j])
                 # the bias-compensated measurement: motion, lines and noise
                 v = z[i:j] - out[1, i:j]
-                if self._lines.push(np.where(u[i:j] & np.isfinite(v), v, 0.0)):
+                if self._lines.push(np.where(u[i:j], v, 0.0)):  # unusable samples as 0.0
                     self._lines.update(self._st)
                 i = j
         return AxisOutput(out[0], out[1], out[2], out[3], out[4], om, vib)

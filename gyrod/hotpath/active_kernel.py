@@ -41,7 +41,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.jit import njit
 from gyrod.estimators.ratekf import _run_block
-from gyrod.hotpath.ring_kernel import ring_extend
+from gyrod.hotpath.ring_kernel import line_push, ring_extend
 from gyrod.samples import SampleFlag
 
 F64Array = npt.NDArray[np.float64]
@@ -159,15 +159,9 @@ def ms_rate_active(t_us: I64Array, rate_rad_s: F64Array, flags_in: U32Array, sta
             ax_out[k, 6, i] = hz
         if lines[k, _HAS] != 0:
             buf = buf0 if k == 0 else (buf1 if k == 1 else buf2)
-            nfft = lines[k, _N_FFT]
-            p = lines[k, _POS]
-            for i in range(m):  # into the ring, over the oldest samples (m <= hop < nfft)
-                v = z[i] - ax_out[k, 1, start + i]  # the bias-compensated measurement
-                buf[p] = v if math.isfinite(v) else 0.0
-                p += 1
-                if p == nfft:
-                    p = 0
-            lines[k, _POS] = p
+            for i in range(m):  # z is spent: it becomes the bias-compensated measurement
+                z[i] -= ax_out[k, 1, start + i]
+            lines[k, _POS] = line_push(buf, z, m, lines[k, _POS])  # LineSearch.push (m <= hop < nfft)
             lines[k, _COUNT] += m
     due = 0
     for k in range(na):

@@ -1,9 +1,11 @@
-"""The fixed-size rings of the steady state, one compiled writer each.
+"""The two fixed-size rings of the steady state, one compiled writer each.
 
 * :func:`ring_extend`: the pipeline's ring of recent samples (:class:`gyrod.ring.RingBuffer`),
-  time and three rates per slot.
+  time and three rates per slot;
+* :func:`line_push`: a line search's window of the bias-compensated measurement z - b
+  (:class:`gyrod.estimators.ratekf.LineSearch`).
 
-It is called from Python (the class methods) and from :func:`gyrod.hotpath.active_kernel.ms_rate_active`
+Both are called from Python (the class methods) and from :func:`gyrod.hotpath.active_kernel.ms_rate_active`
 (inlined there), so the Python path and the compiled steady state write the rings with the same
 code.  Units: ``t_us`` sensor time in integer microseconds, rates rad/s.
 """
@@ -46,8 +48,30 @@ def ring_extend(ring_t_us: I64Array, ring_rate_rad_s: F64Array, t_us: I64Array, 
     pos_count[at + 1] = min(pos_count[at + 1] + n, cap)
 
 
+@njit(cache=True)
+def line_push(buf: F64Array, v: F64Array, m: int, pos: int) -> int:
+    """Append ``v[0..m-1]`` to the ring ``buf`` (length n_fft, the oldest sample at ``pos``),
+    a value that is not finite as 0.0; when ``m >= n_fft`` the buffer becomes the last n_fft
+    values with the oldest at 0.  Returns the new position (``LineSearch.pos``)."""
+    nfft = buf.shape[0]
+    if m >= nfft:
+        for i in range(nfft):
+            x = v[m - nfft + i]
+            buf[i] = x if math.isfinite(x) else 0.0
+        return 0
+    p = pos
+    for i in range(m):  # over the oldest samples
+        x = v[i]
+        buf[p] = x if math.isfinite(x) else 0.0
+        p += 1
+        if p == nfft:
+            p = 0
+    return p
+
+
 def prepare() -> None:
-    """Compile (or load) the writers for the types their Python callers pass (for the
+    """Compile (or load) both writers for the types their Python callers pass (for the
     ahead-of-time build and the daemon's warm-up)."""
     pc = np.zeros(2, np.int64)
     ring_extend(np.zeros(4, np.int64), np.zeros((4, 3)), np.arange(2, dtype=np.int64), np.zeros((2, 3)), 2, pc, 0)
+    line_push(np.zeros(4), np.zeros(2), 2, 0)
