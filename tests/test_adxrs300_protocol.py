@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from adxrs300_reference import parse_binary_scan
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -31,8 +32,6 @@ from gyrod.drivers.adxrs300 import (
     encode_binary_many,
     parse_ascii,
     parse_binary,
-    parse_binary_scan,
-    parse_binary_vectorized,
 )
 from gyrod.samples import SampleBlock, SampleFlag
 
@@ -188,7 +187,7 @@ def test_parse_binary_counts_each_defect() -> None:
     assert c.junk_bytes == 3 + 60
 
 
-def test_scan_and_vectorised_parsers_agree() -> None:
+def test_parse_binary_equals_the_reference_scanner() -> None:
     rng = np.random.default_rng(3)
     good = [frame(k, k) for k in range(400)]
     for trial in range(60):
@@ -206,7 +205,7 @@ def test_scan_and_vectorised_parsers_agree() -> None:
         data = data[: len(data) - int(rng.integers(0, 25))]
         for in_sync in (True, False):
             fa, ca, na = parse_binary_scan(data, in_sync=in_sync)
-            fb, cb, nb = parse_binary_vectorized(data, in_sync=in_sync)
+            fb, cb, nb = parse_binary(data, in_sync=in_sync)
             assert ca == cb and na == nb, trial
             assert fa.tobytes() == fb.tobytes(), trial
 
@@ -333,7 +332,7 @@ def test_golden(stem: str, chunk: int) -> None:
 
 # Garbage that cannot hide a good frame: no sync / start marker bytes at all for the exact
 # resync property (a garbage byte sequence that *ends* in a sync + header prefix is
-# covered by the long random run and the scan/vector agreement test).
+# covered by the long random run and the reference scanner test).
 garbage_bin = st.binary(max_size=45)
 garbage_ascii = st.binary(max_size=120)
 
@@ -610,9 +609,8 @@ def test_nothing_fitted_is_refused() -> None:
     bad = bytearray(good)
     bad[2] = 0x71  # the mask would say: nothing fitted
     bad[18:20] = struct.pack("<H", binascii.crc_hqx(bytes(bad[2:18]), 0xFFFF))  # even with a good CRC
-    for parse in (parse_binary_scan, parse_binary_vectorized):
-        frames, _, c = parse(bytes(bad) + good)
-        assert c.bad_header == 1 and frames.shape[0] == 1
+    frames, _, c = parse_binary(bytes(bad) + good)
+    assert c.bad_header == 1 and frames.shape[0] == 1
     rec = b"GYR,1,0,,,,2048"
     _, _, c = parse_ascii(b"$" + rec + b"*%02X\r\n" % functools.reduce(operator.xor, rec))
     assert c.malformed == 1 and c.frames == 0
@@ -629,8 +627,8 @@ def test_batch_encoder_with_fewer_gyros_matches_the_single_encoder_and_decodes(a
                    for s, tt, cc, k in zip(seq, t, c, tc, strict=True))
     many = encode_binary_many(seq, t, c, tc, axes)
     assert many == one
-    # both parsers, every split
-    assert (parse_binary_scan(many)[0] == parse_binary_vectorized(many)[0]).all()
+    # the parser and the reference scanner, every split
+    assert (parse_binary_scan(many)[0] == parse_binary(many)[0]).all()
     d = StreamDecoder()
     block = SampleBlock.concat([d.feed(many[k : k + 37]) for k in range(0, len(many), 37)])
     assert d.axes == axes and d.counters.axes_mismatch == 0

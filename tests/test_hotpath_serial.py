@@ -1,9 +1,9 @@
-"""The compiled ADXRS300 decoder (gyrod.hotpath.serial_kernel) against the Python decoder
-(StreamDecoder) and the golden files: the same samples (bit for bit), flags and counters for
-the same bytes in the same pieces.
+"""The ADXRS300 decoder (StreamDecoder over the compiled gyrod.drivers.adxrs300.serial_kernel)
+against an independent Python reference decoder (tests/adxrs300_reference.py) and the golden
+files: the same samples (bit for bit), flags and counters for the same bytes in the same pieces.
 
-References: the golden files' JSON (independent of both decoders), StreamDecoder, and the
-emulator's encoder output (its counts known).  Inputs: the golden files whole and in pieces,
+References: the golden files' JSON (independent of both decoders), the reference decoder, and
+the emulator's encoder output (its counts known).  Inputs: the golden files whole and in pieces,
 the emulator's bytes of a simulated and of a real recording, bytes through a real pty, and
 seeded fuzz (junk, torn records, bit flips, splices, sequence and time defects) in more than
 10^5 random pieces.  Boards with one or two gyros (issue 13): every fitted subset, binary type
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from adxrs300_reference import ReferenceDecoder
 
 from gyrod.drivers.adxrs300 import (
     SAMPLE_TYPES,
@@ -36,11 +37,10 @@ from gyrod.drivers.adxrs300 import (
     encode_binary,
     nmea_checksum,
 )
-from gyrod.hotpath.serial_kernel import (
+from gyrod.drivers.adxrs300.serial_kernel import (
     CARRY_BYTES,
     MIN_ASCII_RECORD,
     N_COUNTERS,
-    CompiledStreamDecoder,
     SerialCounter,
     SerialFormat,
     SerialState,
@@ -70,12 +70,12 @@ def _same_block(a: SampleBlock, b: SampleBlock) -> None:
 
 def _run_both(fmt: WireFormat, parts: list[bytes], axes: tuple[int, ...] | None = None,
               **models: object) -> tuple[SampleBlock, DecoderCounters]:
-    """Feed the same pieces to both decoders: the samples of every piece equal bit for bit,
+    """Feed the same pieces to the reference and to StreamDecoder: the samples of every piece equal bit for bit,
     the counters, held bytes and board axes equal after every 8th piece and at the end (after
-    finish); ``axes``, when given, the board axes both must have learnt.  Returns the compiled
-    decoder's samples and final counters."""
-    ref = StreamDecoder(fmt, **models)  # type: ignore[arg-type]
-    hot = CompiledStreamDecoder(fmt, **models)  # type: ignore[arg-type]
+    finish); ``axes``, when given, the board axes both must have learnt.  Returns
+    StreamDecoder's samples and final counters."""
+    ref = ReferenceDecoder(fmt, **models)  # type: ignore[arg-type]
+    hot = StreamDecoder(fmt, **models)  # type: ignore[arg-type]
     ref_blocks: list[SampleBlock] = []
     hot_blocks: list[SampleBlock] = []
     for k, p in enumerate(parts):
@@ -85,8 +85,8 @@ def _run_both(fmt: WireFormat, parts: list[bytes], axes: tuple[int, ...] | None 
         checked = k % 8 == 0
         if len(a) != len(b) or (checked and (ref.counters != hot.counters or ref.pending_bytes != hot.pending_bytes
                                              or ref.axes != hot.axes)):
-            pytest.fail(f"piece {k} ({len(p)} bytes): python {len(a)} samples {ref.counters} axes {ref.axes}, "
-                        f"compiled {len(b)} samples {hot.counters} axes {hot.axes}")
+            pytest.fail(f"piece {k} ({len(p)} bytes): reference {len(a)} samples {ref.counters} axes {ref.axes}, "
+                        f"StreamDecoder {len(b)} samples {hot.counters} axes {hot.axes}")
     assert ref.finish() == hot.finish()
     assert ref.axes == hot.axes
     if axes is not None:
@@ -103,7 +103,7 @@ def test_golden_files(stem: str, chunk: int) -> None:
     data = (GOLDEN / f"{stem}.bin").read_bytes()
     step = chunk or len(data)
     fmt = WireFormat(exp["format"])
-    hot = CompiledStreamDecoder(fmt)
+    hot = StreamDecoder(fmt)
     block, counters = _run_both(fmt, [data[k : k + step] for k in range(0, len(data), step)])
     # the three-gyro files predate the axes_mismatch counter (and must not change): 0 there
     assert counters.as_dict() == {"axes_mismatch": 0, **exp["counters"]}
@@ -240,18 +240,18 @@ def test_kernel_refuses_too_small_outputs_and_leaves_state_alone() -> None:
 
 def test_finish_counts_the_held_tail() -> None:
     rec = encode_binary(1, 2, [2048, 2048, 2048], 2048)
-    hot = CompiledStreamDecoder(WireFormat.BINARY)
+    hot = StreamDecoder(WireFormat.BINARY)
     assert len(hot.feed(rec + rec[:7])) == 1 and hot.pending_bytes == 7
     c = hot.finish()
     assert (c.truncated_at_eof, c.junk_bytes, hot.pending_bytes) == (1, 7, 0)
 
 
 def test_one_compiled_signature_per_kernel() -> None:
-    """CompiledStreamDecoder hands the kernel the same array types every call (writable,
-    C-contiguous), so it compiles once (the tests above add no second signature)."""
-    from gyrod.hotpath import serial_kernel as k
+    """StreamDecoder and the parsers hand the kernels the same array types every call
+    (writable, C-contiguous), so each compiles once (the tests above add no second signature)."""
+    from gyrod.drivers.adxrs300 import serial_kernel as k
 
-    for fn in (k.decode_serial, k.finish_serial):
+    for fn in (k.decode_serial, k.finish_serial, k.parse_frames):
         assert len(fn.signatures) <= 1, (fn, fn.signatures)
 
 
@@ -401,7 +401,7 @@ def test_every_fitted_subset(fmt: WireFormat, axes: tuple[int, ...]) -> None:
 def test_fitted_set_fuzz_in_random_pieces(fmt: WireFormat, board: tuple[int, ...]) -> None:
     """Seeded fuzz of a board whose frames sometimes claim another fitted set and which is
     another board for good from 3/4 of the stream on, with junk, torn, flipped and refused
-    records, in random pieces: equal to StreamDecoder, and NOT_FINITE exactly where a board
+    records, in random pieces: equal to the reference, and NOT_FINITE exactly where a board
     channel is NaN."""
     rng = np.random.default_rng(500 + 2 * _BOARDS.index(board) + int(fmt is WireFormat.ASCII))
     n = 6000
@@ -481,12 +481,12 @@ def test_ascii_empty_fields_and_the_records_they_make_malformed() -> None:
 
 def test_finish_keeps_the_board() -> None:
     """finish() ends a stream but not the decoder: a later x-only stream on an xz decoder is
-    a mismatch (z lost), as in StreamDecoder."""
+    a mismatch (z lost), as in the reference."""
     rng = np.random.default_rng(41)
     counts = np.clip(2048 + rng.normal(0, 200, (40, 3)), 0, 4095).astype(np.int64)
     first = _fitted_records(WireFormat.BINARY, 0, counts[:20], (0, 2))
     later = _fitted_records(WireFormat.BINARY, 20, counts[20:], (0,))
-    ref, hot = StreamDecoder(), CompiledStreamDecoder()
+    ref, hot = ReferenceDecoder(), StreamDecoder()
     _same_block(ref.feed(first[:-5]), hot.feed(first[:-5]))
     ended = hot.finish()
     assert ref.finish() == ended and ended.truncated_at_eof == 1

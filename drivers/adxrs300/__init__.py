@@ -7,7 +7,9 @@ One concern per module:
 * :mod:`~gyrod.drivers.adxrs300.protocol`: wire constants, frame layouts, CRC and checksum,
   the reference encoder;
 * :mod:`~gyrod.drivers.adxrs300.adc`: the ADC and temperature models (counts to rad/s, deg C);
-* :mod:`~gyrod.drivers.adxrs300.parsers`: the three stateless parsers and
+* :mod:`~gyrod.drivers.adxrs300.serial_kernel`: the compiled framing and decoding (the one
+  implementation of the wire format's rules);
+* :mod:`~gyrod.drivers.adxrs300.parsers`: the two stateless parsers and
   :class:`DecoderCounters`;
 * :mod:`~gyrod.drivers.adxrs300.decoder`: :class:`StreamDecoder` (bytes to
   :class:`~gyrod.samples.SampleBlock`, unwrapping and flags).
@@ -28,8 +30,6 @@ from gyrod.drivers.adxrs300.parsers import (
     DecoderCounters,
     parse_ascii,
     parse_binary,
-    parse_binary_scan,
-    parse_binary_vectorized,
 )
 from gyrod.drivers.adxrs300.protocol import (
     CRC_INIT,
@@ -90,7 +90,5 @@ __all__ = [
     "not_fitted_mask",
     "parse_ascii",
     "parse_binary",
-    "parse_binary_scan",
-    "parse_binary_vectorized",
     "type_byte",
 ]

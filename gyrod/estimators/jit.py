@@ -55,8 +55,8 @@ MODE_ENV = "GYROD_KERNELS"  #: "jit" ignores the libraries built ahead of time
 BUILD_FORMAT = 1
 #: the modules whose kernels ``gyrod kernels --build`` compiles
 KERNEL_MODULES = ("gyrod.estimators.kalman", "gyrod.estimators.ratekf", "gyrod.hotpath.crypto",
-                  "gyrod.hotpath.mavlink_kernel", "gyrod.hotpath.serial_kernel", "gyrod.hotpath.ring_kernel",
-                  "gyrod.hotpath.active_kernel", "gyrod.hotpath.rows_kernel")
+                  "gyrod.hotpath.mavlink_kernel", "gyrod.drivers.adxrs300.serial_kernel",
+                  "gyrod.hotpath.ring_kernel", "gyrod.hotpath.active_kernel", "gyrod.hotpath.rows_kernel")
 _DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64), "bool": np.dtype(np.bool_),
            "uint8": np.dtype(np.uint8), "uint16": np.dtype(np.uint16), "uint32": np.dtype(np.uint32),
            "int16": np.dtype(np.int16)}
@@ -74,7 +74,12 @@ def kernel_dir() -> Path:
 def _module_path(module_name: str) -> Path:
     """The source file of a module of this package, found without importing it."""
     package_root = Path(__file__).resolve().parents[2]  # the folder holding gyrod/
-    return package_root.joinpath(*module_name.split(".")).with_suffix(".py")
+    parts = module_name.split(".")
+    path = package_root.joinpath(*parts).with_suffix(".py")
+    if not path.is_file() and parts[:2] == ["gyrod", "drivers"]:
+        # a source tree: gyrod.drivers is the folder drivers/ (pyproject.toml's package-dir)
+        path = package_root.joinpath(*parts[1:]).with_suffix(".py")
+    return path
 
 
 def source_key(source_path: str | Path) -> str:

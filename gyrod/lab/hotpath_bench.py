@@ -1,14 +1,13 @@
 """Cost per frame of the compiled hot-path kernels (``gyrod.hotpath``) next to the Python
-code they replace, measured in the same run, plus a fuzz agreement run larger than the
-tests'.
+code they replace, measured in the same run.
 
 Cases, each at several frames per wake-up (what one read or one block hands over):
 
-* serial decoder: :class:`~gyrod.drivers.adxrs300.StreamDecoder` vs :func:`decode_serial`
-  called on preallocated arrays (the hot-path shape) and vs :class:`CompiledStreamDecoder`
-  (the same kernel behind StreamDecoder's interface, a SampleBlock copied out per call);
-  binary and ascii, the emulator's bytes of a simulated log from a three-gyro board and from
-  a one-gyro (x) board (channels not fitted: NaN, the mask path of both decoders);
+* serial decoder: :func:`decode_serial` called on preallocated arrays (the hot-path shape)
+  vs :class:`~gyrod.drivers.adxrs300.StreamDecoder` (the same kernel behind its Python
+  interface, a SampleBlock copied out per call); binary and ascii, the emulator's bytes of a
+  simulated log from a three-gyro board and from a one-gyro (x) board (channels not fitted:
+  NaN, the mask path);
 * HIGHRES_IMU encoder: :func:`gyrod.outputs.mavout.encode_highres_imu` over pymavlink vs
   :func:`encode_highres_imu_block`, unsigned and signed;
 * RAW_IMU parser: pymavlink's ``parse_buffer`` + MessageSorter per datagram (what
@@ -17,7 +16,7 @@ Cases, each at several frames per wake-up (what one read or one block hands over
 Times are the best of five runs of a whole loop over the pieces (``time.perf_counter``), in
 us per frame; on a shared machine the best run is the least disturbed one.  The kernels are
 compiled (or loaded from numba's cache) before timing.  Run it as ``python -m
-gyrod.lab.hotpath_bench`` (``--json``, ``--fuzz-pieces N``).
+gyrod.lab.hotpath_bench`` (``--json``, ``--frames N``).
 """
 
 from __future__ import annotations
@@ -42,7 +41,6 @@ def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, .
     from gyrod.hotpath.serial_kernel import (
         CARRY_BYTES,
         N_COUNTERS,
-        CompiledStreamDecoder,
         SerialFormat,
         decode_serial,
         model_arrays,
@@ -74,11 +72,6 @@ def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, .
     work = np.zeros(CARRY_BYTES + longest, np.uint8)
     arrays = [np.frombuffer(r, np.uint8).copy() for r in raw]
 
-    def python() -> None:
-        d = StreamDecoder(fmt)
-        for p in raw:
-            d.feed(p)
-
     def kernel() -> None:
         state, counters = new_state(), np.zeros(N_COUNTERS, np.int64)
         for a in arrays:  # the copy stands for the read into work[held:] (os.readv / recv_into)
@@ -87,15 +80,14 @@ def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, .
             decode_serial(work, a.shape[0], kfmt, state, lo_hi, model, *outs, counters)
 
     def wrapper() -> None:
-        d = CompiledStreamDecoder(fmt)
+        d = StreamDecoder(fmt)
         for p in raw:
             d.feed(p)
 
     kernel()
     wrapper()
     n = len(block)
-    return {"python_us": best_time_s(python) / n * 1e6, "kernel_us": best_time_s(kernel) / n * 1e6,
-            "wrapper_us": best_time_s(wrapper) / n * 1e6}
+    return {"kernel_us": best_time_s(kernel) / n * 1e6, "wrapper_us": best_time_s(wrapper) / n * 1e6}
 
 
 def _encoder_case(per_block: int, n_frames: int, signed: bool) -> dict[str, float]:
@@ -190,31 +182,7 @@ def _parser_case(per_wake: int, n_frames: int, signed: bool) -> dict[str, float]
     return {"python_us": best_time_s(python) / n_frames * 1e6, "kernel_us": best_time_s(kernel) / n_frames * 1e6}
 
 
-def _fuzz_agreement(fmt_name: str, n_pieces: int) -> dict[str, Any]:
-    """The serial fuzz of the tests, larger: equal samples (bit for bit) and counters."""
-    from gyrod.drivers.adxrs300 import StreamDecoder, WireFormat
-    from gyrod.hotpath.serial_kernel import CompiledStreamDecoder
-    from gyrod.lab.hotpath_fuzz import pieces, serial_stream, split_points
-    from gyrod.samples import SampleBlock
-
-    fmt = WireFormat(fmt_name)
-    rng = np.random.default_rng(99)
-    records = int(n_pieces * (1.5 if fmt is WireFormat.BINARY else 0.66)) + 100  # ~n_pieces pieces
-    data = serial_stream(rng, fmt, records)
-    parts = pieces(data, split_points(rng, len(data)))
-    ref, hot = StreamDecoder(fmt), CompiledStreamDecoder(fmt)
-    a = SampleBlock.concat([ref.feed(p) for p in parts])
-    b = SampleBlock.concat([hot.feed(p) for p in parts])
-    same = (len(a) == len(b) and np.array_equal(a.t_us, b.t_us) and np.array_equal(a.seq, b.seq)
-            and np.array_equal(a.flags, b.flags)
-            and np.array_equal(a.rate_rad_s.view(np.uint64), b.rate_rad_s.view(np.uint64))
-            and np.array_equal(a.temp_c.view(np.uint64), b.temp_c.view(np.uint64))
-            and ref.finish() == hot.finish())
-    return {"pieces": len(parts), "bytes": len(data), "samples": len(b), "equal": bool(same),
-            "counters": hot.counters.as_dict()}
-
-
-def bench_hotpath(report: Report = None, *, fuzz_pieces: int = 200_000, n_frames: int = 20_000) -> dict[str, Any]:
+def bench_hotpath(report: Report = None, *, n_frames: int = 20_000) -> dict[str, Any]:
     """Every case above; ``report`` (e.g. :func:`gyrod.console.out`) gets one line per
     result as it is measured.  Returns the figures (us per frame) as a dict."""
     res: dict[str, Any] = {}
@@ -228,9 +196,8 @@ def bench_hotpath(report: Report = None, *, fuzz_pieces: int = 200_000, n_frames
             for k in (1, 4, 64):
                 r = _serial_case(fmt, k, n_frames, axes)
                 res[f"serial_{fmt}_{board + '_' if board else ''}{k}"] = r
-                line(f"serial {fmt:6s} {board or 'xyz':3s} {k:3d} frames/read: StreamDecoder {r['python_us']:6.2f} "
-                     f"us/frame, kernel {r['kernel_us']:5.2f}, kernel behind StreamDecoder's API "
-                     f"{r['wrapper_us']:5.2f} ({r['python_us'] / r['kernel_us']:.0f}x)")
+                line(f"serial {fmt:6s} {board or 'xyz':3s} {k:3d} frames/read: kernel {r['kernel_us']:5.2f} us/frame, "
+                     f"StreamDecoder (the kernel behind its Python API) {r['wrapper_us']:5.2f}")
     for signed in (False, True):
         for k in (1, 4, 64):
             r = _encoder_case(k, n_frames, signed)
@@ -245,28 +212,18 @@ def bench_hotpath(report: Report = None, *, fuzz_pieces: int = 200_000, n_frames
             res[f"raw_imu_{name}_{k}"] = r
             line(f"RAW_IMU in {name:8s} {k:3d} datagrams/wake-up: pymavlink + MessageSorter {r['python_us']:6.2f} "
                  f"us/frame, kernel {r['kernel_us']:5.2f} ({r['python_us'] / r['kernel_us']:.0f}x)")
-    if fuzz_pieces > 0:
-        for fmt in ("binary", "ascii"):
-            f = _fuzz_agreement(fmt, fuzz_pieces)
-            res[f"fuzz_{fmt}"] = f
-            c = f["counters"]
-            line(f"fuzz {fmt:6s}: {f['pieces']} pieces, {f['bytes']} bytes, {f['samples']} samples: kernel "
-                 f"{'equal to' if f['equal'] else 'DIFFERS FROM'} StreamDecoder (crc {c['crc_errors']}, "
-                 f"checksum {c['checksum_errors']}, malformed {c['malformed']}, junk {c['junk_bytes']} B, "
-                 f"gaps {c['seq_gaps']}, duplicates {c['duplicates']}, out of order {c['out_of_order']})")
     return res
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m gyrod.lab.hotpath_bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--fuzz-pieces", type=int, default=200_000, help="pieces per format of the fuzz run (0: none)")
     p.add_argument("--frames", type=int, default=20_000, help="frames per timing case")
     args = p.parse_args(argv)
-    res = bench_hotpath(None if args.json else out, fuzz_pieces=args.fuzz_pieces, n_frames=args.frames)
+    res = bench_hotpath(None if args.json else out, n_frames=args.frames)
     if args.json:
         out(json.dumps(res))
-    return 0 if all(v.get("equal", True) for v in res.values()) else 1
+    return 0
 
 
 if __name__ == "__main__":
