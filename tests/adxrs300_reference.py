@@ -120,20 +120,6 @@ def _fill_frames(frames: npt.NDArray[np.void], offsets: npt.NDArray[np.int64], r
         frames["absent"] = types >> NOT_FITTED_SHIFT
 
 
-def _fill_frames(frames: npt.NDArray[np.void], offsets: npt.NDArray[np.int64], raw: npt.NDArray[np.void]) -> None:
-    """Fill :data:`FRAME_DTYPE` rows (allocated zeroed) from good raw frames found at ``offsets``."""
-    frames["offset"] = offsets
-    frames["end"] = offsets + FRAME_LEN
-    frames["seq"] = raw["seq"]
-    frames["t_us"] = raw["t_us"]
-    frames["counts"] = raw["counts"]
-    frames["temp"] = raw["temp"]
-    types = raw["type"]
-    if types.tobytes().strip(b"\x01"):  # a channel not fitted (a bytes test: cheap at one frame per call)
-        frames["absent"] = types >> NOT_FITTED_SHIFT
-
-
-
 def parse_ascii_regex(buf: Buffer, *, in_sync: bool = True) -> tuple[npt.NDArray[np.void], int, DecoderCounters]:
     """Find every valid ascii record in ``buf``; same contract as ``parse_binary``.
 
@@ -227,26 +213,8 @@ _INT64_MIN = np.iinfo(np.int64).min
 
 
 class ReferenceDecoder:
-    """Bytes in, :class:`SampleBlock` out, for either wire format.
-
-    Holds the undecided tail between calls (at most one frame's worth), unwraps the 16-bit
-    sequence and 32-bit time into int64 (each step taken as the signed difference closest
-    to zero, so a jump of more than 32767 samples or 35.8 min is misread), and flags:
-
-    * ``GAP_BEFORE`` on the sample after missing sequence numbers (``seq_gaps`` +1,
-      ``samples_missing`` + the number skipped);
-    * ``DUPLICATE`` when the sequence does not advance past the highest seen;
-    * ``OUT_OF_ORDER`` when the sequence advances but the time does not advance past the
-      latest time of an accepted sample;
-    * ``SATURATED_<axis>`` per :meth:`AdcModel.saturated` (the rate is still converted).
-
-    Rates are rad/s, temperatures deg C (``TEMP_VALID`` set).  Never raises on content.
-
-    Fitted channels: the first frame says which gyros the board carries (:attr:`axes`); a
-    channel that is not fitted is NaN in every sample and never flagged (no defect).  A later
-    frame that says otherwise is counted (``axes_mismatch``): a channel of the board it lacks
-    is NaN and flagged ``NOT_FINITE``, a channel the board does not have is ignored (NaN).
-    """
+    """Bytes in, :class:`SampleBlock` out: the contract of ``StreamDecoder`` (its docstring),
+    done frame by frame in Python.  Extra keyword arguments (``capacity_bytes``) are ignored."""
 
     def __init__(
         self,

@@ -268,27 +268,21 @@ def _match_ascii(buf: U8Array, i: int, n: int
     if p < 0:
         return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     absent = 0
-    x ^= 44
-    q = p
-    p, cx, x = _digits(buf, p, n, 0, 5, 44, x)
-    if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
-    if p == q + 1:  # only the separator: x not fitted
-        absent |= 1
-    x ^= 44
-    q = p
-    p, cy, x = _digits(buf, p, n, 0, 5, 44, x)
-    if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
-    if p == q + 1:
-        absent |= 2
-    x ^= 44
-    q = p
-    p, cz, x = _digits(buf, p, n, 0, 5, 44, x)
-    if p < 0:
-        return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
-    if p == q + 1:
-        absent |= 4
+    cx = cy = cz = 0
+    for a in range(3):  # the x, y, z count fields
+        x ^= 44
+        q = p
+        p, c, x = _digits(buf, p, n, 0, 5, 44, x)
+        if p < 0:
+            return -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        if p == q + 1:  # only the separator: the channel is not fitted
+            absent |= 1 << a
+        if a == 0:
+            cx = c
+        elif a == 1:
+            cy = c
+        else:
+            cz = c
     x ^= 44
     p, ct, x = _digits(buf, p, n, 1, 5, 42, x)  # the last number ends at "*"
     if p < 0 or p + 4 > n:
