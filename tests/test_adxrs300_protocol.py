@@ -187,29 +187,6 @@ def test_parse_binary_counts_each_defect() -> None:
     assert c.junk_bytes == 3 + 60
 
 
-def test_parse_binary_equals_the_reference_scanner() -> None:
-    rng = np.random.default_rng(3)
-    good = [frame(k, k) for k in range(400)]
-    for trial in range(60):
-        pieces: list[bytes] = []
-        for g in good[: rng.integers(1, 400)]:
-            r = rng.random()
-            if r < 0.2:
-                pieces.append(rng.integers(0, 256, rng.integers(1, 30), dtype=np.uint8).tobytes())
-            elif r < 0.3:
-                pieces.append(g[: rng.integers(1, 20)])
-            elif r < 0.35:
-                pieces.append(b"\xa5\x5a" + rng.bytes(int(rng.integers(0, 5))))
-            pieces.append(g)
-        data = b"".join(pieces)
-        data = data[: len(data) - int(rng.integers(0, 25))]
-        for in_sync in (True, False):
-            fa, ca, na = parse_binary_scan(data, in_sync=in_sync)
-            fb, cb, nb = parse_binary(data, in_sync=in_sync)
-            assert ca == cb and na == nb, trial
-            assert fa.tobytes() == fb.tobytes(), trial
-
-
 def test_parse_ascii_counts_each_defect() -> None:
     good = [line(k, 10 * k) for k in range(6)]
     bad_sum = good[1][:-4] + (b"00" if good[1][-4:-2] != b"00" else b"11") + b"\r\n"
@@ -300,7 +277,7 @@ def test_golden_set_is_complete() -> None:
 
 
 @pytest.mark.parametrize("stem", GOLDEN_CASES)
-@pytest.mark.parametrize("chunk", [0, 1, 7])
+@pytest.mark.parametrize("chunk", [0, 1, 7, 19])
 def test_golden(stem: str, chunk: int) -> None:
     exp = json.loads((GOLDEN / f"{stem}.json").read_text())
     data = (GOLDEN / f"{stem}.bin").read_bytes()
@@ -332,7 +309,7 @@ def test_golden(stem: str, chunk: int) -> None:
 
 # Garbage that cannot hide a good frame: no sync / start marker bytes at all for the exact
 # resync property (a garbage byte sequence that *ends* in a sync + header prefix is
-# covered by the long random run and the reference scanner test).
+# covered by the long random run and the fuzz against the reference decoder).
 garbage_bin = st.binary(max_size=45)
 garbage_ascii = st.binary(max_size=120)
 

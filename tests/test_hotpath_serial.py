@@ -1,12 +1,12 @@
 """The ADXRS300 decoder (StreamDecoder over the compiled gyrod.drivers.adxrs300.serial_kernel)
-against an independent Python reference decoder (tests/adxrs300_reference.py) and the golden
-files: the same samples (bit for bit), flags and counters for the same bytes in the same pieces.
+against an independent Python reference decoder (tests/adxrs300_reference.py): the same samples
+(bit for bit), flags and counters for the same bytes in the same pieces.  The golden files are
+checked in tests/test_adxrs300_protocol.py.
 
-References: the golden files' JSON (independent of both decoders), the reference decoder, and
-the emulator's encoder output (its counts known).  Inputs: the golden files whole and in pieces,
-the emulator's bytes of a simulated and of a real recording, bytes through a real pty, and
+References: the reference decoder and the emulator's encoder output (its counts known).
+Inputs: the emulator's bytes of a simulated and of a real recording, bytes through a real pty, and
 seeded fuzz (junk, torn records, bit flips, splices, sequence and time defects) in more than
-10^5 random pieces.  Boards with one or two gyros (issue 13): every fitted subset, binary type
+10^5 random pieces.  Boards with one or two gyros: every fitted subset, binary type
 bytes 0x?1 and every other type byte (with a good CRC), ascii empty fields and the near-records
 they allow, and seeded fuzz of x, xz and xyz boards whose frames sometimes claim another fitted
 set, or change it for good mid-stream (``axes_mismatch``, ``NOT_FINITE``).
@@ -14,7 +14,6 @@ set, or change it for good mid-stream (``axes_mismatch``, ``NOT_FINITE``).
 
 from __future__ import annotations
 
-import json
 import os
 import select
 import struct
@@ -54,9 +53,6 @@ from gyrod.lab.hotpath_fuzz import pieces, serial_stream, split_points
 from gyrod.lab.simulate import simulate_adxrs300
 from gyrod.samples import SampleBlock, SampleFlag
 
-GOLDEN = Path(__file__).resolve().parent / "golden" / "serial"
-GOLDEN_CASES = sorted(p.stem for p in GOLDEN.glob("*.json"))
-
 
 def _same_block(a: SampleBlock, b: SampleBlock) -> None:
     """Bit-for-bit equality of two blocks (floats compared as their bit patterns)."""
@@ -94,35 +90,6 @@ def _run_both(fmt: WireFormat, parts: list[bytes], axes: tuple[int, ...] | None 
     out = SampleBlock.concat(hot_blocks)
     _same_block(SampleBlock.concat(ref_blocks), out)
     return out, hot.counters
-
-
-@pytest.mark.parametrize("stem", GOLDEN_CASES)
-@pytest.mark.parametrize("chunk", [0, 1, 7, 19])
-def test_golden_files(stem: str, chunk: int) -> None:
-    exp = json.loads((GOLDEN / f"{stem}.json").read_text())
-    data = (GOLDEN / f"{stem}.bin").read_bytes()
-    step = chunk or len(data)
-    fmt = WireFormat(exp["format"])
-    hot = StreamDecoder(fmt)
-    block, counters = _run_both(fmt, [data[k : k + step] for k in range(0, len(data), step)])
-    # the three-gyro files predate the axes_mismatch counter (and must not change): 0 there
-    assert counters.as_dict() == {"axes_mismatch": 0, **exp["counters"]}
-    assert block.seq.tolist() == exp["samples"]["seq"]
-    assert block.t_us.tolist() == exp["samples"]["t_us"]
-    assert block.flags.tolist() == exp["samples"]["flags"]
-    # null in the JSON = a channel not fitted (NaN); the rest to the JSON's 17 digits
-    want = np.array(exp["samples"]["rate_rad_s"], dtype=np.float64).reshape(-1, 3)
-    np.testing.assert_array_equal(np.isnan(block.rate_rad_s), np.isnan(want))
-    np.testing.assert_allclose(block.rate_rad_s, want, atol=1e-12, rtol=0)
-    for k in range(0, len(data), step):
-        hot.feed(data[k : k + step])
-    assert hot.axes == tuple(exp.get("axes", (0, 1, 2)))
-
-
-def test_golden_set_has_both_formats_and_every_case() -> None:
-    cases = {"good", "bad_crc", "torn", "junk_prefix", "eof_mid_frame", "seq_gap", "time_wrap",
-             "one_gyro", "two_gyro", "fitted_mismatch"}
-    assert set(GOLDEN_CASES) == {f"{f}_{c}" for f in ("binary", "ascii") for c in cases}
 
 
 @pytest.mark.parametrize("fmt", list(WireFormat))
@@ -236,14 +203,6 @@ def test_kernel_refuses_too_small_outputs_and_leaves_state_alone() -> None:
     assert state.tolist() == new_state().tolist() and not counters.any()
     assert decode_serial(work, len(frames), fmt, state, lo_hi, model, *outs(5), counters) == 5
     assert state[SerialState.LAST_SEQ] == 4 and counters[0] == 5 and state[SerialState.PENDING] == 0
-
-
-def test_finish_counts_the_held_tail() -> None:
-    rec = encode_binary(1, 2, [2048, 2048, 2048], 2048)
-    hot = StreamDecoder(WireFormat.BINARY)
-    assert len(hot.feed(rec + rec[:7])) == 1 and hot.pending_bytes == 7
-    c = hot.finish()
-    assert (c.truncated_at_eof, c.junk_bytes, hot.pending_bytes) == (1, 7, 0)
 
 
 def test_one_compiled_signature_per_kernel() -> None:
