@@ -97,6 +97,18 @@ def test_numba_missing_without_built_kernels_says_what_to_do(tmp_path: Path) -> 
     assert len(lines) == 1 and "kernels --build" in lines[0] and str(empty) in lines[0]
 
 
+def test_the_emulator_runs_without_numba_or_built_kernels(tmp_path: Path) -> None:
+    """``gyrod emulate`` encodes, it never decodes: it must not need the compiled decoder."""
+    log = _log(tmp_path / "still.csv", n=200)
+    empty = tmp_path / "kernels"
+    empty.mkdir(mode=0o700)
+    env = {**os.environ, jit.KERNEL_DIR_ENV: str(empty), jit.MODE_ENV: "auto"}
+    res = _run((*NOT_IN_DAEMON, "numba", "llvmlite"), ["emulate", str(log), "--pty", "--count", "50", "--speed", "100"],
+               tmp_path, env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "50 samples sent; 1000 bytes written" in res.stderr + res.stdout
+
+
 def test_libraries_are_found_after_numba_is_uninstalled(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A vehicle install removes numba after building: the key must not change with it."""
     source = Path(jit.__file__).parents[1] / "estimators" / "kalman.py"

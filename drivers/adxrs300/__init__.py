@@ -15,22 +15,18 @@ One concern per module:
   :class:`~gyrod.samples.SampleBlock`, unwrapping and flags).
 
 This package re-exports every public name, so ``from gyrod.drivers.adxrs300 import X`` is
-the documented way in.  Everything here is pure (no I/O).  One error policy: bad bytes never
-raise; they are counted in :class:`DecoderCounters` and skipped.  Every byte fed to a
-decoder ends up either in a good frame or in ``junk_bytes`` (after
-:meth:`StreamDecoder.finish`).
+the documented way in (the decoding names on first use: see :data:`_DECODING`).  Everything
+here is pure (no I/O).  One error policy: bad bytes never raise; they are counted in
+:class:`DecoderCounters` and skipped.  Every byte fed to a decoder ends up either in a good
+frame or in ``junk_bytes`` (after :meth:`StreamDecoder.finish`).
 """
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from gyrod.drivers.adxrs300.adc import DEFAULT_ADC_MODEL, DEFAULT_TEMP_MODEL, AdcModel, TempModel
-from gyrod.drivers.adxrs300.decoder import StreamDecoder, WireFormat
-from gyrod.drivers.adxrs300.parsers import (
-    Buffer,
-    DecoderCounters,
-    parse_ascii,
-    parse_binary,
-)
 from gyrod.drivers.adxrs300.protocol import (
     CRC_INIT,
     DEFAULT_BAUD,
@@ -46,6 +42,7 @@ from gyrod.drivers.adxrs300.protocol import (
     SYNC,
     TIME_MOD,
     Channel,
+    WireFormat,
     crc16_ccitt_false,
     crc16_rows,
     encode_ascii,
@@ -56,6 +53,25 @@ from gyrod.drivers.adxrs300.protocol import (
     not_fitted_mask,
     type_byte,
 )
+
+if TYPE_CHECKING:
+    from gyrod.drivers.adxrs300.decoder import StreamDecoder
+    from gyrod.drivers.adxrs300.parsers import Buffer, DecoderCounters, parse_ascii, parse_binary
+
+#: The decoding names and their modules, imported on first use: they load the compiled decoder
+#: (numba, or the library built ahead of time), which the encoders and models do not need
+#: (``gyrod emulate`` runs without either).
+_DECODING = {"StreamDecoder": "decoder", "Buffer": "parsers", "DecoderCounters": "parsers",
+             "parse_ascii": "parsers", "parse_binary": "parsers"}
+
+
+def __getattr__(name: str) -> Any:
+    """A decoding name of :data:`_DECODING`, from its module (PEP 562)."""
+    module = _DECODING.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
 
 __all__ = [
     "CRC_INIT",

@@ -9,7 +9,6 @@ byte fed ends up either in a good frame or in ``junk_bytes`` (after :meth:`Strea
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from gyrod.drivers.adxrs300.adc import DEFAULT_ADC_MODEL, DEFAULT_TEMP_MODEL, AdcModel, TempModel
 from gyrod.drivers.adxrs300.parsers import DecoderCounters, parse_ascii, parse_binary
-from gyrod.drivers.adxrs300.protocol import encode_ascii, encode_binary, fitted_axes
+from gyrod.drivers.adxrs300.protocol import WireFormat, encode_ascii, encode_binary, fitted_axes
 from gyrod.drivers.adxrs300.serial_kernel import (
     CARRY_BYTES,
     N_COUNTERS,
@@ -31,14 +30,6 @@ from gyrod.drivers.adxrs300.serial_kernel import (
     unwrap_nearest,
 )
 from gyrod.samples import SampleBlock
-
-
-class WireFormat(enum.Enum):
-    """The sampler board's output format."""
-
-    BINARY = "binary"
-    ASCII = "ascii"
-
 
 _PENDING_SLOT = int(SerialState.PENDING)
 

@@ -40,6 +40,13 @@ SYNC = b"\xa5\x5a"
 FRAME_TYPE_SAMPLE = 0x01  #: the frame kind, the type byte's low nibble
 
 
+class WireFormat(enum.Enum):
+    """The sampler board's output format."""
+
+    BINARY = "binary"
+    ASCII = "ascii"
+
+
 class Channel(enum.IntFlag):
     """Gyro channels of a frame, as the not-fitted mask of the type byte's high nibble."""
 
