@@ -121,8 +121,7 @@ def serial_stream(rng: np.random.Generator, fmt: WireFormat, n_records: int) -> 
 
 def split_points(rng: np.random.Generator, n_bytes: int) -> list[int]:
     """Cut positions (sorted, last = ``n_bytes``) of a random split: piece lengths mostly of
-    1-40 bytes, a quarter of 1-3 bytes and one in 200 of up to 6 kB (large enough for the parsers'
-    whole-array paths)."""
+    1-40 bytes, a quarter of 1-3 bytes and one in 200 of up to 6 kB (many records in one read)."""
     cuts: list[int] = []
     pos = 0
     while pos < n_bytes:
