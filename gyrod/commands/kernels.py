@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         out(json.dumps({"kernel_dir": str(jit.kernel_dir()), "modules": rows}))
     else:
         out(f"kernel directory {jit.kernel_dir()}")
+        width = max((len(r["module"]) for r in rows), default=0)
         for r in rows:
             state = "built" if r["built"] else "not built"
             if "in_use" in r:
@@ -59,5 +60,5 @@ def run(args: argparse.Namespace) -> int:
                     state += ", compiled into its callers' libraries"
                 else:
                     state += ", in use" if r["in_use"] else ", not in use (numba JIT)"
-            out(f"{r['module']:28s} {state}  {r['library']}")
+            out(f"{r['module']:{width}s} {state}  {r['library']}")
     return 0
