@@ -4,8 +4,12 @@ Each kernel is a numba ``@njit(cache=True)`` function over fixed, preallocated a
 all state in explicit arrays the caller owns, and a Python reference it must match bit for
 bit (the tests compare them on the golden files, the real recordings and seeded fuzz):
 
-* :mod:`~gyrod.hotpath.serial_kernel`: the ADXRS300 serial decoder (binary and ascii),
-  reference :class:`gyrod.drivers.adxrs300.StreamDecoder`;
+* :mod:`~gyrod.hotpath.serial_kernel`: the ADXRS300 serial decoder (binary and ascii), the
+  names of :mod:`gyrod.drivers.adxrs300.serial_kernel`, whose host is
+  :class:`gyrod.drivers.adxrs300.StreamDecoder`; reference the readable Python decoder of
+  ``tests/adxrs300_reference.py``;
+* :mod:`~gyrod.hotpath.ring_kernel`: the ring writes of :class:`gyrod.ring.RingBuffer` and
+  of the line search (``LineSearch.push``), called from Python and from the steady state;
 * :mod:`~gyrod.hotpath.mavlink_kernel`: the MAVLink 2 HIGHRES_IMU encoder (with signing and a
   numba SHA-256), reference pymavlink as :func:`gyrod.outputs.mavout.encode_highres_imu`
   drives it; and the RAW_IMU frame parser, reference :class:`gyrod.drivers.mavlink_in.MessageSorter`
