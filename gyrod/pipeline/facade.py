@@ -1,86 +1,13 @@
-"""The sample pipeline: validation, guarded warm-up, per-axis filtering, gaps, saved state
-and re-identification.
-
-Pure sensor-time logic: no I/O, no wall clock.  The daemon feeds it whatever blocks
-arrived and hands the :class:`OutputBlock` to its sinks.
-
-Life cycle (sensor time):
-
-* **WARMUP**: samples go into the ring buffer and through the warm-up guard
-  (:class:`gyrod.warmup.WarmupGuard`), and every one is output *unmodelled*: the measurement
-  minus the best bias known (:mod:`gyrod.estimators.runtime_bias`: Fusion's run-time estimate,
-  started at a saved state's bias where one exists that is not usable as a model, else at 0),
-  flagged ``UNMODELLED`` (plus ``RUNTIME_BIAS`` once this run's stillness has taught the
-  estimate, ``SAVED_BIAS`` while it is still the saved state's).  The guard tests every segment
-  (>= 1 s and >= 8 samples) for stillness; motion is never identified as noise.  The
-  warm-up completes at the first sample at which a verified still stretch covers
-  ``warmup_s`` with at least ``MIN_WINDOW`` usable samples per axis, or, when motion (or a
-  long gap) ends a stretch of at least ``warmup_min_s``, at the sample where that is seen:
-  each axis's method is built from the stretch (:func:`gyrod.estimators.methods.make_method`)
-  at that exact sample, whatever the block boundaries, and the state becomes ACTIVE (the
-  output changes there by the change of the bias removed, and the method's own smoothing).
-  A warm-up that cannot complete (the replay ended, or a live input has not completed after
-  ``STALL_WARMUPS`` x ``warmup_s``) says why once (:attr:`Pipeline.warmup_reason`, a log
-  line, a :class:`Notice`) and goes on outputting unmodelled samples.
-* **ACTIVE**: every sample is filtered and output.  Every ``refit_s`` seconds (counted from
-  the identification, or from the first sample after a saved-state load or a clock
-  restart) the newest ``refit_window`` samples of the ring buffer are tested for stillness
-  (:func:`is_still`); a still window is identified on a worker thread and the new model
-  is swapped in at the start of a later block (``swap``: the filter state carries over,
-  so the output does not jump).  While the model in force is **provisional** (from a
-  saved state, or from a stretch shorter than ``warmup_s``) the guard keeps watching, and
-  the first complete still stretch it verifies replaces the model (a refit from it; while
-  the worker is busy its window waits, the sample path never does).
-
-Saved state (:meth:`Pipeline.export_state`, ``Pipeline(settings, saved=state)``): a
-matching state (method, sensor; the rate is checked on the first samples, within
-``RATE_TOLERANCE``) makes the pipeline ACTIVE from its first sample, the methods restarted
-(model and bias kept, dynamic state forgotten).  A state that does not match is logged
-once and ignored: the pipeline warms up fresh.
-
-Input checks, each counted under its own name (:class:`PipelineCounters`), none reaching
-the filter state or the identification: NaN / inf and saturated axes (output as measured:
-NaN, or the railed reading),
-time that does not advance (``OUT_OF_ORDER``, dropped), repeated sequence numbers
-(``DUPLICATE``, from the decoder, dropped).  A time step over 1.5 nominal periods is a
-gap: the method is told how many samples are missing (``skip``) instead of being fed
-made-up ones.  A gap longer than ``long_gap_s`` keeps the model in force: every method is
-restarted (``AxisMethod.restart``) and the sample after the gap is output, flagged
-``GAP_BEFORE``.  A source whose time restarted (``reset_after`` consecutive samples behind
-the last good time) is re-anchored the same way (in warm-up: the warm-up starts over).
-
-Axes: the pipeline filters the axes the input measures (``PipelineSettings.axes``, or
-:meth:`Pipeline.set_axes` once before the first block when the source learns them from its
-data, e.g. a sampler board's fitted channels).  A method, an identification window, a stillness
-test and the warm-up statistics exist for each present axis only; the sample records keep three
-columns (an absent axis NaN throughout, its :class:`OutputBlock` diagnostics ``None``), and an
-absent axis is never counted as a defect.  A saved state records its axes and loads only
-into a pipeline with the same ones.
-
-Flags added to output samples: ``STILL_X/Y/Z`` where a method with a rest decision judged
-the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re-verified,
-``VIBRATION`` where some axis tracks a vibration line; before a model, ``UNMODELLED``,
-``RUNTIME_BIAS``, ``SAVED_BIAS`` (above).  :attr:`Pipeline.mode` is the output's mode now
-(:class:`OutputMode`); the counters count the samples output in each.
-
-Size (~1,340 lines; the compiled steady state's entry points added ~100, the unmodelled
-output and the output modes ~130), kept in one module for now: the warm-up, active, long-gap,
-saved-state and
-refit paths share one state (ring, guard, methods, axes, ``last_t_us``, model source) and hand a
-block to each other at sample-exact split points.  The seam to split along, when it grows
-again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module
-of their own, re-exported here.
-"""
+"""The pipeline's facade and stages (see the package docstring)."""
 
 from __future__ import annotations
 
-import enum
 import logging
 import sys
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -89,18 +16,41 @@ import numpy.typing as npt
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.estimators.methods import DEFAULT_METHOD, make_method, method_from_state
-from gyrod.estimators.runtime_bias import RuntimeBiasSettings, RuntimeBiasState
+from gyrod.estimators.runtime_bias import RuntimeBiasState
 from gyrod.estimators.runtime_bias import update as runtime_bias_update
+from gyrod.pipeline.records import COUNTED as _COUNTED
+from gyrod.pipeline.records import DROPPED as _DROPPED
+from gyrod.pipeline.records import DUPLICATE as _DUPLICATE
+from gyrod.pipeline.records import GAP_BEFORE as _GAP_BEFORE
+from gyrod.pipeline.records import NOT_FINITE as _NOT_FINITE
+from gyrod.pipeline.records import OUT_OF_ORDER as _OUT_OF_ORDER
+from gyrod.pipeline.records import REJECT as _REJECT
+from gyrod.pipeline.records import RUNTIME_BIAS as _RUNTIME_BIAS
+from gyrod.pipeline.records import SATURATED as _SATURATED
+from gyrod.pipeline.records import SATURATED_AXIS as _SATURATED_AXIS
+from gyrod.pipeline.records import SAVED_BIAS as _SAVED_BIAS
+from gyrod.pipeline.records import SAVED_MODEL as _SAVED_MODEL
+from gyrod.pipeline.records import STILL as _STILL
+from gyrod.pipeline.records import UNMODELLED as _UNMODELLED
+from gyrod.pipeline.records import VIBRATION as _VIBRATION
+from gyrod.pipeline.records import (
+    BiasSource,
+    ModelSource,
+    Notice,
+    OutputBlock,
+    OutputMode,
+    PipelineCounters,
+    PipelineSettings,
+    PipelineState,
+    Severity,
+)
 from gyrod.ring import RingBuffer
 from gyrod.samples import (
     ALL_AXES,
     AXES,
     DEG_PER_RAD,
     RAD_PER_DEG,
-    REJECT_MASK,
-    SATURATED_ANY,
     SampleBlock,
-    SampleFlag,
     axes_name,
     check_axes,
 )
@@ -116,7 +66,6 @@ from gyrod.timing import (
 )
 from gyrod.warmup import (
     COLOUR_MAX,
-    DEFAULT_SENSOR,
     Stretch,
     Verdict,
     WarmupGuard,
@@ -127,22 +76,6 @@ from gyrod.warmup import (
 
 log = logging.getLogger("gyrod.pipeline")
 _INT64_MIN = int(np.iinfo(np.int64).min)
-_OUT_OF_ORDER = np.uint32(SampleFlag.OUT_OF_ORDER)
-_DUPLICATE = np.uint32(SampleFlag.DUPLICATE)
-_NOT_FINITE = np.uint32(SampleFlag.NOT_FINITE)
-_SATURATED = np.uint32(SATURATED_ANY)
-_REJECT = np.uint32(REJECT_MASK)
-_COUNTED = np.uint32(_OUT_OF_ORDER | _DUPLICATE | _NOT_FINITE | _SATURATED)
-_GAP_BEFORE = np.uint32(SampleFlag.GAP_BEFORE)
-_DROPPED = np.uint32(SampleFlag.DROPPED)
-_STILL = tuple(np.uint32(SampleFlag.still(a)) for a in range(3))
-_SATURATED_AXIS = tuple(np.uint32(SampleFlag.saturated(a)) for a in range(3))
-_SAVED_MODEL = np.uint32(SampleFlag.SAVED_MODEL)
-_VIBRATION = np.uint32(SampleFlag.VIBRATION)
-_UNMODELLED = np.uint32(SampleFlag.UNMODELLED)
-_RUNTIME_BIAS = np.uint32(SampleFlag.RUNTIME_BIAS)
-_SAVED_BIAS = np.uint32(SampleFlag.SAVED_BIAS)
-
 #: the saved-state format this pipeline writes and reads
 STATE_FORMAT = "gyrod-state"
 STATE_VERSION = 1
@@ -170,116 +103,6 @@ BIAS_MOVED_DPS = 0.05
 #: ... and a warning from this far (deg/s): the output before it was off by that much
 BIAS_MOVED_WARN_DPS = 0.2
 
-
-class PipelineState(enum.Enum):
-    WARMUP = "warmup"
-    ACTIVE = "active"
-
-
-class ModelSource(enum.Enum):
-    """Where the model in force came from."""
-
-    NONE = "none"  #: no model yet (warm-up)
-    FRESH = "fresh"  #: identified on a still stretch of this run
-    SAVED = "saved"  #: loaded from a saved state, not yet re-verified in this run
-
-
-class OutputMode(enum.Enum):
-    """What the output is now (the status line, the summary's share of samples per mode,
-    NAMED_VALUE_FLOAT ``out_mode``: the value in brackets)."""
-
-    UNMODELLED = "unmodelled"  #: (2) no model yet: measured minus the best bias known (flag UNMODELLED)
-    SAVED_MODEL = "saved_model"  #: (1) filtered with a saved state's model, not yet re-verified (SAVED_MODEL)
-    FILTERED = "filtered"  #: (0) filtered with a model identified in this run
-
-
-class BiasSource(enum.Enum):
-    """Where the bias the unmodelled output removes comes from."""
-
-    NONE = "none"  #: nothing known yet: the output is the measurement
-    SAVED = "saved_state"  #: a saved state's bias (the state is not usable as a model here)
-    RUNTIME = "runtime"  #: learned from this run's stillness (flag RUNTIME_BIAS)
-
-
-class Severity(enum.IntEnum):
-    """Notice severities, MAVLink's MAV_SEVERITY values."""
-
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-
-
-@dataclass(frozen=True, slots=True)
-class Notice:
-    """A one-line message for the operator (sent as STATUSTEXT, logged in rerun's
-    health/events by :meth:`gyrod.outputs.rerun_sink.RerunSink.log_notices`); ``t_us`` the
-    sensor time it refers to."""
-
-    severity: Severity
-    text: str
-    t_us: int
-
-
-@dataclass(frozen=True, slots=True)
-class PipelineSettings:
-    """``method``: a name from :func:`gyrod.estimators.methods.method_names`; ``method_settings``
-    go to its settings dataclass.  Times in seconds of sensor time."""
-
-    method: str = DEFAULT_METHOD
-    method_settings: dict[str, Any] = field(default_factory=dict)
-    warmup_s: float = 60.0
-    refit_s: float = 600.0
-    refit_window: int = 65_536
-    ring_capacity: int = 65_536
-    long_gap_s: float = 5.0
-    reset_after: int = 50
-    refit_in_thread: bool = True
-    #: the steady state of ms-rate in one compiled call per block (same output; off: the
-    #: Python path for every block, the reference the tests compare with)
-    compiled_steady_state: bool = True
-    sensor: str = DEFAULT_SENSOR
-    warmup_min_s: float = 15.0  # at most warmup_s (clamped)
-    #: the axes the input measures (ascending indices, (0,) = x only); None: the source tells
-    #: them later, through :meth:`Pipeline.set_axes` before the first block
-    axes: tuple[int, ...] | None = ALL_AXES
-    #: the run-time bias estimate behind the output before a model exists
-    runtime_bias: RuntimeBiasSettings = field(default_factory=RuntimeBiasSettings)
-
-
-@dataclass(slots=True)
-class PipelineCounters:
-    """Every input defect the pipeline sees, by name (samples unless said otherwise)."""
-
-    samples_in: int = 0
-    samples_out: int = 0
-    unmodelled_out: int = 0  # of samples_out: output before a model existed (OutputMode.UNMODELLED)
-    saved_model_out: int = 0  # of samples_out: filtered with a saved state's model (OutputMode.SAVED_MODEL)
-    warmup_samples: int = 0
-    not_finite: int = 0
-    saturated: int = 0
-    out_of_order: int = 0
-    duplicates: int = 0
-    gaps: int = 0  # events
-    samples_missing: int = 0
-    time_resets: int = 0  # events
-    rewarmups: int = 0  # events: the warm-up started over (a saved state whose rate did not match)
-    warmup_motion: int = 0  # events: segments judged moving during warm-up
-    warmup_stretches_discarded: int = 0  # events: still stretches shorter than warmup_min_s ended by motion
-    warmup_short: int = 0  # events: identified on a stretch ended by motion / a gap (provisional model)
-    restarts_after_gap: int = 0  # events: long gaps bridged by restarting the filters (model kept)
-    saved_state_loaded: int = 0  # 1 when the run started from a saved state
-    saved_state_rejected: int = 0  # events: a saved state that did not match was ignored
-    models_verified: int = 0  # events: a provisional model replaced from a verified still stretch
-    bias_doubts: int = 0  # events: a still-looking refit window output as a constant rate (see _doubt_bias)
-    refits: int = 0  # events
-    refits_skipped_motion: int = 0  # events
-    refits_skipped_busy: int = 0  # events: the previous refit was still running (replay at max speed)
-    refits_failed: int = 0  # events: identification raised; the model in force was kept
-
-    def as_dict(self) -> dict[str, int]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
 @dataclass(frozen=True, slots=True)
 class _Refit:
     """A finished re-identification: the methods it was made for, their new models, and the
@@ -291,58 +114,7 @@ class _Refit:
     verified: bool = False  # from a guard-verified stretch: replaces a provisional model
 
 
-@dataclass(frozen=True, slots=True)
-class OutputBlock:
-    """Output samples, column-wise, length n: filtered (ACTIVE) or unmodelled (WARMUP,
-    flagged ``UNMODELLED``).
 
-    ``raw_rad_s`` / ``rate_rad_s`` (n, 3): input and compensated rates (NaN throughout for an
-    axis the input does not measure); ``flags`` the input flags plus ``DROPPED`` where any
-    present axis did not enter its filter (or, unmodelled, the run-time bias estimate); ``axes``
-    the per-axis method diagnostics (:class:`~gyrod.estimators.filtering.AxisOutput`; unmodelled:
-    the bias removed, alpha 1, no innovation, no rest decision), x, y, z, ``None`` for an absent
-    axis."""
-
-    t_us: npt.NDArray[np.int64]
-    seq: npt.NDArray[np.int64]
-    raw_rad_s: npt.NDArray[np.float64]
-    rate_rad_s: npt.NDArray[np.float64]
-    temp_c: npt.NDArray[np.float64]
-    flags: npt.NDArray[np.uint32]
-    axes: tuple[AxisOutput | None, AxisOutput | None, AxisOutput | None]
-
-    def __len__(self) -> int:
-        return int(self.t_us.shape[0])
-
-    @property
-    def present(self) -> tuple[int, ...]:
-        """The axes this block carries (indices 0..2 whose ``axes`` entry is not None)."""
-        return tuple(a for a in ALL_AXES if self.axes[a] is not None)
-
-    def take(self, index: npt.NDArray[Any]) -> OutputBlock:
-        """The samples at ``index`` (a boolean mask or integer indices), diagnostics too."""
-        axes = tuple(None if ax is None else AxisOutput(*(getattr(ax, f)[index] for f in AxisOutput.__slots__))
-                     for ax in self.axes)
-        return OutputBlock(self.t_us[index], self.seq[index], self.raw_rad_s[index], self.rate_rad_s[index],
-                           self.temp_c[index], self.flags[index], (axes[0], axes[1], axes[2]))
-
-    def filtered(self) -> OutputBlock:
-        """The samples a model filtered (those not flagged ``UNMODELLED``)."""
-        return self.take((self.flags & _UNMODELLED) == 0)
-
-    @staticmethod
-    def concat(parts: list[OutputBlock]) -> OutputBlock:
-        if len(parts) == 1:
-            return parts[0]
-        def cat(name: str) -> Any:
-            return np.concatenate([getattr(p, name) for p in parts])
-
-        axes: list[AxisOutput | None] = []
-        for a in range(3):
-            got = [x for p in parts if (x := p.axes[a]) is not None]
-            axes.append(AxisOutput.concat(got) if got else None)
-        return OutputBlock(cat("t_us"), cat("seq"), cat("raw_rad_s"), cat("rate_rad_s"), cat("temp_c"), cat("flags"),
-                           (axes[0], axes[1], axes[2]))
 
 
 #: what bias instability moves a segment mean by within a refit window (a few minutes)
