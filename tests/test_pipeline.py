@@ -211,7 +211,7 @@ def test_a_refit_started_before_a_clock_restart_never_lands(monkeypatch: pytest.
             real = m.fit
             monkeypatch.setattr(m, "fit", lambda w, real=real: (release.wait(10), real(w))[1])
         run(p, a.slice(1100, 2500), chunk=100)  # a refit starts and blocks on `release`
-        stale = p._pending
+        stale = p._refits.pending
         assert stale is not None, p.counters
         run(p, b, chunk=100)  # re-anchored: same model, new clock
         assert p.counters.time_resets == 1 and p.state is PipelineState.ACTIVE

@@ -63,16 +63,27 @@ the axis still, ``SAVED_MODEL`` while the model from a saved state is not yet re
 ``RUNTIME_BIAS``, ``SAVED_BIAS`` (above).  :attr:`Pipeline.mode` is the output's mode now
 (:class:`OutputMode`); the counters count the samples output in each.
 
-Size (~1,340 lines; the compiled steady state's entry points added ~100, the unmodelled
-output and the output modes ~130), kept in one module for now: the warm-up, active, long-gap,
-saved-state and
-refit paths share one state (ring, guard, methods, axes, ``last_t_us``, model source) and hand a
-block to each other at sample-exact split points.  The seam to split along, when it grows
-again: the records (settings, counters, :class:`OutputBlock`, :class:`Notice`) into a module
-of their own, re-exported here.
+Stages, each a module of this package sharing one state
+(:class:`~gyrod.pipeline.shared.SharedState`: ring, guard, methods, axes, ``last_t_us``,
+timing, model source, counters, notices) and handing a block to each other at sample-exact
+split points; :class:`Pipeline` (:mod:`~gyrod.pipeline.facade`) builds them and is a thin
+facade over them:
+
+* :mod:`~gyrod.pipeline.gate`: the input checks and counts, out-of-order runs and time
+  resets, the gap rule and the long-gap rule;
+* :mod:`~gyrod.pipeline.warmup_stage`: the guard scan, the unmodelled output, the
+  identification;
+* :mod:`~gyrod.pipeline.active`: filtering, long gaps, the output flags, the compiled steady
+  state's entry points;
+* :mod:`~gyrod.pipeline.lifecycle`: the refit worker, the verified refit and rebias, the
+  saved state (export, load, rate check);
+* :mod:`~gyrod.pipeline.notices`: the operator's notices;
+* :mod:`~gyrod.pipeline.records`: the settings, counters, :class:`OutputBlock`,
+  :class:`Notice` and the enums.
 """
 
-from gyrod.pipeline.facade import Pipeline, is_still
+from gyrod.pipeline.facade import Pipeline
+from gyrod.pipeline.lifecycle import is_still
 from gyrod.pipeline.records import (
     BiasSource,
     ModelSource,

@@ -200,3 +200,26 @@ class OutputBlock:
         return OutputBlock(cat("t_us"), cat("seq"), cat("raw_rad_s"), cat("rate_rad_s"), cat("temp_c"), cat("flags"),
                            (axes[0], axes[1], axes[2]))
 
+
+
+def joined(parts: list[OutputBlock | None]) -> OutputBlock | None:
+    """The parts of a block's output that exist, in order, as one output block (None when
+    none does)."""
+    got = [p for p in parts if p is not None]
+    return OutputBlock.concat(got) if got else None
+
+
+def measured_where_unusable(rate: npt.NDArray[np.float64], raw: npt.NDArray[np.float64],
+                            flags: npt.NDArray[np.uint32], usable: npt.NDArray[np.bool_],
+                            present: tuple[int, ...]) -> None:
+    """Where a present axis's sample did not enter the filter (or the run-time estimate) the
+    output is what was measured, not a prediction (a band model's runs off over a stretch of
+    them: -1466 deg/s in a 2 s saturation), which HIGHRES_IMU would send as measured: a
+    saturated axis carries the sensor's railed reading (the rate is at least that), a value
+    that is not finite NaN (HIGHRES_IMU clears the axis's bit); DROPPED and the defect bits
+    say which.  Changes ``rate`` (n, 3) in place."""
+    for a in present:
+        bad = ~usable[:, a]
+        railed = bad & ((flags & SATURATED_AXIS[a]) != 0) & np.isfinite(raw[:, a])
+        rate[bad, a] = np.nan
+        rate[railed, a] = raw[railed, a]
