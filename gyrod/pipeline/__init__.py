@@ -75,8 +75,8 @@ facade over them:
   identification;
 * :mod:`~gyrod.pipeline.active`: filtering, long gaps, the output flags, the compiled steady
   state's entry points;
-* :mod:`~gyrod.pipeline.lifecycle`: the refit worker, the verified refit and rebias, the
-  saved state (export, load, rate check);
+* :mod:`~gyrod.pipeline.lifecycle`: the refit worker, the verified refit and rebias;
+* :mod:`~gyrod.pipeline.saved_state`: the saved state (export, load, rate check);
 * :mod:`~gyrod.pipeline.notices`: the operator's notices;
 * :mod:`~gyrod.pipeline.records`: the settings, counters, :class:`OutputBlock`,
   :class:`Notice` and the enums.

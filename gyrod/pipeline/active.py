@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.filtering import AxisOutput
 from gyrod.pipeline.gate import InputGate, long_gaps
-from gyrod.pipeline.lifecycle import Refits, SavedStates
+from gyrod.pipeline.lifecycle import Refits
 from gyrod.pipeline.records import (
     DROPPED,
     GAP_BEFORE,
@@ -38,6 +38,7 @@ from gyrod.pipeline.records import (
     joined,
     measured_where_unusable,
 )
+from gyrod.pipeline.saved_state import SavedStates
 from gyrod.pipeline.shared import SharedState
 from gyrod.samples import SampleBlock
 from gyrod.timing import TimingKind

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.pipeline.active import ActiveStage
 from gyrod.pipeline.gate import InputGate
-from gyrod.pipeline.lifecycle import Refits, SavedStates
+from gyrod.pipeline.lifecycle import Refits
 from gyrod.pipeline.records import (
     BiasSource,
     ModelSource,
@@ -23,6 +23,7 @@ from gyrod.pipeline.records import (
     PipelineSettings,
     PipelineState,
 )
+from gyrod.pipeline.saved_state import SavedStates
 from gyrod.pipeline.shared import SharedState
 from gyrod.pipeline.warmup_stage import WarmupStage
 from gyrod.ring import RingBuffer

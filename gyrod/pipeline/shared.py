@@ -6,8 +6,8 @@ notices, the life-cycle state, the methods in force (with the compiled steady st
 hold part of their state), the input's timing and count clock, the last good sample time,
 the refit schedule, and where the model and the unmodelled output's bias came from.  The
 stages (:mod:`~gyrod.pipeline.gate`, :mod:`~gyrod.pipeline.warmup_stage`,
-:mod:`~gyrod.pipeline.active`, :mod:`~gyrod.pipeline.lifecycle`) each keep only their own
-bookkeeping besides.
+:mod:`~gyrod.pipeline.active`, :mod:`~gyrod.pipeline.lifecycle`,
+:mod:`~gyrod.pipeline.saved_state`) each keep only their own bookkeeping besides.
 
 The filters: between blocks of the compiled steady state
 (:class:`gyrod.hotpath.active_host.MsRateFastPath`) part of their state lives in the
