@@ -62,9 +62,11 @@ class Pipeline:
 
     def _filter(self, b: SampleBlock, usable: npt.NDArray[np.bool_],
                 clean: npt.NDArray[np.float64]) -> OutputBlock | None:
+        """The rest of a warm-up block once a model is in force: to the active stage."""
         return self._active.run(b, usable, clean)
 
     def _warm_up(self, b: SampleBlock, clean: npt.NDArray[np.float64]) -> OutputBlock | None:
+        """A block the active stage hands back (the model was dropped): to the warm-up stage."""
         return self._warmup.run(b, clean)
 
     def set_axes(self, axes: tuple[int, ...]) -> None:
@@ -187,10 +189,12 @@ class Pipeline:
 
     @property
     def counters(self) -> PipelineCounters:
+        """Every input defect and output sample, by name (:class:`PipelineCounters`)."""
         return self._s.counters
 
     @property
     def state(self) -> PipelineState:
+        """WARMUP until a model is in force, then ACTIVE (WARMUP again when a saved state's rate did not match)."""
         return self._s.state
 
     @property
@@ -205,6 +209,7 @@ class Pipeline:
 
     @property
     def model_source(self) -> ModelSource:
+        """Where the model in force came from."""
         return self._s.model_source
 
     @property
@@ -229,18 +234,22 @@ class Pipeline:
 
     @property
     def ring(self) -> RingBuffer:
+        """The newest samples (t_us, rate_rad_s, NaN = unusable): the identification and refit windows."""
         return self._s.ring
 
     @property
     def guard(self) -> WarmupGuard:
+        """The warm-up guard watching the present axes for still stretches."""
         return self._s.guard
 
     @property
     def rate_hz(self) -> float:
+        """The input's nominal sample rate, Hz (0.0 before a model)."""
         return self._s.rate_hz
 
     @property
     def period_us(self) -> int:
+        """The input's nominal sample period, us (0 before a model)."""
         return self._s.period_us
 
     @property
@@ -255,10 +264,12 @@ class Pipeline:
 
     @property
     def last_t_us(self) -> int | None:
+        """The last good sample's sensor time, us (None before the first and after a clock restart)."""
         return self._s.last_t_us
 
     @property
     def warmup_start_us(self) -> int | None:
+        """The sensor time the current warm-up started at, us (None outside one)."""
         return self._s.warmup_start_us
 
     @property

@@ -40,7 +40,10 @@ _INT64_MIN = int(np.iinfo(np.int64).min)
 
 def long_gaps(span_us: npt.NDArray[np.int64], long_gap_s: float) -> npt.NDArray[np.intp]:
     """The long-gap rule: indices of the samples whose gap before them spans more than
-    ``long_gap_s`` seconds (``span_us`` per sample, us)."""
+    ``long_gap_s`` seconds (``span_us`` per sample, us).  Before a model the span is the time
+    step (:meth:`InputGate.long_gaps_by_step`: no sample period is known yet); with one, the
+    samples missing times the period (the active stage), which the count clock gives for
+    arrival-timed input, where a time step says little."""
     return np.flatnonzero(span_us > long_gap_s * 1e6)
 
 

@@ -61,6 +61,10 @@ def _timing_from(saved: Any, rate_hz: float, period_us: int) -> Timing:
     return t
 
 
+class _Rejected(Exception):
+    """A saved state that does not match this run; the message says why."""
+
+
 class SavedStates:
     """The saved state: export, load or reject, the rate check on the first samples, and the
     bias of a state that is not usable as a model (where the unmodelled output's run-time
@@ -94,6 +98,7 @@ class SavedStates:
         }
 
     def _reject(self, why: str) -> None:
+        """Count a rejected state and say why (the pipeline warms up fresh)."""
         self.s.counters.saved_state_rejected += 1
         self.s.notice(Severity.WARNING, f"saved state ignored: {why}; warming up fresh")
 
@@ -102,35 +107,11 @@ class SavedStates:
         content, nothing is raised."""
         s = self.s
         st = s.settings
-        if not isinstance(saved, dict):
-            return self._reject("not a JSON object")
         try:
-            if saved.get("format") != STATE_FORMAT or saved.get("version") != STATE_VERSION:
-                return self._reject(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
-            if saved.get("method") != st.method:
-                return self._reject(f"it is for method {saved.get('method')!r}, this run uses {st.method!r}")
-            present = s.present_axes
-            saved_axes = saved.get("gyro_axes", "xyz")  # states written before the axes key: three axes
-            if saved_axes != axes_name(present):
-                return self._reject(f"it is for gyro axes {saved_axes}, this input measures {axes_name(present)}")
-            if saved.get("sensor") != st.sensor:
-                self._saved_bias_from(saved.get("axes"))
-                return self._reject(f"it is for sensor {saved.get('sensor')!r}, this run uses {st.sensor!r}")
-            rate_hz = float(saved["rate_hz"])
-            period_us = int(saved["period_us"])
-            timing = _timing_from(saved.get("timing"), rate_hz, period_us)
-            ref = np.array(saved["reference_std_rad_s"], np.float64)
-            axes = saved["axes"]
-            if not (bool(np.isfinite(rate_hz)) and 0 < period_us <= MAX_SAVED_PERIOD_US
-                    and abs(rate_hz * period_us / 1e6 - 1.0) <= RATE_TOLERANCE):
-                return self._reject("its rate and sample period are malformed")
-            if not (ref.shape == (3,) and bool(np.isfinite(ref).all()) and bool((ref >= 0).all())):
-                return self._reject("its noise levels are malformed")
-            if not (isinstance(axes, list) and len(axes) == len(present) and all(isinstance(x, dict) for x in axes)):
-                return self._reject(f"its axes are not {len(present)} objects")
-            methods = [method_from_state(st.method, axes[k]) for k in range(len(present))]
-        except _MALFORMED as e:
-            return self._reject(f"it does not load ({type(e).__name__}: {e})")
+            rate_hz, period_us, timing, ref, methods = self._read(saved)
+        except _Rejected as e:
+            self._reject(str(e))
+            return
         s.set_methods(methods)
         s.set_timing(timing, rate_hz, period_us)
         s.reference_std = ref
@@ -148,7 +129,42 @@ class SavedStates:
                  f"the first {RATE_CHECK_INTERVALS} intervals show that rate")
         s.notice(Severity.INFO, f"loaded a saved state ({st.method}, {st.sensor}, {rate_hz:.3g} Hz): filtering "
                  f"from the first sample once {check}; the next verified still stretch replaces the model")
-        return None
+
+    def _read(self, saved: Any) -> tuple[float, int, Timing, npt.NDArray[np.float64], list[Any]]:
+        """A saved state's rate (Hz), sample period (us), timing, noise levels (3, rad/s) and
+        methods, when it matches this run; _Rejected (why) otherwise."""
+        s = self.s
+        st = s.settings
+        if not isinstance(saved, dict):
+            raise _Rejected("not a JSON object")
+        try:
+            if saved.get("format") != STATE_FORMAT or saved.get("version") != STATE_VERSION:
+                raise _Rejected(f"not a {STATE_FORMAT} version {STATE_VERSION} state")
+            if saved.get("method") != st.method:
+                raise _Rejected(f"it is for method {saved.get('method')!r}, this run uses {st.method!r}")
+            present = s.present_axes
+            saved_axes = saved.get("gyro_axes", "xyz")  # states written before the axes key: three axes
+            if saved_axes != axes_name(present):
+                raise _Rejected(f"it is for gyro axes {saved_axes}, this input measures {axes_name(present)}")
+            if saved.get("sensor") != st.sensor:
+                self._saved_bias_from(saved.get("axes"))
+                raise _Rejected(f"it is for sensor {saved.get('sensor')!r}, this run uses {st.sensor!r}")
+            rate_hz = float(saved["rate_hz"])
+            period_us = int(saved["period_us"])
+            timing = _timing_from(saved.get("timing"), rate_hz, period_us)
+            ref = np.array(saved["reference_std_rad_s"], np.float64)
+            axes = saved["axes"]
+            if not (bool(np.isfinite(rate_hz)) and 0 < period_us <= MAX_SAVED_PERIOD_US
+                    and abs(rate_hz * period_us / 1e6 - 1.0) <= RATE_TOLERANCE):
+                raise _Rejected("its rate and sample period are malformed")
+            if not (ref.shape == (3,) and bool(np.isfinite(ref).all()) and bool((ref >= 0).all())):
+                raise _Rejected("its noise levels are malformed")
+            if not (isinstance(axes, list) and len(axes) == len(present) and all(isinstance(x, dict) for x in axes)):
+                raise _Rejected(f"its axes are not {len(present)} objects")
+            methods = [method_from_state(st.method, axes[k]) for k in range(len(present))]
+        except _MALFORMED as e:
+            raise _Rejected(f"it does not load ({type(e).__name__}: {e})") from None
+        return rate_hz, period_us, timing, ref, methods
 
     def _saved_bias_from(self, axes: Any) -> None:
         """:meth:`_keep_saved_bias` of a saved state's axis states (this run's method), when

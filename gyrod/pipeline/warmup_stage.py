@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,7 +39,7 @@ from gyrod.pipeline.records import (
 )
 from gyrod.pipeline.shared import SharedState
 from gyrod.samples import DEG_PER_RAD, SampleBlock
-from gyrod.timing import estimate_timing
+from gyrod.timing import Timing, estimate_timing
 from gyrod.warmup import Stretch, Verdict, sensor_profile
 
 log = logging.getLogger("gyrod.pipeline")
@@ -168,39 +169,18 @@ class WarmupStage:
                      f"{self.min_s:g} s that motion ends", t)
 
     def identify(self, stretch: Stretch) -> bool:
-        """Build every axis's method from the samples of a verified still stretch; False
+        """Build every axis's method from the samples of a verified still stretch and put
+        them in force (ACTIVE; provisional unless the stretch covered ``warmup_s``); False
         (the warm-up goes on) when some axis has too few usable samples or the method
         cannot be built from them (logged once)."""
         s = self.s
         st = s.settings
-        t, w = s.ring.latest()
-        sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
-        if len(t) >= s.ring.capacity and t[0] > stretch.t0_us:
-            log.warning("the still stretch of %.0f s needs more samples than the ring buffer holds (%d): the model "
-                        "is identified from the last %.1f s (raise ring_capacity)", stretch.duration_s,
-                        s.ring.capacity, (t[-1] - t[0]) / 1e6)
-        t, w = t[sel], w[sel]
+        built = self._build(stretch)
+        if built is None:
+            return False
+        t, w, timing, windows, methods = built
         present = s.present_axes
-        if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in present) < MIN_WINDOW:
-            return False
-        timing = estimate_timing(t)  # device timing: the median interval, as always
-        period_us = timing.period_us
-        rate_hz = 1e6 / period_us
-        windows = [w[np.isfinite(w[:, a]), a] for a in present]
-        extra = dict(st.method_settings)
-        if st.method == DEFAULT_METHOD:
-            # eq. 8d: no noise model above what a still sensor of this profile can show, so a
-            # model whose window held wobble cannot call that wobble rest
-            bound_dps = sensor_profile(st.sensor).noise_bound_rad_s(rate_hz) * DEG_PER_RAD
-            extra.setdefault("still_noise_max_dps", bound_dps)
-        try:
-            methods = [make_method(st.method, x, rate_hz, **extra) for x in windows]
-        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
-            if not self._said_identify_error:
-                self._said_identify_error = True
-                s.notice(Severity.WARNING, f"cannot build {st.method} at {rate_hz:.4g} Hz: {e}")
-            return False
-        s.set_timing(timing, rate_hz, period_us)
+        s.set_timing(timing, 1e6 / timing.period_us, timing.period_us)
         s.last_window = (t, w)
         s.last_stretch = stretch
         s.reference_std = np.zeros(3)  # 0 for an absent axis
@@ -218,12 +198,47 @@ class WarmupStage:
                      f"{stretch.verdict.value} (of {st.warmup_s:g} s wanted): filtering; the next "
                      "verified still stretch refines the model", stretch.t1_us)
         else:
-            log.info("identified on the %.1f s still stretch at %.4g Hz: filtering", stretch.duration_s, rate_hz)
+            log.info("identified on the %.1f s still stretch at %.4g Hz: filtering", stretch.duration_s, s.rate_hz)
         if not self.refits.rehearsed:
             self.refits.rehearse()
         assert s.last_t_us is not None
         s.next_refit_us = s.last_t_us + int(st.refit_s * 1e6)
         return True
+
+    def _build(self, stretch: Stretch) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], Timing,
+                                                list[npt.NDArray[np.float64]], list[Any]] | None:
+        """The stretch's samples in the ring buffer (t_us, rate_rad_s (n, 3)), their timing, each
+        present axis's usable samples and the methods built from them; None when some axis has
+        too few usable samples or a method cannot be built (a notice, once)."""
+        s = self.s
+        st = s.settings
+        t, w = s.ring.latest()
+        sel = (t >= stretch.t0_us) & (t < stretch.t1_us)
+        if len(t) >= s.ring.capacity and t[0] > stretch.t0_us:
+            log.warning("the still stretch of %.0f s needs more samples than the ring buffer holds (%d): the model "
+                        "is identified from the last %.1f s (raise ring_capacity)", stretch.duration_s,
+                        s.ring.capacity, (t[-1] - t[0]) / 1e6)
+        t, w = t[sel], w[sel]
+        present = s.present_axes
+        if len(t) < 2 or min(int(np.isfinite(w[:, a]).sum()) for a in present) < MIN_WINDOW:
+            return None
+        timing = estimate_timing(t)  # device timing: the median interval, as always
+        rate_hz = 1e6 / timing.period_us
+        windows = [w[np.isfinite(w[:, a]), a] for a in present]
+        extra = dict(st.method_settings)
+        if st.method == DEFAULT_METHOD:
+            # eq. 8d: no noise model above what a still sensor of this profile can show, so a
+            # model whose window held wobble cannot call that wobble rest
+            bound_dps = sensor_profile(st.sensor).noise_bound_rad_s(rate_hz) * DEG_PER_RAD
+            extra.setdefault("still_noise_max_dps", bound_dps)
+        try:
+            methods = [make_method(st.method, x, rate_hz, **extra) for x in windows]
+        except (ValueError, FloatingPointError) as e:  # np.linalg.LinAlgError is a ValueError
+            if not self._said_identify_error:
+                self._said_identify_error = True
+                s.notice(Severity.WARNING, f"cannot build {st.method} at {rate_hz:.4g} Hz: {e}")
+            return None
+        return t, w, timing, windows, methods
 
     def cannot_complete(self, ended: bool) -> None:
         """Say once why the warm-up cannot complete (``ended``: the input ended)."""
