@@ -21,7 +21,7 @@ itself and for readers that change nothing.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -44,6 +44,9 @@ from gyrod.samples import ALL_AXES
 from gyrod.timing import ClockState, Timing
 from gyrod.warmup import Stretch, WarmupGuard
 
+if TYPE_CHECKING:
+    from gyrod.hotpath.active_host import MsRateFastPath
+
 
 @dataclass(eq=False, slots=True)
 class SharedState:
@@ -62,7 +65,7 @@ class SharedState:
     notices: Notices = field(default_factory=Notices)
     state: PipelineState = PipelineState.WARMUP
     #: MsRateFastPath while ms-rate runs every present axis compiled (see :meth:`set_methods`)
-    fast: Any = None
+    fast: MsRateFastPath | None = None
     #: (position in methods, axis) of methods with a rest decision; positions of those that may track lines
     rest_axes: tuple[tuple[int, int], ...] = ()
     vib_axes: tuple[int, ...] = ()
