@@ -71,7 +71,7 @@ class ActiveStage:
         if s.last_t_us is None:  # first sample from a saved state, or after a clock restart
             s.last_t_us = int(b.t_us[0]) - s.period_us
             # the refit schedule starts here too (a saved state has none; an old clock's is void)
-            s.next_refit_us = int(b.t_us[0]) + int(s.settings.refit_s * 1e6)
+            s.schedule_refit(int(b.t_us[0]))
         if s.provisional:
             ev = s.guard.scan(b.t_us, clean, allow_short=False)
             if ev is not None:  # a verified still stretch is complete at sample j: refit from it there

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gyrod.estimators.identify import MIN_WINDOW
 from gyrod.pipeline.active import ActiveStage
 from gyrod.pipeline.gate import InputGate
 from gyrod.pipeline.lifecycle import Refits
@@ -25,17 +24,11 @@ from gyrod.pipeline.records import (
 )
 from gyrod.pipeline.saved_state import SavedStates
 from gyrod.pipeline.shared import SharedState
-from gyrod.pipeline.warmup_stage import WarmupStage
+from gyrod.pipeline.warmup_stage import WarmupStage, new_guard
 from gyrod.ring import RingBuffer
 from gyrod.samples import ALL_AXES, SampleBlock, axes_name, check_axes
 from gyrod.timing import Timing
-from gyrod.warmup import Stretch, WarmupGuard, sensor_profile
-
-
-def _guard(settings: PipelineSettings, axes: tuple[int, ...]) -> WarmupGuard:
-    """The warm-up guard of these settings, watching ``axes``."""
-    return WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s,
-                       min(settings.warmup_min_s, settings.warmup_s), MIN_WINDOW, axes)
+from gyrod.warmup import Stretch, WarmupGuard
 
 
 class Pipeline:
@@ -47,7 +40,7 @@ class Pipeline:
     def __init__(self, settings: PipelineSettings, saved: dict[str, Any] | None = None) -> None:
         self.settings = settings
         axes = None if settings.axes is None else check_axes(settings.axes)
-        s = self._s = SharedState(settings, RingBuffer(settings.ring_capacity), _guard(settings, axes or ALL_AXES),
+        s = self._s = SharedState(settings, RingBuffer(settings.ring_capacity), new_guard(settings, axes or ALL_AXES),
                                   axes)
         self._refits = Refits(s)
         self._saved = SavedStates(s, self._refits)
@@ -80,7 +73,7 @@ class Pipeline:
                 raise ValueError(f"the pipeline filters axes {axes_name(self._s.axes)}; "
                                  f"cannot change to {axes_name(axes)}")
             return
-        self._s.set_axes(axes, _guard(self.settings, axes))
+        self._s.set_axes(axes, new_guard(self.settings, axes))
         saved, self._saved_pending = self._saved_pending, None
         if saved is not None:
             self._saved.load(saved)

@@ -110,7 +110,7 @@ class Refits:
         still there (:func:`is_still`) and the worker is free."""
         s = self.s
         assert s.last_t_us is not None
-        s.next_refit_us = s.last_t_us + int(s.settings.refit_s * 1e6)
+        s.schedule_refit(s.last_t_us)
         if self.pending is not None or self._waiting is not None:
             s.counters.refits_skipped_busy += 1
             return

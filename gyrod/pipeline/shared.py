@@ -156,6 +156,10 @@ class SharedState:
         for m in self.filters():
             m.restart()
 
+    def schedule_refit(self, from_us: int) -> None:
+        """The next periodic refit falls due ``refit_s`` after ``from_us`` (sensor time, us)."""
+        self.next_refit_us = from_us + int(self.settings.refit_s * 1e6)
+
     def set_timing(self, timing: Timing, rate_hz: float, period_us: int) -> None:
         """The input's timing and nominal rate from now on; the count clock anchors anew."""
         self.rate_hz, self.period_us = rate_hz, period_us

@@ -32,6 +32,7 @@ from gyrod.pipeline.records import (
     UNMODELLED,
     ModelSource,
     OutputBlock,
+    PipelineSettings,
     PipelineState,
     Severity,
     joined,
@@ -40,7 +41,7 @@ from gyrod.pipeline.records import (
 from gyrod.pipeline.shared import SharedState
 from gyrod.samples import DEG_PER_RAD, SampleBlock
 from gyrod.timing import Timing, estimate_timing
-from gyrod.warmup import Stretch, Verdict, sensor_profile
+from gyrod.warmup import Stretch, Verdict, WarmupGuard, sensor_profile
 
 log = logging.getLogger("gyrod.pipeline")
 #: a live warm-up that has not completed after this many warmup_s says why
@@ -48,6 +49,18 @@ STALL_WARMUPS = 3.0
 
 #: the active stage, for the rest of a block once a model is in force: (block, usable, clean)
 ToActive = Callable[[SampleBlock, npt.NDArray[np.bool_], npt.NDArray[np.float64]], OutputBlock | None]
+
+
+def shortest_stretch_s(settings: PipelineSettings) -> float:
+    """The shortest still stretch motion may end and still be identified on, s
+    (``warmup_min_s``, at most ``warmup_s``)."""
+    return min(settings.warmup_min_s, settings.warmup_s)
+
+
+def new_guard(settings: PipelineSettings, axes: tuple[int, ...]) -> WarmupGuard:
+    """The warm-up guard of these settings (sensor, ``warmup_s``), watching ``axes``."""
+    return WarmupGuard(sensor_profile(settings.sensor), settings.warmup_s, shortest_stretch_s(settings), MIN_WINDOW,
+                       axes)
 
 
 class WarmupStage:
@@ -60,7 +73,7 @@ class WarmupStage:
         self.refits = refits
         self.to_active = to_active
         #: the shortest still stretch motion may end and still be identified on, s
-        self.min_s = min(shared.settings.warmup_min_s, shared.settings.warmup_s)
+        self.min_s = shortest_stretch_s(shared.settings)
         #: why the warm-up cannot complete (None while it can, or once it has)
         self.reason: str | None = None
         self._said_motion = False
@@ -202,7 +215,7 @@ class WarmupStage:
         if not self.refits.rehearsed:
             self.refits.rehearse()
         assert s.last_t_us is not None
-        s.next_refit_us = s.last_t_us + int(st.refit_s * 1e6)
+        s.schedule_refit(s.last_t_us)
         return True
 
     def _build(self, stretch: Stretch) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], Timing,
