@@ -239,6 +239,22 @@ class MultiSorter:
         return blocks
 
 
+@dataclass(frozen=True)
+class CompiledLink:
+    """A :class:`MavlinkDriver`'s link as a compiled caller reads it (:meth:`MavlinkDriver.compiled_link`):
+    the compiled RAW_IMU ``parser`` (:class:`gyrod.hotpath.mavlink_host.RawImuParser`: the
+    caller parses into its arrays), the bound datagram socket's descriptor ``fd``, and the
+    driver's duties: ``peer_seen((host, port))`` for a datagram's sender, ``sync()`` after the
+    parser counted (its counters into the driver's), ``duties(now)`` (``time.monotonic``
+    seconds: the heartbeat and rate request when due)."""
+
+    parser: Any
+    fd: int
+    peer_seen: Callable[[tuple[str, int]], None]
+    sync: Callable[[], None]
+    duties: Callable[[float], None]
+
+
 #: receive buffer asked for on a UDP link carrying several IMU instances, bytes
 MULTI_RCVBUF = 4 << 20
 
@@ -489,12 +505,8 @@ class MavlinkDriver:
                     break
                 except ConnectionRefusedError:  # ICMP after one of our sends: not a loss
                     continue
-                if conn.udp_server:  # so our heartbeats and commands reach the sender
-                    if addr not in conn.clients:
-                        self._next_heartbeat = 0.0  # greet a new peer at once
-                        self._request_due = True  # and ask it for the IMU message
-                    conn.clients.add(addr)
-                    conn.clients_last_alive[addr] = time.time()
+                if conn.udp_server:
+                    self._peer_seen(addr)
                 chunks.append(data)
         elif isinstance(conn, mav.mavutil.mavtcp | mav.mavutil.mavtcpin):
             while True:
@@ -521,6 +533,33 @@ class MavlinkDriver:
         else:
             raise ConfigError(f"{self.url}: unsupported MAVLink transport for the input driver")
         return chunks
+
+    def _peer_seen(self, addr: tuple[str, int]) -> None:
+        """A datagram from ``addr`` on a listening UDP link: our heartbeats and commands go
+        to it from now on; a new peer is greeted at once and asked for the IMU message."""
+        conn = self._conn
+        if addr not in conn.clients:
+            self._next_heartbeat = 0.0  # greet a new peer at once
+            self._request_due = True  # and ask it for the IMU message
+        conn.clients.add(addr)
+        conn.clients_last_alive[addr] = time.time()
+
+    def compiled_link(self) -> CompiledLink | None:
+        """What a compiled caller that reads the link itself needs
+        (:class:`gyrod.hotpath.rows_host.RawImuInput`), or None where it cannot: the compiled
+        RAW_IMU parser in use (RAW_IMU on three axes, no tap) on an open listening UDP link
+        (``udpin:``) over IPv4.  TCP, serial, ``udpout:`` as input and a tap keep
+        :meth:`read_block`.  From then on the tap can no longer be set."""
+        conn = self._conn
+        if self._hot is None or not isinstance(conn, mav.mavutil.mavudp) or not conn.udp_server:
+            return None
+        import socket  # noqa: PLC0415
+
+        if conn.port.family != socket.AF_INET:
+            return None
+        self._hot_fed = True
+        return CompiledLink(self._hot, conn.port.fileno(), self._peer_seen, lambda: self._feed_compiled([], True),
+                            self._maybe_heartbeat)
 
     def feed(self, data: bytes, *, datagram: bool = False) -> None:
         """Parse raw MAVLink bytes (also used by tests to inject corrupt frames); with a
@@ -629,6 +668,7 @@ __all__ = [
     "DeviceLost",
     "ImuMessage",
     "ImuSource",
+    "CompiledLink",
     "MavlinkCounters",
     "MavlinkDriver",
     "MessageSorter",

@@ -92,6 +92,21 @@ class Source(Protocol):
     def counters_dict(self) -> dict[str, int]: ...
 
 
+class CompiledPath(Protocol):
+    """The compiled path of a run (:class:`gyrod.hotpath.rows_host.RowsStep`), chosen once when
+    the endpoints open: the input's decoder, the pipeline's steady state and the MAVLink
+    output's encoder in one compiled loop.  :meth:`serve` runs the wake-ups until a deadline
+    (``time.monotonic_ns``) and returns the rows sent, or -n: the last wake-up's n rows need the
+    block path (:meth:`rows_block`); it raises the driver's ``DeviceLost``."""
+
+    def ready(self) -> bool: ...
+    def serve(self, deadline_ns: int) -> int: ...
+    def rows_block(self, n: int) -> SampleBlock: ...
+    def duties(self, now: float) -> None: ...
+    def last_diagnostics(self) -> tuple[int, dict[int, tuple[float, float, float]]] | None: ...
+    def forget_last(self) -> None: ...
+
+
 class ReplaySource:
     """A recorded log through the pacing wrapper (``gyrod.replay``); ``want_axes`` the axes to
     use (None: every axis the log has)."""
@@ -303,11 +318,7 @@ class Daemon:
         self.internal_errors = 0
         self._failed_this_round = False
         self.last_out: OutputBlock | None = None
-        self._hot: Any = None  # the serial driver when the rows path is possible (open_endpoints)
-        self._rows_step: Any = None  # the fused call when it applies (open_endpoints, _rows_step_for)
-        #: the rows path's last output: the steady state that made it, the decoder holding its
-        #: input rows, their count (read by the diagnostics before the next read replaces them)
-        self._hot_last: tuple[Any, Any, int] | None = None
+        self._rows_step: CompiledPath | None = None  # the compiled path when it applies (open_endpoints)
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
@@ -321,7 +332,8 @@ class Daemon:
         self.source.check()
         prepare(self.cfg.method, **self.cfg.method_settings)
         mavlink_out = any(not url.startswith(FILE_SINKS) for url in self.cfg.out)
-        mavlink_in = isinstance(self.source, DriverSource) and bool(getattr(self.source.driver, "compiled", False))
+        # the MAVLink driver says whether its compiled parser reads the link (RAW_IMU, three axes)
+        mavlink_in = bool(self.cfg.mavlink) and isinstance(self.source, DriverSource) and self.source.driver.compiled
         if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
             from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
 
@@ -344,29 +356,18 @@ class Daemon:
             from gyrod.outputs.rerun_sink import RerunSink  # noqa: PLC0415
 
             self.diagnostics.append(RerunSink.from_spec(self.cfg.rerun, self.cfg))
-        self._hot = self._hot_driver()
-        self._rows_step = self._rows_step_for(self._hot)
+        self._rows_step = self._compiled_path()
         self.source.open()
 
-    def _hot_driver(self) -> Any:
-        """The serial driver when this run can take the rows path (:meth:`_run_rows`):
-        serial in, MAVLink out only (no CSV sink, recorder or rerun, which read blocks);
-        None otherwise."""
+    def _compiled_path(self) -> CompiledPath | None:
+        """The compiled path (:func:`gyrod.hotpath.rows_host.compiled_path`) when this run can
+        take it: a live input, MAVLink out only (no CSV sink, recorder or rerun, which read
+        blocks); None otherwise (the block path)."""
         if self.csv_sinks or self.recorder is not None or self.diagnostics or not isinstance(self.source, DriverSource):
             return None
-        drv = self.source.driver
-        return drv if callable(getattr(drv, "read_rows", None)) else None
+        from gyrod.hotpath.rows_host import compiled_path  # noqa: PLC0415
 
-    def _rows_step_for(self, drv: Any) -> Any:
-        """The fused call (:class:`gyrod.hotpath.rows_host.SerialRowsStep`: the wake-ups, with
-        their read, decode, filter, encode and send, in one compiled loop) for the rows path
-        with one MAVLink output and ``ms-rate``; None otherwise (the rows path then makes its
-        three calls per wake-up)."""
-        if drv is None or len(self.mav_sinks) != 1 or self.cfg.method != "ms-rate":
-            return None
-        from gyrod.hotpath.rows_host import SerialRowsStep, available  # noqa: PLC0415
-
-        return SerialRowsStep(drv, self.pipeline, self.mav_sinks[0]) if available() else None
+        return compiled_path(self.source.driver, self.pipeline, self.mav_sinks, self.cfg.method)
 
     def close(self) -> None:
         """Write the state file (when a model is in force), then close everything, each on
@@ -457,25 +458,23 @@ class Daemon:
         self._reconnect()
 
     def _run_rows(self) -> None:
-        """The rows path, as a loop of its own while it applies: the bytes read straight into
-        the compiled decoder, its rows filtered in place by the pipeline's compiled steady
-        state, encoded and sent by each MAVLink sink, with no block and no Python object per
-        sample (docs/hotpath.md); with one MAVLink output the wake-ups until the slow duties
-        are due run in one compiled loop (:meth:`gyrod.hotpath.rows_host.SerialRowsStep.serve`),
-        otherwise three compiled calls per wake-up (:meth:`_rows_once`).
-        The loop's other duties (notices, the state file, the timers) run when a timer is
-        due and at least every :data:`ROWS_SLOW_PERIOD_S`, not per sample.  It returns to
-        :meth:`run` when rows need the block path (warm-up, a defect, a gap...: those rows
-        take it, unchanged, so the output is the same either way), when the input is lost or
-        a stop is requested; an unexpected error propagates to the supervisor (``_guard``)."""
-        step = self._rows_step
-        drv, fast = self._hot, self.pipeline.fast_path
+        """The compiled path (:class:`CompiledPath`, docs/hotpath.md), as a loop of its own while
+        it applies: the wake-ups until the slow duties are due in one compiled call (the bytes
+        read straight into the compiled decoder, its rows filtered in place by the pipeline's
+        compiled steady state, encoded and sent, with no block and no Python object per
+        sample).  The loop's other duties (notices, the state file, the timers, the input's
+        own) run when a timer is due and at least every :data:`ROWS_SLOW_PERIOD_S`, not per
+        sample.  It returns to :meth:`run` when rows need the block path (warm-up, a defect, a
+        gap...: those rows take it, unchanged, so the output is the same either way), when the
+        input is lost or a stop is requested; an unexpected error propagates to the
+        supervisor (``_guard``)."""
+        path = self._rows_step
+        assert path is not None
         monotonic, monotonic_ns = time.monotonic, time.monotonic_ns  # one clock (CLOCK_MONOTONIC), in s and ns
         next_slow_ns = 0
         while not self.stop_requested:
             try:
-                # with the fused call, every wake-up until the slow duties are due in one call
-                n = step.serve(next_slow_ns) if step is not None else self._rows_once(READ_TIMEOUT_S)
+                n = path.serve(next_slow_ns)
             except self.lost_error as e:
                 self._input_lost(e)
                 return
@@ -483,36 +482,17 @@ class Daemon:
             if n:
                 self.last_sample_wall = now
                 if n < 0:
-                    self._rows_as_block(-n)
+                    self._rows_as_block(path, -n)
                     return
-                self._hot_last = (fast, drv.decoder, n if step is None else step.last_rows)
-                self.last_out = None  # the diagnostics ask _last_axes() for the last row
+                self.last_out = None  # the diagnostics ask the compiled path for the last row
+            path.duties(now)
             if monotonic_ns() >= next_slow_ns:
                 self._slow_duties(now)
                 next_slow_ns = int(self._timers.next_due(now, now + ROWS_SLOW_PERIOD_S, self._status_on) * 1e9)
 
-    def _rows_once(self, timeout_s: float) -> int:
-        """One wake-up of the rows path in three compiled calls (decode, steady state, encode
-        per sink): :meth:`SerialRowsStep.run_once`'s contract, for two or more MAVLink outputs
-        or kernels half built."""
-        drv, pipeline = self._hot, self.pipeline
-        n = drv.read_rows(timeout_s)
-        if not n:
-            return 0
-        dec = drv.decoder
-        t_us = dec.out_t_us[:n]
-        if not pipeline.process_rows(t_us, dec.out_rate_rad_s[:n], dec.out_flags[:n]):
-            return -n
-        drv.rows_taken(n)
-        fast = pipeline.fast_path
-        rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], dec.out_temp_c[:n]
-        for m in self.mav_sinks:
-            m.send_rows(t_us, rate, temp, flags)
-        return n
-
-    def _rows_as_block(self, n: int) -> None:
-        """Rows 0..n-1 of the last read through the block path."""
-        block = self._hot.rows_block(n)
+    def _rows_as_block(self, path: CompiledPath, n: int) -> None:
+        """Rows 0..n-1 of the compiled path's last wake-up through the block path."""
+        block = path.rows_block(n)
         out = self._guard("pipeline", partial(self.pipeline.process, block), None)
         for component, write in self._outputs(block, out):
             self._guard(component, write, None)
@@ -566,7 +546,8 @@ class Daemon:
         if out is None or len(out) == 0:
             return steps
         self.last_out = out
-        self._hot_last = None
+        if self._rows_step is not None:
+            self._rows_step.forget_last()
         for m in self.mav_sinks:
             steps.append((f"output {m.url}", partial(m.send_samples, out.t_us, out.rate_rad_s, out.temp_c, out.flags)))
         for c in self.csv_sinks:
@@ -622,14 +603,11 @@ class Daemon:
         """The newest output's last sample as the diagnostics report it: its flags and, per
         axis the input measures, (bias rad/s, alpha, vibration line Hz); from the block
         path's last block, or read straight from the rows path's last row."""
-        hot = self._hot_last
-        if self.last_out is None and hot is not None:
-            fast, dec, n = hot
-            # a row of the steady state still in force (not of one before a re-warm-up), its
-            # input still in the decoder that gave it (not replaced by a reopen)
-            drv = self._hot
-            if fast is self.pipeline.fast_path and fast.rows == n and drv is not None and dec is drv.decoder:
-                return fast.last_diagnostics()
+        if self.last_out is None and self._rows_step is not None:
+            # a row of the steady state still in force, its input still in the decoder that gave it
+            got = self._rows_step.last_diagnostics()
+            if got is not None:
+                return got
         last = self.last_out
         if last is None or not len(last):
             return None
@@ -727,9 +705,8 @@ class Daemon:
         empty = SampleBlock.empty()
         while not self.stop_requested and not self.source.finished:
             self._failed_this_round = False
-            hot = self._hot
-            if (hot is not None and self.pipeline.axes is not None and self.pipeline.fast_path is not None
-                    and hot.rows_ready()):
+            path = self._rows_step
+            if path is not None and path.ready():
                 self._guard("input", self._run_rows, None)  # returns when the rows need the block path
             else:
                 block = self._guard("input", self._read, empty)

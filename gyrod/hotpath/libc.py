@@ -1,4 +1,4 @@
-"""The C library and CPython calls :func:`gyrod.hotpath.rows_kernel.serial_rows_serve` makes
+"""The C library and CPython calls the compiled loop of :mod:`gyrod.hotpath.rows_kernel` makes
 from compiled code (numba ``ExternalFunction`` declarations; Linux).
 
 Imported only where numba compiles that kernel (the JIT, ``gyrod kernels --build``): a library
@@ -22,6 +22,9 @@ from numba import types
 c_poll: Any = types.ExternalFunction("poll", types.int32(types.uintp, types.uint64, types.int32))
 #: ``ssize_t read(int fd, void *buf, size_t count)``
 c_read: Any = types.ExternalFunction("read", types.intp(types.int32, types.uintp, types.uintp))
+#: ``ssize_t recvfrom(int fd, void *buf, size_t len, int flags, struct sockaddr *from, socklen_t *fromlen)``
+c_recvfrom: Any = types.ExternalFunction("recvfrom", types.intp(types.int32, types.uintp, types.uintp, types.int32,
+                                                                 types.uintp, types.uintp))
 #: ``ssize_t send(int fd, const void *buf, size_t len, int flags)``
 c_send: Any = types.ExternalFunction("send", types.intp(types.int32, types.uintp, types.uintp, types.int32))
 #: ``int clock_gettime(clockid_t clock, struct timespec *ts)`` (timespec: two int64 on LP64)

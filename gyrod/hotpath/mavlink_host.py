@@ -243,6 +243,8 @@ class RawImuParser:
         self.counts = np.zeros(N_MAV_COUNTERS, np.int64)
         self._blocks: list[SampleBlock] = []
         self.work = np.zeros(CARRY_BYTES + 65536, np.uint8)
+        self._seq = np.zeros(0, np.int64)  # rows' sequence numbers for a compiled caller: none (-1)
+        self._ends = np.zeros(1, np.int64)  # one chunk's end, for a compiled caller
         self._alloc(1024)
 
     def _alloc(self, rows: int) -> None:
@@ -250,6 +252,23 @@ class RawImuParser:
         self.out_rate = np.zeros((rows, 3), np.float64)
         self.out_temp = np.zeros(rows, np.float64)
         self.out_flags = np.zeros(rows, np.uint32)
+
+    def rows_args(self, capacity: int) -> tuple[Any, ...]:
+        """The RAW_IMU component's arguments of :func:`gyrod.hotpath.rows_kernel.raw_imu_rows_step`
+        (one datagram a call, parsed into :attr:`out_t_us` ... rows 0..n-1), room made for
+        ``capacity`` rows; the arrays are replaced when a later call needs more."""
+        if capacity > self.out_t_us.shape[0]:
+            self._alloc(capacity)
+        if self._seq.shape[0] < self.out_t_us.shape[0]:
+            self._seq = np.full(self.out_t_us.shape[0], -1, np.int64)
+        return (self.work, self.state, self.out_t_us, self._seq, self.out_rate, self.out_temp, self.out_flags,
+                self._ends, int(self.mode | ParseMode.DATAGRAM), self.crc_tab, self.src, self.scale, self.key,
+                self.streams, self.scratch, self.w, self.digest, self.counts)
+
+    def rows_block(self, n: int) -> SampleBlock:
+        """Rows 0..n-1 of the last parse into the row arrays as a new :class:`SampleBlock` (copies)."""
+        return SampleBlock(self.out_t_us[:n].copy(), self.out_rate[:n].copy(), self.out_temp[:n].copy(),
+                           np.full(n, -1, np.int64), self.out_flags[:n].copy())
 
     def feed_chunks(self, chunks: list[bytes], *, datagram: bool = False) -> int:
         """Parse ``chunks`` in order (each one ``feed`` call); returns the samples they gave."""
@@ -272,9 +291,7 @@ class RawImuParser:
         if n < 0:  # pragma: no cover - the capacity was ensured above
             raise RuntimeError("parse_mavlink_chunks: work arrays too small")
         if n:
-            self._blocks.append(SampleBlock(self.out_t_us[:n].copy(), self.out_rate[:n].copy(),
-                                            self.out_temp[:n].copy(), np.full(n, -1, np.int64),
-                                            self.out_flags[:n].copy()))
+            self._blocks.append(self.rows_block(int(n)))
         return int(n)
 
     def feed(self, data: bytes, *, datagram: bool = False) -> int:

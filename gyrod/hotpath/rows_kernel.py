@@ -31,7 +31,7 @@ import numpy.typing as npt
 from gyrod.estimators import jit
 from gyrod.estimators.jit import njit
 from gyrod.hotpath.active_kernel import ActiveInt, ms_rate_active
-from gyrod.hotpath.mavlink_kernel import EncState, encode_highres_imu_block
+from gyrod.hotpath.mavlink_kernel import EncState, ParseState, encode_highres_imu_block, parse_mavlink_chunks
 from gyrod.hotpath.serial_kernel import SerialState, decode_serial
 
 F64Array = npt.NDArray[np.float64]
@@ -40,6 +40,7 @@ U8Array = npt.NDArray[np.uint8]
 U16Array = npt.NDArray[np.uint16]
 U32Array = npt.NDArray[np.uint32]
 BoolArray = npt.NDArray[np.bool_]
+I16Array = npt.NDArray[np.int16]
 
 
 class RowsCode(enum.IntEnum):
@@ -73,6 +74,7 @@ class ServeCode(enum.IntEnum):
     READ_FAILED = 12  #: ``read`` failed (``io[ERRNO]``) or found the port closed (errno 0)
     SEND_FAILED = 13  #: a datagram of the last wake-up was not sent (``io[ERRNO]``; ``io[DROPPED]`` messages)
     REFIT_DUE = 14  #: the last wake-up's last sample reached the next refit's time
+    PEER = 15  #: a datagram came from a sender other than the one before (``io[NEW_PEER]``; its wake-up finished)
 
 
 class ServeInt(enum.IntEnum):
@@ -89,6 +91,7 @@ class ServeInt(enum.IntEnum):
     LAST_T_US = 8  #: its last row's time (us)
     READ_BYTES = 9  #: bytes read by the wake-up the call stopped in (a RowsCode return)
     READS = 10  #: wake-ups that read bytes (the finished ones, those without a whole record, the last)
+    NEW_PEER = 11  #: 1: a datagram's sender differs from the one before (``peer``'s known address)
 
 
 N_SERVE_INTS = len(ServeInt)
@@ -108,6 +111,7 @@ _INTERRUPTED = int(ServeCode.INTERRUPTED)
 _READ_FAILED = int(ServeCode.READ_FAILED)
 _SEND_FAILED = int(ServeCode.SEND_FAILED)
 _REFIT_DUE = int(ServeCode.REFIT_DUE)
+_PEER = int(ServeCode.PEER)
 _ERRNO = int(ServeInt.ERRNO)
 _WAKEUPS = int(ServeInt.WAKEUPS)
 _IO_ROWS = int(ServeInt.ROWS)
@@ -119,6 +123,7 @@ _LAST_SEQ = int(ServeInt.LAST_SEQ)
 _LAST_T_US = int(ServeInt.LAST_T_US)
 _READ_BYTES = int(ServeInt.READ_BYTES)
 _READS = int(ServeInt.READS)
+_NEW_PEER = int(ServeInt.NEW_PEER)
 _PENDING = int(SerialState.PENDING)
 _EINTR = _errno.EINTR
 _EAGAIN = _errno.EAGAIN
@@ -126,82 +131,179 @@ _POLLIN = _select.POLLIN
 _CLOCK_MONOTONIC = 1  # Linux's clockid (time.monotonic_ns reads the same clock)
 
 
+# -- the decoder components: one tuple per input kind, read and decoded by its two functions --
+#
+# A decoder component is a tuple whose first seven items are, for every input kind:
+# ``work`` (uint8, the held tail then the bytes read), its int64 ``state`` (the held tail's
+# length at the kind's index), and the row arrays ``t_us`` (int64), ``seq`` (int64), ``rate``
+# (float64 (rows, 3), rad/s), ``temp`` (float64, deg C), ``flags`` (uint32); the kind's own
+# arrays follow.  Its ``read`` function takes one wake-up's bytes from the descriptor into
+# ``work`` after the held tail, its ``decode`` function decodes them into the rows.  The fused
+# step (:func:`_rows_step`) and the loop (:func:`_serve`) are written once over them and call
+# :func:`component_read` / :func:`component_decode`, which numba resolves by the tuple's type
+# when it compiles them (an overload: no function object is passed, so the kernels cache).
+_D_WORK = 0
+_D_STATE = 1
+_D_T_US = 2
+_D_SEQ = 3
+_D_RATE = 4
+_D_TEMP = 5
+_D_FLAGS = 6
+# the steady state's arguments (MsRateFastPath.rows_args) and the encoder's (HighresImuEncoder.kernel_args)
+_F_INTS = 1
+_F_RATE = 20
+_F_FLAGS = 21
+_E_STATE = 5
+_E_OUT = 6
+_E_ENDS = 7
+#: what a component's ``read`` returns besides a byte count (>= 0)
+_RETRY = -1  #: nothing read, try again (EINTR, EAGAIN; an ICMP refusal on a datagram socket)
+_FAILED = -2  #: the read failed (``io[ERRNO]``; 0: readable with no data, the device gone)
+_HELD_DGRAM = int(ParseState.HELD)
+_ECONNREFUSED = _errno.ECONNREFUSED
+#: ``peer`` (int64 words): the last datagram's ``struct sockaddr`` (0..15), its length (16),
+#: the peer seen before it (17..32) and that one's length (33)
+PEER_WORDS = 34
+_PEER_LEN = 16
+_KNOWN = 17
+_KNOWN_LEN = 33
+_SOCKADDR_BYTES = 128
+
+
+def _decode_serial(dec: tuple, n_new: int) -> int:
+    """The serial component's decode: ``decode_serial`` over its arrays."""
+    return decode_serial(dec[0], n_new, dec[7], dec[1], dec[8], dec[9], dec[2], dec[3], dec[10], dec[4], dec[5],
+                         dec[6], dec[11])
+
+
+def _decode_raw_imu(dec: tuple, n_new: int) -> int:
+    """The RAW_IMU component's decode: ``parse_mavlink_chunks`` over its arrays, the new
+    bytes one chunk (one datagram)."""
+    ends = dec[7]
+    ends[0] = n_new
+    return parse_mavlink_chunks(dec[0], n_new, ends, dec[8], dec[1], dec[9], dec[10], dec[11], dec[12], dec[13],
+                                dec[14], dec[15], dec[16], dec[2], dec[4], dec[5], dec[6], dec[17])
+
+
+def component_read(fd: int, dec: tuple, max_read: int, io: I64Array, peer: I64Array) -> int:
+    """The component's read (compiled code only: :func:`_read_port` for serial's tuple,
+    :func:`_recv_datagram` for RAW_IMU's)."""
+    raise NotImplementedError("compiled code only")
+
+
+def component_decode(dec: tuple, n_new: int) -> int:
+    """The component's decode (compiled code only: :func:`_decode_serial` for serial's tuple,
+    :func:`_decode_raw_imu` for RAW_IMU's)."""
+    raise NotImplementedError("compiled code only")
+
+
+#: items of each component's tuple, which tells them apart
+SERIAL_ITEMS = 12
+RAW_IMU_ITEMS = 18
+
+
 @njit(cache=True)
-def serial_rows_step(n_new: int, step: I64Array,
-                     work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
-                     d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
-                     d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
-                     bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                     par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                     buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                     ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                     f_rate_rad_s: F64Array, f_flags: U32Array,
-                     temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                     e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """Decode the ``n_new`` bytes read after the decoder's held tail (``decode_serial``'s
-    arguments, ``work`` ... ``d_counters``), filter the rows (``ms_rate_active``'s, from
-    ``bad_mask`` to ``f_flags``; its inputs are the decoded rows) and encode them as
-    HIGHRES_IMU (``encode_highres_imu_block``'s, from ``temp_mask``; the filtered rates,
-    the decoded temperatures, the output flags).  Returns a :class:`RowsCode`; ``step``
-    int64[:class:`StepInt`] says how far it went."""
+def _rows_step(dec: tuple, n_new: int, step: I64Array, fast: tuple, enc: tuple) -> int:
+    """Decode the ``n_new`` bytes read after the component's held tail (``dec``),
+    filter the rows (``ms_rate_active`` with ``fast``: its arguments from ``bad_mask``; its
+    inputs are the decoded rows) and encode them as HIGHRES_IMU (``encode_highres_imu_block``
+    with ``enc``, from ``temp_mask``; the filtered rates, the decoded temperatures, the
+    output flags).  Returns a :class:`RowsCode`; ``step`` int64[:class:`StepInt`] says how
+    far it went."""
     step[_ROWS] = 0
     step[_FILTERED] = 0
     step[_BYTES] = 0
-    n = decode_serial(work, n_new, fmt, dstate, lo_hi, model, d_t_us, d_seq, d_counts, d_rate_rad_s, d_temp_c,
-                      d_flags, d_counters)
+    n = component_decode(dec, n_new)
     if n < 0:
         return _TOO_SMALL
     if n == 0:
         return _NONE
     step[_ROWS] = n
-    t_us = d_t_us[:n]
-    rate = d_rate_rad_s[:n]
-    got = ms_rate_active(t_us, rate, d_flags[:n], 0, bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0,
-                         buf1, buf2, lines, vib0, ring_t_us, ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s,
-                         f_flags)
+    t_us = dec[_D_T_US][:n]
+    got = ms_rate_active(t_us, dec[_D_RATE][:n], dec[_D_FLAGS][:n], 0, *fast)
     if got < 0:
         return _TOO_SMALL
     if got == 0:
         return _REFUSED
     step[_FILTERED] = got
-    if got < n or ints[_DUE] != 0:  # a search due inside the rows, or at their last one
+    if got < n or fast[_F_INTS][_DUE] != 0:  # a search due inside the rows, or at their last one
         return _DUE_CODE
-    nbytes = encode_highres_imu_block(t_us, f_rate_rad_s[:n], d_temp_c[:n], f_flags[:n], temp_mask, ids, key, sign,
-                                      link_id, estate, e_out, e_ends, scratch, w)
+    nbytes = encode_highres_imu_block(t_us, fast[_F_RATE][:n], dec[_D_TEMP][:n], fast[_F_FLAGS][:n], *enc)
     if nbytes < 0:
         return _TOO_SMALL
     step[_BYTES] = nbytes
-    return _UNENCODABLE if estate[_FIRST_BAD] >= 0 else _SENT
+    return _UNENCODABLE if enc[_E_STATE][_FIRST_BAD] >= 0 else _SENT
+
+
+def _read_port(fd: int, dec: tuple, max_read: int, io: I64Array, peer: I64Array) -> int:
+    """The serial component's read: ``read`` of the port after the held tail."""
+    work = dec[_D_WORK]
+    pending = dec[_D_STATE][_PENDING]
+    nb = c_read(fd, work.ctypes.data + pending, min(work.shape[0] - pending, max_read))
+    if nb < 0:
+        err = c_errno_location()[0]
+        if err == _EINTR or err == _EAGAIN:
+            return _RETRY
+        io[_ERRNO] = err
+        return _FAILED
+    if nb == 0:  # readable with no data: the device is gone (pyserial's reading of it)
+        return _FAILED
+    return nb
+
+
+def _recv_datagram(fd: int, dec: tuple, max_read: int, io: I64Array, peer: I64Array) -> int:
+    """The RAW_IMU component's read: ``recvfrom`` of one datagram after the held tail, its
+    sender's address into ``peer`` (:data:`PEER_WORDS`); a sender other than the one before
+    sets ``io[NEW_PEER]`` (the host greets it: heartbeat, rate request)."""
+    work = dec[_D_WORK]
+    held = dec[_D_STATE][_HELD_DGRAM]
+    for k in range(_PEER_LEN):
+        peer[k] = 0
+    peer[_PEER_LEN] = _SOCKADDR_BYTES  # socklen_t (uint32) in the word's low bytes: little-endian hosts
+    nb = c_recvfrom(fd, work.ctypes.data + held, min(work.shape[0] - held, max_read), 0, peer.ctypes.data,
+                    peer.ctypes.data + 8 * _PEER_LEN)
+    if nb < 0:
+        err = c_errno_location()[0]
+        if err == _EINTR or err == _EAGAIN or err == _ECONNREFUSED:  # ICMP after one of our sends
+            return _RETRY
+        io[_ERRNO] = err
+        return _FAILED
+    n_len = peer[_PEER_LEN] & 0xFFFFFFFF
+    same = n_len == peer[_KNOWN_LEN]
+    for k in range((min(n_len, _SOCKADDR_BYTES) + 7) // 8):
+        if peer[k] != peer[_KNOWN + k]:
+            same = False
+    if not same:
+        for k in range(_PEER_LEN):
+            peer[_KNOWN + k] = peer[k]
+        peer[_KNOWN_LEN] = n_len
+        io[_NEW_PEER] = 1
+    return nb
 
 
 @njit(cache=True)
-def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int,
-                      max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, step: I64Array,
-                      work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
-                      d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
-                      d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
-                      bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                      par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                      buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                      ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                      f_rate_rad_s: F64Array, f_flags: U32Array,
-                      temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                      e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """Wake-ups of :func:`serial_rows_step` until ``deadline_ns`` (CLOCK_MONOTONIC, as
-    ``time.monotonic_ns``), each with its I/O: ``poll`` the port ``fd`` (``pollfd``: its
-    ``struct pollfd``, filled by the caller), ``read`` up to ``max_read`` bytes into the
-    decoder's work buffer after its held tail, the call, and ``send`` of the frames on the
-    connected datagram socket ``sock_fd``, ``max_frames`` to a datagram.  The
-    GIL is released for the whole loop.  Returns a :class:`ServeCode` (between wake-ups) or
-    the :class:`RowsCode` of a wake-up that needs Python (``step`` and the decoder hold it
-    as after :func:`serial_rows_step`; its read is ``io[READ_BYTES]`` bytes); ``io``
-    int64[:class:`ServeInt`] sums the wake-ups it finished.  ``timespec``: int64[2] scratch."""
+def _serve(dec: tuple, fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int,
+           max_frames: int, max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, peer: I64Array,
+           step: I64Array, fast: tuple, enc: tuple) -> int:
+    """Wake-ups of :func:`_rows_step` until ``deadline_ns`` (CLOCK_MONOTONIC, as
+    ``time.monotonic_ns``), each with its I/O: ``poll`` the input ``fd`` (``pollfd``: its
+    ``struct pollfd``, filled by the caller), the component's ``read`` (at most ``max_read``
+    bytes into its work buffer after the held tail), the step, and ``send`` of the frames on
+    the connected datagram socket ``sock_fd``, ``max_frames`` to a datagram.  The GIL is
+    released for the whole loop.  Returns a :class:`ServeCode` (between wake-ups) or the
+    :class:`RowsCode` of a wake-up that needs Python (``step`` and the component hold it as
+    after the step; its read is ``io[READ_BYTES]`` bytes); ``io`` int64[:class:`ServeInt`]
+    sums the wake-ups it finished.  ``timespec``: int64[2] scratch; ``peer``: the datagram
+    component's sender (:data:`PEER_WORDS`)."""
     for k in range(io.shape[0]):
         io[k] = 0
     ts_addr = timespec.ctypes.data
     pfd_addr = pollfd.ctypes.data
-    work_addr = work.ctypes.data
+    e_out = enc[_E_OUT]
+    e_ends = enc[_E_ENDS]
     out_addr = e_out.ctypes.data
+    d_t_us = dec[_D_T_US]
+    d_seq = dec[_D_SEQ]
     gil = save_thread()  # no Python object is touched from here to restore_thread
     code = _DEADLINE
     while True:
@@ -222,25 +324,18 @@ def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: in
             break
         if ready == 0:
             continue
-        pending = dstate[_PENDING]
-        nb = c_read(fd, work_addr + pending, min(work.shape[0] - pending, max_read))
-        if nb < 0:
-            err = c_errno_location()[0]
-            if err == _EINTR or err == _EAGAIN:
-                continue
-            io[_ERRNO] = err
-            code = _READ_FAILED
-            break
-        if nb == 0:  # readable with no data: the device is gone (pyserial's reading of it)
+        nb = component_read(fd, dec, max_read, io, peer)
+        if nb == _RETRY:
+            continue
+        if nb == _FAILED:
             code = _READ_FAILED
             break
         io[_READS] += 1
-        code = serial_rows_step(nb, step, work, fmt, dstate, lo_hi, model, d_t_us, d_seq, d_counts,
-                                d_rate_rad_s, d_temp_c, d_flags, d_counters, bad_mask, ints, axes, st0, st1, st2,
-                                par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us, ring_rate_rad_s, z, u,
-                                ax_out, ax_mov, f_rate_rad_s, f_flags, temp_mask, ids, key, sign, link_id, estate,
-                                e_out, e_ends, scratch, w)
+        code = _rows_step(dec, nb, step, fast, enc)
         if code == _NONE:
+            if io[_NEW_PEER] != 0:
+                code = _PEER
+                break
             continue
         n = step[_ROWS]
         if code != _SENT:
@@ -273,17 +368,136 @@ def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: in
         if d_t_us[n - 1] >= next_refit_us:
             code = _REFIT_DUE
             break
+        if io[_NEW_PEER] != 0:
+            code = _PEER
+            break
     restore_thread(gil)
     return code
 
 
+# -- the exported calls: one step and one loop per input kind, over flat arguments ----------
+
+@njit(cache=True)
+def serial_rows_step(n_new: int, step: I64Array,
+                     work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
+                     d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
+                     d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
+                     bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
+                     par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
+                     buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
+                     ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
+                     f_rate_rad_s: F64Array, f_flags: U32Array,
+                     temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
+                     e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
+    """:func:`_rows_step` for serial in: ``decode_serial``'s arguments (``work`` ...
+    ``d_counters``), ``ms_rate_active``'s (``bad_mask`` ... ``f_flags``), then
+    ``encode_highres_imu_block``'s (from ``temp_mask``)."""
+    dec = (work, dstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, fmt, lo_hi, model, d_counts, d_counters)
+    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
+            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
+    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+    return _rows_step(dec, n_new, step, fast, enc)
+
+
+@njit(cache=True)
+def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int,
+                      max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, peer: I64Array,
+                      step: I64Array,
+                      work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
+                      d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
+                      d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
+                      bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
+                      par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
+                      buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
+                      ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
+                      f_rate_rad_s: F64Array, f_flags: U32Array,
+                      temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
+                      e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
+    """:func:`_serve` for serial in (the port ``fd``, ``read``; ``peer`` unused), the step's
+    arguments after ``step`` as :func:`serial_rows_step`'s."""
+    dec = (work, dstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, fmt, lo_hi, model, d_counts, d_counters)
+    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
+            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
+    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames, max_read,
+                  io, pollfd, timespec, peer, step, fast, enc)
+
+
+@njit(cache=True)
+def raw_imu_rows_step(n_new: int, step: I64Array,
+                      work: U8Array, pstate: I64Array, d_t_us: I64Array, d_seq: I64Array, d_rate_rad_s: F64Array,
+                      d_temp_c: F64Array, d_flags: U32Array, chunk_ends: I64Array, mode: int, crc_tab: I16Array,
+                      src: I64Array, scale: float, pkey: U8Array, streams: I64Array, pscratch: U8Array,
+                      pw: I64Array, digest: U8Array, counters: I64Array,
+                      bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
+                      par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
+                      buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
+                      ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
+                      f_rate_rad_s: F64Array, f_flags: U32Array,
+                      temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
+                      e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
+    """:func:`_rows_step` for MAVLink in, one datagram of ``n_new`` bytes: the RAW_IMU
+    component's arrays (``work`` ... ``counters``: :class:`gyrod.hotpath.mavlink_host.RawImuParser`'s,
+    ``d_seq`` int64 rows of -1, ``chunk_ends`` int64[1]), then the steady state's and the
+    encoder's as :func:`serial_rows_step`'s."""
+    dec = (work, pstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, chunk_ends, mode, crc_tab, src, scale,
+           pkey, streams, pscratch, pw, digest, counters)
+    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
+            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
+    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+    return _rows_step(dec, n_new, step, fast, enc)
+
+
+@njit(cache=True)
+def raw_imu_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int,
+                       max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, peer: I64Array,
+                       step: I64Array,
+                       work: U8Array, pstate: I64Array, d_t_us: I64Array, d_seq: I64Array, d_rate_rad_s: F64Array,
+                       d_temp_c: F64Array, d_flags: U32Array, chunk_ends: I64Array, mode: int, crc_tab: I16Array,
+                       src: I64Array, scale: float, pkey: U8Array, streams: I64Array, pscratch: U8Array,
+                       pw: I64Array, digest: U8Array, counters: I64Array,
+                       bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
+                       par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
+                       buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
+                       ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
+                       f_rate_rad_s: F64Array, f_flags: U32Array,
+                       temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
+                       e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
+    """:func:`_serve` for MAVLink in: the bound datagram socket ``fd`` (``recvfrom``, one
+    datagram a read, its sender in ``peer``), the step's arguments after ``step`` as
+    :func:`raw_imu_rows_step`'s."""
+    dec = (work, pstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, chunk_ends, mode, crc_tab, src, scale,
+           pkey, streams, pscratch, pw, digest, counters)
+    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
+            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
+    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames,
+                  max_read, io, pollfd, timespec, peer, step, fast, enc)
+
+
 if not jit.is_compiled_library_kernel(serial_rows_serve):  # numba compiles it here: the calls it makes
+    from numba.extending import overload  # noqa: E402
+
     from gyrod.hotpath.libc import (  # noqa: E402
         c_clock_gettime,
         c_errno_location,
         c_poll,
         c_read,
+        c_recvfrom,
         c_send,
         restore_thread,
         save_thread,
     )
+
+    def _component(dec: object, serial: object, raw_imu: object) -> object:
+        n = len(getattr(dec, "types", ()))
+        return serial if n == SERIAL_ITEMS else raw_imu if n == RAW_IMU_ITEMS else None
+
+    @overload(component_read)
+    def _ov_read(fd: int, dec: tuple, max_read: int, io: I64Array, peer: I64Array) -> object:
+        # (the parameters as the implementations', which numba compares)
+        return _component(dec, _read_port, _recv_datagram)
+
+    @overload(component_decode)
+    def _ov_decode(dec: tuple, n_new: int) -> object:
+        return _component(dec, _decode_serial, _decode_raw_imu)

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: bool = False) -> None:
     """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
-    ``ms_rate``: the pipeline's compiled steady state; all three: the fused call of
-    :mod:`gyrod.hotpath.rows_kernel` too; ``mavlink_in``: the RAW_IMU parser."""
+    ``ms_rate``: the pipeline's compiled steady state; ``mavlink_in``: the RAW_IMU parser;
+    an input with either, MAVLink out and ``ms_rate``: the fused calls of
+    :mod:`gyrod.hotpath.rows_kernel` too."""
     if mavlink_in:
         from gyrod.hotpath.mavlink_host import prepare_parser  # noqa: PLC0415
 
@@ -25,7 +26,7 @@ def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: b
         from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
 
         prepare_active()
-    if serial and mavlink_out and ms_rate:
+    if (serial or mavlink_in) and mavlink_out and ms_rate:
         from gyrod.hotpath.rows_host import available  # noqa: PLC0415
         from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
 
