@@ -120,3 +120,18 @@ def test_the_mavlink_input_bench_compares_the_two_parsers(monkeypatch: pytest.Mo
     for python_parser in (False, True):
         got = mavlink_in_bench.bench(200, python_parser, measure_s=1.0, telemetry=1)
         assert got["received"] >= 150 and got["cpu_us_per_sample"] > 0
+
+
+def test_the_mavlink_input_row_is_judged_against_half_the_forwarder() -> None:
+    """MAVLink in's rows (``mavlink_<rate>hz``): CPU per sample <= 0.5 x the forwarder's per
+    message, labelled ``mav`` in the table; MAVProxy not part of its target."""
+    met = e2e_bench.judge(_row(250, 49.0, 100.0, None, 900.0), 250, e2e_bench.TARGET_MAVLINK_FORWARDER_RATIO)
+    missed = e2e_bench.judge(_row(1000, 51.0, 100.0, None, 900.0), 1000, e2e_bench.TARGET_MAVLINK_FORWARDER_RATIO)
+    assert met["forwarder_ratio_verdict"] == "met" and missed["forwarder_ratio_verdict"] == "MISSED"
+    assert met["mavproxy_ratio_verdict"] == "n/a"
+    res: dict[str, Any] = {"machine": e2e_bench.machine(), "mavproxy": e2e_bench.MAVPROXY_SKIPPED,
+                           "mavlink_250hz": met, "mavlink_1000hz": missed}
+    lines = e2e_bench.report_lines(res)
+    rows = [line.split() for line in lines if line.split()[:1] == ["mav"]]
+    assert [r[1] for r in rows] == ["250", "1000"]
+    assert rows[0][2:6] == ["49", "100", "0.49", "met"] and rows[1][2:6] == ["51", "100", "0.51", "MISSED"]

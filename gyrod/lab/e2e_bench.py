@@ -53,6 +53,10 @@ TARGET_FORWARDER_RATIO = 1.0
 TARGET_MAVPROXY_RATIO = 0.5
 TARGET_P99_US = 2000.0
 CPU_TARGET_RATES_HZ = (250, 1000)
+#: MAVLink in (``gyrod --mavlink udpin:``, RAW_IMU in, HIGHRES_IMU out): the rates measured and
+#: the target, CPU per sample against the bare forwarder's per message in the same run
+MAVLINK_RATES_HZ = (250, 1000)
+TARGET_MAVLINK_FORWARDER_RATIO = 0.5
 
 FORWARDER = r"""
 import os, sys
@@ -351,27 +355,38 @@ def _verdict(value: float | None, target: float | None, strict: bool = False) ->
     return "met" if (value < target if strict else value <= target) else "MISSED"
 
 
-def judge(row: dict[str, Any], rate_hz: int) -> dict[str, Any]:
+def bench_mavlink(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float]:
+    """``gyrod --mavlink udpin:... --out udpout:...`` fed RAW_IMU datagrams at ``rate_hz``
+    (:func:`gyrod.lab.mavlink_in_bench.bench`, the compiled parser): ``bench_daemon``'s keys."""
+    from gyrod.lab.mavlink_in_bench import bench  # noqa: PLC0415 (it imports this module)
+
+    return bench(rate_hz, False, measure_s)
+
+
+def judge(row: dict[str, Any], rate_hz: int, forwarder_target: float = TARGET_FORWARDER_RATIO) -> dict[str, Any]:
     """Add the ratios and the verdicts to one rate's row (keys of ``bench_e2e``).
 
     Targets (docs/hotpath.md): gyrod CPU per 3-axis sample <= ``TARGET_FORWARDER_RATIO`` x the
     forwarder's per message and <= ``TARGET_MAVPROXY_RATIO`` x MAVProxy's, both at the rates in
     ``CPU_TARGET_RATES_HZ`` (elsewhere the ratio is shown, verdict "n/a"); latency p99 <
-    ``TARGET_P99_US`` at every rate."""
+    ``TARGET_P99_US`` at every rate.  ``forwarder_target``: the forwarder ratio's target
+    (MAVLink in: ``TARGET_MAVLINK_FORWARDER_RATIO``)."""
     cpu_rate = rate_hz in CPU_TARGET_RATES_HZ
     row["forwarder_ratio"] = row["cpu_us_per_sample"] / row["forwarder_cpu_us_per_message"]
     mp = row.get("mavproxy_cpu_us_per_message")
     row["mavproxy_ratio"] = None if mp is None else row["cpu_us_per_sample"] / mp
-    row["forwarder_ratio_verdict"] = _verdict(row["forwarder_ratio"], TARGET_FORWARDER_RATIO if cpu_rate else None)
+    row["forwarder_ratio_verdict"] = _verdict(row["forwarder_ratio"], forwarder_target if cpu_rate else None)
     row["mavproxy_ratio_verdict"] = _verdict(row["mavproxy_ratio"], TARGET_MAVPROXY_RATIO if cpu_rate else None)
     row["p99_verdict"] = _verdict(row["latency_p99_us"], TARGET_P99_US, strict=True)
     return row
 
 
 def bench_e2e(progress: bool = True, rates_hz: tuple[int, ...] = RATES_HZ,
-              with_mavproxy: bool = True) -> dict[str, Any]:
+              with_mavproxy: bool = True, mavlink_rates_hz: tuple[int, ...] = MAVLINK_RATES_HZ) -> dict[str, Any]:
     """At each rate: the daemon (``bench_daemon``), the bare forwarder and, when installed,
     MAVProxy, each over the same ``MEASURE_S`` window; the machine, the ratios and verdicts.
+    Then MAVLink in at each of ``mavlink_rates_hz`` (``bench_mavlink``) beside the forwarder
+    measured again (target ``TARGET_MAVLINK_FORWARDER_RATIO``), as rows ``"mavlink_<rate>hz"``.
 
     Returns ``{"machine": machine(), "mavproxy": how it was run or MAVPROXY_SKIPPED,
     "<rate>hz": row, ...}`` with each row as ``bench_daemon``'s plus
@@ -394,6 +409,17 @@ def bench_e2e(progress: bool = True, rates_hz: tuple[int, ...] = RATES_HZ,
         row["mavproxy_received"] = None if m is None else m["received"]
         row["floor_cpu_us_per_sample"] = bench_floor(rate)["cpu_us_per_sample"]
         res[f"{rate}hz"] = judge(row, rate)
+    for rate in mavlink_rates_hz:
+        if progress:
+            err(f"gyrod bench --e2e: MAVLink in at {rate} Hz, daemon then bare pymavlink forwarder "
+                f"({MEASURE_S:.0f} s windows)")
+        row = dict(bench_mavlink(rate))
+        f = bench_forwarder(rate)
+        row["forwarder_cpu_us_per_message"] = f["cpu_us_per_message"]
+        row["forwarder_received"] = f["received"]
+        row["mavproxy_cpu_us_per_message"] = row["mavproxy_received"] = None  # the target is the forwarder's
+        row["floor_cpu_us_per_sample"] = None
+        res[f"mavlink_{rate}hz"] = judge(row, rate, TARGET_MAVLINK_FORWARDER_RATIO)
     load_1, load_5, load_15 = os.getloadavg()
     res["machine"]["load_avg_end"] = [round(load_1, 2), round(load_5, 2), round(load_15, 2)]
     return res
@@ -423,8 +449,9 @@ def report_lines(res: dict[str, Any]) -> list[str]:
         if not key.endswith("hz"):
             continue
         received = "/".join(_num(v, ".0f") for v in (r["received"], r["forwarder_received"], r["mavproxy_received"]))
+        rate = f"{'mav ' if key.startswith('mavlink_') else ''}{r['rate_hz']:.0f}"
         lines.append(
-            f"{r['rate_hz']:9.0f} {r['cpu_us_per_sample']:9.0f} {r['forwarder_cpu_us_per_message']:7.0f} "
+            f"{rate:>9s} {r['cpu_us_per_sample']:9.0f} {r['forwarder_cpu_us_per_message']:7.0f} "
             f"{r['forwarder_ratio']:6.2f} {r['forwarder_ratio_verdict']:>6s} "
             f"{_num(r['mavproxy_cpu_us_per_message'], '.0f'):>8s} {_num(r['mavproxy_ratio'], '.2f'):>6s} "
             f"{r['mavproxy_ratio_verdict']:>6s} {r['latency_p50_us'] / 1e3:6.2f} {r['latency_p99_us'] / 1e3:6.2f} "
@@ -436,5 +463,6 @@ def report_lines(res: dict[str, Any]) -> list[str]:
                      "decoded or filtered: gyrod.lab.relay_floor), us/sample: "
                      + ", ".join(f"{h:.0f} Hz {f:.0f} (gyrod +{g - f:.0f})" for h, g, f in floors))
     lines.append("CPU targets at " + " and ".join(f"{h:,} Hz" for h in CPU_TARGET_RATES_HZ)
-                 + " (docs/hotpath.md); n/a: no target at that rate or no reference")
+                 + " (docs/hotpath.md); n/a: no target at that rate or no reference; mav: MAVLink in "
+                 f"(RAW_IMU over UDP), its forwarder target <= {TARGET_MAVLINK_FORWARDER_RATIO}")
     return lines
