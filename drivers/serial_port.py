@@ -34,7 +34,8 @@ import logging
 import os
 import select
 import stat
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -107,6 +108,26 @@ class ByteSource(Protocol):
 READ_CHUNK = 65536
 
 
+@dataclass(frozen=True)
+class CompiledPort:
+    """A :class:`SerialDriver`'s port as a compiled caller reads it
+    (:meth:`SerialDriver.compiled_port`; :class:`gyrod.hotpath.rows_host.SerialInput`): the
+    compiled ``decoder`` (the caller reads into its work buffer after the held tail and
+    decodes there), the port's descriptor ``fd`` (-1: an injected source without one), and
+    the driver's side: ``read(space, timeout_s, max_bytes)`` (bytes into ``space``, 0 for
+    none; raises :class:`DeviceLost`), ``taken_to(seq, t_us)`` (the caller used rows up to
+    that one as they are), ``lost(errno)`` (the caller's own read failed, 0: readable with no
+    data; raises :class:`DeviceLost`) and ``finish(block)`` (rows as the block
+    :meth:`SerialDriver.read_block` would have given)."""
+
+    decoder: CompiledStreamDecoder
+    fd: int
+    read: Callable[[memoryview, float, int], int]
+    taken_to: Callable[[int, int], None]
+    lost: Callable[[int], None]
+    finish: Callable[[SampleBlock], SampleBlock]
+
+
 class SerialDriver:
     """The sampler board on a serial port, decoded block by block.
 
@@ -156,6 +177,11 @@ class SerialDriver:
         self._fd = -1  # the open port's file descriptor (read per wake-up without pyserial's checks)
         self._said_fitted = False
         self._decoder_axes_seen: tuple[int, ...] | None = None  # fitted channels of the decoder last seen
+
+    @property
+    def compiled(self) -> bool:
+        """True when the compiled decoder decodes (``compiled=True``): :meth:`compiled_port` can apply."""
+        return self._decoder_class is CompiledStreamDecoder
 
     @property
     def is_open(self) -> bool:
@@ -241,40 +267,26 @@ class SerialDriver:
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
         return self._continue(self._decoder.feed(data))
 
-    # -- the hot path: rows decoded in place, no block unless the Python path needs one --
-    @property
-    def decoder(self) -> StreamDecoder | CompiledStreamDecoder:
-        """The decoder in use (a fresh one after a reopen or a clock restart)."""
-        return self._decoder
-
-    def rows_ready(self) -> bool:
-        """True when a read may go through :meth:`read_rows`: the compiled decoder, the
-        board's axes learnt and used as they come, no numbering to shift (no reopen or clock
-        restart being bridged).  Otherwise use :meth:`read_block`."""
+    # -- the compiled path: one accessor (gyrod.hotpath.rows_host.SerialInput reads through it) --
+    def compiled_port(self) -> CompiledPort | None:
+        """The port as a compiled caller reads it (:class:`CompiledPort`), or None while a
+        read must go through :meth:`read_block`: the Python decoder, the board's axes not
+        learnt or not used as they come, or numbering being shifted (a reopen or a clock
+        restart being bridged).  Valid until the next reopen (``DeviceLost``) or block."""
         dec = self._decoder
-        return (isinstance(dec, CompiledStreamDecoder) and self._axes is not None and dec.axes == self._axes
-                and not self._reanchor and not self._seq_offset and not self._t_offset)
+        if (not isinstance(dec, CompiledStreamDecoder) or self._axes is None or dec.axes != self._axes
+                or self._reanchor or self._seq_offset or self._t_offset):
+            return None
+        src = self._injected
+        fd = self._fd
+        if src is not None:
+            fileno = getattr(src, "fileno", None)
+            fd = int(fileno()) if callable(fileno) else -1
+        return CompiledPort(dec, fd, self._read_into, self._taken_to, self._read_failed, self._continue)
 
-    def read_rows(self, timeout_s: float) -> int:
-        """:meth:`read_block` without the block: the bytes are read straight into the
-        compiled decoder's work buffer and decoded into its row arrays; returns the rows
-        (``decoder.out_*[:n]``, valid until the next read).  Only when :meth:`rows_ready`.
-        Then exactly one of :meth:`rows_taken` (the caller used them) or :meth:`rows_block`
-        (the caller wants them as a block, e.g. for the pipeline's Python path).  Raises
-        :class:`DeviceLost` as :meth:`read_block` does."""
-        got = self.read_raw(timeout_s)
-        dec = self._decoder
-        assert isinstance(dec, CompiledStreamDecoder)
-        return dec.decode_in_place(got) if got else 0
-
-    def read_raw(self, timeout_s: float, max_bytes: int = READ_CHUNK) -> int:
-        """:meth:`read_rows` without the decode: up to ``max_bytes`` bytes read straight into
-        the compiled decoder's work buffer (``decoder.free_space()``); returns how many, for
-        ``decoder.decode_in_place`` or a compiled caller that decodes them itself
-        (:mod:`gyrod.hotpath.rows_kernel`).  Raises :class:`DeviceLost` as :meth:`read_block`."""
-        dec = self._decoder
-        assert isinstance(dec, CompiledStreamDecoder)
-        space = dec.free_space()
+    def _read_into(self, space: memoryview, timeout_s: float, max_bytes: int) -> int:
+        """:class:`CompiledPort`'s ``read``: up to ``max_bytes`` into ``space`` (the decoder's
+        free space), waiting up to ``timeout_s``; raises :class:`DeviceLost` as :meth:`read_block`."""
         if self._injected is not None:
             src = self._injected
             try:
@@ -287,60 +299,27 @@ class SerialDriver:
         if fd < 0:
             raise DeviceLost(self.port_path, "port is not open")
         try:
-            return self._readinto_fd(fd, space, timeout_s, max_bytes)
+            ready, _, _ = select.select([fd], [], [], timeout_s)
+            if not ready:
+                return 0
+            got = os.readv(fd, [space[: min(READ_CHUNK, max_bytes)]])
+            if not got:
+                raise _no_data()
+            return got
         except OSError as e:
             self._drop_port()
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
 
-    def rows_taken(self, n: int) -> None:
-        """The caller used rows 0..n-1 of :meth:`read_rows` as they are (no sample out of
-        order in them): the numbering :meth:`read_block` keeps advances to them."""
-        if n:
-            dec = self._decoder
-            assert isinstance(dec, CompiledStreamDecoder)
-            self.rows_taken_to(int(dec.out_seq[n - 1]), int(dec.out_t_us[n - 1]))
-
-    def rows_taken_to(self, seq: int, t_us: int) -> None:
-        """:meth:`rows_taken` for rows a compiled caller read and used itself, the last with
-        sequence number ``seq`` at ``t_us`` (:mod:`gyrod.hotpath.rows_kernel`'s loop)."""
+    def _taken_to(self, seq: int, t_us: int) -> None:
+        """:class:`CompiledPort`'s ``taken_to``: the numbering :meth:`read_block` keeps advances."""
         self._last_seq, self._last_t = seq, t_us
         self._ooo_run = 0
 
-    def raw_fd(self) -> int:
-        """The open port's file descriptor for a compiled caller that reads it itself into
-        the decoder's :meth:`~CompiledStreamDecoder.free_space` (then calls
-        :meth:`rows_taken_to`, or :meth:`read_failed`): the port's, or an injected source's
-        ``fileno()``; -1 when the port is closed or the injected source has no descriptor."""
-        src = self._injected
-        if src is None:
-            return self._fd
-        fileno = getattr(src, "fileno", None)
-        return int(fileno()) if callable(fileno) else -1
-
-    def read_failed(self, err: int) -> None:
-        """A compiled caller's read of :meth:`raw_fd` failed with errno ``err`` (0: readable
-        with no data): raises :class:`DeviceLost` as :meth:`read_raw` would have."""
+    def _read_failed(self, err: int) -> None:
+        """:class:`CompiledPort`'s ``lost``: raises :class:`DeviceLost` as a failed read does."""
         e = OSError(err, os.strerror(err)) if err else _no_data()
         self._drop_port()
         raise DeviceLost(self.port_path, str(e), _errno_of(e)) from e
-
-    def rows_block(self, n: int) -> SampleBlock:
-        """Rows 0..n-1 of :meth:`read_rows` as the block :meth:`read_block` would have given."""
-        dec = self._decoder
-        assert isinstance(dec, CompiledStreamDecoder)
-        return self._continue(dec.rows_block(n))
-
-    @staticmethod
-    def _readinto_fd(fd: int, space: memoryview, timeout_s: float, max_bytes: int = READ_CHUNK) -> int:
-        """:meth:`_read_fd` into ``space``, at most ``max_bytes``; returns the bytes read (0:
-        none waiting)."""
-        ready, _, _ = select.select([fd], [], [], timeout_s)
-        if not ready:
-            return 0
-        got = os.readv(fd, [space[: min(READ_CHUNK, max_bytes)]])
-        if not got:
-            raise _no_data()
-        return got
 
     @staticmethod
     def _read_fd(fd: int, timeout_s: float) -> bytes:

@@ -156,26 +156,6 @@ def test_bad_urls() -> None:
             MavlinkSink(url)
 
 
-def test_small_block_encoder_gives_the_same_bytes(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The plain-Python path for a few samples and the numpy path produce identical frames."""
-    import gyrod.outputs.mavout as mo
-
-    rng = np.random.default_rng(4)
-    for n in (1, 3, mo._SMALL):
-        t = np.arange(n) * 1000
-        r = rng.normal(size=(n, 3))
-        r[0, 1] = np.nan
-        tc = rng.normal(25, 1, n)
-        tc[-1] = np.nan
-        valid = rng.random(n) > 0.3
-        small = mo.encode_highres_imu(mav.common.MAVLink(None, srcSystem=1, srcComponent=200), t, r, tc, valid)
-        monkeypatch.setattr(mo, "_SMALL", 0)
-        vec = mo.encode_highres_imu(mav.common.MAVLink(None, srcSystem=1, srcComponent=200), t, r, tc, valid)
-        monkeypatch.undo()
-        assert small[0] == vec[0]
-        np.testing.assert_array_equal(small[1], vec[1])
-
-
 @pytest.mark.parametrize("length", [10, 50, 51, 100, 120, 150])
 def test_statustext_chunks_end_with_a_null_as_mavlink_specifies(receiver: Any, length: int) -> None:
     """MAVLink STATUSTEXT: a text longer than 50 characters goes out as chunks sharing one
@@ -267,7 +247,7 @@ def test_unencodable_samples_are_dropped_and_counted_not_raised(receiver: Any, r
     r = np.zeros((6, 3))
     r[4, 0] = 1e39  # beyond float32
     if rows:  # the daemon's rows path
-        assert sink.send_rows(t, r, np.full(6, np.nan), np.zeros(6, np.uint32)) == 4
+        assert sink.compiled_output().send_rows(t, r, np.full(6, np.nan), np.zeros(6, np.uint32), False) == 4
     else:
         assert sink.send_samples(t, r) == 4
     assert sink.counters.unencodable == 2 and sink.counters.sent == 4

@@ -70,7 +70,7 @@ def serve_until(s: Setup, step: SerialRowsStep, finished: Callable[[], bool], wa
         if s.rows_ready():
             n = step.serve(time.monotonic_ns() + wait_ns)
             if n < 0:
-                s.block_path(s.drv.rows_block(-n))
+                s.block_path(step.rows_block(-n))
         else:
             s.block_path(s.drv.read_block(0.0))
         s.drain()
@@ -176,7 +176,7 @@ class Pty:
             pass
 
     def ready(self) -> bool:
-        return self.pipeline.fast_path is not None and self.drv.rows_ready()
+        return self.pipeline.fast_path is not None and self.drv.compiled_port() is not None
 
     def once(self) -> int:
         if not self.ready():
@@ -187,7 +187,7 @@ class Pty:
             return len(block)
         n = self.step.serve(time.monotonic_ns() + 50_000_000)
         if n < 0:
-            self.pipeline.process(self.drv.rows_block(-n))
+            self.pipeline.process(self.step.rows_block(-n))
         return n
 
     def close(self) -> None:
@@ -309,7 +309,8 @@ def test_an_unplugged_device_raises_device_lost(pty_path: Pty) -> None:
     with pytest.raises(DeviceLost) as e:
         pty_path.step.serve(time.monotonic_ns() + 1_000_000_000)
     assert e.value.errno is not None
-    assert pty_path.drv.raw_fd() == -1  # the port was dropped, as read_raw drops it
+    port = pty_path.drv.compiled_port()
+    assert port is None or port.fd == -1  # the port was dropped, as a failed read drops it
 
 
 def test_a_source_without_a_descriptor_falls_back_to_one_call_per_wake_up() -> None:
@@ -319,7 +320,8 @@ def test_a_source_without_a_descriptor_falls_back_to_one_call_per_wake_up() -> N
     ref, fallback = Setup(data, cuts), Setup(data, cuts)
     try:
         run_fused(ref)
-        assert fallback.drv.raw_fd() == -1
+        port = fallback.drv.compiled_port()
+        assert port is None or port.fd == -1
         step = SerialRowsStep(fallback.drv, fallback.pipeline, fallback.sink)
         serve_until(fallback, step, lambda: fallback.src.done, 1_000_000_000)
     finally:

@@ -3,9 +3,9 @@ compiled call) against the three calls it replaces, byte for byte on the wire.
 
 Two identical set-ups read the same ADXRS300 byte stream, cut into the same random chunks
 (refits in line, so they land at the same sample in both):
-the reference runs the rows path as it was before the fused call (``read_rows``,
-``Pipeline.process_rows``, ``MavlinkSink.send_rows``; the block path for what the steady
-state refuses), the other :meth:`SerialRowsStep.run_once`.  The stream has a warm-up, turns,
+the reference runs the rows path as three calls (the decoder component's read and decode,
+``Pipeline.process_rows``, the encoder component's encode and send; the block path for what
+the steady state refuses), the other :meth:`SerialRowsStep.run_once`.  The stream has a warm-up, turns,
 an 8 Hz line, knocks, saturation, garbage bytes, a torn frame, lost frames (gaps) and a
 repeated frame (out of order), so the fused call hands rows back (REFUSED), stops at due line
 searches (DUE) and sends (SENT).  Both outputs go to real UDP sockets on 127.0.0.1; every
@@ -23,7 +23,7 @@ import pytest
 from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
 from gyrod.drivers.serial_port import SerialDriver
 from gyrod.hotpath import rows_host
-from gyrod.hotpath.rows_host import SerialRowsStep
+from gyrod.hotpath.rows_host import HighresOutput, SerialInput, SerialRowsStep
 from gyrod.outputs.mavout import MavlinkSink
 from gyrod.pipeline import Pipeline, PipelineSettings
 
@@ -118,7 +118,8 @@ class Setup:
             self.sink.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
 
     def rows_ready(self) -> bool:
-        return self.pipeline.axes is not None and self.pipeline.fast_path is not None and self.drv.rows_ready()
+        return (self.pipeline.axes is not None and self.pipeline.fast_path is not None
+                and self.drv.compiled_port() is not None)
 
     def close(self) -> None:
         self.drain()
@@ -127,19 +128,22 @@ class Setup:
 
 
 def run_reference(s: Setup) -> None:
-    """The rows path with three calls (Daemon._run_rows before the fused call)."""
+    """The rows path with three calls (the components' Python side: read and decode,
+    ``Pipeline.process_rows``, encode and send)."""
+    src, out = SerialInput(s.drv), HighresOutput(s.sink)
     while not s.src.done:
-        if s.rows_ready():
-            dec = s.drv.decoder
-            n = s.drv.read_rows(0.0)
+        if s.rows_ready() and src.ready():
+            nb = src.read(0.0)
+            n = src.decode(nb) if nb else 0
             if n:
-                t, r, f = dec.out_t_us[:n], dec.out_rate_rad_s[:n], dec.out_flags[:n]
+                t_all, r_all, tc_all, f_all = src.rows()
+                t, r, f = t_all[:n], r_all[:n], f_all[:n]
                 if s.pipeline.process_rows(t, r, f):
-                    s.drv.rows_taken(n)
+                    src.taken(n)
                     fast = s.pipeline.fast_path
-                    s.sink.send_rows(t, fast.out_rate_rad_s[:n], dec.out_temp_c[:n], fast.out_flags[:n])
+                    out.send_rows(t, fast.out_rate_rad_s[:n], tc_all[:n], fast.out_flags[:n], False)
                 else:
-                    s.block_path(s.drv.rows_block(n))
+                    s.block_path(src.rows_block(n))
         else:
             s.block_path(s.drv.read_block(0.0))
         s.drain()
@@ -151,7 +155,7 @@ def run_fused(s: Setup) -> SerialRowsStep:
         if s.rows_ready():
             n = step.run_once(0.0)
             if n < 0:
-                s.block_path(s.drv.rows_block(-n))
+                s.block_path(step.rows_block(-n))
         else:
             s.block_path(s.drv.read_block(0.0))
         s.drain()
@@ -190,9 +194,11 @@ def test_fused_call_sends_the_same_datagrams_and_counts_as_the_three_calls(seed:
 def test_the_fused_call_reads_at_most_its_capacity() -> None:
     """A backlog larger than one read is taken over several wake-ups, never past the arrays."""
     data = stream(120.0, 5)
-    s = Setup(data, np.array([len(data) - 1]))
+    s = Setup(data, np.array([200, len(data) - 1]))  # a few frames first: the board's axes are known
     try:
-        assert s.drv.read_raw(0.0, rows_host.MAX_READ_BYTES) == rows_host.MAX_READ_BYTES
+        assert len(s.drv.read_block(0.0)) > 0
+        src = SerialInput(s.drv)
+        assert src.ready() and src.read(0.0) == rows_host.MAX_READ_BYTES
     finally:
         s.close()
 
@@ -268,14 +274,14 @@ def _daemon_highres(data: bytes, n_outputs: int) -> tuple[list[list[tuple[int, .
 
 @pytest.mark.skipif(not rows_host.available(), reason="the fused call's library is not built beside built callees")
 def test_daemon_with_one_output_fused_and_two_outputs_three_calls_send_the_same() -> None:
-    """End to end in the daemon: one MAVLink output runs the fused call, two run the three
-    calls (``Daemon._rows_once``); every output gets the same HIGHRES_IMU values."""
+    """End to end in the daemon: one MAVLink output runs the compiled path, two the block
+    path; every output gets the same HIGHRES_IMU values."""
     data = stream(120.0, 7)
     one, d1 = _daemon_highres(data, 1)
     two, d2 = _daemon_highres(data, 2)
     assert d1._rows_step is not None and d1._rows_step.calls > 1000
     assert d1._rows_step.served > 0.9 * d1._rows_step.calls  # most wake-ups inside the compiled loop
-    assert d2._rows_step is None  # two outputs: the three calls
+    assert d2._rows_step is None  # two outputs: the block path
     assert len(one[0]) > 0.7 * 120.0 * RATE_HZ
     assert d1.pipeline.counters.samples_in == d2.pipeline.counters.samples_in
     assert one[0] == two[0] == two[1]

@@ -18,6 +18,7 @@ method and the outputs; where it does not apply the daemon keeps its block path.
 
 from __future__ import annotations
 
+import os
 import select
 import socket
 import sys
@@ -58,6 +59,7 @@ _NONE = int(RowsCode.NONE)
 _REFUSED = int(RowsCode.REFUSED)
 _DUE = int(RowsCode.DUE)
 _UNENCODABLE = int(RowsCode.UNENCODABLE)
+_FIRST_BAD = int(mavlink_kernel.EncState.FIRST_BAD)
 #: ``struct pollfd`` (int fd; short events; short revents), native byte order
 POLLFD_DTYPE = np.dtype([("fd", np.int32), ("events", np.int16), ("revents", np.int16)])
 #: where :meth:`RowsStep.serve` can run its loop in compiled code (the C calls it makes,
@@ -79,56 +81,69 @@ def available() -> bool:
 
 
 class SerialInput:
-    """The serial decoder component: a :class:`gyrod.drivers.serial_port.SerialDriver` on its
-    compiled decoder (a reopen's fresh decoder is taken up at the next call)."""
+    """The serial decoder component: a :class:`gyrod.drivers.serial_port.SerialDriver`'s
+    compiled decoder, read through the driver's one accessor (``compiled_port``, taken again
+    at every :meth:`ready`: a reopen's fresh decoder and descriptor are taken up there)."""
 
     serve_kernel = staticmethod(serial_rows_serve)  # (a dispatcher is a descriptor: not bound)
     step_kernel = staticmethod(serial_rows_step)
     max_read = MAX_READ_BYTES
 
     def __init__(self, driver: Any) -> None:
+        from gyrod.drivers.adxrs300 import WireFormat  # noqa: PLC0415
+        from gyrod.hotpath.serial_kernel import SerialFormat  # noqa: PLC0415
+
         self.driver = driver
+        self.port: Any = None
+        fmt = SerialFormat.BINARY if driver.wire_format is WireFormat.BINARY else SerialFormat.ASCII
         #: rows one read can complete (a reopen's fresh decoder has the same wire format)
-        self.capacity = required_capacity(driver.decoder.fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
+        self.capacity = required_capacity(fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
 
     def ready(self) -> bool:
-        """The driver may be read by the compiled path (see ``SerialDriver.rows_ready``)."""
-        return bool(self.driver.rows_ready())
-
-    def args(self) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
-        """(the decoder's arguments of :func:`serial_rows_step`, the objects they came from)."""
-        dec = self.driver.decoder
-        return dec.kernel_args(), (dec, dec.work, dec.out_t_us)
+        """The driver may be read by the compiled path (``SerialDriver.compiled_port``)."""
+        self.port = self.driver.compiled_port()
+        return self.port is not None
 
     def current(self) -> Any:
         """The decoder in use (a reopen replaces it)."""
-        return self.driver.decoder
+        return None if self.port is None else self.port.decoder
+
+    def args(self) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        """(the decoder's arguments of :func:`serial_rows_step`, the objects they came from)."""
+        dec = self.port.decoder
+        return dec.kernel_args(), (dec, dec.work, dec.out_t_us)
 
     def rows(self) -> tuple[Any, Any, Any, Any]:
         """The row arrays of the last decode: t_us, rate_rad_s, temp_c, flags."""
-        dec = self.driver.decoder
+        dec = self.port.decoder
         return dec.out_t_us, dec.out_rate_rad_s, dec.out_temp_c, dec.out_flags
 
     def fd(self) -> int:
-        return int(self.driver.raw_fd())
+        return -1 if self.port is None else int(self.port.fd)
 
     def read(self, timeout_s: float) -> int:
-        return int(self.driver.read_raw(timeout_s, MAX_READ_BYTES))
+        """Up to :data:`MAX_READ_BYTES` into the decoder's work buffer after its held tail."""
+        port = self.port
+        return int(port.read(port.decoder.free_space(), timeout_s, MAX_READ_BYTES))
 
     def decode(self, nb: int) -> int:
-        return int(self.driver.decoder.decode_in_place(nb))
+        return int(self.port.decoder.decode_in_place(nb))
 
     def taken(self, n: int) -> None:
-        self.driver.rows_taken(n)
+        """Rows 0..n-1 used as they are: the driver's numbering advances to the last."""
+        if n:
+            dec = self.port.decoder
+            self.port.taken_to(int(dec.out_seq[n - 1]), int(dec.out_t_us[n - 1]))
 
     def served(self, io: list[int], code: int) -> None:
         if io[ServeInt.WAKEUPS]:
-            self.driver.rows_taken_to(io[ServeInt.LAST_SEQ], io[ServeInt.LAST_T_US])
+            self.port.taken_to(io[ServeInt.LAST_SEQ], io[ServeInt.LAST_T_US])
         if code == ServeCode.READ_FAILED:
-            self.driver.read_failed(io[ServeInt.ERRNO])  # raises DeviceLost
+            self.port.lost(io[ServeInt.ERRNO])  # raises DeviceLost
 
     def rows_block(self, n: int) -> SampleBlock:
-        block: SampleBlock = self.driver.rows_block(n)
+        """Rows 0..n-1 of the last decode as the block the driver's ``read_block`` would give."""
+        block: SampleBlock = self.port.finish(self.port.decoder.rows_block(n))
         return block
 
     def duties(self, now: float) -> None:
@@ -237,17 +252,56 @@ class RawImuInput:
             self.link.duties(now)
 
 
+class HighresOutput:
+    """The encoder component: a :class:`gyrod.outputs.mavout.MavlinkSink`'s HIGHRES_IMU
+    encoder and socket, through the sink's one accessor (``compiled_output``), with the
+    sink's counting and drop rules for what the compiled loop sent itself."""
+
+    def __init__(self, sink: Any) -> None:
+        self.out = sink.compiled_output()
+        self.encoder = self.out.encoder
+
+    def fd(self) -> int:
+        return int(self.out.fd)
+
+    def served(self, messages: int, datagrams: int, nbytes: int) -> None:
+        """The compiled loop sent ``datagrams`` datagrams of ``messages`` HIGHRES_IMU,
+        ``nbytes`` bytes: counted as the sink counts its own."""
+        c = self.out.counters
+        c.sent += messages
+        c.datagrams += datagrams
+        c.bytes_sent += nbytes
+
+    def send_failed(self, n_messages: int, err: int) -> None:
+        """The compiled loop's ``send`` of a datagram of ``n_messages`` failed with ``err``."""
+        self.out.dropped(n_messages, OSError(err, os.strerror(err)))
+
+    def send_encoded(self, n: int, nbytes: int) -> int:
+        """n frames the step encoded, ``nbytes`` long, sent as the sink sends them when they fit
+        one datagram and none was refused; the messages sent, or -1 when the rows are needed
+        (:meth:`send_rows` with ``encoded``)."""
+        out = self.out
+        if 0 < n <= out.frames_per_datagram and nbytes > 0 and self.encoder.state[_FIRST_BAD] < 0:
+            return n if out.send(self.encoder.out.data[:nbytes], n) else 0
+        return -1
+
+    def send_rows(self, t_us: Any, rate_rad_s: Any, temp_c: Any, flags: Any, encoded: bool) -> int:
+        sent: int = self.out.send_rows(t_us, rate_rad_s, temp_c, flags, encoded)
+        return sent
+
+
 class RowsStep:
     """The compiled path: ``source`` (:class:`SerialInput` or :class:`RawImuInput`),
     ``pipeline`` (:class:`gyrod.pipeline.Pipeline`, ``ms-rate``), one MAVLink ``sink``
-    (:class:`gyrod.outputs.mavout.MavlinkSink`) out.  :meth:`serve` until a deadline (the
+    (:class:`gyrod.outputs.mavout.MavlinkSink`, as :class:`HighresOutput`) out.  :meth:`serve` until a deadline (the
     daemon's loop), :meth:`run_once` for one wake-up, :meth:`rows_block` for rows handed
     back, :meth:`duties` for the input's slow duties."""
 
     def __init__(self, source: Any, pipeline: Any, sink: Any) -> None:
         from gyrod.outputs.mavout import ROWS_TEMP_MASK  # noqa: PLC0415
 
-        self.source, self.pipeline, self.sink = source, pipeline, sink
+        self.source, self.pipeline = source, pipeline
+        self.output = HighresOutput(sink)
         self.step = np.zeros(N_STEP_INTS, np.int64)
         self._temp_mask = int(ROWS_TEMP_MASK)
         self._capacity = source.capacity
@@ -303,7 +357,7 @@ class RowsStep:
 
     # -- the wake-ups -------------------------------------------------------------------
     def _bind(self, dec_args: tuple[Any, ...], dec_key: tuple[Any, ...], fast_args: tuple[Any, ...]) -> None:
-        enc = self.sink.rows_encoder
+        enc = self.output.encoder
         enc.ensure(self._capacity)
         args = (self.step, *dec_args, *fast_args, *enc.kernel_args(self._temp_mask))
         step_k, serve_k = self.source.step_kernel, self.source.serve_kernel
@@ -322,7 +376,7 @@ class RowsStep:
         dec_args, dec_key = self.source.args()
         key = self._key
         if (not key or any(a is not b for a, b in zip(key, dec_key, strict=False)) or key[-2] is not fast_args
-                or key[-1] is not self.sink.rows_encoder.out):
+                or key[-1] is not self.output.encoder.out):
             self._bind(dec_args, dec_key, fast_args)
 
     def run_once(self, timeout_s: float) -> int:
@@ -331,6 +385,7 @@ class RowsStep:
         decoded that need the block path (:meth:`rows_block`: warm-up, a defect, a gap, a
         model left provisional).  Raises the driver's ``DeviceLost``."""
         src = self.source
+        self._refresh()
         nb = src.read(timeout_s)
         if not nb:
             return 0
@@ -352,15 +407,16 @@ class RowsStep:
         the block path).  Falls back to :meth:`run_once` where the loop cannot run (an
         injected source, no steady state yet, not Linux).  Raises the driver's ``DeviceLost``."""
         src, pipeline = self.source, self.pipeline
+        self._refresh()
         fd = src.fd()
         fast_args = pipeline.rows_steady_state(self._capacity) if fd >= 0 and SERVES else None
         if fast_args is None:
             return self.run_once(max(0.0, min(READ_WAIT_S, (deadline_ns - time.monotonic_ns()) * 1e-9)))
         self._bound_for(fast_args)
-        sink = self.sink
+        output = self.output
         pollfd = self._pollfd
         pollfd["fd"], pollfd["events"], pollfd["revents"] = fd, select.POLLIN, 0
-        code = self._serve(fd, sink.socket_fd(), deadline_ns, pipeline.next_refit_us, sink.frames_per_datagram,
+        code = self._serve(fd, output.fd(), deadline_ns, pipeline.next_refit_us, output.out.frames_per_datagram,
                            src.max_read, self.io, self._pollfd_bytes, self._timespec, self._peer, *self._args)
         io = self.io.tolist()  # ServeInt: what the loop's wake-ups did (about 10 times a second)
         self.calls += io[ServeInt.READS]
@@ -370,7 +426,7 @@ class RowsStep:
             rows = io[ServeInt.ROWS]
             self._done(io[ServeInt.LAST_ROWS])
             pipeline.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
-            sink.count_served(rows - io[ServeInt.DROPPED], io[ServeInt.DATAGRAMS], io[ServeInt.BYTES])
+            output.served(rows - io[ServeInt.DROPPED], io[ServeInt.DATAGRAMS], io[ServeInt.BYTES])
         src.served(io, code)  # raises DeviceLost on READ_FAILED
         if code < ServeCode.DEADLINE:  # a wake-up that needs Python, as run_once's after its call
             last = self._after_call(code)
@@ -378,8 +434,14 @@ class RowsStep:
                 self._done(last)
             return last if last < 0 else rows + last
         if code == ServeCode.SEND_FAILED:
-            sink.count_send_failure(io[ServeInt.DROPPED], io[ServeInt.ERRNO])
+            output.send_failed(io[ServeInt.DROPPED], io[ServeInt.ERRNO])
         return rows
+
+    def _refresh(self) -> None:
+        """The input's component brought up to date (a reopen's decoder and descriptor);
+        RuntimeError when the caller did not check :meth:`ready`."""
+        if not self.source.ready():
+            raise RuntimeError("the compiled path's input is not ready (check RowsStep.ready first)")
 
     def _done(self, n: int) -> None:
         self.last_rows = n
@@ -394,7 +456,7 @@ class RowsStep:
         """What follows the call of one wake-up (its :class:`RowsCode`): :meth:`run_once`'s return."""
         step = self.step
         n = int(step[_ROWS])
-        pipeline, sink = self.pipeline, self.sink
+        pipeline, output = self.pipeline, self.output
         t_all, rate_all, temp_all, flags_all = self.source.rows()
         if code == _SENT or code == _UNENCODABLE:
             t_us = t_all[:n]
@@ -412,14 +474,12 @@ class RowsStep:
         else:  # pragma: no cover - the arrays are sized by _bind
             raise RuntimeError(f"rows step: {RowsCode(code).name}")
         self.source.taken(n)
-        if code == _SENT and sink.send_encoded(n, int(step[_BYTES])) >= 0:
+        if code == _SENT and output.send_encoded(n, int(step[_BYTES])) >= 0:
             return n  # the common case: one datagram, no row needed
         fast = pipeline.fast_path
-        rate, flags, temp = fast.out_rate_rad_s[:n], fast.out_flags[:n], temp_all[:n]
-        if code == _DUE:
-            sink.send_rows(t_us, rate, temp, flags)
-        else:
-            sink.send_encoded_rows(t_us, rate, temp, flags, int(step[_BYTES]))
+        # a line search ran (the rows are encoded now), more frames than a datagram, or a
+        # sample MAVLink cannot carry (the frames before it are encoded)
+        output.send_rows(t_us, fast.out_rate_rad_s[:n], temp_all[:n], fast.out_flags[:n], code != _DUE)
         return n
 
 
@@ -454,7 +514,7 @@ def compiled_path(driver: Any, pipeline: Any, sinks: list[Any], method: str) -> 
     from gyrod.drivers.mavlink_in import MavlinkDriver  # noqa: PLC0415
     from gyrod.drivers.serial_port import SerialDriver  # noqa: PLC0415
 
-    if isinstance(driver, SerialDriver) and isinstance(driver.decoder, serial_kernel.CompiledStreamDecoder):
+    if isinstance(driver, SerialDriver) and driver.compiled:
         return SerialRowsStep(driver, pipeline, sinks[0])
     if isinstance(driver, MavlinkDriver) and driver.compiled:
         return RawImuRowsStep(driver, pipeline, sinks[0])

@@ -33,8 +33,6 @@ from __future__ import annotations
 import enum
 import errno
 import logging
-import math
-import os
 import socket
 import time
 from collections.abc import Callable, Mapping
@@ -58,7 +56,6 @@ _GYRO_BITS = np.array(
 log = logging.getLogger("gyrod.mavout")
 _TEMP_BIT = int(mav.HighresImuUpdated.TEMPERATURE)
 _TEMP_VALID = int(SampleFlag.TEMP_VALID)
-_FIRST_BAD = int(EncState.FIRST_BAD)
 ROWS_TEMP_MASK = _TEMP_VALID  #: the temperature goes out where an input row is flagged TEMP_VALID
 _DROP_ERRNOS = frozenset(
     {errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK, errno.EHOSTUNREACH,
@@ -84,13 +81,14 @@ def encode_highres_imu(
     ``temp_c`` (deg C) is sent, with bit 0x1000, only where ``temp_valid`` and finite.
     Returns the frames back to back and the
     end offset of each frame in that buffer.
+
+    pymavlink's bytes of the field mapping: the test oracle of the compiled encoder
+    (:class:`gyrod.hotpath.mavlink_host.HighresImuEncoder`), which is the one implementation
+    the sink sends with.
     """
     t = np.asarray(t_us, np.int64)
     r = np.asarray(rate_rad_s, np.float64).reshape(-1, 3)
     n = t.shape[0]
-    if n <= _SMALL:
-        return _encode_small(enc, t.tolist(), r.tolist(), None if temp_c is None else np.asarray(temp_c).tolist(),
-                             None if temp_valid is None else np.asarray(temp_valid, bool).tolist(), imu_id)
     finite = np.isfinite(r)
     gyro = np.where(finite, r, 0.0)
     fu = (finite * _GYRO_BITS[None, :]).sum(axis=1)
@@ -114,37 +112,6 @@ def encode_highres_imu(
     return b"".join(frames), ends
 
 
-_SMALL = 8  #: below this many samples plain Python beats numpy's per-call overhead
-_GYRO_BIT_LIST = [int(b) for b in _GYRO_BITS]
-
-
-def _encode_small(enc: Any, t: list[int], r: list[list[float]], temp: list[float] | None,
-                  valid: list[bool] | None, imu_id: int) -> tuple[bytes, npt.NDArray[np.intp]]:
-    """:func:`encode_highres_imu` for a few samples, without numpy (same bytes)."""
-    frames: list[bytes] = []
-    ends: list[int] = []
-    total = 0
-    encode = enc.highres_imu_encode
-    for i, ti in enumerate(t):
-        fu = 0
-        g = r[i]
-        for a in range(3):
-            if math.isfinite(g[a]):
-                fu |= _GYRO_BIT_LIST[a]
-            else:
-                g = [v if k != a else 0.0 for k, v in enumerate(g)]
-        tp = 0.0
-        if temp is not None and math.isfinite(temp[i]) and (valid is None or valid[i]):
-            tp = temp[i]
-            fu |= _TEMP_BIT
-        frame = encode(ti, 0, 0, 0, g[0], g[1], g[2], 0, 0, 0, 0, 0, 0, tp, fu, imu_id).pack(enc)
-        enc.seq = (enc.seq + 1) % 256
-        frames.append(frame)
-        total += len(frame)
-        ends.append(total)
-    return b"".join(frames), np.array(ends, np.intp)
-
-
 class SinkState(enum.Enum):
     """What gyrod reports in its HEARTBEAT."""
 
@@ -163,6 +130,27 @@ class SinkCounters:
     #: beyond float32: not sent
     unencodable: int = 0
     bytes_sent: int = 0
+
+
+@dataclass(frozen=True)
+class CompiledOutput:
+    """A :class:`MavlinkSink` as a compiled caller sends on it (:meth:`MavlinkSink.compiled_output`):
+    its HIGHRES_IMU ``encoder`` (the caller encodes rows into its ``out`` with temp mask
+    :data:`ROWS_TEMP_MASK`), the connected datagram socket's descriptor ``fd``,
+    ``frames_per_datagram``, the sink's ``counters`` (the caller adds what it sent itself),
+    and the sink's rules: ``send(data, n)`` (one datagram of n messages, counted or dropped),
+    ``dropped(n, error)`` (n messages lost to an ``OSError``: counted, logged once per errno),
+    ``send_rows(t_us, rate_rad_s, temp_c, flags, encoded)`` (encode and send, a sample MAVLink
+    cannot carry dropped and counted)."""
+
+    encoder: HighresImuEncoder
+    fd: int
+    frames_per_datagram: int
+    counters: SinkCounters
+    send: Callable[[bytes | memoryview, int], bool]
+    dropped: Callable[[int, OSError], None]
+    send_rows: Callable[[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64],
+                         npt.NDArray[np.uint32], bool], int]
 
 
 def _parse_udp_url(url: str) -> tuple[str, int]:
@@ -265,23 +253,11 @@ class MavlinkSink:
             self._logged_errnos.add(e.errno)
             log.warning("MAVLink output %s: %s; dropping (counted) and carrying on", self.url, e)
 
-    def socket_fd(self) -> int:
-        """The connected datagram socket's descriptor, for a compiled caller that sends the
-        :attr:`rows_encoder`'s frames itself (then :meth:`count_served`)."""
-        return self._sock.fileno()
-
-    def count_served(self, messages: int, datagrams: int, nbytes: int) -> None:
-        """A compiled caller sent ``datagrams`` datagrams of ``messages`` HIGHRES_IMU,
-        ``nbytes`` bytes, on :meth:`socket_fd`: counted as :meth:`send_encoded` counts."""
-        c = self.counters
-        c.sent += messages
-        c.datagrams += datagrams
-        c.bytes_sent += nbytes
-
-    def count_send_failure(self, n_messages: int, err: int) -> None:
-        """A compiled caller's ``send`` of a datagram of ``n_messages`` failed with errno
-        ``err``: dropped, counted and logged as :meth:`send_encoded`'s failure is."""
-        self._dropped(n_messages, OSError(err, os.strerror(err)))
+    def compiled_output(self) -> CompiledOutput:
+        """The sink as a compiled caller sends on it (:class:`CompiledOutput`;
+        :class:`gyrod.hotpath.rows_host.HighresOutput`)."""
+        return CompiledOutput(self._hi, self._sock.fileno(), self.frames_per_datagram, self.counters, self._send,
+                              self._dropped, self._send_rows)
 
     def _send_message(self, msg: object) -> bool:
         """One rare message through pymavlink's encoder, which takes over the sequence number
@@ -345,40 +321,14 @@ class MavlinkSink:
             i += bad + 1
         return sent
 
-    def send_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                  temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32]) -> int:
-        """:meth:`send_samples` for rows the caller guarantees: C-contiguous, int64 / float64
-        (n, 3) / float64 / uint32 (``SampleFlag``), one length (the daemon's rows path); the
-        same bytes, without the conversions."""
+    def _send_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
+                   temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32], encoded: bool) -> int:
+        """:class:`CompiledOutput`'s ``send_rows``: :meth:`send_samples` for rows the caller
+        guarantees (C-contiguous, int64 / float64 (n, 3) / float64 / uint32 ``SampleFlag``, one
+        length), the same bytes without the conversions; ``encoded``: the encoder holds their
+        frames already (its last encode, of these rows, up to its ``FIRST_BAD``)."""
         n = t_us.shape[0]
-        return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n) if n else 0
-
-    @property
-    def rows_encoder(self) -> HighresImuEncoder:
-        """The HIGHRES_IMU encoder :meth:`send_rows` uses; a compiled caller that encodes rows
-        into it itself (:mod:`gyrod.hotpath.rows_kernel`, ``temp_mask`` :data:`ROWS_TEMP_MASK`)
-        then calls :meth:`send_encoded_rows`."""
-        return self._hi
-
-    def send_encoded_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                          temp_c: npt.NDArray[np.float64], flags: npt.NDArray[np.uint32], nbytes: int = -1) -> int:
-        """:meth:`send_rows` for rows whose frames :attr:`rows_encoder` holds already (its
-        last encode, of these rows, ``nbytes`` long when known): the same datagrams and
-        counters."""
-        n = t_us.shape[0]
-        sent = self.send_encoded(n, nbytes)
-        if sent >= 0:
-            return sent
-        return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n, encoded=True) if n else 0
-
-    def send_encoded(self, n: int, nbytes: int) -> int:
-        """:meth:`send_encoded_rows` where it needs no rows: n frames, ``nbytes`` long, that
-        fit one datagram, none refused by the encoder; returns the messages sent, or -1 when
-        the rows are needed (call :meth:`send_encoded_rows`)."""
-        hi = self._hi
-        if 0 < n <= self.frames_per_datagram and nbytes > 0 and hi.state[_FIRST_BAD] < 0:
-            return n if self._send(hi.out.data[:nbytes], n) else 0  # one datagram: _send_frames' case
-        return -1
+        return self._encode_send(t_us, rate_rad_s, temp_c, flags, _TEMP_VALID, n, encoded=encoded) if n else 0
 
     def _send_frames(self, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64], n: int) -> int:
         """Send frames 0..n-1 of ``out`` (frame k ends at ``ends[k]``), ``frames_per_datagram``
