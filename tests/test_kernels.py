@@ -38,6 +38,22 @@ def test_guard_passes_what_the_signature_says() -> None:
     assert type(got[2]) is float and got[2] == 2.0 and type(got[3]) is int and got[3] == 3
 
 
+def test_guard_checks_every_item_of_a_tuple_argument() -> None:
+    """A component's tuple (the compiled path's kernels take them): each item checked as an
+    argument is, its scalars converted; a wrong array, count or type inside is refused."""
+    f = jit.guarded("k", _echo, [["int64", 1], {"tuple": [["uint8", 1], "int64", "float64", ["float64", 2]]}])
+    a, w, r = np.zeros(2, np.int64), np.zeros(4, np.uint8), np.zeros((3, 3))
+    got = f(a, (w, np.int64(5), 1, r))
+    assert got[0] is a and type(got[1]) is tuple and got[1][0] is w and got[1][3] is r
+    assert type(got[1][1]) is int and type(got[1][2]) is float and got[1][2] == 1.0
+    with pytest.raises(TypeError, match="argument 1: argument 0 must be a C-contiguous writeable 1-d uint8"):
+        f(a, (np.zeros(4, np.int8), 5, 1.0, r))
+    with pytest.raises(TypeError, match="4 arguments expected, got 3"):
+        f(a, (w, 5, 1.0))
+    with pytest.raises(TypeError, match="argument 1 must be a tuple, got list"):
+        f(a, [w, 5, 1.0, r])
+
+
 @pytest.mark.parametrize("bad", [
     np.zeros(3, np.float32),  # wrong dtype
     np.zeros(6)[::2],  # not contiguous

@@ -163,11 +163,11 @@ def load_library(module_name: str, source_path: str | Path) -> tuple[ModuleType,
 
 class CompiledKernel:
     """A kernel from a library built ahead of time, behind a check of every argument against
-    ``signature`` (a list of ``[dtype, ndim]`` for C-contiguous writeable arrays, or
-    ``"float64"`` / ``"int64"`` for scalars): TypeError naming the argument for anything else,
-    never a wrong read."""
+    ``signature`` (a list of ``[dtype, ndim]`` for C-contiguous writeable arrays,
+    ``"float64"`` / ``"int64"`` for scalars, ``{"tuple": [...]}`` for a tuple of those):
+    TypeError naming the argument for anything else, never a wrong read."""
 
-    __slots__ = ("__name__", "_arrays", "_compiled", "_floats", "_ints", "_n")
+    __slots__ = ("__name__", "_arrays", "_compiled", "_floats", "_ints", "_n", "_tuples")
 
     def __init__(self, name: str, compiled: Callable[..., Any], signature: list[Any]) -> None:
         self.__name__ = name
@@ -175,6 +175,9 @@ class CompiledKernel:
         self._arrays = [(i, _DTYPES[s[0]], int(s[1])) for i, s in enumerate(signature) if isinstance(s, list)]
         self._floats = [i for i, s in enumerate(signature) if s == "float64"]
         self._ints = [i for i, s in enumerate(signature) if s == "int64"]
+        #: the tuple arguments, each checked as the arguments of a call are
+        self._tuples = [(i, CompiledKernel(f"{name} argument {i}", compiled, s["tuple"]))
+                        for i, s in enumerate(signature) if isinstance(s, dict)]
         self._n = len(signature)
 
     def __call__(self, *args: Any) -> Any:
@@ -194,9 +197,13 @@ class CompiledKernel:
                 raise TypeError(f"{name}: argument {i} must be a C-contiguous writeable {nd}-d {dt} array, "
                                 f"got {type(a).__name__} {getattr(a, 'dtype', '')}; rebuild the kernels "
                                 f"(gyrod kernels --build) or set {MODE_ENV}=jit")
-        if not (self._floats or self._ints):
+        if not (self._floats or self._ints or self._tuples):
             return args
         conv = list(args)
+        for i, sub in self._tuples:
+            if type(conv[i]) is not tuple:
+                raise TypeError(f"{name}: argument {i} must be a tuple, got {type(conv[i]).__name__}")
+            conv[i] = sub.checked(conv[i])
         for i in self._floats:
             conv[i] = float(conv[i])
         for i in self._ints:

@@ -29,7 +29,8 @@ from gyrod.estimators import jit
 
 
 def _spec(t: Any) -> Any:
-    """The guard's form of a numba type: [dtype, ndim] for a C array, or a scalar's name."""
+    """The guard's form of a numba type: [dtype, ndim] for a C array, a scalar's name, or
+    ``{"tuple": [...]}`` for a tuple of those."""
     from numba.core import types  # noqa: PLC0415
 
     if isinstance(t, types.Array):
@@ -38,6 +39,8 @@ def _spec(t: Any) -> Any:
         return [str(t.dtype), t.ndim]
     if t in (types.float64, types.int64):
         return str(t)
+    if isinstance(t, types.Tuple | types.UniTuple):
+        return {"tuple": [_spec(e) for e in t.types]}
     raise ValueError(f"kernel argument type {t} is not supported by the ahead-of-time build")
 
 

@@ -109,9 +109,10 @@ class SerialInput:
         return None if self.port is None else self.port.decoder
 
     def args(self) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
-        """(the decoder's arguments of :func:`serial_rows_step`, the objects they came from)."""
-        dec = self.port.decoder
-        return dec.kernel_args(), (dec, dec.work, dec.out_t_us)
+        """(the serial component's tuple of :func:`serial_rows_step`, the objects it came from)."""
+        d = self.port.decoder
+        return ((d.work, d.state, d.out_t_us, d.out_seq, d.out_rate_rad_s, d.out_temp_c, d.out_flags, int(d.fmt),
+                 d.lo_hi, d.model, d.out_counts, d.counts), (d, d.work, d.out_t_us))
 
     def rows(self) -> tuple[Any, Any, Any, Any]:
         """The row arrays of the last decode: t_us, rate_rad_s, temp_c, flags."""
@@ -359,7 +360,7 @@ class RowsStep:
     def _bind(self, dec_args: tuple[Any, ...], dec_key: tuple[Any, ...], fast_args: tuple[Any, ...]) -> None:
         enc = self.output.encoder
         enc.ensure(self._capacity)
-        args = (self.step, *dec_args, *fast_args, *enc.kernel_args(self._temp_mask))
+        args = (self.step, dec_args, fast_args, enc.kernel_args(self._temp_mask))
         step_k, serve_k = self.source.step_kernel, self.source.serve_kernel
         if jit.is_compiled_library_kernel(step_k):
             # checked once here (with placeholders for the per-call scalars), called unchecked
@@ -547,14 +548,16 @@ def prepare() -> None:
         fast_args = fast.rows_args(filters, ring, 0, 10_000, False, 64)
         step = np.zeros(N_STEP_INTS, np.int64)
         enc_args = enc.kernel_args(0)
-        serial_rows_step(len(data), step, *dec.kernel_args(), *fast_args, *enc_args)
+        d_args = (dec.work, dec.state, dec.out_t_us, dec.out_seq, dec.out_rate_rad_s, dec.out_temp_c, dec.out_flags,
+                  int(dec.fmt), dec.lo_hi, dec.model, dec.out_counts, dec.counts)
+        serial_rows_step(len(data), step, d_args, fast_args, enc_args)
         parser = RawImuParser(ImuSource(ImuMessage.RAW_IMU))
         p_args = parser.rows_args(64)
-        raw_imu_rows_step(0, step, *p_args, *fast_args, *enc_args)
+        raw_imu_rows_step(0, step, p_args, fast_args, enc_args)
         if SERVES:  # a deadline already past: typed and compiled, returns before any I/O
             pollfd = np.zeros(1, POLLFD_DTYPE).view(np.uint8)
             peer = np.zeros(PEER_WORDS, np.int64)
             serial_rows_serve(-1, -1, 0, 0, 1, MAX_READ_BYTES, np.zeros(N_SERVE_INTS, np.int64), pollfd,
-                              np.zeros(2, np.int64), peer, step, *dec.kernel_args(), *fast_args, *enc_args)
+                              np.zeros(2, np.int64), peer, step, d_args, fast_args, enc_args)
             raw_imu_rows_serve(-1, -1, 0, 0, 1, MAX_DATAGRAM_BYTES, np.zeros(N_SERVE_INTS, np.int64), pollfd,
-                               np.zeros(2, np.int64), peer, step, *p_args, *fast_args, *enc_args)
+                               np.zeros(2, np.int64), peer, step, p_args, fast_args, enc_args)

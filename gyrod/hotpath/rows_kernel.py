@@ -375,104 +375,50 @@ def _serve(dec: tuple, fd: int, sock_fd: int, deadline_ns: int, next_refit_us: i
     return code
 
 
-# -- the exported calls: one step and one loop per input kind, over flat arguments ----------
+# -- the exported calls: one step and one loop per input kind (the build exports one signature each) --
+#: what the ahead-of-time build exports (the shared step and loop are compiled into them)
+AOT_EXPORTS = ("serial_rows_step", "serial_rows_serve", "raw_imu_rows_step", "raw_imu_rows_serve")
+
 
 @njit(cache=True)
-def serial_rows_step(n_new: int, step: I64Array,
-                     work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
-                     d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
-                     d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
-                     bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                     par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                     buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                     ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                     f_rate_rad_s: F64Array, f_flags: U32Array,
-                     temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                     e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """:func:`_rows_step` for serial in: ``decode_serial``'s arguments (``work`` ...
-    ``d_counters``), ``ms_rate_active``'s (``bad_mask`` ... ``f_flags``), then
-    ``encode_highres_imu_block``'s (from ``temp_mask``)."""
-    dec = (work, dstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, fmt, lo_hi, model, d_counts, d_counters)
-    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
-            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
-    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+def serial_rows_step(n_new: int, step: I64Array, dec: tuple, fast: tuple, enc: tuple) -> int:
+    """:func:`_rows_step` for serial in: ``dec`` the serial component's tuple (``work``,
+    ``state``, ``t_us``, ``seq``, ``rate``, ``temp``, ``flags``, then ``fmt``, ``lo_hi``,
+    ``model``, ``counts``, ``counters``: ``decode_serial``'s arrays), ``fast``
+    ``ms_rate_active``'s arguments from ``bad_mask``, ``enc`` ``encode_highres_imu_block``'s
+    from ``temp_mask``."""
     return _rows_step(dec, n_new, step, fast, enc)
 
 
 @njit(cache=True)
 def serial_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int,
                       max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, peer: I64Array,
-                      step: I64Array,
-                      work: U8Array, fmt: int, dstate: I64Array, lo_hi: I64Array, model: F64Array,
-                      d_t_us: I64Array, d_seq: I64Array, d_counts: U16Array, d_rate_rad_s: F64Array,
-                      d_temp_c: F64Array, d_flags: U32Array, d_counters: I64Array,
-                      bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                      par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                      buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                      ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                      f_rate_rad_s: F64Array, f_flags: U32Array,
-                      temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                      e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """:func:`_serve` for serial in (the port ``fd``, ``read``; ``peer`` unused), the step's
-    arguments after ``step`` as :func:`serial_rows_step`'s."""
-    dec = (work, dstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, fmt, lo_hi, model, d_counts, d_counters)
-    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
-            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
-    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
-    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames, max_read,
-                  io, pollfd, timespec, peer, step, fast, enc)
+                      step: I64Array, dec: tuple, fast: tuple, enc: tuple) -> int:
+    """:func:`_serve` for serial in (the port ``fd``, ``read``; ``peer`` unused), the
+    components as :func:`serial_rows_step`'s."""
+    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames, max_read, io, pollfd, timespec, peer,
+                  step, fast, enc)
 
 
 @njit(cache=True)
-def raw_imu_rows_step(n_new: int, step: I64Array,
-                      work: U8Array, pstate: I64Array, d_t_us: I64Array, d_seq: I64Array, d_rate_rad_s: F64Array,
-                      d_temp_c: F64Array, d_flags: U32Array, chunk_ends: I64Array, mode: int, crc_tab: I16Array,
-                      src: I64Array, scale: float, pkey: U8Array, streams: I64Array, pscratch: U8Array,
-                      pw: I64Array, digest: U8Array, counters: I64Array,
-                      bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                      par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                      buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                      ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                      f_rate_rad_s: F64Array, f_flags: U32Array,
-                      temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                      e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
-    """:func:`_rows_step` for MAVLink in, one datagram of ``n_new`` bytes: the RAW_IMU
-    component's arrays (``work`` ... ``counters``: :class:`gyrod.hotpath.mavlink_host.RawImuParser`'s,
-    ``d_seq`` int64 rows of -1, ``chunk_ends`` int64[1]), then the steady state's and the
-    encoder's as :func:`serial_rows_step`'s."""
-    dec = (work, pstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, chunk_ends, mode, crc_tab, src, scale,
-           pkey, streams, pscratch, pw, digest, counters)
-    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
-            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
-    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
+def raw_imu_rows_step(n_new: int, step: I64Array, dec: tuple, fast: tuple, enc: tuple) -> int:
+    """:func:`_rows_step` for MAVLink in, one datagram of ``n_new`` bytes: ``dec`` the RAW_IMU
+    component's tuple (``work``, ``state``, ``t_us``, ``seq`` (rows of -1), ``rate``, ``temp``,
+    ``flags``, then ``chunk_ends`` int64[1], ``mode``, ``crc_tab``, ``src``, ``scale``, ``key``,
+    ``streams``, ``scratch``, ``w``, ``digest``, ``counters``:
+    :meth:`gyrod.hotpath.mavlink_host.RawImuParser.rows_args`), ``fast`` and ``enc`` as
+    :func:`serial_rows_step`'s."""
     return _rows_step(dec, n_new, step, fast, enc)
 
 
 @njit(cache=True)
 def raw_imu_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: int, max_frames: int,
                        max_read: int, io: I64Array, pollfd: U8Array, timespec: I64Array, peer: I64Array,
-                       step: I64Array,
-                       work: U8Array, pstate: I64Array, d_t_us: I64Array, d_seq: I64Array, d_rate_rad_s: F64Array,
-                       d_temp_c: F64Array, d_flags: U32Array, chunk_ends: I64Array, mode: int, crc_tab: I16Array,
-                       src: I64Array, scale: float, pkey: U8Array, streams: I64Array, pscratch: U8Array,
-                       pw: I64Array, digest: U8Array, counters: I64Array,
-                       bad_mask: int, ints: I64Array, axes: I64Array, st0: F64Array, st1: F64Array, st2: F64Array,
-                       par0: F64Array, par1: F64Array, par2: F64Array, buf0: F64Array, buf1: F64Array,
-                       buf2: F64Array, lines: I64Array, vib0: F64Array, ring_t_us: I64Array,
-                       ring_rate_rad_s: F64Array, z: F64Array, u: BoolArray, ax_out: F64Array, ax_mov: BoolArray,
-                       f_rate_rad_s: F64Array, f_flags: U32Array,
-                       temp_mask: int, ids: I64Array, key: U8Array, sign: int, link_id: int, estate: I64Array,
-                       e_out: U8Array, e_ends: I64Array, scratch: U8Array, w: I64Array) -> int:
+                       step: I64Array, dec: tuple, fast: tuple, enc: tuple) -> int:
     """:func:`_serve` for MAVLink in: the bound datagram socket ``fd`` (``recvfrom``, one
-    datagram a read, its sender in ``peer``), the step's arguments after ``step`` as
-    :func:`raw_imu_rows_step`'s."""
-    dec = (work, pstate, d_t_us, d_seq, d_rate_rad_s, d_temp_c, d_flags, chunk_ends, mode, crc_tab, src, scale,
-           pkey, streams, pscratch, pw, digest, counters)
-    fast = (bad_mask, ints, axes, st0, st1, st2, par0, par1, par2, buf0, buf1, buf2, lines, vib0, ring_t_us,
-            ring_rate_rad_s, z, u, ax_out, ax_mov, f_rate_rad_s, f_flags)
-    enc = (temp_mask, ids, key, sign, link_id, estate, e_out, e_ends, scratch, w)
-    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames,
-                  max_read, io, pollfd, timespec, peer, step, fast, enc)
+    datagram a read, its sender in ``peer``), the components as :func:`raw_imu_rows_step`'s."""
+    return _serve(dec, fd, sock_fd, deadline_ns, next_refit_us, max_frames, max_read, io, pollfd, timespec, peer,
+                  step, fast, enc)
 
 
 if not jit.is_compiled_library_kernel(serial_rows_serve):  # numba compiles it here: the calls it makes
