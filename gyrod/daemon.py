@@ -319,6 +319,7 @@ class Daemon:
         self._failed_this_round = False
         self.last_out: OutputBlock | None = None
         self._rows_step: CompiledPath | None = None  # the compiled path when it applies (open_endpoints)
+        self._next_slow_ns = 0  #: when the compiled path's wake-ups hand back to the slow duties (monotonic ns)
         self._timers = Timers()
         self._status_stream = status_stream
         self._status_on = cfg.status == "on" or (cfg.status == "auto" and sys.stderr.isatty())
@@ -457,38 +458,27 @@ class Daemon:
         self.input_down = True
         self._reconnect()
 
-    def _run_rows(self) -> None:
-        """The compiled path (:class:`CompiledPath`, docs/hotpath.md), as a loop of its own while
-        it applies: the wake-ups until the slow duties are due in one compiled call (the bytes
-        read straight into the compiled decoder, its rows filtered in place by the pipeline's
-        compiled steady state, encoded and sent, with no block and no Python object per
-        sample).  The loop's other duties (notices, the state file, the timers, the input's
-        own) run when a timer is due and at least every :data:`ROWS_SLOW_PERIOD_S`, not per
-        sample.  It returns to :meth:`run` when rows need the block path (warm-up, a defect, a
-        gap...: those rows take it, unchanged, so the output is the same either way), when the
-        input is lost or a stop is requested; an unexpected error propagates to the
-        supervisor (``_guard``)."""
-        path = self._rows_step
-        assert path is not None
-        monotonic, monotonic_ns = time.monotonic, time.monotonic_ns  # one clock (CLOCK_MONOTONIC), in s and ns
-        next_slow_ns = 0
-        while not self.stop_requested:
-            try:
-                n = path.serve(next_slow_ns)
-            except self.lost_error as e:
-                self._input_lost(e)
-                return
-            now = monotonic()
-            if n:
-                self.last_sample_wall = now
-                if n < 0:
-                    self._rows_as_block(path, -n)
-                    return
+    def _serve(self, path: CompiledPath) -> None:
+        """One iteration of :meth:`run` on the compiled path (:class:`CompiledPath`,
+        docs/hotpath.md): the wake-ups until the slow duties are due in one compiled call (the
+        bytes read straight into the compiled decoder, its rows filtered in place by the
+        pipeline's compiled steady state, encoded and sent, with no block and no Python object
+        per sample), then the input's own duties.  Rows that need the block path (warm-up, a
+        defect, a gap...) take it here, unchanged, so the output is the same either way; a lost
+        input is reconnected."""
+        try:
+            n = path.serve(self._next_slow_ns)
+        except self.lost_error as e:
+            self._input_lost(e)
+            return
+        now = time.monotonic()
+        if n:
+            self.last_sample_wall = now
+            if n < 0:
+                self._rows_as_block(path, -n)
+            else:
                 self.last_out = None  # the diagnostics ask the compiled path for the last row
-            path.duties(now)
-            if monotonic_ns() >= next_slow_ns:
-                self._slow_duties(now)
-                next_slow_ns = int(self._timers.next_due(now, now + ROWS_SLOW_PERIOD_S, self._status_on) * 1e9)
+        path.duties(now)
 
     def _rows_as_block(self, path: CompiledPath, n: int) -> None:
         """Rows 0..n-1 of the compiled path's last wake-up through the block path."""
@@ -697,7 +687,8 @@ class Daemon:
             return fallback
 
     def run(self) -> int:
-        """The supervisor loop (input -> pipeline -> each sink -> timers); returns the exit
+        """The supervisor loop (input -> pipeline -> each sink -> timers), the one loop of the
+        daemon (on the compiled path an iteration is one call of its compiled loop); returns the exit
         code: 0, or 1 after ``MAX_CONSECUTIVE_ERRORS`` iterations in a row with an error."""
         consecutive = 0
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -707,7 +698,15 @@ class Daemon:
             self._failed_this_round = False
             path = self._rows_step
             if path is not None and path.ready():
-                self._guard("input", self._run_rows, None)  # returns when the rows need the block path
+                # the wake-ups until the slow duties are due, then those duties (notices, the
+                # state file, the timers): when a timer is due and at least every
+                # ROWS_SLOW_PERIOD_S, not per sample
+                self._guard("input", partial(self._serve, path), None)
+                now = time.monotonic()
+                if time.monotonic_ns() >= self._next_slow_ns:  # one clock (CLOCK_MONOTONIC), in s and ns
+                    self._slow_duties(now)
+                    self._next_slow_ns = int(self._timers.next_due(now, now + ROWS_SLOW_PERIOD_S,
+                                                                   self._status_on) * 1e9)
             else:
                 block = self._guard("input", self._read, empty)
                 if self.pipeline.axes is None:
@@ -715,7 +714,7 @@ class Daemon:
                 out = self._guard("pipeline", partial(self.pipeline.process, block), None)
                 for component, write in self._outputs(block, out):
                     self._guard(component, write, None)
-            self._slow_duties(time.monotonic())
+                self._slow_duties(time.monotonic())
             consecutive = consecutive + 1 if self._failed_this_round else 0
             if consecutive >= MAX_CONSECUTIVE_ERRORS:
                 log.error("giving up after %d iterations in a row with an unexpected error", consecutive)

@@ -1,18 +1,17 @@
-"""One compiled call per wake-up for serial in, MAVLink out: decode, filter, encode.
+"""The compiled path's kernels: one fused step per wake-up (decode, filter, encode) and one
+loop of wake-ups (poll, read, step, send), for serial or MAVLink (RAW_IMU over UDP) in and
+one MAVLink output.
 
-The daemon's rows path (``Daemon._run_rows``) used to make three compiled calls per read,
-each behind its own Python glue: the serial decoder, the pipeline's steady state and the
-HIGHRES_IMU encoder (about forty microseconds of Python per wake-up on a 2.6 GHz Xeon,
-more than the kernels themselves).  :func:`serial_rows_step` is those three kernels called
-one after the other from compiled code, on the arrays their hosts own
-(:class:`gyrod.hotpath.serial_kernel.CompiledStreamDecoder`,
-:class:`gyrod.hotpath.active_host.MsRateFastPath`,
-:class:`gyrod.hotpath.mavlink_host.HighresImuEncoder`), so the output is the one the three
-calls give (bit for bit: ``tests/test_rows_step.py``).  Python keeps the edges: ``select`` and
-``readv`` into the decoder's work buffer before the call, ``send`` of the frames after it,
-and the bookkeeping of the three hosts (:mod:`gyrod.hotpath.rows_host`).
+:func:`_rows_step` calls the input's decoder (``decode_serial`` or ``parse_mavlink_chunks``,
+through the component's ``decode``), the pipeline's steady state (``ms_rate_active``) and the
+HIGHRES_IMU encoder (``encode_highres_imu_block``) one after the other from compiled code, on
+the arrays their hosts own (:mod:`gyrod.hotpath.rows_host`), so the output is the one the
+separate calls give (bit for bit: ``tests/test_rows_step.py``, ``tests/test_rows_mavlink.py``).
+:func:`_serve` runs the wake-ups until a deadline with the GIL released.  Both are written
+once over a decoder component (a tuple and its ``read`` / ``decode`` functions, below); the
+exported calls take the components' tuples for one input kind each.
 
-Whatever the steady state would not take stops the call where the three-call path would have
+Whatever the steady state would not take stops the call where the separate calls would have
 left Python: the rows it decoded are handed back (``REFUSED``, the block path takes them), a
 line search falling due (inside the rows or at their last) hands back the rows filtered so far
 (``DUE``: Python runs the FFT and finishes the rows as before), a sample MAVLink cannot carry
