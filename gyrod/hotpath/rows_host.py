@@ -108,6 +108,11 @@ class SerialInput:
         """The decoder in use (a reopen replaces it)."""
         return None if self.port is None else self.port.decoder
 
+    def key(self) -> tuple[Any, ...]:
+        """The objects the component's tuple is built from (built again when one changes)."""
+        d = self.port.decoder
+        return d, d.work, d.out_t_us
+
     def args(self) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """(the serial component's tuple of :func:`serial_rows_step`, the objects it came from)."""
         d = self.port.decoder
@@ -183,6 +188,11 @@ class RawImuInput:
             self.peer[:] = 0  # a new socket: its first sender is new
         self.link = link
         return True
+
+    def key(self) -> tuple[Any, ...]:
+        """The objects the component's tuple is built from (built again when one changes)."""
+        parser = self.link.parser
+        return parser, parser.work, parser.out_t_us
 
     def args(self) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         parser = self.link.parser
@@ -374,11 +384,12 @@ class RowsStep:
 
     def _bound_for(self, fast_args: tuple[Any, ...]) -> None:
         """The call's arguments built again when an array in them is no longer the one in use."""
-        dec_args, dec_key = self.source.args()
         key = self._key
-        if (not key or any(a is not b for a, b in zip(key, dec_key, strict=False)) or key[-2] is not fast_args
-                or key[-1] is not self.output.encoder.out):
-            self._bind(dec_args, dec_key, fast_args)
+        if (key and key[-2] is fast_args and key[-1] is self.output.encoder.out
+                and all(a is b for a, b in zip(key, self.source.key(), strict=False))):
+            return
+        dec_args, dec_key = self.source.args()
+        self._bind(dec_args, dec_key, fast_args)
 
     def run_once(self, timeout_s: float) -> int:
         """One wake-up: wait up to ``timeout_s`` for bytes, read them, decode, filter and
