@@ -4,7 +4,7 @@ In a process where the kernel modules are imported under numba's JIT (``GYROD_KE
 set by :func:`build` before it imports them), every method is prepared
 (:func:`gyrod.estimators.methods.prepare`: identification, a block, a gap, a refit; the MAVLink,
 serial and steady-state kernels by the ``prepare`` of :mod:`gyrod.hotpath.mavlink_host`,
-:mod:`gyrod.hotpath.serial_kernel` and :mod:`gyrod.hotpath.active_host`), which
+:mod:`gyrod.drivers.adxrs300.decoder` and :mod:`gyrod.hotpath.active_host`), which
 compiles each kernel the daemon calls from Python for the argument types it really passes;
 numba's ``pycc`` then compiles those functions, with the kernels they call, into one C
 extension per module, written beside a JSON file of the signatures the guard checks.  Needs
@@ -29,7 +29,8 @@ from gyrod.estimators import jit
 
 
 def _spec(t: Any) -> Any:
-    """The guard's form of a numba type: [dtype, ndim] for a C array, or a scalar's name."""
+    """The guard's form of a numba type: [dtype, ndim] for a C array, a scalar's name, or
+    ``{"tuple": [...]}`` for a tuple of those."""
     from numba.core import types  # noqa: PLC0415
 
     if isinstance(t, types.Array):
@@ -38,6 +39,8 @@ def _spec(t: Any) -> Any:
         return [str(t.dtype), t.ndim]
     if t in (types.float64, types.int64):
         return str(t)
+    if isinstance(t, types.Tuple | types.UniTuple):
+        return {"tuple": [_spec(e) for e in t.types]}
     raise ValueError(f"kernel argument type {t} is not supported by the ahead-of-time build")
 
 
@@ -53,11 +56,11 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
 
     for name in method_names():
         prepare(name)
+    from gyrod.drivers.adxrs300.decoder import prepare as prepare_serial  # noqa: PLC0415
     from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
     from gyrod.hotpath.mavlink_host import prepare as prepare_mavlink  # noqa: PLC0415
     from gyrod.hotpath.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
     from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
-    from gyrod.hotpath.serial_kernel import prepare as prepare_serial  # noqa: PLC0415
 
     prepare_mavlink()
     prepare_ring()

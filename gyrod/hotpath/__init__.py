@@ -1,13 +1,11 @@
 """Compiled building blocks of the per-wake-up hot path (``docs/hotpath.md``).
 
 Each kernel is a numba ``@njit(cache=True)`` function over fixed, preallocated arrays, with
-all state in explicit arrays the caller owns, and a Python reference it must match bit for
-bit (the tests compare them on the golden files, the real recordings and seeded fuzz):
+all state in explicit arrays the caller owns; where a kernel implements a rule, the Python
+path calls that kernel (one implementation per rule), and the tests check it against an
+independent reference (pymavlink's bytes, the golden files, the readable decoder of
+``tests/adxrs300_reference.py``, real recordings, seeded fuzz):
 
-* :mod:`~gyrod.hotpath.serial_kernel`: the ADXRS300 serial decoder (binary and ascii), the
-  names of :mod:`gyrod.drivers.adxrs300.serial_kernel`, whose host is
-  :class:`gyrod.drivers.adxrs300.StreamDecoder`; reference the readable Python decoder of
-  ``tests/adxrs300_reference.py``;
 * :mod:`~gyrod.hotpath.ring_kernel`: the ring writes of :class:`gyrod.ring.RingBuffer` and
   of the line search (``LineSearch.push``), called from Python and from the steady state;
 * :mod:`~gyrod.hotpath.mavlink_kernel`: the MAVLink 2 HIGHRES_IMU encoder (with signing and a
@@ -18,15 +16,16 @@ bit (the tests compare them on the golden files, the real recordings and seeded 
 * :mod:`~gyrod.hotpath.crypto`: SHA-256 and MAVLink's CRC in numba;
 * :mod:`~gyrod.hotpath.active_kernel`: the pipeline's steady state for ``ms-rate`` (input
   checks, the filter on every axis, the line-search feed, the ring buffer, the output flags),
-  reference :meth:`gyrod.pipeline.Pipeline.process`; :mod:`~gyrod.hotpath.active_host` its
-  host, owned by the pipeline;
+  reference the pipeline's block path (:class:`gyrod.pipeline.active.ActiveStage`);
+  :mod:`~gyrod.hotpath.active_host` its host, owned by the pipeline;
+* :mod:`~gyrod.hotpath.rows_kernel` + :mod:`~gyrod.hotpath.rows_host`: the compiled path as
+  one object (:class:`~gyrod.hotpath.rows_host.RowsStep`, chosen once when the daemon's
+  endpoints open): a decoder component (the ADXRS300 serial decoder of
+  :mod:`gyrod.drivers.adxrs300.serial_kernel`, or RAW_IMU datagrams through the parser), the
+  steady state and the HIGHRES_IMU encoder in one fused step, and the wake-ups' own loop
+  (``poll``, ``read``, the step, ``send``; the C calls declared in :mod:`~gyrod.hotpath.libc`);
 * :mod:`~gyrod.hotpath.warm`: compiles what a run will call before its input opens.
 
-The daemon uses them (``docs/hotpath.md``): the serial driver decodes with the compiled
-decoder, the MAVLink sink encodes with the compiled encoder, the pipeline runs its steady
-state compiled, and for serial in / MAVLink out the daemon's rows path moves the samples from
-the read buffer to the datagrams without a Python object per sample.  The RAW_IMU parser is
-not used by the daemon yet (MAVLink input still goes through pymavlink).  Each kernel goes
-through :func:`gyrod.estimators.jit.njit`: numba's JIT, or the library ``gyrod kernels
---build`` compiled ahead of time (then numba is not imported).
+Each kernel goes through :func:`gyrod.estimators.jit.njit`: numba's JIT, or the library
+``gyrod kernels --build`` compiled ahead of time (then numba is not imported).
 """

@@ -38,7 +38,7 @@ Report = Callable[[str], None] | None
 
 def _serial_case(fmt_name: str, per_read: int, n_frames: int, axes: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
     from gyrod.drivers.adxrs300 import AdcModel, StreamDecoder, WireFormat
-    from gyrod.hotpath.serial_kernel import (
+    from gyrod.drivers.adxrs300.serial_kernel import (
         CARRY_BYTES,
         N_COUNTERS,
         SerialFormat,
