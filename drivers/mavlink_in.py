@@ -546,7 +546,7 @@ class MavlinkDriver:
 
     def compiled_link(self) -> CompiledLink | None:
         """What a compiled caller that reads the link itself needs
-        (:class:`gyrod.hotpath.rows_host.RawImuInput`), or None where it cannot: the compiled
+        (:class:`gyrod.compiled_path.rows_host.RawImuInput`), or None where it cannot: the compiled
         RAW_IMU parser in use (RAW_IMU on three axes, no tap) on an open listening UDP link
         (``udpin:``) over IPv4.  TCP, serial, ``udpout:`` as input and a tap keep
         :meth:`read_block`.  From then on the tap can no longer be set."""

@@ -111,7 +111,7 @@ READ_CHUNK = 65536
 @dataclass(frozen=True)
 class CompiledPort:
     """A :class:`SerialDriver`'s port as a compiled caller reads it
-    (:meth:`SerialDriver.compiled_port`; :class:`gyrod.hotpath.rows_host.SerialInput`): the
+    (:meth:`SerialDriver.compiled_port`; :class:`gyrod.compiled_path.rows_host.SerialInput`): the
     compiled ``decoder`` (the caller reads into its work buffer after the held tail and
     decodes there), the port's descriptor ``fd`` (-1: an injected source without one), and
     the driver's side: ``read(space, timeout_s, max_bytes)`` (bytes into ``space``, 0 for
@@ -257,7 +257,7 @@ class SerialDriver:
             raise DeviceLost(self.port_path, str(e) or type(e).__name__, _errno_of(e)) from e
         return self._continue(self._decoder.feed(data))
 
-    # -- the compiled path: one accessor (gyrod.hotpath.rows_host.SerialInput reads through it) --
+    # -- the compiled path: one accessor (gyrod.compiled_path.rows_host.SerialInput reads through it) --
     def compiled_port(self) -> CompiledPort | None:
         """The port as a compiled caller reads it (:class:`CompiledPort`), or None while a
         read must go through :meth:`read_block`: the board's axes not

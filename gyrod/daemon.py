@@ -93,7 +93,7 @@ class Source(Protocol):
 
 
 class CompiledPath(Protocol):
-    """The compiled path of a run (:class:`gyrod.hotpath.rows_host.RowsStep`), chosen once when
+    """The compiled path of a run (:class:`gyrod.compiled_path.rows_host.RowsStep`), chosen once when
     the endpoints open: the input's decoder, the pipeline's steady state and the MAVLink
     output's encoder in one compiled loop.  :meth:`serve` runs the wake-ups until a deadline
     (``time.monotonic_ns``) and returns the rows sent, or -n: the last wake-up's n rows need the
@@ -336,7 +336,7 @@ class Daemon:
         # the MAVLink driver says whether its compiled parser reads the link (RAW_IMU, three axes)
         mavlink_in = bool(self.cfg.mavlink) and isinstance(self.source, DriverSource) and self.source.driver.compiled
         if self.cfg.port or mavlink_out or self.cfg.method == "ms-rate" or mavlink_in:
-            from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
+            from gyrod.compiled_path.warm import prepare_run  # noqa: PLC0415
 
             prepare_run(serial=bool(self.cfg.port), mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate",
                         mavlink_in=mavlink_in)
@@ -361,12 +361,12 @@ class Daemon:
         self.source.open()
 
     def _compiled_path(self) -> CompiledPath | None:
-        """The compiled path (:func:`gyrod.hotpath.rows_host.compiled_path`) when this run can
+        """The compiled path (:func:`gyrod.compiled_path.rows_host.compiled_path`) when this run can
         take it: a live input, MAVLink out only (no CSV sink, recorder or rerun, which read
         blocks); None otherwise (the block path)."""
         if self.csv_sinks or self.recorder is not None or self.diagnostics or not isinstance(self.source, DriverSource):
             return None
-        from gyrod.hotpath.rows_host import compiled_path  # noqa: PLC0415
+        from gyrod.compiled_path.rows_host import compiled_path  # noqa: PLC0415
 
         return compiled_path(self.source.driver, self.pipeline, self.mav_sinks, self.cfg.method)
 

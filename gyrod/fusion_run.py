@@ -309,7 +309,7 @@ class FusionDaemon:
         prepare(self.cfg.method, **self.cfg.method_settings)
         mavlink_out = any(not url.startswith(FILE_SINKS) for url in self.cfg.out)
         if mavlink_out or self.cfg.method == "ms-rate":
-            from gyrod.hotpath.warm import prepare_run  # noqa: PLC0415
+            from gyrod.compiled_path.warm import prepare_run  # noqa: PLC0415
 
             prepare_run(serial=False, mavlink_out=mavlink_out, ms_rate=self.cfg.method == "ms-rate")
         n = len(self.source.instances)

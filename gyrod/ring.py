@@ -1,6 +1,6 @@
 """A fixed-capacity ring buffer of recent samples (three axes), allocated once.
 
-The append is :func:`gyrod.hotpath.ring_kernel.ring_extend`, the compiled writer the pipeline's
+The append is :func:`gyrod.estimators.ring_kernel.ring_extend`, the compiled writer the pipeline's
 steady state uses too; it is imported on the first append, so importing this module loads no
 compiler (``tests/test_layout.py``: the daemon's start-up import closure).
 """
@@ -45,7 +45,7 @@ class RingBuffer:
         """Append a block: ``t_us`` int64[n], ``rate_rad_s`` float64[n, 3] (oldest samples fall
         out when the buffer is full; a rate that is not finite is held as NaN)."""
         if self._extend is None:
-            from gyrod.hotpath.ring_kernel import ring_extend  # noqa: PLC0415 (the compiler: on first use)
+            from gyrod.estimators.ring_kernel import ring_extend  # noqa: PLC0415 (the compiler: on first use)
 
             self._extend = ring_extend
         t = np.require(t_us, np.int64, ("C", "W"))

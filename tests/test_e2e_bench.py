@@ -118,7 +118,7 @@ def test_the_mavlink_input_bench_compares_the_two_parsers(monkeypatch: pytest.Mo
     mavlink_in_bench.use_pymavlink_chain()
     assert not mavlink_in.MavlinkDriver("udpin:127.0.0.1:0", heartbeat_hz=0).compiled
     for python_parser in (False, True):
-        got = mavlink_in_bench.bench(200, python_parser, measure_s=1.0, telemetry=1)
+        got = mavlink_in_bench.bench_mavlink(200, 1.0, python_parser, telemetry=1)
         assert got["received"] >= 150 and got["cpu_us_per_sample"] > 0
 
 

@@ -1,4 +1,4 @@
-"""MAVLink in through the compiled path (gyrod.hotpath.rows_host.RawImuRowsStep: recvfrom,
+"""MAVLink in through the compiled path (gyrod.compiled_path.rows_host.RawImuRowsStep: recvfrom,
 RAW_IMU parse, ms-rate's steady state, HIGHRES_IMU encode and send in one compiled loop)
 against the daemon's block path on the same stream, end to end in the daemon.
 
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gyrod.hotpath import rows_host
+from gyrod.compiled_path import rows_host
 
 RATE_HZ = 200
 N = 30 * RATE_HZ

@@ -1,4 +1,4 @@
-"""The compiled loop of the rows path (gyrod.hotpath.rows_kernel.serial_rows_serve: poll, read,
+"""The compiled loop of the rows path (gyrod.compiled_path.rows_kernel.serial_rows_serve: poll, read,
 decode, filter, encode and send in compiled code until a deadline) against one fused call per
 wake-up (SerialRowsStep.run_once, itself checked against the three calls in test_rows_step).
 
@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 from test_rows_step import RATE_HZ, Setup, random_cuts, run_fused, stream
 
+from gyrod.compiled_path import rows_host
+from gyrod.compiled_path.rows_host import SerialRowsStep
 from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
 from gyrod.drivers.serial_port import DeviceLost, SerialDriver
-from gyrod.hotpath import rows_host
-from gyrod.hotpath.rows_host import SerialRowsStep
 from gyrod.outputs.mavout import MavlinkSink
 from gyrod.pipeline import Pipeline, PipelineSettings
 

@@ -1,4 +1,4 @@
-"""The fused call of the rows path (gyrod.hotpath.rows_kernel: decode, filter, encode in one
+"""The fused call of the rows path (gyrod.compiled_path.rows_kernel: decode, filter, encode in one
 compiled call) against the three calls it replaces, byte for byte on the wire.
 
 Two identical set-ups read the same ADXRS300 byte stream, cut into the same random chunks
@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from gyrod.compiled_path import rows_host
+from gyrod.compiled_path.rows_host import HighresOutput, SerialInput, SerialRowsStep
 from gyrod.drivers.adxrs300 import AdcModel, encode_binary_many
 from gyrod.drivers.serial_port import SerialDriver
-from gyrod.hotpath import rows_host
-from gyrod.hotpath.rows_host import HighresOutput, SerialInput, SerialRowsStep
 from gyrod.outputs.mavout import MavlinkSink
 from gyrod.pipeline import Pipeline, PipelineSettings
 

@@ -132,7 +132,7 @@ class StreamDecoder:
 
     def kernel_args(self) -> tuple[Any, ...]:
         """:func:`decode_serial`'s arguments after ``n_new``, as :meth:`decode_in_place` passes
-        them (for a compiled caller, :mod:`gyrod.hotpath.rows_kernel`; the arrays are replaced
+        them (for a compiled caller, :mod:`gyrod.compiled_path.rows_kernel`; the arrays are replaced
         when :meth:`feed` grows them)."""
         return (self.work, int(self.fmt), self.state, self.lo_hi, self.model, self.out_t_us, self.out_seq,
                 self.out_counts, self.out_rate_rad_s, self.out_temp_c, self.out_flags, self.counts)

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dir:
         os.environ[jit.KERNEL_DIR_ENV] = str(Path(args.dir).resolve())
     if args.build:
-        from gyrod.estimators.jit_build import build  # noqa: PLC0415
+        from gyrod.kernel_build import build  # noqa: PLC0415
 
         if not any(os.access(os.path.join(d, "cc"), os.X_OK) for d in os.environ.get("PATH", "").split(os.pathsep)):
             raise ConfigError("gyrod kernels --build needs a C compiler (cc) on PATH; the daemon uses numba's JIT "
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         for path in build():
             if not args.json:
                 err(f"gyrod kernels: wrote {path}")
-    from gyrod.estimators.jit_build import status  # noqa: PLC0415
+    from gyrod.kernel_build import status  # noqa: PLC0415
 
     rows = status(check_use=not args.build)  # after a build this process holds the JIT kernels
     if args.json:

@@ -56,7 +56,7 @@ BUILD_FORMAT = 1
 #: the modules whose kernels ``gyrod kernels --build`` compiles
 KERNEL_MODULES = ("gyrod.estimators.kalman", "gyrod.estimators.ratekf", "gyrod.hotpath.crypto",
                   "gyrod.hotpath.mavlink_kernel", "gyrod.drivers.adxrs300.serial_kernel",
-                  "gyrod.hotpath.ring_kernel", "gyrod.hotpath.active_kernel", "gyrod.hotpath.rows_kernel")
+                  "gyrod.estimators.ring_kernel", "gyrod.hotpath.active_kernel", "gyrod.compiled_path.rows_kernel")
 _DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64), "bool": np.dtype(np.bool_),
            "uint8": np.dtype(np.uint8), "uint16": np.dtype(np.uint16), "uint32": np.dtype(np.uint32),
            "int16": np.dtype(np.int16)}

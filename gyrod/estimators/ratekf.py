@@ -64,7 +64,7 @@ import numpy as np
 
 from gyrod.estimators.filtering import AxisOutput, BoolArray, FloatArray
 from gyrod.estimators.jit import njit
-from gyrod.hotpath.ring_kernel import line_push
+from gyrod.estimators.ring_kernel import line_push
 from gyrod.samples import RAD_PER_DEG
 from gyrod.warmup import COLOUR_MAX, window_colour_index
 
@@ -781,7 +781,7 @@ class LineSearch:
         return self.hop - self.count % self.hop
 
     def push(self, v: FloatArray) -> bool:
-        """Append samples (a value that is not finite as 0.0: :func:`~gyrod.hotpath.ring_kernel.line_push`);
+        """Append samples (a value that is not finite as 0.0: :func:`~gyrod.estimators.ring_kernel.line_push`);
         True when a search is due (at most one per call: see until_next)."""
         m = v.shape[0]
         # into the ring (no shift of the whole window per sample: 128 kB at 1 kHz)

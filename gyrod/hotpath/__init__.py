@@ -6,8 +6,6 @@ path calls that kernel (one implementation per rule), and the tests check it aga
 independent reference (pymavlink's bytes, the golden files, the readable decoder of
 ``tests/adxrs300_reference.py``, real recordings, seeded fuzz):
 
-* :mod:`~gyrod.hotpath.ring_kernel`: the ring writes of :class:`gyrod.ring.RingBuffer` and
-  of the line search (``LineSearch.push``), called from Python and from the steady state;
 * :mod:`~gyrod.hotpath.mavlink_kernel`: the MAVLink 2 HIGHRES_IMU encoder (with signing and a
   numba SHA-256), reference pymavlink as :func:`gyrod.outputs.mavout.encode_highres_imu`
   drives it; and the RAW_IMU frame parser, reference :class:`gyrod.drivers.mavlink_in.MessageSorter`
@@ -17,14 +15,11 @@ independent reference (pymavlink's bytes, the golden files, the readable decoder
 * :mod:`~gyrod.hotpath.active_kernel`: the pipeline's steady state for ``ms-rate`` (input
   checks, the filter on every axis, the line-search feed, the ring buffer, the output flags),
   reference the pipeline's block path (:class:`gyrod.pipeline.active.ActiveStage`);
-  :mod:`~gyrod.hotpath.active_host` its host, owned by the pipeline;
-* :mod:`~gyrod.hotpath.rows_kernel` + :mod:`~gyrod.hotpath.rows_host`: the compiled path as
-  one object (:class:`~gyrod.hotpath.rows_host.RowsStep`, chosen once when the daemon's
-  endpoints open): a decoder component (the ADXRS300 serial decoder of
-  :mod:`gyrod.drivers.adxrs300.serial_kernel`, or RAW_IMU datagrams through the parser), the
-  steady state and the HIGHRES_IMU encoder in one fused step, and the wake-ups' own loop
-  (``poll``, ``read``, the step, ``send``; the C calls declared in :mod:`~gyrod.hotpath.libc`);
-* :mod:`~gyrod.hotpath.warm`: compiles what a run will call before its input opens.
+  :mod:`~gyrod.hotpath.active_host` its host, owned by the pipeline.
+
+The ring writers are :mod:`gyrod.estimators.ring_kernel`, the serial decoder
+:mod:`gyrod.drivers.adxrs300.serial_kernel`; :mod:`gyrod.compiled_path` joins these components
+into the daemon's compiled loop.
 
 Each kernel goes through :func:`gyrod.estimators.jit.njit`: numba's JIT, or the library
 ``gyrod kernels --build`` compiled ahead of time (then numba is not imported).

@@ -219,13 +219,13 @@ class MsRateFastPath:
                 hz = ls.lines_hz(b.st[k])
                 vib0[k] = hz[0] if hz else 0.0
 
-    # -- the fused call of gyrod.hotpath.rows_kernel (serial in, MAVLink out) ---------------
+    # -- the steady-state component of the compiled path (gyrod.compiled_path.rows_kernel) --
     def rows_args(self, filters: list[Any], ring: RingBuffer, last_t_us: int, period_us: int, saved: bool,
                   capacity: int) -> tuple[Any, ...]:
         """The arguments of :func:`ms_rate_active` from ``bad_mask`` on (the same objects from
         call to call while the binding holds), for rows of up to ``capacity``, with the
-        pipeline's last time and the ring's position loaded: what
-        :func:`gyrod.hotpath.rows_kernel.serial_rows_step` takes after the decoder's.  Its
+        pipeline's last time and the ring's position loaded: the steady state's component, one
+        tuple of the compiled path's fused step (:mod:`gyrod.compiled_path.rows_kernel`).  Its
         outputs land in :attr:`out_rate_rad_s` / :attr:`out_flags`; then :meth:`rows_done`,
         or :meth:`finish_rows` when it stopped at a due line search."""
         if self.ax_out.shape[2] < capacity:

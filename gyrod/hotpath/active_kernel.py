@@ -24,7 +24,7 @@ What the call does, for samples 0..n-1 of the block and the present axes:
    vibration line frequency (``vib0``: what ``LineSearch.lines_hz`` gives at the block start),
    and appends z - b to the line search's ring buffer (``LineSearch.push``);
 3. appends the samples to the ring buffer (``RingBuffer.extend``, non-finite as NaN);
-4. writes the output rates (NaN on absent axes) and flags (``Pipeline._output_flags``:
+4. writes the output rates (NaN on absent axes) and flags (``ActiveStage.output_flags``:
    ``STILL_<axis>`` where the axis is at rest, ``VIBRATION`` where a line is tracked,
    ``SAVED_MODEL`` while the model in force came from the state file).
 
@@ -41,7 +41,7 @@ import numpy.typing as npt
 
 from gyrod.estimators.jit import njit
 from gyrod.estimators.ratekf import _run_block
-from gyrod.hotpath.ring_kernel import line_push, ring_extend
+from gyrod.estimators.ring_kernel import line_push, ring_extend
 from gyrod.samples import SampleFlag
 
 F64Array = npt.NDArray[np.float64]

@@ -129,7 +129,7 @@ class HighresImuEncoder:
 
     def kernel_args(self, temp_mask: int) -> tuple[Any, ...]:
         """:func:`encode_highres_imu_block`'s arguments after the rows, as :meth:`encode_rows`
-        passes them (for a compiled caller, :mod:`gyrod.hotpath.rows_kernel`; the arrays are
+        passes them (for a compiled caller, :mod:`gyrod.compiled_path.rows_kernel`; the arrays are
         replaced when :meth:`ensure` grows them)."""
         return (temp_mask, self.ids, self.key, self.sign_int, self.link_id, self.state, self.out, self.ends,
                 self.scratch, self.w)
@@ -254,7 +254,7 @@ class RawImuParser:
         self.out_flags = np.zeros(rows, np.uint32)
 
     def rows_args(self, capacity: int) -> tuple[Any, ...]:
-        """The RAW_IMU component's arguments of :func:`gyrod.hotpath.rows_kernel.raw_imu_rows_step`
+        """The RAW_IMU component's arguments of :func:`gyrod.compiled_path.rows_kernel.raw_imu_rows_step`
         (one datagram a call, parsed into :attr:`out_t_us` ... rows 0..n-1), room made for
         ``capacity`` rows; the arrays are replaced when a later call needs more."""
         if capacity > self.out_t_us.shape[0]:
@@ -379,7 +379,7 @@ def prepare_parser() -> bytes:
 def prepare() -> None:
     """Compile (or load) every MAVLink kernel the daemon and the host classes call from
     Python, for the argument types they pass: the ahead-of-time build
-    (:mod:`gyrod.estimators.jit_build`) exports exactly what this compiled."""
+    (:mod:`gyrod.kernel_build`) exports exactly what this compiled."""
     from gyrod.mavlink.imu import ImuMessage, ImuSource  # noqa: PLC0415
 
     prepare_encoder()

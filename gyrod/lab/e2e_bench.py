@@ -355,12 +355,83 @@ def _verdict(value: float | None, target: float | None, strict: bool = False) ->
     return "met" if (value < target if strict else value <= target) else "MISSED"
 
 
-def bench_mavlink(rate_hz: int, measure_s: float = MEASURE_S) -> dict[str, float]:
-    """``gyrod --mavlink udpin:... --out udpout:...`` fed RAW_IMU datagrams at ``rate_hz``
-    (:func:`gyrod.lab.mavlink_in_bench.bench`, the compiled parser): ``bench_daemon``'s keys."""
-    from gyrod.lab.mavlink_in_bench import bench  # noqa: PLC0415 (it imports this module)
+def _time_usec(k: int, rate_hz: int) -> int:
+    """Sample k's time_usec."""
+    return 1_000_000 + (k * 1_000_000) // rate_hz
 
-    return bench(rate_hz, False, measure_s)
+
+def _frames(n: int, rate_hz: int, telemetry: int) -> list[list[bytes]]:
+    """Per sample, a RAW_IMU frame (MAVLink 2) of a still gyro with noise, ``rate_hz`` apart in
+    time_usec, then ``telemetry`` other messages (ATTITUDE, VFR_HUD, SCALED_PRESSURE in turn, as
+    a flight controller streams them beside the IMU), each its own datagram."""
+    from gyrod.mavlink import dialect as mav  # noqa: PLC0415 (pymavlink only for this bench)
+
+    rng = np.random.default_rng(3)
+    enc = mav.mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc.WIRE_PROTOCOL_VERSION = "2.0"
+    gyro = np.round(rng.normal(0.0, 5.0, (n, 3))).astype(int)  # mrad/s
+    out = []
+    for k in range(n):
+        ms = k * 1000 // rate_hz
+        msgs = [enc.raw_imu_encode(_time_usec(k, rate_hz), 0, 0, 1000, *map(int, gyro[k]),
+                                   0, 0, 0, 0, 3000)]
+        others = (enc.attitude_encode(ms, 0.01, -0.02, 1.5, 0.0, 0.0, 0.0),
+                  enc.vfr_hud_encode(0.0, 0.0, 90, 0, 12.5, 0.0),
+                  enc.scaled_pressure_encode(ms, 1013.2, 0.0, 2500))
+        msgs += [others[j % 3] for j in range(telemetry)]
+        out.append([bytes(m.pack(enc)) for m in msgs])
+    return out
+
+
+def bench_mavlink(rate_hz: int, measure_s: float = MEASURE_S, python_parser: bool = False,
+                  telemetry: int = 0) -> dict[str, float]:
+    """``gyrod --mavlink udpin:... --out udpout:...`` fed RAW_IMU datagrams at ``rate_hz``
+    (``telemetry`` other messages per sample): CPU us per HIGHRES_IMU received over
+    ``measure_s`` (utime + stime of the whole process), latency p50 / p99 (us) from a RAW_IMU
+    sent to its HIGHRES_IMU received (matched by time_usec), the samples received and sent in
+    the window: the keys of :func:`bench_daemon`.  ``python_parser``: the daemon on pymavlink's
+    parsing chain (the reference of ``python -m gyrod.lab.mavlink_in_bench``)."""
+    p_in, p_out = _free_port(), _free_port()
+    rx = _Arrivals(p_out)
+    rx.start()
+    cmd = [sys.executable, "-m", "gyrod.lab.mavlink_in_bench", "--daemon", *(["--python-parser"] if python_parser
+                                                                          else []),
+           "--mavlink", f"udpin:127.0.0.1:{p_in}", "--out", f"udpout:127.0.0.1:{p_out}", "--warmup-s",
+           str(WARMUP_S), "--status", "off", "--refit-s", "1e6"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    n_warm = int((WARMUP_S + 1.0) * rate_hz)
+    frames = _frames(n_warm + int(measure_s * rate_hz), rate_hz, telemetry)
+    written: dict[int, float] = {}
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        time.sleep(3.0)  # the daemon starts, loads its kernels and binds the port
+
+        def emit(k: int, n: int) -> None:
+            for j, sample in enumerate(frames[k : k + n]):
+                for f in sample:
+                    tx.sendto(f, ("127.0.0.1", p_in))
+                written[_time_usec(k + j, rate_hz)] = time.perf_counter()
+
+        _pace(rate_hz, WARMUP_S + 1.0, emit)
+        cpu0 = _cpu_s(proc.pid)
+        written_before = len(written)
+        _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
+        time.sleep(0.5)
+        cpu1 = _cpu_s(proc.pid)
+    finally:
+        proc.terminate()
+        _, stderr = proc.communicate(timeout=30)
+        tx.close()
+        rx.close()
+    arrivals = rx.times
+    measured = [t for t in list(written)[written_before:] if t in arrivals]
+    if not measured:
+        raise RuntimeError(f"no HIGHRES_IMU from the MAVLink daemon at {rate_hz} Hz: {stderr[-500:]}")
+    lat = np.array([arrivals[t] - written[t] for t in measured]) * 1e6
+    n = len(measured)  # the window's samples only, not the warm-up's still in flight
+    return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
+            "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / n,
+            "received": float(n), "sent": float(int(measure_s * rate_hz))}
 
 
 def judge(row: dict[str, Any], rate_hz: int, forwarder_target: float = TARGET_FORWARDER_RATIO) -> dict[str, Any]:

@@ -255,7 +255,7 @@ class MavlinkSink:
 
     def compiled_output(self) -> CompiledOutput:
         """The sink as a compiled caller sends on it (:class:`CompiledOutput`;
-        :class:`gyrod.hotpath.rows_host.HighresOutput`)."""
+        :class:`gyrod.compiled_path.rows_host.HighresOutput`)."""
         return CompiledOutput(self._hi, self._sock.fileno(), self.frames_per_datagram, self.counters, self._send,
                               self._dropped, self._send_rows)
 

@@ -108,9 +108,9 @@ class Pipeline:
         need :meth:`process` (nothing was changed: hand them over as a block)."""
         return self._active.process_rows(t_us, rate_rad_s, flags)
 
-    # -- the fused call (gyrod.hotpath.rows_kernel): decode, filter, encode at once ----------
+    # -- the fused call (gyrod.compiled_path.rows_kernel): decode, filter, encode at once ----------
     def rows_steady_state(self, capacity: int) -> tuple[Any, ...] | None:
-        """The steady state's part of :func:`gyrod.hotpath.rows_kernel.serial_rows_step`'s
+        """The steady state's part of :func:`gyrod.compiled_path.rows_kernel.serial_rows_step`'s
         arguments, for up to ``capacity`` rows (:meth:`MsRateFastPath.rows_args`), or None
         when rows must go through :meth:`process` (as :meth:`process_rows` says False).
         After the call, exactly one of :meth:`rows_filtered`, :meth:`rows_finish` (a line
@@ -123,7 +123,7 @@ class Pipeline:
         self._active.rows_served(n, 1, n, last_t_us)
 
     def rows_served(self, n: int, wakeups: int, last_rows: int, last_t_us: int) -> None:
-        """The compiled loop (:func:`gyrod.hotpath.rows_kernel.serial_rows_serve`) filtered
+        """The compiled loop (:func:`gyrod.compiled_path.rows_kernel.serial_rows_serve`) filtered
         n rows over ``wakeups`` fused calls, the last of ``last_rows`` rows ending at
         ``last_t_us``: :meth:`rows_filtered`'s bookkeeping for all of them at once (no refit
         fell due before the last, the loop stops there)."""

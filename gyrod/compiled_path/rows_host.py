@@ -1,4 +1,4 @@
-"""The host side of :mod:`gyrod.hotpath.rows_kernel`: the compiled path of the daemon as one
+"""The host side of :mod:`gyrod.compiled_path.rows_kernel`: the compiled path of the daemon as one
 object (:class:`RowsStep`), the wake-ups until a deadline in one compiled loop
 (:meth:`RowsStep.serve`), or one read, one compiled call, one send (:meth:`RowsStep.run_once`).
 
@@ -27,11 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from gyrod.drivers.adxrs300 import serial_kernel
-from gyrod.drivers.adxrs300.serial_kernel import CARRY_BYTES, required_capacity
-from gyrod.estimators import jit
-from gyrod.hotpath import active_kernel, mavlink_kernel
-from gyrod.hotpath.rows_kernel import (
+from gyrod.compiled_path.rows_kernel import (
     N_SERVE_INTS,
     N_STEP_INTS,
     PEER_WORDS,
@@ -44,6 +40,10 @@ from gyrod.hotpath.rows_kernel import (
     serial_rows_serve,
     serial_rows_step,
 )
+from gyrod.drivers.adxrs300 import serial_kernel
+from gyrod.drivers.adxrs300.serial_kernel import CARRY_BYTES, required_capacity
+from gyrod.estimators import jit
+from gyrod.hotpath import active_kernel, mavlink_kernel
 from gyrod.samples import SampleBlock
 
 #: bytes read per wake-up at most from a serial port (a backlog is read over several

@@ -5,7 +5,7 @@ one MAVLink output.
 :func:`_rows_step` calls the input's decoder (``decode_serial`` or ``parse_mavlink_chunks``,
 through the component's ``decode``), the pipeline's steady state (``ms_rate_active``) and the
 HIGHRES_IMU encoder (``encode_highres_imu_block``) one after the other from compiled code, on
-the arrays their hosts own (:mod:`gyrod.hotpath.rows_host`), so the output is the one the
+the arrays their hosts own (:mod:`gyrod.compiled_path.rows_host`), so the output is the one the
 separate calls give (bit for bit: ``tests/test_rows_step.py``, ``tests/test_rows_mavlink.py``).
 :func:`_serve` runs the wake-ups until a deadline with the GIL released.  Both are written
 once over a decoder component (a tuple and its ``read`` / ``decode`` functions, below); the
@@ -423,7 +423,7 @@ def raw_imu_rows_serve(fd: int, sock_fd: int, deadline_ns: int, next_refit_us: i
 if not jit.is_compiled_library_kernel(serial_rows_serve):  # numba compiles it here: the calls it makes
     from numba.extending import overload  # noqa: E402
 
-    from gyrod.hotpath.libc import (  # noqa: E402
+    from gyrod.compiled_path.libc import (  # noqa: E402
         c_clock_gettime,
         c_errno_location,
         c_poll,

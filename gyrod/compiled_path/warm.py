@@ -9,9 +9,9 @@ def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: b
     """``serial``: the ADXRS300 decoder; ``mavlink_out``: the HIGHRES_IMU encoder;
     ``ms_rate``: the pipeline's compiled steady state; ``mavlink_in``: the RAW_IMU parser;
     an input with either, MAVLink out and ``ms_rate``: the fused calls of
-    :mod:`gyrod.hotpath.rows_kernel` too.  Always: the ring writers
-    (:mod:`gyrod.hotpath.ring_kernel`), which every pipeline calls."""
-    from gyrod.hotpath.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
+    :mod:`gyrod.compiled_path.rows_kernel` too.  Always: the ring writers
+    (:mod:`gyrod.estimators.ring_kernel`), which every pipeline calls."""
+    from gyrod.estimators.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
 
     prepare_ring()
     if mavlink_in:
@@ -31,8 +31,8 @@ def prepare_run(*, serial: bool, mavlink_out: bool, ms_rate: bool, mavlink_in: b
 
         prepare_active()
     if (serial or mavlink_in) and mavlink_out and ms_rate:
-        from gyrod.hotpath.rows_host import available  # noqa: PLC0415
-        from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
+        from gyrod.compiled_path.rows_host import available  # noqa: PLC0415
+        from gyrod.compiled_path.rows_host import prepare as prepare_rows  # noqa: PLC0415
 
         if available():
             prepare_rows()

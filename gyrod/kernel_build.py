@@ -56,11 +56,11 @@ def build(directory: Path | None = None, modules: tuple[str, ...] = jit.KERNEL_M
 
     for name in method_names():
         prepare(name)
+    from gyrod.compiled_path.rows_host import prepare as prepare_rows  # noqa: PLC0415
     from gyrod.drivers.adxrs300.decoder import prepare as prepare_serial  # noqa: PLC0415
+    from gyrod.estimators.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
     from gyrod.hotpath.active_host import prepare as prepare_active  # noqa: PLC0415
     from gyrod.hotpath.mavlink_host import prepare as prepare_mavlink  # noqa: PLC0415
-    from gyrod.hotpath.ring_kernel import prepare as prepare_ring  # noqa: PLC0415
-    from gyrod.hotpath.rows_host import prepare as prepare_rows  # noqa: PLC0415
 
     prepare_mavlink()
     prepare_ring()

@@ -1,4 +1,4 @@
-"""The C library and CPython calls the compiled loop of :mod:`gyrod.hotpath.rows_kernel` makes
+"""The C library and CPython calls the compiled loop of :mod:`gyrod.compiled_path.rows_kernel` makes
 from compiled code (numba ``ExternalFunction`` declarations; Linux).
 
 Imported only where numba compiles that kernel (the JIT, ``gyrod kernels --build``): a library
