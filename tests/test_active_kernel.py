@@ -117,8 +117,8 @@ def test_compiled_steady_state_equals_the_python_path(axes: tuple[int, ...]) -> 
     base = PipelineSettings(warmup_s=60.0, refit_s=30.0, refit_window=2048, refit_in_thread=False, axes=axes)
     ref = _run(blocks, replace(base, compiled_steady_state=False))
     got = _run(blocks, base)
-    fast = got[0].fast_path
-    assert fast is not None and ref[0].fast_path is None
+    fast = got[0].steady_state.fast
+    assert fast is not None and ref[0].steady_state.fast is None
     # the kernel took the steady state, the Python path the rest (defects, gaps, searches, warm-up)
     assert fast.blocks > 0.8 * len(blocks) and fast.refused > 40
     assert got[0].counters.refits >= 4 and got[0].counters.gaps > 10
@@ -138,7 +138,7 @@ def test_compiled_steady_state_from_a_saved_state_equals_the_python_path() -> No
     got = _run(rest, base, saved)
     # the saved model is re-verified on the first still stretch after the 8 Hz line (320-420 s)
     # and the knocks (470, 530 s), which are not white noise: from 591 s on, the compiled path
-    assert got[0].fast_path is not None and got[0].fast_path.blocks > 0.25 * len(rest)
+    assert got[0].steady_state.fast is not None and got[0].steady_state.fast.blocks > 0.25 * len(rest)
     assert (OutputBlock.concat(got[1]).flags & SampleFlag.SAVED_MODEL).any()
     _assert_same(ref, got)
 
@@ -148,7 +148,7 @@ def test_other_methods_keep_the_python_path() -> None:
     block = _scenario(720.0, (0, 1, 2), seed=2).slice(0, 3000)
     for b in _blocks(block, seed=1):
         p.process(b)
-    assert p.methods and p.fast_path is None
+    assert p.methods and p.steady_state.fast is None
 
 
 def test_the_line_search_ring_holds_the_last_window_in_order() -> None:
@@ -208,8 +208,8 @@ def test_the_rows_last_diagnostics_are_the_last_outputs_of_the_python_path(axes:
         rows = SampleBlock(rows.t_us, clean, rows.temp_c, rows.seq, rows.flags & np.uint32(SampleFlag.TEMP_VALID))
         ref = _run([*_blocks(head, 1), rows], replace(settings, compiled_steady_state=False))[1][-1]
         p, _ = _run(_blocks(head, 1), settings)
-        assert p.process_rows(rows.t_us.copy(), rows.rate_rad_s.copy(), rows.flags.copy())
-        flags, got = p.fast_path.last_diagnostics()
+        assert p.steady_state.process_rows(rows.t_us.copy(), rows.rate_rad_s.copy(), rows.flags.copy())
+        flags, got = p.steady_state.fast.last_diagnostics()
         assert flags == int(ref.flags[-1])
         assert sorted(got) == list(axes)
         for a in axes:

@@ -128,7 +128,7 @@ def test_the_compiled_loop_sends_what_one_call_per_wake_up_sends(seed: int) -> N
     assert served.drv.counters == ref.drv.counters
     assert asdict(served.sink.counters) == asdict(ref.sink.counters)
     assert ref.pipeline.counters.refits >= 2
-    np.testing.assert_array_equal(served.pipeline.fast_path.ints, ref.pipeline.fast_path.ints)
+    np.testing.assert_array_equal(served.pipeline.steady_state.fast.ints, ref.pipeline.steady_state.fast.ints)
     # most wake-ups finished in compiled code; the others took every Python branch
     assert step.served > 0.8 * one.calls and step.handed_back > 0 and step.resumed > 0
     assert step.calls == one.calls
@@ -176,7 +176,7 @@ class Pty:
             pass
 
     def ready(self) -> bool:
-        return self.pipeline.fast_path is not None and self.drv.compiled_port() is not None
+        return self.pipeline.steady_state.fast is not None and self.drv.compiled_port() is not None
 
     def once(self) -> int:
         if not self.ready():

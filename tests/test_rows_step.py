@@ -4,7 +4,7 @@ compiled call) against the three calls it replaces, byte for byte on the wire.
 Two identical set-ups read the same ADXRS300 byte stream, cut into the same random chunks
 (refits in line, so they land at the same sample in both):
 the reference runs the rows path as three calls (the decoder component's read and decode,
-``Pipeline.process_rows``, the encoder component's encode and send; the block path for what
+``Pipeline.steady_state.process_rows``, the encoder component's encode and send; the block path for what
 the steady state refuses), the other :meth:`SerialRowsStep.run_once`.  The stream has a warm-up, turns,
 an 8 Hz line, knocks, saturation, garbage bytes, a torn frame, lost frames (gaps) and a
 repeated frame (out of order), so the fused call hands rows back (REFUSED), stops at due line
@@ -118,7 +118,7 @@ class Setup:
             self.sink.send_samples(out.t_us, out.rate_rad_s, out.temp_c, out.flags)
 
     def rows_ready(self) -> bool:
-        return (self.pipeline.axes is not None and self.pipeline.fast_path is not None
+        return (self.pipeline.axes is not None and self.pipeline.steady_state.fast is not None
                 and self.drv.compiled_port() is not None)
 
     def close(self) -> None:
@@ -129,7 +129,7 @@ class Setup:
 
 def run_reference(s: Setup) -> None:
     """The rows path with three calls (the components' Python side: read and decode,
-    ``Pipeline.process_rows``, encode and send)."""
+    ``Pipeline.steady_state.process_rows``, encode and send)."""
     src, out = SerialInput(s.drv), HighresOutput(s.sink)
     while not s.src.done:
         if s.rows_ready() and src.ready():
@@ -138,9 +138,9 @@ def run_reference(s: Setup) -> None:
             if n:
                 t_all, r_all, tc_all, f_all = src.rows()
                 t, r, f = t_all[:n], r_all[:n], f_all[:n]
-                if s.pipeline.process_rows(t, r, f):
+                if s.pipeline.steady_state.process_rows(t, r, f):
                     src.taken(n)
-                    fast = s.pipeline.fast_path
+                    fast = s.pipeline.steady_state.fast
                     out.send_rows(t, fast.out_rate_rad_s[:n], tc_all[:n], fast.out_flags[:n], False)
                 else:
                     s.block_path(src.rows_block(n))
@@ -186,9 +186,9 @@ def test_fused_call_sends_the_same_datagrams_and_counts_as_the_three_calls(seed:
     assert c.refits >= 2  # models replaced under the fused call's bound arguments
     # every branch of the fused call ran: sent, handed back, stopped at a due line search
     assert step.calls > 1000 and step.handed_back > 0 and step.resumed > 0
-    fast = fused.pipeline.fast_path
-    np.testing.assert_array_equal(fast.ints, ref.pipeline.fast_path.ints)
-    np.testing.assert_array_equal(fast.lines, ref.pipeline.fast_path.lines)
+    fast = fused.pipeline.steady_state.fast
+    np.testing.assert_array_equal(fast.ints, ref.pipeline.steady_state.fast.ints)
+    np.testing.assert_array_equal(fast.lines, ref.pipeline.steady_state.fast.lines)
 
 
 def test_the_fused_call_reads_at_most_its_capacity() -> None:

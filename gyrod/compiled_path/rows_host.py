@@ -339,7 +339,7 @@ class RowsStep:
     def ready(self) -> bool:
         """True when the next wake-ups may take the compiled path: the pipeline has its axes
         and a compiled steady state, and the input's component can be read by it."""
-        return self.pipeline.axes is not None and self.pipeline.fast_path is not None and self.source.ready()
+        return self.pipeline.axes is not None and self.pipeline.steady_state.fast is not None and self.source.ready()
 
     def rows_block(self, n: int) -> SampleBlock:
         """Rows 0..n-1 of the last wake-up (a negative return of :meth:`serve`) as the block
@@ -358,7 +358,7 @@ class RowsStep:
         if last is None:
             return None
         fast, key, n = last
-        if fast is not self.pipeline.fast_path or fast.rows != n or key is not self.source.current():
+        if fast is not self.pipeline.steady_state.fast or fast.rows != n or key is not self.source.current():
             return None
         got: tuple[int, dict[int, tuple[float, float, float]]] = fast.last_diagnostics()
         return got
@@ -402,7 +402,7 @@ class RowsStep:
         nb = src.read(timeout_s)
         if not nb:
             return 0
-        fast_args = self.pipeline.rows_steady_state(self._capacity)
+        fast_args = self.pipeline.steady_state.rows_args(self._capacity)
         if fast_args is None:
             return self._hand_back(nb)
         self._bound_for(fast_args)
@@ -422,7 +422,7 @@ class RowsStep:
         src, pipeline = self.source, self.pipeline
         self._refresh()
         fd = src.fd()
-        fast_args = pipeline.rows_steady_state(self._capacity) if fd >= 0 and SERVES else None
+        fast_args = pipeline.steady_state.rows_args(self._capacity) if fd >= 0 and SERVES else None
         if fast_args is None:
             return self.run_once(max(0.0, min(READ_WAIT_S, (deadline_ns - time.monotonic_ns()) * 1e-9)))
         self._bound_for(fast_args)
@@ -438,7 +438,7 @@ class RowsStep:
         if io[ServeInt.WAKEUPS]:
             rows = io[ServeInt.ROWS]
             self._done(io[ServeInt.LAST_ROWS])
-            pipeline.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
+            pipeline.steady_state.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
             output.served(rows - io[ServeInt.DROPPED], io[ServeInt.DATAGRAMS], io[ServeInt.BYTES])
         src.served(io, code)  # raises DeviceLost on READ_FAILED
         if code < ServeCode.DEADLINE:  # a wake-up that needs Python, as run_once's after its call
@@ -458,7 +458,7 @@ class RowsStep:
 
     def _done(self, n: int) -> None:
         self.last_rows = n
-        self._last = (self.pipeline.fast_path, self.source.current(), n)
+        self._last = (self.pipeline.steady_state.fast, self.source.current(), n)
 
     def _hand_back(self, nb: int) -> int:
         n = self.source.decode(nb)
@@ -473,23 +473,23 @@ class RowsStep:
         t_all, rate_all, temp_all, flags_all = self.source.rows()
         if code == _SENT or code == _UNENCODABLE:
             t_us = t_all[:n]
-            pipeline.rows_filtered(n, int(t_us[-1]))
+            pipeline.steady_state.rows_filtered(n, int(t_us[-1]))
         elif code == _NONE:
             return 0
         elif code == _REFUSED:
-            pipeline.rows_refused()
+            pipeline.steady_state.rows_refused()
             self.handed_back += n
             return -n
         elif code == _DUE:
             self.resumed += 1
             t_us = t_all[:n]
-            pipeline.rows_finish(t_us, rate_all[:n], flags_all[:n], int(step[_FILTERED]))
+            pipeline.steady_state.rows_finish(t_us, rate_all[:n], flags_all[:n], int(step[_FILTERED]))
         else:  # pragma: no cover - the arrays are sized by _bind
             raise RuntimeError(f"rows step: {RowsCode(code).name}")
         self.source.taken(n)
         if code == _SENT and output.send_encoded(n, int(step[_BYTES])) >= 0:
             return n  # the common case: one datagram, no row needed
-        fast = pipeline.fast_path
+        fast = pipeline.steady_state.fast
         # a line search ran (the rows are encoded now), more frames than a datagram, or a
         # sample MAVLink cannot carry (the frames before it are encoded)
         output.send_rows(t_us, fast.out_rate_rad_s[:n], temp_all[:n], fast.out_flags[:n], code != _DUE)

@@ -142,6 +142,35 @@ def _pace(rate_hz: int, seconds: float, emit: Any) -> None:
         k += burst
 
 
+def _measured_window(pid: int, rate_hz: int, measure_s: float, emit: Any,
+                     written: dict[int, float]) -> tuple[float, int]:
+    """Drive ``emit`` through the warm-up (``WARMUP_S`` + 1 s) and then the measured window of
+    ``measure_s``: the process ``pid``'s CPU seconds over the window (and 0.5 s for its last
+    samples to arrive), and how many samples ``written`` held when the window began."""
+    n_warm = int((WARMUP_S + 1.0) * rate_hz)
+    _pace(rate_hz, WARMUP_S + 1.0, emit)
+    cpu0 = _cpu_s(pid)
+    written_before = len(written)
+    _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
+    time.sleep(0.5)
+    return _cpu_s(pid) - cpu0, written_before
+
+
+def _daemon_row(rate_hz: int, measure_s: float, cpu_s: float, written: dict[int, float], written_before: int,
+                arrivals: dict[int, float], stderr: str) -> dict[str, float]:
+    """A daemon's row from its measured window: latency p50 / p99 (us) of the window's samples
+    that arrived (matched by time), CPU us per sample received, samples received and sent;
+    RuntimeError (with the end of the daemon's stderr) when none arrived."""
+    measured = [t for t in list(written)[written_before:] if t in arrivals]
+    if not measured:
+        raise RuntimeError(f"no HIGHRES_IMU received from the daemon at {rate_hz} Hz: {stderr[-500:]}")
+    lat = np.array([arrivals[t] - written[t] for t in measured]) * 1e6
+    n = len(measured)  # the window's samples only, not the warm-up's still in flight
+    return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
+            "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": cpu_s * 1e6 / n,
+            "received": float(n), "sent": float(int(measure_s * rate_hz))}
+
+
 def bench_daemon(rate_hz: int, method: str = "ms-rate",
                  python: tuple[str, ...] = (sys.executable,), measure_s: float = MEASURE_S,
                  module: str = "gyrod") -> dict[str, float]:
@@ -175,27 +204,14 @@ def bench_daemon(rate_hz: int, method: str = "ms-rate",
             for t in t_us.tolist():
                 written[t] = now
 
-        n_warm = int((WARMUP_S + 1.0) * rate_hz)
-        _pace(rate_hz, WARMUP_S + 1.0, emit)
-        cpu0 = _cpu_s(proc.pid)
-        written_before = len(written)
-        _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
-        time.sleep(0.5)
-        cpu1 = _cpu_s(proc.pid)
+        cpu_s, written_before = _measured_window(proc.pid, rate_hz, measure_s, emit, written)
     finally:
         proc.terminate()
         _, stderr = proc.communicate(timeout=30)
         os.close(master)
         os.close(slave)
         rx.close()
-    measured = [t for t in list(written)[written_before:] if t in arrivals]
-    if not measured:
-        raise RuntimeError(f"no HIGHRES_IMU received from the daemon at {rate_hz} Hz: {stderr[-500:]}")
-    lat = np.array([arrivals[t] - written[t] for t in measured]) * 1e6
-    n = len(measured)  # the window's frames only, not the warm-up's still in flight
-    return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
-            "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / max(n, 1),
-            "received": float(n), "sent": float(int(measure_s * rate_hz))}
+    return _daemon_row(rate_hz, measure_s, cpu_s, written, written_before, arrivals, stderr)
 
 
 def machine(cpuinfo: str | None = None) -> dict[str, Any]:
@@ -412,26 +428,13 @@ def bench_mavlink(rate_hz: int, measure_s: float = MEASURE_S, python_parser: boo
                     tx.sendto(f, ("127.0.0.1", p_in))
                 written[_time_usec(k + j, rate_hz)] = time.perf_counter()
 
-        _pace(rate_hz, WARMUP_S + 1.0, emit)
-        cpu0 = _cpu_s(proc.pid)
-        written_before = len(written)
-        _pace(rate_hz, measure_s, lambda k, n: emit(k + n_warm, n))
-        time.sleep(0.5)
-        cpu1 = _cpu_s(proc.pid)
+        cpu_s, written_before = _measured_window(proc.pid, rate_hz, measure_s, emit, written)
     finally:
         proc.terminate()
         _, stderr = proc.communicate(timeout=30)
         tx.close()
         rx.close()
-    arrivals = rx.times
-    measured = [t for t in list(written)[written_before:] if t in arrivals]
-    if not measured:
-        raise RuntimeError(f"no HIGHRES_IMU from the MAVLink daemon at {rate_hz} Hz: {stderr[-500:]}")
-    lat = np.array([arrivals[t] - written[t] for t in measured]) * 1e6
-    n = len(measured)  # the window's samples only, not the warm-up's still in flight
-    return {"rate_hz": float(rate_hz), "latency_p50_us": float(np.percentile(lat, 50)),
-            "latency_p99_us": float(np.percentile(lat, 99)), "cpu_us_per_sample": (cpu1 - cpu0) * 1e6 / n,
-            "received": float(n), "sent": float(int(measure_s * rate_hz))}
+    return _daemon_row(rate_hz, measure_s, cpu_s, written, written_before, rx.times, stderr)
 
 
 def judge(row: dict[str, Any], rate_hz: int, forwarder_target: float = TARGET_FORWARDER_RATIO) -> dict[str, Any]:

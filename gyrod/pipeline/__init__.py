@@ -73,8 +73,9 @@ facade over them:
   resets, the gap rule and the long-gap rule;
 * :mod:`~gyrod.pipeline.warmup_stage`: the guard scan, the unmodelled output, the
   identification;
-* :mod:`~gyrod.pipeline.active`: filtering, long gaps, the output flags, the compiled steady
-  state's entry points;
+* :mod:`~gyrod.pipeline.active`: filtering, long gaps, the output flags;
+* :mod:`~gyrod.pipeline.steady`: the same, compiled, in the steady state (a block, rows, and
+  the compiled path's entry points, reached through :attr:`Pipeline.steady_state`);
 * :mod:`~gyrod.pipeline.lifecycle`: the refit worker, the verified refit and rebias;
 * :mod:`~gyrod.pipeline.saved_state`: the saved state (export, load, rate check);
 * :mod:`~gyrod.pipeline.notices`: the operator's notices;

@@ -8,17 +8,13 @@ a verified still stretch refits it there, at that sample.  The output carries ``
 ``SAVED_MODEL`` and ``VIBRATION`` (:meth:`ActiveStage.output_flags`).
 
 The steady state (``ms-rate`` on every present axis, the model verified, device timing) runs
-compiled (:class:`gyrod.hotpath.active_host.MsRateFastPath`): :meth:`ActiveStage.fast_block`
-for a block, :meth:`ActiveStage.process_rows` and the ``rows_*`` entry points for the fused
-decode-filter-encode call; each gives the output, counters and state :meth:`ActiveStage.run`
-gives, or refuses the block (nothing changed) for the Python path.
+compiled instead, with the same output, counters and state: :mod:`gyrod.pipeline.steady`.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -34,14 +30,12 @@ from gyrod.pipeline.records import (
     VIBRATION,
     ModelSource,
     OutputBlock,
-    PipelineState,
     joined,
     measured_where_unusable,
 )
 from gyrod.pipeline.saved_state import SavedStates
 from gyrod.pipeline.shared import SharedState
 from gyrod.samples import SampleBlock
-from gyrod.timing import TimingKind
 
 log = logging.getLogger("gyrod.pipeline")
 
@@ -193,94 +187,3 @@ class ActiveStage:
         fl[0] |= GAP_BEFORE
         rest = SampleBlock(b.t_us[i:], b.rate_rad_s[i:], b.temp_c[i:], b.seq[i:], fl)
         return joined([head, self.run(rest, usable[i:], clean[i:])])
-
-    # -- the compiled steady state ---------------------------------------------------------------
-    def fast_ready(self) -> bool:
-        """True when the steady state may run compiled (:meth:`fast_block`, :meth:`process_rows`)."""
-        s = self.s
-        return (s.fast is not None and s.state is PipelineState.ACTIVE and not s.provisional
-                and s.rate_checked and s.last_t_us is not None
-                and (s.timing is None or s.timing.kind is TimingKind.DEVICE))  # the kernel's gap rule
-
-    def fast_block(self, block: SampleBlock) -> OutputBlock | None:
-        """The steady state in one compiled call (:mod:`gyrod.hotpath.active_kernel`): the
-        same output, counters and state as :meth:`run` for a block that needs none of its
-        decisions; None (nothing changed) for any other block, which then takes the Python
-        path."""
-        s = self.s
-        assert s.fast is not None and s.last_t_us is not None
-        if not self._fast_poll():
-            return None
-        res = s.fast.run(block, s.methods, s.ring, s.last_t_us, s.period_us, s.model_source is ModelSource.SAVED)
-        if res is None:
-            return None
-        rate, flags, outs = res
-        self._fast_done(len(block), int(block.t_us[-1]))
-        got: list[AxisOutput | None] = [None, None, None]
-        for a, ax in zip(s.present_axes, outs, strict=True):
-            got[a] = ax
-        return OutputBlock(block.t_us, block.seq, block.rate_rad_s, rate, block.temp_c, flags,
-                           (got[0], got[1], got[2]))
-
-    def process_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                     flags: npt.NDArray[np.uint32]) -> bool:
-        """See :meth:`gyrod.pipeline.Pipeline.process_rows`."""
-        s = self.s
-        if not self.fast_ready() or t_us.shape[0] == 0:
-            return False
-        assert s.fast is not None and s.last_t_us is not None
-        if not self._fast_poll():
-            return False
-        if not s.fast.run_rows(t_us, rate_rad_s, flags, s.methods, s.ring, s.last_t_us, s.period_us,
-                               s.model_source is ModelSource.SAVED):
-            return False
-        self._fast_done(t_us.shape[0], int(t_us[-1]))
-        return True
-
-    def rows_steady_state(self, capacity: int) -> tuple[Any, ...] | None:
-        """See :meth:`gyrod.pipeline.Pipeline.rows_steady_state`."""
-        s = self.s
-        if not self.fast_ready():
-            return None
-        assert s.fast is not None and s.last_t_us is not None
-        if not self._fast_poll():
-            return None
-        return s.fast.rows_args(s.methods, s.ring, s.last_t_us, s.period_us, s.model_source is ModelSource.SAVED,
-                                capacity)
-
-    def rows_served(self, n: int, wakeups: int, last_rows: int, last_t_us: int) -> None:
-        """See :meth:`gyrod.pipeline.Pipeline.rows_served`."""
-        assert self.s.fast is not None
-        self.s.fast.rows_done(last_rows, self.s.ring, wakeups)
-        self._fast_done(n, last_t_us)
-
-    def rows_finish(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                    flags: npt.NDArray[np.uint32], start: int) -> None:
-        """See :meth:`gyrod.pipeline.Pipeline.rows_finish`."""
-        assert self.s.fast is not None
-        self.s.fast.finish_rows(t_us, rate_rad_s, flags, start, self.s.ring)
-        self._fast_done(t_us.shape[0], int(t_us[-1]))
-
-    def rows_refused(self) -> None:
-        """See :meth:`gyrod.pipeline.Pipeline.rows_refused`."""
-        assert self.s.fast is not None
-        self.s.fast.rows_refused()
-
-    def _fast_poll(self) -> bool:
-        """Land a finished refit where :meth:`run` does, before the samples; False when
-        that left the model provisional (a verified refit failed: the guard watches again,
-        in the Python path)."""
-        self.refits.poll()
-        return not self.s.provisional
-
-    def _fast_done(self, n: int, last_t_us: int) -> None:
-        """The bookkeeping of :meth:`run` after the compiled call took n samples."""
-        s = self.s
-        self.gate.took_clean(n)
-        c = s.counters
-        c.samples_out += n
-        if s.model_source is ModelSource.SAVED:  # a verified refit not landed yet
-            c.saved_model_out += n
-        s.last_t_us = last_t_us
-        if last_t_us >= s.next_refit_us:
-            self.refits.start()

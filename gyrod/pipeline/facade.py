@@ -24,6 +24,7 @@ from gyrod.pipeline.records import (
 )
 from gyrod.pipeline.saved_state import SavedStates
 from gyrod.pipeline.shared import SharedState
+from gyrod.pipeline.steady import SteadyState
 from gyrod.pipeline.warmup_stage import WarmupStage, new_guard
 from gyrod.ring import RingBuffer
 from gyrod.samples import ALL_AXES, SampleBlock, axes_name, check_axes
@@ -47,6 +48,7 @@ class Pipeline:
         self._gate = InputGate(s, self._refits)
         self._warmup = WarmupStage(s, self._gate, self._refits, to_active=self._filter)
         self._active = ActiveStage(s, self._gate, self._refits, self._saved, to_warmup=self._warm_up)
+        self._steady = SteadyState(s, self._gate, self._refits)
         self._saved_pending: dict[str, Any] | None = None
         if saved is not None and axes is None:
             self._saved_pending = saved  # loaded by set_axes
@@ -87,8 +89,8 @@ class Pipeline:
             return None
         if self._s.axes is None:
             raise ValueError("Pipeline.set_axes must be called before the first block")
-        if self._active.fast_ready():
-            out = self._active.fast_block(block)
+        if self._steady.ready():
+            out = self._steady.block(block)
             if out is not None:
                 return out
         admitted = self._gate.admit(block)
@@ -99,52 +101,11 @@ class Pipeline:
             return self._warmup.run(b, clean)
         return self._active.run(b, usable, clean)
 
-    def process_rows(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                     flags: npt.NDArray[np.uint32]) -> bool:
-        """:meth:`process` for rows (C-contiguous arrays of one length, as a decoder leaves
-        them) in the steady state, without building blocks: True when they were filtered
-        (the output is ``fast_path.out_rate_rad_s`` / ``out_flags`` rows 0..n-1, valid until
-        the next call; ``fast_path.last_diagnostics()`` describes its last row); False when they
-        need :meth:`process` (nothing was changed: hand them over as a block)."""
-        return self._active.process_rows(t_us, rate_rad_s, flags)
-
-    # -- the fused call (gyrod.compiled_path.rows_kernel): decode, filter, encode at once ----------
-    def rows_steady_state(self, capacity: int) -> tuple[Any, ...] | None:
-        """The steady state's part of :func:`gyrod.compiled_path.rows_kernel.serial_rows_step`'s
-        arguments, for up to ``capacity`` rows (:meth:`MsRateFastPath.rows_args`), or None
-        when rows must go through :meth:`process` (as :meth:`process_rows` says False).
-        After the call, exactly one of :meth:`rows_filtered`, :meth:`rows_finish` (a line
-        search fell due) or :meth:`rows_refused`."""
-        return self._active.rows_steady_state(capacity)
-
-    def rows_filtered(self, n: int, last_t_us: int) -> None:
-        """The fused call filtered all n rows (the last at ``last_t_us``): the bookkeeping
-        :meth:`process_rows` does after its call."""
-        self._active.rows_served(n, 1, n, last_t_us)
-
-    def rows_served(self, n: int, wakeups: int, last_rows: int, last_t_us: int) -> None:
-        """The compiled loop (:func:`gyrod.compiled_path.rows_kernel.serial_rows_serve`) filtered
-        n rows over ``wakeups`` fused calls, the last of ``last_rows`` rows ending at
-        ``last_t_us``: :meth:`rows_filtered`'s bookkeeping for all of them at once (no refit
-        fell due before the last, the loop stops there)."""
-        self._active.rows_served(n, wakeups, last_rows, last_t_us)
-
-    def rows_finish(self, t_us: npt.NDArray[np.int64], rate_rad_s: npt.NDArray[np.float64],
-                    flags: npt.NDArray[np.uint32], start: int) -> None:
-        """The fused call filtered rows 0..start-1 of these, then a line search fell due: run
-        it and filter the rest (:meth:`MsRateFastPath.finish_rows`), then the bookkeeping."""
-        self._active.rows_finish(t_us, rate_rad_s, flags, start)
-
-    def rows_refused(self) -> None:
-        """The fused call's steady state refused the rows (nothing changed): they go to
-        :meth:`process`."""
-        self._active.rows_refused()
-
     @property
-    def fast_path(self) -> Any:
-        """The compiled steady state in use (:class:`gyrod.hotpath.active_host.MsRateFastPath`;
-        its ``out_rate_rad_s`` / ``out_flags`` hold what :meth:`process_rows` filtered), or None."""
-        return self._s.fast
+    def steady_state(self) -> SteadyState:
+        """The compiled steady state's entry points (:class:`gyrod.pipeline.steady.SteadyState`:
+        its ``fast`` is the compiled state in use, or None), for the compiled path."""
+        return self._steady
 
     # -- life cycle -------------------------------------------------------------------------
     def finish(self) -> str | None:
