@@ -184,11 +184,9 @@ class MsRateFastPath:
         """The kernel over rows ``start`` on, with the line searches that fall due between its
         calls; False when it refused the block (only from ``start`` = 0; nothing changed)."""
         n = t_us.shape[0]
-        st, par, buf = b.st, b.par, b.buf
+        args = self._state_args(b, ring, ax_out, ax_mov, out_rate, out_flags)
         while start < n:
-            got = ms_rate_active(t_us, rate_in, flags_in, start, self.bad_mask, self.ints, self.axes, st[0], st[1],
-                                 st[2], par[0], par[1], par[2], buf[0], buf[1], buf[2], self.lines, self.vib0,
-                                 ring.t_us, ring.rate_rad_s, self.z, self.u, ax_out, ax_mov, out_rate, out_flags)
+            got = ms_rate_active(t_us, rate_in, flags_in, start, *args)
             if got <= 0:
                 if got < 0:  # pragma: no cover - every array is sized by the callers
                     raise RuntimeError("ms_rate_active: an array is too small")
@@ -242,12 +240,20 @@ class MsRateFastPath:
         b = self._prologue(filters, ring, last_t_us, period_us, saved)
         args = self._rows_args
         if args is None or args[0] is not b or args[1] is not ring.t_us:
-            st, par, buf = b.st, b.par, b.buf
-            args = self._rows_args = (b, ring.t_us, (
-                self.bad_mask, self.ints, self.axes, st[0], st[1], st[2], par[0], par[1], par[2], buf[0], buf[1],
-                buf[2], self.lines, self.vib0, ring.t_us, ring.rate_rad_s, self.z, self.u, self.ax_out, self.ax_mov,
-                self.out_rate_rad_s, self.out_flags))
+            args = self._rows_args = (b, ring.t_us, self._state_args(b, ring, self.ax_out, self.ax_mov,
+                                                                     self.out_rate_rad_s, self.out_flags))
         return args[2]
+
+    def _state_args(self, b: _Binding, ring: RingBuffer, ax_out: npt.NDArray[np.float64],
+                    ax_mov: npt.NDArray[np.bool_], out_rate: npt.NDArray[np.float64],
+                    out_flags: npt.NDArray[np.uint32]) -> tuple[Any, ...]:
+        """:func:`ms_rate_active`'s arguments from ``bad_mask`` on: this component's state
+        (the one place that lists it, for the block path's call and the compiled path's tuple
+        alike; an array added to the kernel is added here) and the outputs it writes."""
+        st, par, buf = b.st, b.par, b.buf
+        return (self.bad_mask, self.ints, self.axes, st[0], st[1], st[2], par[0], par[1], par[2], buf[0], buf[1],
+                buf[2], self.lines, self.vib0, ring.t_us, ring.rate_rad_s, self.z, self.u, ax_out, ax_mov,
+                out_rate, out_flags)
 
     def rows_done(self, n: int, ring: RingBuffer, calls: int = 1) -> None:
         """After the fused call filtered all n rows (``calls`` fused calls in a row, the last
