@@ -30,6 +30,7 @@ import numpy as np
 from gyrod.compiled_path.rows_kernel import (
     N_SERVE_INTS,
     N_STEP_INTS,
+    PEER_KNOWN,
     PEER_WORDS,
     RowsCode,
     ServeCode,
@@ -99,6 +100,8 @@ class SerialInput:
         fmt = SerialFormat.BINARY if driver.wire_format is WireFormat.BINARY else SerialFormat.ASCII
         #: rows one read can complete (a reopen's fresh decoder has the same wire format)
         self.capacity = required_capacity(fmt, CARRY_BYTES, MAX_READ_BYTES) + 1
+        #: the loop's sender words (:data:`PEER_WORDS`): unused by a serial port, which has no sender
+        self.peer = np.zeros(PEER_WORDS, np.int64)
 
     def ready(self) -> bool:
         """The driver may be read by the compiled path (``SerialDriver.compiled_port``)."""
@@ -245,7 +248,7 @@ class RawImuInput:
         link = self.link
         link.sync()
         if io[ServeInt.NEW_PEER] or io[ServeInt.READS]:
-            b = self._peer_bytes[17 * 8 : 17 * 8 + 8]  # the known sender: struct sockaddr_in
+            b = self._peer_bytes[PEER_KNOWN * 8 : PEER_KNOWN * 8 + 8]  # the known sender: struct sockaddr_in
             if int.from_bytes(b[0:2].tobytes(), sys.byteorder) == socket.AF_INET:
                 link.peer_seen((socket.inet_ntoa(b[4:8].tobytes()), int.from_bytes(b[2:4].tobytes(), "big")))
         if code == ServeCode.READ_FAILED:
@@ -313,6 +316,7 @@ class RowsStep:
         from gyrod.outputs.mavout import ROWS_TEMP_MASK  # noqa: PLC0415
 
         self.source, self.pipeline = source, pipeline
+        self.steady = pipeline.steady_state  # the pipeline's compiled steady state (one object for its life)
         self.output = HighresOutput(sink)
         self.step = np.zeros(N_STEP_INTS, np.int64)
         self._temp_mask = int(ROWS_TEMP_MASK)
@@ -325,9 +329,7 @@ class RowsStep:
         self._pollfd = np.zeros((), POLLFD_DTYPE)  # struct pollfd, in the machine's layout
         self._pollfd_bytes = self._pollfd.reshape(1).view(np.uint8)
         self._timespec = np.zeros(2, np.int64)
-        self._peer = getattr(source, "peer", None)
-        if self._peer is None:
-            self._peer = np.zeros(PEER_WORDS, np.int64)
+        self._peer = source.peer
         self.calls = 0  #: wake-ups that went through the fused call
         self.handed_back = 0  #: of them, rows the block path took (warm-up, defects, gaps, ...)
         self.resumed = 0  #: calls that stopped at a due line search (Python ran it and went on)
@@ -339,7 +341,7 @@ class RowsStep:
     def ready(self) -> bool:
         """True when the next wake-ups may take the compiled path: the pipeline has its axes
         and a compiled steady state, and the input's component can be read by it."""
-        return self.pipeline.axes is not None and self.pipeline.steady_state.fast is not None and self.source.ready()
+        return self.pipeline.axes is not None and self.steady.fast is not None and self.source.ready()
 
     def rows_block(self, n: int) -> SampleBlock:
         """Rows 0..n-1 of the last wake-up (a negative return of :meth:`serve`) as the block
@@ -358,7 +360,7 @@ class RowsStep:
         if last is None:
             return None
         fast, key, n = last
-        if fast is not self.pipeline.steady_state.fast or fast.rows != n or key is not self.source.current():
+        if fast is not self.steady.fast or fast.rows != n or key is not self.source.current():
             return None
         got: tuple[int, dict[int, tuple[float, float, float]]] = fast.last_diagnostics()
         return got
@@ -402,7 +404,7 @@ class RowsStep:
         nb = src.read(timeout_s)
         if not nb:
             return 0
-        fast_args = self.pipeline.steady_state.rows_args(self._capacity)
+        fast_args = self.steady.rows_args(self._capacity)
         if fast_args is None:
             return self._hand_back(nb)
         self._bound_for(fast_args)
@@ -422,7 +424,7 @@ class RowsStep:
         src, pipeline = self.source, self.pipeline
         self._refresh()
         fd = src.fd()
-        fast_args = pipeline.steady_state.rows_args(self._capacity) if fd >= 0 and SERVES else None
+        fast_args = self.steady.rows_args(self._capacity) if fd >= 0 and SERVES else None
         if fast_args is None:
             return self.run_once(max(0.0, min(READ_WAIT_S, (deadline_ns - time.monotonic_ns()) * 1e-9)))
         self._bound_for(fast_args)
@@ -438,7 +440,7 @@ class RowsStep:
         if io[ServeInt.WAKEUPS]:
             rows = io[ServeInt.ROWS]
             self._done(io[ServeInt.LAST_ROWS])
-            pipeline.steady_state.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
+            self.steady.rows_served(rows, io[ServeInt.WAKEUPS], self.last_rows, io[ServeInt.LAST_T_US])
             output.served(rows - io[ServeInt.DROPPED], io[ServeInt.DATAGRAMS], io[ServeInt.BYTES])
         src.served(io, code)  # raises DeviceLost on READ_FAILED
         if code < ServeCode.DEADLINE:  # a wake-up that needs Python, as run_once's after its call
@@ -458,7 +460,7 @@ class RowsStep:
 
     def _done(self, n: int) -> None:
         self.last_rows = n
-        self._last = (self.pipeline.steady_state.fast, self.source.current(), n)
+        self._last = (self.steady.fast, self.source.current(), n)
 
     def _hand_back(self, nb: int) -> int:
         n = self.source.decode(nb)
@@ -469,27 +471,27 @@ class RowsStep:
         """What follows the call of one wake-up (its :class:`RowsCode`): :meth:`run_once`'s return."""
         step = self.step
         n = int(step[_ROWS])
-        pipeline, output = self.pipeline, self.output
+        output = self.output
         t_all, rate_all, temp_all, flags_all = self.source.rows()
         if code == _SENT or code == _UNENCODABLE:
             t_us = t_all[:n]
-            pipeline.steady_state.rows_filtered(n, int(t_us[-1]))
+            self.steady.rows_filtered(n, int(t_us[-1]))
         elif code == _NONE:
             return 0
         elif code == _REFUSED:
-            pipeline.steady_state.rows_refused()
+            self.steady.rows_refused()
             self.handed_back += n
             return -n
         elif code == _DUE:
             self.resumed += 1
             t_us = t_all[:n]
-            pipeline.steady_state.rows_finish(t_us, rate_all[:n], flags_all[:n], int(step[_FILTERED]))
+            self.steady.rows_finish(t_us, rate_all[:n], flags_all[:n], int(step[_FILTERED]))
         else:  # pragma: no cover - the arrays are sized by _bind
             raise RuntimeError(f"rows step: {RowsCode(code).name}")
         self.source.taken(n)
         if code == _SENT and output.send_encoded(n, int(step[_BYTES])) >= 0:
             return n  # the common case: one datagram, no row needed
-        fast = pipeline.steady_state.fast
+        fast = self.steady.fast
         # a line search ran (the rows are encoded now), more frames than a datagram, or a
         # sample MAVLink cannot carry (the frames before it are encoded)
         output.send_rows(t_us, fast.out_rate_rad_s[:n], temp_all[:n], fast.out_flags[:n], code != _DUE)

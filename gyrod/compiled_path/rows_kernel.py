@@ -164,7 +164,9 @@ _ECONNREFUSED = _errno.ECONNREFUSED
 #: the peer seen before it (17..32) and that one's length (33)
 PEER_WORDS = 34
 _PEER_LEN = 16
-_KNOWN = 17
+#: the word where the peer seen before (the known sender) starts
+PEER_KNOWN = 17
+_KNOWN = PEER_KNOWN
 _KNOWN_LEN = 33
 _SOCKADDR_BYTES = 128
 
